@@ -1,0 +1,1 @@
+"""Geometry: camera model, rigid transforms, rotations, normals and voxel grids."""

@@ -1,0 +1,112 @@
+"""Pinhole camera model (OpenCV optical frame: x right, y down, z forward).
+
+Pixels are indexed ``(row, col) = (v, u)``. Depth is the z coordinate in the camera frame, in metres,
+with 0 or NaN meaning "no reading".
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from multicup.errors import InputError
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole intrinsics of a depth camera.
+
+    Parameters
+    ----------
+    fx, fy : float, pixels
+        Focal lengths.
+    cx, cy : float, pixels
+        Principal point (column, row).
+    width, height : int, pixels
+        Image size the intrinsics belong to.
+    """
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+
+    def __post_init__(self) -> None:
+        for name in ("fx", "fy", "cx", "cy"):
+            value = getattr(self, name)
+            if not np.isfinite(value):
+                raise InputError(f"intrinsics {name} must be finite, got {value}")
+        if self.fx <= 0 or self.fy <= 0:
+            raise InputError(f"intrinsics focal lengths must be > 0, got fx={self.fx}, fy={self.fy}")
+        if int(self.width) <= 0 or int(self.height) <= 0:
+            raise InputError(f"intrinsics image size must be > 0, got {self.width}x{self.height}")
+
+    @classmethod
+    def from_matrix(cls, K: np.ndarray, width: int, height: int) -> "Intrinsics":
+        """Build from a (3, 3) camera matrix ``[[fx, 0, cx], [0, fy, cy], [0, 0, 1]]``."""
+        K = np.asarray(K, dtype=np.float64)
+        if K.shape != (3, 3):
+            raise InputError(f"intrinsics matrix must be (3, 3), got {K.shape}")
+        if not np.all(np.isfinite(K)):
+            raise InputError("intrinsics matrix has non-finite values")
+        if abs(K[2, 2] - 1.0) > 1e-6 or abs(K[2, 0]) > 1e-9 or abs(K[2, 1]) > 1e-9 or abs(K[1, 0]) > 1e-9:
+            raise InputError(f"intrinsics matrix must look like [[fx,s,cx],[0,fy,cy],[0,0,1]], got {K.tolist()}")
+        return cls(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), int(width), int(height))
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """(3, 3) float64 camera matrix."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(H, W)`` of the image."""
+        return (int(self.height), int(self.width))
+
+    def scaled(self, height: int, width: int) -> "Intrinsics":
+        """Intrinsics of the same camera for an image resized to ``(height, width)``."""
+        sx = width / self.width
+        sy = height / self.height
+        return Intrinsics(
+            self.fx * sx, self.fy * sy, (self.cx + 0.5) * sx - 0.5, (self.cy + 0.5) * sy - 0.5, width, height
+        )
+
+    def unproject(self, depth: np.ndarray) -> np.ndarray:
+        """Back-project a depth image to an organised point cloud in the camera frame.
+
+        Parameters
+        ----------
+        depth : (H, W) float, metres, 0 or NaN = invalid
+
+        Returns
+        -------
+        points_cam : (H, W, 3) float64, metres; invalid pixels hold NaN.
+        """
+        depth = np.asarray(depth, dtype=np.float64)
+        if depth.shape != self.shape:
+            raise InputError(f"depth must be {self.shape} to match the intrinsics, got {depth.shape}")
+        v, u = np.indices(depth.shape, dtype=np.float64)
+        z = np.where(depth > 0, depth, np.nan)
+        x = (u - self.cx) * z / self.fx
+        y = (v - self.cy) * z / self.fy
+        return np.stack([x, y, z], axis=-1)
+
+    def project(self, points_cam: np.ndarray) -> np.ndarray:
+        """Project camera-frame points to pixel coordinates.
+
+        Parameters
+        ----------
+        points_cam : (..., 3) float, metres, z > 0
+
+        Returns
+        -------
+        vu : (..., 2) float64, pixels ``(row, col)``; NaN where z <= 0.
+        """
+        p = np.asarray(points_cam, dtype=np.float64)
+        z = np.where(p[..., 2] > 0, p[..., 2], np.nan)
+        u = p[..., 0] * self.fx / z + self.cx
+        v = p[..., 1] * self.fy / z + self.cy
+        return np.stack([v, u], axis=-1)

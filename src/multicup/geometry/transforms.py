@@ -1,0 +1,62 @@
+"""Rigid transforms as (4, 4) matrices. ``T_a_b`` maps points in frame b into frame a."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from multicup.errors import InputError
+
+
+def default_T_world_camera() -> np.ndarray:
+    """The world frame used when no camera pose is given: the camera frame turned 180 deg about x.
+
+    Surfaces that face the camera then have normals with +z (world z up, away from the bin floor).
+
+    Returns
+    -------
+    T_world_camera : (4, 4) float64
+    """
+    return np.diag([1.0, -1.0, -1.0, 1.0])
+
+
+def validate_transform(T: np.ndarray, name: str = "transform", atol: float = 1e-4) -> np.ndarray:
+    """Check that ``T`` is a (4, 4) rigid transform and return it as float64.
+
+    Raises
+    ------
+    InputError
+        If the shape is wrong, values are not finite, the rotation is not orthonormal with det +1, or the
+        last row is not ``[0, 0, 0, 1]``.
+    """
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape != (4, 4):
+        raise InputError(f"{name} must be (4, 4), got {T.shape}")
+    if not np.all(np.isfinite(T)):
+        raise InputError(f"{name} has non-finite values")
+    if not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0], atol=atol):
+        raise InputError(f"{name} last row must be [0, 0, 0, 1], got {T[3].tolist()}")
+    R = T[:3, :3]
+    if not np.allclose(R @ R.T, np.eye(3), atol=atol) or np.linalg.det(R) < 0:
+        raise InputError(f"{name} rotation part is not a proper rotation (orthonormal, det +1)")
+    return T
+
+
+def apply_transform(T: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Apply a (4, 4) transform to points.
+
+    Parameters
+    ----------
+    T : (4, 4) float
+    points : (..., 3) float
+
+    Returns
+    -------
+    (..., 3) float64
+    """
+    points = np.asarray(points, dtype=np.float64)
+    return points @ T[:3, :3].T + T[:3, 3]
+
+
+def apply_rotation(T: np.ndarray, vectors: np.ndarray) -> np.ndarray:
+    """Rotate direction vectors by the rotation part of ``T``: (..., 3) -> (..., 3)."""
+    return np.asarray(vectors, dtype=np.float64) @ T[:3, :3].T
