@@ -1,0 +1,35 @@
+# Two commands set everything up on a fresh machine:
+#   make demo   - create .venv if missing, install multicup (torch pinned by constraints.txt), run the demo
+#   make test   - same install, then the test suite
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.multicup-installed
+PYTEST_ARGS ?=
+
+.PHONY: install demo test test-slow bench clean
+
+$(PY):
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+
+$(STAMP): pyproject.toml constraints.txt | $(PY)
+	$(PY) -m pip install -q -c constraints.txt -e '.[dev,sim]'
+	@touch $(STAMP)
+
+install: $(STAMP)
+
+demo: install
+	$(VENV)/bin/multicup demo --out out/demo
+
+test: install
+	$(PY) -m pytest $(PYTEST_ARGS)
+
+test-slow: install
+	$(PY) -m pytest -m slow $(PYTEST_ARGS)
+
+bench: install
+	$(VENV)/bin/multicup bench
+
+clean:
+	rm -rf out build dist src/*.egg-info .pytest_cache

@@ -1,0 +1,5 @@
+import sys
+
+from multicup.cli import main
+
+sys.exit(main())

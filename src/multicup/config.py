@@ -1,0 +1,86 @@
+"""Planner settings as validated, frozen data (paper defaults)."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from multicup.errors import ConfigError
+
+
+class PlannerConfig(BaseModel):
+    """Settings of the multi-cup planner. Defaults are the paper's (Sec. 6) unless noted.
+
+    Attributes
+    ----------
+    voxel_size_m : float, metres
+        Voxel grid cell size ``l`` (paper 0.005).
+    voxel_point_threshold : int
+        A cell is occupied when it holds more than this many affordable points (paper 10).
+    angle_step_deg : float, degrees
+        Sampling interval ``Delta alpha`` of normals, gripper axes and gamma (paper 5).
+    eps1_deg : float, degrees
+        Normal direction tolerance ``epsilon_1`` of Eq. 3 (paper 11.5).
+    eps2_m : float, metres
+        Distance tolerance ``epsilon_2`` of Eq. 4 (paper 0.01).
+    top_normal_fraction : float
+        Fraction of the unique normal bins (by count) used as entries of the map M (paper 0.1).
+    affordance_threshold : float
+        A pixel is affordable when its affordance is above this (paper: > 0; ours 0.5 by default,
+        since network outputs are never exactly 0).
+    backend : "sparse" | "dense"
+        Convolution backend; both give identical candidates.
+    encoding : "bitmask" | "decimal"
+        Cup-ID kernel encoding: exact integer ``2^i`` (default) or the paper's ``10^-i``.
+    device : str
+        Torch device of the dense backend ("cpu" or "cuda").
+    dense_chunk_cells : int
+        Bound on orientations x grid cells per dense convolution chunk (memory).
+    disabled_cup_check : bool
+        Beyond the paper: reject grasps where the surface under a disabled cup rises into it.
+    collision_tolerance_m : float, metres
+        Height above the cup plane that a point under a disabled cup may reach.
+    max_alternatives : int
+        Ranked alternatives returned beside the best grasp.
+    normal_step_px, normal_window_px : int, pixels
+        Image-space normal estimation (central-difference half step, smoothing window).
+    refine : bool
+        Sub-voxel refinement of the returned grasps (not in the paper; off until implemented).
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    voxel_size_m: float = Field(0.005, gt=0)
+    voxel_point_threshold: int = Field(10, ge=0)
+    angle_step_deg: float = Field(5.0, gt=0, le=45)
+    eps1_deg: float = Field(11.5, gt=0, lt=90)
+    eps2_m: float = Field(0.01, gt=0)
+    top_normal_fraction: float = Field(0.1, gt=0, le=1)
+    affordance_threshold: float = Field(0.5, ge=0, lt=1)
+    backend: Literal["sparse", "dense"] = "sparse"
+    encoding: Literal["bitmask", "decimal"] = "bitmask"
+    device: str = "cpu"
+    dense_chunk_cells: int = Field(200_000_000, gt=0)
+    disabled_cup_check: bool = True
+    collision_tolerance_m: float = Field(0.002, ge=0)
+    max_alternatives: int = Field(20, ge=0)
+    normal_step_px: int = Field(2, ge=1)
+    normal_window_px: int = Field(5, ge=1)
+
+    @classmethod
+    def paper(cls, **overrides) -> "PlannerConfig":
+        """The paper-faithful configuration: decimal encoding, no disabled-cup check, threshold > 0."""
+        base = dict(encoding="decimal", disabled_cup_check=False)
+        base.update(overrides)
+        return make_config(**base)
+
+
+def make_config(**kwargs) -> PlannerConfig:
+    """Build a :class:`PlannerConfig`; invalid values raise a one-line :class:`ConfigError`."""
+    try:
+        return PlannerConfig(**kwargs)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        loc = ".".join(str(x) for x in err["loc"]) or "config"
+        raise ConfigError(f"invalid planner setting {loc}: {err['msg']} (got {err.get('input')!r})") from None

@@ -1,0 +1,1 @@
+"""Dataset readers and scene sources: files, Suction FCN, GraspNet/SuctionNet, synthetic scenes."""

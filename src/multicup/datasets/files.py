@@ -1,0 +1,267 @@
+"""Readers for the files a user hands the CLI: depth, intrinsics, camera pose, affordance, masks.
+
+Every reader validates what it reads and raises :class:`multicup.errors.InputError` with a message that
+names the file and the problem.
+
+Formats
+-------
+depth
+    ``.npy``: float array in metres (0 or NaN = invalid), or an integer array with ``depth_scale``.
+    ``.png``: 16-bit greyscale; ``depth_scale`` (metres per unit) is required, e.g. ``1e-4`` for the
+    Suction FCN data (deci-millimetres) or ``1e-3`` for RealSense / GraspNet (millimetres). 8-bit PNG
+    depth is refused: it is not metric.
+intrinsics
+    ``.txt``: a 3x3 whitespace-separated matrix (the Suction FCN ``camera-intrinsics.txt`` layout);
+    ``.npy``: a (3, 3) array; ``.json``: ``{"fx", "fy", "cx", "cy"}`` or ``{"K": 3x3}``.
+camera pose
+    ``T_world_camera`` (4, 4) as ``.txt``, ``.npy`` or ``.json`` (``{"T_world_camera": 4x4}``).
+affordance
+    ``.png`` (8- or 16-bit, scaled to [0, 1]), ``.npy`` (float in [0, 1]), or ``.h5``: the Suction FCN
+    output layout, dataset ``results`` of shape (1, 3, h, w), channel 1 = suction affordance (a 2-D
+    dataset is taken as is). Maps at another resolution are resized to the depth image if both axes
+    share one integer scale factor (the Suction FCN output is at 1/8); anything else is an error.
+mask
+    ``.png`` or ``.npy``; non-zero = inside.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from multicup.errors import InputError
+from multicup.geometry.camera import Intrinsics
+from multicup.geometry.transforms import validate_transform
+
+
+def _existing(path: str | Path, what: str) -> Path:
+    p = Path(path)
+    if not p.exists():
+        raise InputError(f"{what} file not found: {p}")
+    if not p.is_file():
+        raise InputError(f"{what} path is not a file: {p}")
+    return p
+
+
+def _read_image(p: Path, what: str) -> np.ndarray:
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(p) as im:
+            im.load()
+            mode = im.mode
+            arr = np.array(im)
+    except (UnidentifiedImageError, OSError, ValueError) as exc:
+        raise InputError(f"cannot read {what} image {p}: {exc}") from None
+    if mode in ("I;16", "I;16B", "I;16L"):
+        arr = arr.astype(np.uint16)
+    return arr
+
+
+def _read_npy(p: Path, what: str) -> np.ndarray:
+    try:
+        return np.load(p, allow_pickle=False)
+    except (ValueError, OSError, EOFError) as exc:
+        raise InputError(f"cannot read {what} array {p}: {exc}") from None
+
+
+def _read_matrix_text(p: Path, what: str) -> np.ndarray:
+    try:
+        return np.loadtxt(p, dtype=np.float64, ndmin=2)
+    except (ValueError, OSError) as exc:
+        raise InputError(f"cannot read {what} matrix {p}: {exc}") from None
+
+
+def validate_depth(depth: np.ndarray, name: str = "depth") -> np.ndarray:
+    """Check a metric depth image and return it as float32 with NaN replaced by 0.
+
+    Raises
+    ------
+    InputError
+        Not 2-D, not a float array, infinite or negative values, or no valid pixel.
+    """
+    depth = np.asarray(depth)
+    if depth.ndim != 2:
+        raise InputError(f"{name} must be a 2-D (H, W) image, got shape {depth.shape}")
+    if not np.issubdtype(depth.dtype, np.floating):
+        raise InputError(f"{name} must be a float array in metres, got dtype {depth.dtype}")
+    if np.any(np.isinf(depth)):
+        raise InputError(f"{name} has infinite values (use 0 or NaN for invalid pixels)")
+    d = np.nan_to_num(depth.astype(np.float32), nan=0.0)
+    if np.any(d < 0):
+        raise InputError(f"{name} has negative values (min {float(d.min()):.4g} m)")
+    if not np.any(d > 0):
+        raise InputError(f"{name} has no valid pixel (all 0 or NaN)")
+    return d
+
+
+def read_depth(path: str | Path, depth_scale: float | None = None) -> np.ndarray:
+    """Read a depth image as (H, W) float32 metres, 0 = invalid.
+
+    Parameters
+    ----------
+    path : .png (16-bit) or .npy
+    depth_scale : float, metres per stored unit; required for PNG and integer arrays
+    """
+    p = _existing(path, "depth")
+    if depth_scale is not None and not (np.isfinite(depth_scale) and depth_scale > 0):
+        raise InputError(f"depth scale must be > 0, got {depth_scale}")
+    suffix = p.suffix.lower()
+    if suffix == ".npy":
+        arr = _read_npy(p, "depth")
+        if np.issubdtype(arr.dtype, np.integer):
+            if depth_scale is None:
+                raise InputError(f"depth {p} holds integers ({arr.dtype}): give the depth scale in metres per unit")
+            arr = arr.astype(np.float64) * depth_scale
+        elif depth_scale is not None:
+            arr = arr * depth_scale
+    elif suffix in (".png", ".tif", ".tiff"):
+        arr = _read_image(p, "depth")
+        if arr.dtype == np.uint8:
+            raise InputError(f"depth {p} is an 8-bit image: 8-bit depth is not metric; use 16-bit PNG or .npy in metres")
+        if arr.ndim != 2:
+            raise InputError(f"depth {p} must be a single-channel image, got shape {arr.shape}")
+        if np.issubdtype(arr.dtype, np.integer):
+            if depth_scale is None:
+                raise InputError(
+                    f"depth {p} is a 16-bit image: give the depth scale in metres per unit "
+                    "(e.g. 0.0001 for Suction FCN, 0.001 for RealSense/GraspNet)"
+                )
+            arr = arr.astype(np.float64) * depth_scale
+    else:
+        raise InputError(f"depth {p}: unsupported file type {suffix!r} (use .png or .npy)")
+    return validate_depth(arr.astype(np.float32) if np.issubdtype(arr.dtype, np.floating) else arr, name=f"depth {p.name}")
+
+
+def read_intrinsics(path: str | Path, width: int, height: int) -> Intrinsics:
+    """Read pinhole intrinsics for an image of ``width`` x ``height`` pixels."""
+    p = _existing(path, "intrinsics")
+    suffix = p.suffix.lower()
+    if suffix == ".json":
+        try:
+            data = json.loads(p.read_text())
+        except (ValueError, OSError) as exc:
+            raise InputError(f"cannot read intrinsics {p}: {exc}") from None
+        if isinstance(data, dict) and "K" in data:
+            K = np.asarray(data["K"], dtype=np.float64)
+        elif isinstance(data, dict) and all(k in data for k in ("fx", "fy", "cx", "cy")):
+            K = np.array([[data["fx"], 0, data["cx"]], [0, data["fy"], data["cy"]], [0, 0, 1]], dtype=np.float64)
+        else:
+            raise InputError(f"intrinsics {p} must hold 'K' (3x3) or 'fx', 'fy', 'cx', 'cy'")
+    elif suffix == ".npy":
+        K = _read_npy(p, "intrinsics").astype(np.float64)
+    else:
+        K = _read_matrix_text(p, "intrinsics")
+    if K.shape != (3, 3):
+        raise InputError(f"intrinsics {p} must be a 3x3 matrix, got shape {K.shape}")
+    try:
+        intr = Intrinsics.from_matrix(K, width, height)
+    except InputError as exc:
+        raise InputError(f"intrinsics {p}: {exc}") from None
+    if not (0 <= intr.cx < width and 0 <= intr.cy < height):
+        raise InputError(f"intrinsics {p}: principal point ({intr.cx}, {intr.cy}) lies outside the {width}x{height} image")
+    return intr
+
+
+def read_camera_pose(path: str | Path) -> np.ndarray:
+    """Read ``T_world_camera`` (4, 4) from .txt, .npy or .json."""
+    p = _existing(path, "camera pose")
+    suffix = p.suffix.lower()
+    if suffix == ".json":
+        try:
+            data = json.loads(p.read_text())
+        except (ValueError, OSError) as exc:
+            raise InputError(f"cannot read camera pose {p}: {exc}") from None
+        T = np.asarray(data.get("T_world_camera") if isinstance(data, dict) else data, dtype=np.float64)
+    elif suffix == ".npy":
+        T = _read_npy(p, "camera pose")
+    else:
+        T = _read_matrix_text(p, "camera pose")
+    return validate_transform(T, name=f"camera pose {p.name}")
+
+
+def resize_to(arr: np.ndarray, shape: tuple[int, int], name: str) -> np.ndarray:
+    """Resize a (h, w) float map to ``shape`` (bilinear) when both axes share one integer factor."""
+    h, w = arr.shape
+    H, W = shape
+    if (h, w) == (H, W):
+        return arr
+    fy, fx = H / h, W / w
+    if abs(fy - fx) > 1e-9:
+        raise InputError(f"{name} is {h}x{w} but the depth is {H}x{W}: the aspect ratios differ")
+    f = fy if fy >= 1 else 1 / fy
+    if abs(f - round(f)) > 1e-9:
+        raise InputError(f"{name} is {h}x{w} but the depth is {H}x{W}: the scale factor {fy:.4g} is not an integer ratio")
+    from PIL import Image
+
+    return np.asarray(Image.fromarray(arr.astype(np.float32), mode="F").resize((W, H), Image.BILINEAR), dtype=np.float32)
+
+
+def read_affordance(path: str | Path, shape: tuple[int, int]) -> np.ndarray:
+    """Read a single-cup affordance map, resized to ``shape`` = (H, W): (H, W) float32 in [0, 1]."""
+    p = _existing(path, "affordance")
+    suffix = p.suffix.lower()
+    if suffix in (".h5", ".hdf5"):
+        import h5py
+
+        try:
+            with h5py.File(p, "r") as f:
+                if "results" not in f:
+                    raise InputError(f"affordance {p} has no dataset 'results' (the Suction FCN layout)")
+                data = np.asarray(f["results"])
+        except OSError as exc:
+            raise InputError(f"cannot read affordance {p}: {exc}") from None
+        if data.ndim == 4 and data.shape[0] == 1 and data.shape[1] >= 2:
+            arr = data[0, 1]
+        elif data.ndim == 2:
+            arr = data
+        else:
+            raise InputError(f"affordance {p}: dataset 'results' must be (1, C>=2, h, w) or (h, w), got {data.shape}")
+        arr = arr.astype(np.float32)
+    elif suffix == ".npy":
+        arr = _read_npy(p, "affordance")
+        if arr.ndim != 2:
+            raise InputError(f"affordance {p} must be 2-D (h, w), got shape {arr.shape}")
+        if not np.issubdtype(arr.dtype, np.floating):
+            raise InputError(f"affordance {p} must be a float array in [0, 1], got dtype {arr.dtype}")
+        arr = arr.astype(np.float32)
+    elif suffix == ".png":
+        img = _read_image(p, "affordance")
+        if img.ndim != 2:
+            raise InputError(f"affordance {p} must be a greyscale image, got shape {img.shape}")
+        scale = 255.0 if img.dtype == np.uint8 else 65535.0
+        arr = img.astype(np.float32) / scale
+    else:
+        raise InputError(f"affordance {p}: unsupported file type {suffix!r} (use .png, .npy or .h5)")
+    return validate_affordance(resize_to(arr, shape, f"affordance {p.name}"), name=f"affordance {p.name}")
+
+
+def validate_affordance(aff: np.ndarray, shape: tuple[int, int] | None = None, name: str = "affordance") -> np.ndarray:
+    """Check an affordance map: finite, in [0, 1], and of ``shape`` if given; returns float32."""
+    aff = np.asarray(aff)
+    if aff.ndim != 2:
+        raise InputError(f"{name} must be 2-D (H, W), got shape {aff.shape}")
+    if shape is not None and aff.shape != tuple(shape):
+        raise InputError(f"{name} must be {tuple(shape)} to match the depth, got {aff.shape}")
+    if not np.issubdtype(aff.dtype, np.floating) and aff.dtype != np.bool_:
+        raise InputError(f"{name} must be float in [0, 1], got dtype {aff.dtype}")
+    aff = aff.astype(np.float32)
+    if not np.all(np.isfinite(aff)):
+        raise InputError(f"{name} has non-finite values")
+    lo, hi = float(aff.min()), float(aff.max())
+    if lo < -1e-6 or hi > 1 + 1e-6:
+        raise InputError(f"{name} values must lie in [0, 1], got [{lo:.4g}, {hi:.4g}]")
+    return np.clip(aff, 0.0, 1.0)
+
+
+def read_mask(path: str | Path, shape: tuple[int, int]) -> np.ndarray:
+    """Read a workspace mask of ``shape``: (H, W) bool, True = inside."""
+    p = _existing(path, "mask")
+    arr = _read_npy(p, "mask") if p.suffix.lower() == ".npy" else _read_image(p, "mask")
+    if arr.ndim == 3:
+        arr = arr[..., 0]
+    if arr.shape != tuple(shape):
+        raise InputError(f"mask {p} is {arr.shape}, the depth is {tuple(shape)}")
+    return arr.astype(bool)

@@ -1,0 +1,86 @@
+"""Surface normals of an organised point cloud, computed in image space (no KD-tree needed).
+
+The cloud is first smoothed with a NaN-aware box filter, then the normal of each pixel is the cross
+product of the central differences along the image columns and rows. Normals are oriented towards the
+camera (``n . p < 0`` for camera-frame points ``p``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.ndimage import uniform_filter
+
+from multicup.errors import InputError
+
+
+def smooth_points(points_cam: np.ndarray, window: int = 5) -> np.ndarray:
+    """NaN-aware box filter of an organised cloud.
+
+    Parameters
+    ----------
+    points_cam : (H, W, 3) float, metres, NaN = invalid
+    window : int, pixels, odd side of the box
+
+    Returns
+    -------
+    (H, W, 3) float64, NaN where the input was NaN.
+    """
+    valid = np.all(np.isfinite(points_cam), axis=-1)
+    filled = np.where(valid[..., None], points_cam, 0.0)
+    weight = uniform_filter(valid.astype(np.float64), size=window, mode="constant")
+    out = np.empty_like(filled, dtype=np.float64)
+    for c in range(3):
+        out[..., c] = uniform_filter(filled[..., c], size=window, mode="constant")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out /= weight[..., None]
+    out[~valid] = np.nan
+    return out
+
+
+def estimate_normals(points_cam: np.ndarray, step: int = 2, window: int = 5) -> np.ndarray:
+    """Unit normals of an organised point cloud, oriented towards the camera.
+
+    Parameters
+    ----------
+    points_cam : (H, W, 3) float, metres, camera frame, NaN = invalid
+    step : int, pixels
+        Half-distance of the central differences.
+    window : int, pixels
+        Box-filter size applied to the points first (1 = no smoothing).
+
+    Returns
+    -------
+    normals_cam : (H, W, 3) float64, unit length; NaN where a neighbour is invalid.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from multicup.geometry.camera import Intrinsics
+    >>> K = Intrinsics(100.0, 100.0, 15.5, 15.5, 32, 32)
+    >>> n = estimate_normals(K.unproject(np.full((32, 32), 0.5)))
+    >>> np.allclose(n[16, 16], [0, 0, -1])
+    True
+    """
+    points_cam = np.asarray(points_cam, dtype=np.float64)
+    if points_cam.ndim != 3 or points_cam.shape[-1] != 3:
+        raise InputError(f"points_cam must be (H, W, 3), got {points_cam.shape}")
+    if step < 1:
+        raise InputError(f"step must be >= 1, got {step}")
+    p = smooth_points(points_cam, window) if window > 1 else points_cam
+    H, W, _ = p.shape
+    du = np.full_like(p, np.nan)
+    dv = np.full_like(p, np.nan)
+    du[:, step : W - step] = p[:, 2 * step :] - p[:, : W - 2 * step]
+    dv[step : H - step, :] = p[2 * step :, :] - p[: H - 2 * step, :]
+    n = np.empty_like(p)
+    n[..., 0] = du[..., 1] * dv[..., 2] - du[..., 2] * dv[..., 1]
+    n[..., 1] = du[..., 2] * dv[..., 0] - du[..., 0] * dv[..., 2]
+    n[..., 2] = du[..., 0] * dv[..., 1] - du[..., 1] * dv[..., 0]
+    norm = np.sqrt(n[..., 0] ** 2 + n[..., 1] ** 2 + n[..., 2] ** 2)
+    toward = n[..., 0] * points_cam[..., 0] + n[..., 1] * points_cam[..., 1] + n[..., 2] * points_cam[..., 2]
+    sign = np.where(toward > 0, -1.0, 1.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        n *= (sign / norm)[..., None]
+    bad = ~(np.isfinite(norm) & (norm > 0) & np.isfinite(toward))
+    n[bad] = np.nan
+    return n

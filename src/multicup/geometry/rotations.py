@@ -1,0 +1,128 @@
+"""Rotations: the paper's ZYZ gripper orientation (Eq. 1), spherical angles (Eq. 5), quaternions.
+
+Rotations are (3, 3) matrices inside the library; quaternions appear only in files, as
+``quaternion_xyzw``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def rotation_zyz(theta: np.ndarray, phi: np.ndarray, gamma: np.ndarray) -> np.ndarray:
+    """Gripper orientation ``O = R_z(theta) R'_y(phi) R''_z(gamma)`` of the paper's Eq. 1.
+
+    ``theta`` and ``phi`` are the azimuthal and polar angles of the gripper axis ``n_g`` (the last
+    column), ``gamma`` the rotation about that axis. The matrix is written out term by term as in Eq. 1,
+    with one correction: the paper prints the (1, 1) entry as ``c_phi c_theta c_gamma - s_theta c_gamma``;
+    the product ``R_z R_y R_z`` gives ``c_phi c_theta c_gamma - s_theta s_gamma``, and the printed entry
+    would make the matrix non-orthogonal (a typo; see docs/algorithm.md).
+
+    Parameters
+    ----------
+    theta, phi, gamma : (...) float, radians, broadcastable
+
+    Returns
+    -------
+    (..., 3, 3) float64
+    """
+    theta, phi, gamma = np.broadcast_arrays(
+        np.asarray(theta, np.float64), np.asarray(phi, np.float64), np.asarray(gamma, np.float64)
+    )
+    ct, st = np.cos(theta), np.sin(theta)
+    cp, sp = np.cos(phi), np.sin(phi)
+    cg, sg = np.cos(gamma), np.sin(gamma)
+    R = np.empty(theta.shape + (3, 3))
+    R[..., 0, 0] = cp * ct * cg - st * sg
+    R[..., 0, 1] = -cp * ct * sg - st * cg
+    R[..., 0, 2] = sp * ct
+    R[..., 1, 0] = cp * st * cg + ct * sg
+    R[..., 1, 1] = -cp * st * sg + ct * cg
+    R[..., 1, 2] = sp * st
+    R[..., 2, 0] = -sp * cg
+    R[..., 2, 1] = sp * sg
+    R[..., 2, 2] = cp
+    return R
+
+
+def spherical_angles(vec: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Azimuth and polar angle of unit vectors (Eq. 5).
+
+    Parameters
+    ----------
+    vec : (..., 3) float, unit vectors
+
+    Returns
+    -------
+    theta : (...) float64, radians in (-pi, pi], ``arctan2(y, x)``
+    phi : (...) float64, radians in [0, pi], ``arccos(z)``
+    """
+    vec = np.asarray(vec, dtype=np.float64)
+    theta = np.arctan2(vec[..., 1], vec[..., 0])
+    phi = np.arccos(np.clip(vec[..., 2], -1.0, 1.0))
+    return theta, phi
+
+
+def direction_from_angles(theta: np.ndarray, phi: np.ndarray) -> np.ndarray:
+    """Unit vector ``[c_theta s_phi, s_theta s_phi, c_phi]`` (Eq. 5): (...) -> (..., 3)."""
+    theta = np.asarray(theta, np.float64)
+    phi = np.asarray(phi, np.float64)
+    return np.stack([np.cos(theta) * np.sin(phi), np.sin(theta) * np.sin(phi), np.cos(phi)], axis=-1)
+
+
+def rotation_to_quaternion_xyzw(R: np.ndarray) -> np.ndarray:
+    """Convert rotation matrices to unit quaternions ``[x, y, z, w]`` with ``w >= 0``.
+
+    Parameters
+    ----------
+    R : (..., 3, 3) float
+
+    Returns
+    -------
+    (..., 4) float64
+    """
+    R = np.asarray(R, dtype=np.float64)
+    m = R.reshape(-1, 3, 3)
+    q = np.empty((m.shape[0], 4))
+    tr = np.trace(m, axis1=1, axis2=2)
+    for i, M in enumerate(m):
+        t = tr[i]
+        if t > 0:
+            s = np.sqrt(t + 1.0) * 2
+            q[i] = [(M[2, 1] - M[1, 2]) / s, (M[0, 2] - M[2, 0]) / s, (M[1, 0] - M[0, 1]) / s, 0.25 * s]
+        elif M[0, 0] > M[1, 1] and M[0, 0] > M[2, 2]:
+            s = np.sqrt(1.0 + M[0, 0] - M[1, 1] - M[2, 2]) * 2
+            q[i] = [0.25 * s, (M[0, 1] + M[1, 0]) / s, (M[0, 2] + M[2, 0]) / s, (M[2, 1] - M[1, 2]) / s]
+        elif M[1, 1] > M[2, 2]:
+            s = np.sqrt(1.0 + M[1, 1] - M[0, 0] - M[2, 2]) * 2
+            q[i] = [(M[0, 1] + M[1, 0]) / s, 0.25 * s, (M[1, 2] + M[2, 1]) / s, (M[0, 2] - M[2, 0]) / s]
+        else:
+            s = np.sqrt(1.0 + M[2, 2] - M[0, 0] - M[1, 1]) * 2
+            q[i] = [(M[0, 2] + M[2, 0]) / s, (M[1, 2] + M[2, 1]) / s, 0.25 * s, (M[1, 0] - M[0, 1]) / s]
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q[q[:, 3] < 0] *= -1
+    return q.reshape(R.shape[:-2] + (4,))
+
+
+def quaternion_xyzw_to_rotation(q: np.ndarray) -> np.ndarray:
+    """Convert quaternions ``[x, y, z, w]`` to rotation matrices: (..., 4) -> (..., 3, 3)."""
+    q = np.asarray(q, dtype=np.float64)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    R = np.empty(q.shape[:-1] + (3, 3))
+    R[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    R[..., 0, 1] = 2 * (x * y - z * w)
+    R[..., 0, 2] = 2 * (x * z + y * w)
+    R[..., 1, 0] = 2 * (x * y + z * w)
+    R[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    R[..., 1, 2] = 2 * (y * z - x * w)
+    R[..., 2, 0] = 2 * (x * z - y * w)
+    R[..., 2, 1] = 2 * (y * z + x * w)
+    R[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return R
+
+
+def angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Angle between unit vectors, radians: (..., 3), (..., 3) -> (...)."""
+    d = np.sum(np.asarray(a, np.float64) * np.asarray(b, np.float64), axis=-1)
+    return np.arccos(np.clip(d, -1.0, 1.0))

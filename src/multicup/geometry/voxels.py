@@ -1,0 +1,85 @@
+"""Binary voxel grid of a point cloud (paper Sec. 5.3)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from multicup.errors import InputError
+
+
+@dataclass(frozen=True)
+class VoxelGrid:
+    """A binary occupancy grid on an axis-aligned lattice of cell size ``l``.
+
+    Cell ``(i, j, k)`` covers ``[origin + (i, j, k) * l, origin + (i, j, k) * l + l)``.
+
+    Attributes
+    ----------
+    occupancy : (X, Y, Z) bool
+        True where the cell holds more than ``point_threshold`` points.
+    counts : (X, Y, Z) int32
+        Number of points in each cell.
+    origin : (3,) float64, metres
+        ``B_min``, the minimum corner of the points' bounding box.
+    voxel_size : float, metres
+        ``l``.
+    """
+
+    occupancy: np.ndarray
+    counts: np.ndarray
+    origin: np.ndarray
+    voxel_size: float
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """``(X, Y, Z)``."""
+        return tuple(int(s) for s in self.occupancy.shape)  # type: ignore[return-value]
+
+    def occupied_indices(self) -> np.ndarray:
+        """(P_occ, 3) int64 indices of occupied cells, in C order."""
+        return np.argwhere(self.occupancy)
+
+    def cell_of(self, points: np.ndarray) -> np.ndarray:
+        """Integer cell index of points: (..., 3) metres -> (..., 3) int64 (may lie outside the grid)."""
+        return np.floor((np.asarray(points, np.float64) - self.origin) / self.voxel_size).astype(np.int64)
+
+    def corner(self, idx: np.ndarray) -> np.ndarray:
+        """Minimum corner of cells: (..., 3) int -> (..., 3) float64 metres (``idx * l + B_min``)."""
+        return np.asarray(idx, np.float64) * self.voxel_size + self.origin
+
+
+def voxelize(points: np.ndarray, voxel_size: float, point_threshold: int = 10) -> VoxelGrid:
+    """Voxel-downsample points into a binary grid.
+
+    The grid spans the points' bounding box: ``B_min = min(points)`` and
+    ``N = floor((B_max - B_min) / l) + 1`` cells per axis. (The paper writes ``floor((B_max - B_min) / l)``,
+    which leaves the points at ``B_max`` outside the grid; the ``+ 1`` keeps every point.)
+
+    Parameters
+    ----------
+    points : (P, 3) float, metres, world frame, finite
+    voxel_size : float, metres, > 0 (``l``)
+    point_threshold : int
+        A cell is occupied when it holds *more than* this many points (paper: 10).
+
+    Returns
+    -------
+    VoxelGrid
+    """
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise InputError(f"points must be (P, 3), got {points.shape}")
+    if points.shape[0] == 0:
+        raise InputError("points is empty: no cell can be occupied")
+    if not np.all(np.isfinite(points)):
+        raise InputError("points has non-finite values")
+    if not voxel_size > 0:
+        raise InputError(f"voxel_size must be > 0, got {voxel_size}")
+    origin = points.min(axis=0)
+    idx = np.floor((points - origin) / voxel_size).astype(np.int64)
+    shape = tuple(int(s) for s in idx.max(axis=0) + 1)
+    lin = np.ravel_multi_index((idx[:, 0], idx[:, 1], idx[:, 2]), shape)
+    counts = np.bincount(lin, minlength=int(np.prod(shape))).astype(np.int32).reshape(shape)
+    return VoxelGrid(counts > point_threshold, counts, origin, float(voxel_size))

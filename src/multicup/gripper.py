@@ -1,0 +1,156 @@
+"""Gripper specification (paper Eq. 1: ``G = [P, O, C, A]``) and the bundled presets.
+
+A gripper is data, not a class: one YAML file per hardware model. Cup centres are given in the
+gripper frame: origin at the tool centre point (TCP), cups in the gripper's x-y plane (coplanar with
+the TCP, the paper's assumption), gripper axis z (``n_g``) pointing out of the grasped surface.
+
+Bundled presets (``multicup/data/grippers``): ``two-cup`` (cups at x = +-25 mm) and ``four-cup``
+(a 2x2 square of 50 mm pitch), both with 10 mm cup radius. The paper gives no dimensions; these are
+typical of compact multi-cup end effectors (see docs/algorithm.md).
+"""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from multicup.errors import ConfigError
+
+#: Cups closer than this to each other (metres) count as duplicates; cups closer to the TCP sit "at" it.
+_MIN_SEPARATION_M = 1e-4
+#: Largest allowed distance of a cup centre from the TCP plane (metres).
+_PLANE_TOLERANCE_M = 1e-6
+
+
+class GripperSpec(BaseModel):
+    """A vacuum gripper with several identical suction cups.
+
+    Attributes
+    ----------
+    name : str
+    cups_m : (K, 3) list of float, metres
+        Cup centres ``C^0`` in the gripper frame; every z must be 0 (cups coplanar with the TCP).
+    cup_radius_m : float, metres
+        Radius of every cup (all cups identical).
+    vacuum_pressure_pa : float, pascals
+        Pressure difference a sealed cup holds (used by the simulator).
+    description : str
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    name: str = Field(min_length=1)
+    cups_m: list[tuple[float, float, float]]
+    cup_radius_m: float
+    vacuum_pressure_pa: float = 60_000.0
+    description: str = ""
+
+    @field_validator("cup_radius_m")
+    @classmethod
+    def _radius_positive(cls, v: float) -> float:
+        if not np.isfinite(v) or v <= 0:
+            raise ValueError(f"cup_radius_m must be > 0, got {v}")
+        return v
+
+    @field_validator("vacuum_pressure_pa")
+    @classmethod
+    def _pressure_positive(cls, v: float) -> float:
+        if not np.isfinite(v) or v <= 0:
+            raise ValueError(f"vacuum_pressure_pa must be > 0, got {v}")
+        return v
+
+    @model_validator(mode="after")
+    def _check_cups(self) -> "GripperSpec":
+        cups = np.asarray(self.cups_m, dtype=np.float64).reshape(-1, 3)
+        if cups.shape[0] < 2:
+            raise ValueError(f"a multi-cup gripper needs at least 2 cups, got {cups.shape[0]}")
+        if not np.all(np.isfinite(cups)):
+            raise ValueError("cups_m has non-finite values")
+        off_plane = np.abs(cups[:, 2]) > _PLANE_TOLERANCE_M
+        if np.any(off_plane):
+            bad = int(np.flatnonzero(off_plane)[0])
+            raise ValueError(
+                f"cup {bad} is not coplanar with the TCP (z = {cups[bad, 2]} m, must be 0): "
+                "the planner assumes the TCP and all cups lie in the gripper's x-y plane"
+            )
+        d_tcp = np.linalg.norm(cups, axis=1)
+        if np.any(d_tcp < _MIN_SEPARATION_M):
+            bad = int(np.flatnonzero(d_tcp < _MIN_SEPARATION_M)[0])
+            raise ValueError(f"cup {bad} sits at the TCP; cups must be offset from the tool centre point")
+        dist = np.linalg.norm(cups[:, None] - cups[None], axis=-1)
+        i, j = np.nonzero(np.triu(dist < _MIN_SEPARATION_M, k=1))
+        if len(i):
+            raise ValueError(f"cups {int(i[0])} and {int(j[0])} are duplicates (same centre)")
+        return self
+
+    @property
+    def cups(self) -> np.ndarray:
+        """(K, 3) float64 cup centres ``C^0`` in the gripper frame, metres."""
+        return np.asarray(self.cups_m, dtype=np.float64)
+
+    @property
+    def n_cups(self) -> int:
+        """``K``."""
+        return len(self.cups_m)
+
+    @property
+    def cup_distances(self) -> np.ndarray:
+        """(K,) float64 distances ``d^0_{c_i}`` of the cup centres from the TCP, metres."""
+        return np.linalg.norm(self.cups, axis=1)
+
+    @property
+    def cup_area_m2(self) -> float:
+        """Area of one cup's opening, square metres."""
+        return float(np.pi * self.cup_radius_m**2)
+
+
+def bundled_grippers() -> list[str]:
+    """Names of the bundled gripper presets."""
+    folder = resources.files("multicup") / "data" / "grippers"
+    return sorted(p.name[: -len(".yaml")] for p in folder.iterdir() if p.name.endswith(".yaml"))
+
+
+def load_gripper(name_or_path: str | Path) -> GripperSpec:
+    """Load a bundled preset by name (``"two-cup"``, ``"four-cup"``) or a YAML file by path.
+
+    Raises
+    ------
+    ConfigError
+        Unknown preset, unreadable file, invalid YAML, unknown keys or invalid values.
+    """
+    text: str
+    source = str(name_or_path)
+    folder = resources.files("multicup") / "data" / "grippers"
+    preset = folder / f"{source}.yaml"
+    if not str(name_or_path).endswith((".yaml", ".yml")) and preset.is_file():
+        text = preset.read_text()
+    else:
+        path = Path(name_or_path)
+        if not path.suffix:
+            raise ConfigError(f"unknown gripper {source!r}: bundled presets are {bundled_grippers()}, or give a .yaml file")
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise ConfigError(f"cannot read gripper file {source}: {exc.strerror or exc}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"gripper file {source} is not valid YAML: {str(exc).splitlines()[0]}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"gripper file {source} must hold a mapping, got {type(data).__name__}")
+    return gripper_from_dict(data, source=source)
+
+
+def gripper_from_dict(data: dict, source: str = "gripper") -> GripperSpec:
+    """Validate a mapping as a :class:`GripperSpec`; errors become one-line :class:`ConfigError`."""
+    try:
+        return GripperSpec.model_validate(data)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        loc = ".".join(str(x) for x in err["loc"]) or "gripper"
+        msg = err["msg"].removeprefix("Value error, ")
+        raise ConfigError(f"invalid gripper {source}: {loc}: {msg}") from None

@@ -1,0 +1,1 @@
+"""The multi-cup grasp planner (paper Algorithms 1-5)."""

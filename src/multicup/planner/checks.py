@@ -1,0 +1,191 @@
+"""Grasp checks: the normal direction check (Eq. 3), the distance check (Eq. 4), and, beyond the paper,
+the disabled-cup collision check.
+
+Two levels:
+
+* :func:`voxel_normal_check` runs on every candidate (vectorised): each active cup's contact voxel must
+  have a mean affordable-point normal within ``eps1`` of the gripper axis. The cup centre lies inside
+  that voxel by construction (the TCP sits on the lattice corner ``m l + B_min`` and the cup's kernel
+  cell is ``floor(R C^0 / l)``), so the voxel's mean normal is the normal at the contact, averaged over
+  the >10 points the voxel holds.
+* :func:`exact_checks` runs on the ranked candidates that are about to be returned: the contact point of
+  each active cup is the affordable cloud point nearest to the cup centre; its normal must satisfy
+  Eq. 3 and its distance to the TCP Eq. 4; and no disabled cup may collide with the scene.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from multicup.geometry.camera import Intrinsics
+from multicup.geometry.voxels import VoxelGrid
+from multicup.types import Candidates
+
+
+def voxel_mean_normals(grid: VoxelGrid, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """Unit mean normal of the points in each occupied voxel: (P_occ, 3) float64 (occupied-index order)."""
+    occ = grid.occupied_indices()
+    vid = np.full(grid.shape, -1, dtype=np.int64)
+    vid[occ[:, 0], occ[:, 1], occ[:, 2]] = np.arange(len(occ))
+    cell = grid.cell_of(points)
+    ids = vid[cell[:, 0], cell[:, 1], cell[:, 2]]
+    ok = ids >= 0
+    acc = np.zeros((len(occ), 3))
+    for c in range(3):
+        acc[:, c] = np.bincount(ids[ok], weights=normals[ok, c], minlength=len(occ))
+    norm = np.linalg.norm(acc, axis=1, keepdims=True)
+    return acc / np.where(norm > 0, norm, 1.0)
+
+
+def voxel_normal_check(
+    contacts: np.ndarray, axis_slot: np.ndarray, voxel_normals: np.ndarray, axes: np.ndarray, eps1: float
+) -> np.ndarray:
+    """Eq. 3 on the contact voxels of every candidate.
+
+    Parameters
+    ----------
+    contacts : (N, K) int, occupied-voxel id under each cup, -1 for inactive cups
+    axis_slot : (N,) int, index of each candidate's gripper axis in ``axes``
+    voxel_normals : (P_occ, 3) float, unit mean normal per occupied voxel
+    axes : (A, 3) float, unit gripper axes
+    eps1 : float, radians
+
+    Returns
+    -------
+    (N,) bool, True where every active cup's voxel normal is within ``eps1`` of the axis.
+    """
+    if len(contacts) == 0:
+        return np.zeros(0, bool)
+    table = np.ones((len(voxel_normals) + 1, len(axes)), bool)  # last row: inactive cup, always passes
+    table[:-1] = (voxel_normals @ axes.T) > np.cos(eps1)
+    ids = np.where(contacts >= 0, contacts, len(voxel_normals))
+    ok = np.ones(len(contacts), bool)
+    for k in range(contacts.shape[1]):
+        ok &= table[ids[:, k], axis_slot]
+    return ok
+
+
+@dataclass(frozen=True)
+class SceneSurface:
+    """What the exact checks look at.
+
+    Attributes
+    ----------
+    points : (P, 3) float64, metres, world: affordable points
+    normals : (P, 3) float64, unit, world: their normals
+    tree : cKDTree over ``points``
+    cloud_world : (H, W, 3) float64, metres: the whole organised cloud in the world frame (NaN invalid)
+    intrinsics : Intrinsics
+    T_camera_world : (4, 4) float64
+    """
+
+    points: np.ndarray
+    normals: np.ndarray
+    tree: cKDTree
+    cloud_world: np.ndarray
+    intrinsics: Intrinsics
+    T_camera_world: np.ndarray
+
+
+@dataclass(frozen=True)
+class CheckResult:
+    """Per-candidate outcome of :func:`exact_checks`.
+
+    Attributes
+    ----------
+    ok : (N,) bool, every check passed
+    normal_ok, distance_ok, collision_ok : (N,) bool
+    contact_points : (N, K, 3) float64, nearest affordable point of each cup (all cups)
+    angle_error : (N, K) float64, radians, ``arccos(n_cp . n_g)`` (active cups; NaN otherwise)
+    distance_error : (N, K) float64, metres, ``|d_cp - d_c0|`` (active cups; NaN otherwise)
+    """
+
+    ok: np.ndarray
+    normal_ok: np.ndarray
+    distance_ok: np.ndarray
+    collision_ok: np.ndarray
+    contact_points: np.ndarray
+    angle_error: np.ndarray
+    distance_error: np.ndarray
+
+
+def disabled_cup_collisions(
+    cands: Candidates, surface: SceneSurface, cup_radius: float, contact_heights: np.ndarray, tolerance: float
+) -> np.ndarray:
+    """(N,) bool: True where no disabled cup has scene points rising into it.
+
+    A scene point collides with a disabled cup when it lies within the cup radius of the cup axis and
+    more than ``tolerance`` above the plane of the active cups' contact points (measured along
+    ``n_g``; ``contact_heights`` (N,) is that plane's offset from the cup plane). Points come from
+    the whole depth image (not only affordable pixels), looked up in a pixel window around the
+    projection of the cup centre.
+    """
+    N, K, _ = cands.cup_centers.shape
+    ok = np.ones(N, bool)
+    disabled = ~cands.active
+    if not disabled.any():
+        return ok
+    n_idx, k_idx = np.nonzero(disabled)
+    C = cands.cup_centers[n_idx, k_idx]  # (M, 3)
+    axis = cands.rotations[n_idx, :, 2]
+    T = surface.T_camera_world
+    C_cam = C @ T[:3, :3].T + T[:3, 3]
+    vu = surface.intrinsics.project(C_cam)
+    z = np.maximum(C_cam[:, 2], 1e-3)
+    r_px = int(np.ceil(cup_radius * max(surface.intrinsics.fx, surface.intrinsics.fy) / z.min())) + 1
+    r_px = min(r_px, 64)
+    H, W, _ = surface.cloud_world.shape
+    dv, du = np.mgrid[-r_px : r_px + 1, -r_px : r_px + 1]
+    vv = np.rint(vu[:, 0])[:, None] + dv.ravel()[None]
+    uu = np.rint(vu[:, 1])[:, None] + du.ravel()[None]
+    inside = (vv >= 0) & (vv < H) & (uu >= 0) & (uu < W) & np.isfinite(vv) & np.isfinite(uu)
+    vv = np.where(inside, vv, 0).astype(np.int64)
+    uu = np.where(inside, uu, 0).astype(np.int64)
+    P = surface.cloud_world[vv, uu]  # (M, S, 3)
+    rel = P - C[:, None, :]
+    h = np.einsum("msc,mc->ms", rel, axis)
+    lateral = np.linalg.norm(rel - h[..., None] * axis[:, None, :], axis=-1)
+    base = contact_heights[n_idx][:, None]
+    hit = inside & np.isfinite(h) & (lateral < cup_radius) & (h > base + tolerance)
+    bad = hit.any(axis=1)
+    ok[n_idx[bad]] = False
+    return ok
+
+
+def exact_checks(
+    cands: Candidates,
+    surface: SceneSurface,
+    cup_distances: np.ndarray,
+    cup_radius: float,
+    eps1: float,
+    eps2: float,
+    disabled_cup_check: bool = True,
+    collision_tolerance: float = 0.003,
+) -> CheckResult:
+    """Eq. 3, Eq. 4 and the disabled-cup check at the nearest affordable cloud point of each cup."""
+    N, K, _ = cands.cup_centers.shape
+    _, nn = surface.tree.query(cands.cup_centers.reshape(-1, 3))
+    nn = nn.reshape(N, K)
+    cp = surface.points[nn]
+    n_cp = surface.normals[nn]
+    axis = cands.rotations[:, :, 2]
+    cos = np.einsum("nkc,nc->nk", n_cp, axis)
+    angle = np.arccos(np.clip(cos, -1, 1))
+    d_cp = np.linalg.norm(cp - cands.positions[:, None, :], axis=-1)
+    dist_err = np.abs(d_cp - cup_distances[None, :])
+    act = cands.active
+    normal_ok = np.all((angle < eps1) | ~act, axis=1)
+    distance_ok = np.all((dist_err < eps2) | ~act, axis=1)
+    if disabled_cup_check:
+        h = np.einsum("nkc,nc->nk", cp - cands.cup_centers, axis)
+        heights = np.where(act, h, 0.0).sum(axis=1) / np.maximum(act.sum(axis=1), 1)
+        collision_ok = disabled_cup_collisions(cands, surface, cup_radius, heights, collision_tolerance)
+    else:
+        collision_ok = np.ones(N, bool)
+    return CheckResult(
+        normal_ok & distance_ok & collision_ok, normal_ok, distance_ok, collision_ok, cp,
+        np.where(act, angle, np.nan), np.where(act, dist_err, np.nan),
+    )

@@ -1,0 +1,132 @@
+"""Clustering of affordable points into per-object regions (paper Sec. 5.8, Fig. 6).
+
+Affordable pixels are grouped into 4-connected image regions that do not cross a depth jump or a
+normal crease. Each cluster gets a centre (mean 3-D point) and an orientation (the long axis of its
+points in the plane perpendicular to its mean normal). The paper's label / distance / orientation maps
+are :attr:`Clusters.label_map`, :meth:`Clusters.distance_map` and :attr:`Clusters.axes`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+
+@dataclass(frozen=True)
+class Clusters:
+    """Affordable regions.
+
+    Attributes
+    ----------
+    label_map : (H, W) int32, cluster label per pixel, -1 outside the affordable mask (``M_label``)
+    centres : (L, 3) float64, metres, world, cluster centres
+    axes : (L, 3) float64, unit, world, long axis of each cluster (``M_orient``)
+    sizes : (L,) int64, pixels per cluster
+    """
+
+    label_map: np.ndarray
+    centres: np.ndarray
+    axes: np.ndarray
+    sizes: np.ndarray
+
+    @property
+    def n_clusters(self) -> int:
+        return int(self.centres.shape[0])
+
+    def distance_map(self, cloud_world: np.ndarray) -> np.ndarray:
+        """``M_dist``: (H, W) float64 metres from each clustered point to its cluster centre (NaN elsewhere)."""
+        out = np.full(self.label_map.shape, np.nan)
+        m = self.label_map >= 0
+        out[m] = np.linalg.norm(cloud_world[m] - self.centres[self.label_map[m]], axis=1)
+        return out
+
+
+def cluster_affordable(
+    mask: np.ndarray,
+    cloud_world: np.ndarray,
+    normals_world: np.ndarray,
+    jump_m: float = 0.004,
+    crease_deg: float = 25.0,
+) -> Clusters:
+    """Label the affordable pixels by region.
+
+    Parameters
+    ----------
+    mask : (H, W) bool, affordable pixels with valid points and normals
+    cloud_world : (H, W, 3) float, metres, world frame
+    normals_world : (H, W, 3) float, unit, world frame
+    jump_m : float, metres
+        Neighbouring pixels further apart than this (in 3-D) are not connected.
+    crease_deg : float, degrees
+        Neighbouring pixels whose normals differ by more than this are not connected.
+    """
+    H, W = mask.shape
+    cos_t = np.cos(np.deg2rad(crease_deg))
+    boundary = np.zeros((H, W), bool)
+    for axis in (0, 1):
+        a = [slice(None)] * 2
+        b = [slice(None)] * 2
+        a[axis] = slice(0, -1)
+        b[axis] = slice(1, None)
+        pa, pb = cloud_world[tuple(a)], cloud_world[tuple(b)]
+        na, nb = normals_world[tuple(a)], normals_world[tuple(b)]
+        both = mask[tuple(a)] & mask[tuple(b)]
+        with np.errstate(invalid="ignore"):
+            gap = np.linalg.norm(pa - pb, axis=-1) > jump_m
+            crease = np.einsum("hwc,hwc->hw", na, nb) < cos_t
+        cut = both & (gap | crease)
+        boundary[tuple(a)] |= cut
+        boundary[tuple(b)] |= cut
+    core = mask & ~boundary
+    labels, n = ndimage.label(core)
+    if n == 0:
+        labels, n = ndimage.label(mask)
+    # boundary pixels join the nearest core region
+    if n > 0 and (mask & (labels == 0)).any():
+        _, (iv, iu) = ndimage.distance_transform_edt(labels == 0, return_indices=True)
+        nearest = labels[iv, iu]
+        fill = mask & (labels == 0)
+        labels[fill] = nearest[fill]
+    label_map = np.where(mask, labels - 1, -1).astype(np.int32)
+    L = int(label_map.max()) + 1 if mask.any() else 0
+    m = label_map >= 0
+    lab = label_map[m]
+    pts = cloud_world[m]
+    nrm = normals_world[m]
+    sizes = np.bincount(lab, minlength=L)
+    centres = np.stack([np.bincount(lab, weights=pts[:, c], minlength=L) for c in range(3)], axis=1) / np.maximum(sizes, 1)[:, None]
+    mean_n = np.stack([np.bincount(lab, weights=nrm[:, c], minlength=L) for c in range(3)], axis=1)
+    mean_n /= np.maximum(np.linalg.norm(mean_n, axis=1, keepdims=True), 1e-12)
+    rel = pts - centres[lab]
+    cov = np.zeros((L, 3, 3))
+    for i in range(3):
+        for j in range(i, 3):
+            cov[:, i, j] = cov[:, j, i] = np.bincount(lab, weights=rel[:, i] * rel[:, j], minlength=L)
+    # project onto the plane perpendicular to the mean normal, then take the principal direction
+    Pn = np.eye(3)[None] - mean_n[:, :, None] * mean_n[:, None, :]
+    cov_t = Pn @ cov @ Pn
+    _, vecs = np.linalg.eigh(cov_t) if L else (None, np.zeros((0, 3, 3)))
+    axes = vecs[:, :, -1] if L else np.zeros((0, 3))
+    return Clusters(label_map, centres, axes, sizes.astype(np.int64))
+
+
+def voxel_labels(point_labels: np.ndarray, voxel_ids: np.ndarray, n_voxels: int) -> np.ndarray:
+    """Majority cluster label of the points in each occupied voxel: (P_occ,) int64 (-1 if none).
+
+    Parameters
+    ----------
+    point_labels : (P,) int, label of each affordable point
+    voxel_ids : (P,) int, occupied-voxel id of each point (-1 if its voxel is not occupied)
+    n_voxels : int
+    """
+    ok = (voxel_ids >= 0) & (point_labels >= 0)
+    if not ok.any():
+        return np.full(n_voxels, -1, np.int64)
+    L = int(point_labels[ok].max()) + 1
+    key = voxel_ids[ok] * L + point_labels[ok]
+    counts = np.bincount(key, minlength=n_voxels * L).reshape(n_voxels, L)
+    lab = counts.argmax(axis=1)
+    lab[counts.max(axis=1) == 0] = -1
+    return lab.astype(np.int64)

@@ -1,0 +1,203 @@
+"""The 3D convolution of the voxel grid with the encoded kernels (paper Sec. 5.6, Eq. 8), two backends.
+
+Both return the convolution sum ``Res[n, m] = sum_k code_k V[m + off_nk]`` only at TCP cells ``m`` of the
+grid where at least two cups touch an occupied voxel (``sum(A) >= 2``, Algorithm 4), as
+:class:`ConvHits`. ``V`` is zero outside the grid, and ``m`` ranges over the grid (the 'same' output of
+a zero-padded convolution).
+
+* :func:`dense_convolution` is the literal reference: ``torch.nn.functional.conv3d`` of ``V`` with the
+  (O, S, S, S) kernels, chunked over orientations so that memory stays bounded, on CPU or CUDA.
+* :func:`sparse_convolution` (default) computes the same sums only where they can be non-zero: each
+  kernel has K non-zero cells, so it gathers the occupied voxels at the K cup offsets, once per
+  distinct integer kernel (many orientations round to the same kernel).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from multicup.geometry.voxels import VoxelGrid
+from multicup.planner.kernels import KernelSet, decode, dense_kernels
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class ConvHits:
+    """Convolution results with at least two active cups.
+
+    Attributes
+    ----------
+    source : (N,) int64
+        Kernel index (sparse: into ``KernelSet.offsets``) or orientation index (dense), see ``per``.
+    cell : (N, 3) int64
+        TCP cell ``m`` in the grid.
+    res : (N,) float64
+        The convolution sum at that cell.
+    active : (N, K) bool
+        Decoded activation ``A``.
+    per : "kernel" | "orientation"
+    """
+
+    source: np.ndarray
+    cell: np.ndarray
+    res: np.ndarray
+    active: np.ndarray
+    per: str
+
+    def __len__(self) -> int:
+        return int(self.source.shape[0])
+
+    def per_orientation(self, kernels: KernelSet) -> "ConvHits":
+        """Expand kernel-level hits to one row per orientation (the dense layout), sorted."""
+        if self.per == "orientation":
+            return self.sorted()
+        order = np.argsort(self.source, kind="stable")
+        src = self.source[order]
+        starts = np.searchsorted(src, np.arange(kernels.n_kernels), side="left")
+        ends = np.searchsorted(src, np.arange(kernels.n_kernels), side="right")
+        counts = ends - starts
+        ok = kernels.orientation_kernel
+        n_rows = counts[ok]
+        rows = np.concatenate([np.arange(starts[u], ends[u]) for u in ok]) if len(ok) else np.zeros(0, np.int64)
+        rows = order[rows.astype(np.int64)]
+        orient = np.repeat(np.arange(len(ok)), n_rows)
+        return ConvHits(orient, self.cell[rows], self.res[rows], self.active[rows], "orientation").sorted()
+
+    def sorted(self) -> "ConvHits":
+        """Rows sorted by (source, cell)."""
+        order = np.lexsort((self.cell[:, 2], self.cell[:, 1], self.cell[:, 0], self.source))
+        return ConvHits(self.source[order], self.cell[order], self.res[order], self.active[order], self.per)
+
+
+def _padded_occupancy(grid: VoxelGrid, pad: int) -> tuple[np.ndarray, tuple[int, int, int]]:
+    X, Y, Z = grid.shape
+    shape = (X + 2 * pad, Y + 2 * pad, Z + 2 * pad)
+    Vp = np.zeros(shape, dtype=bool)
+    Vp[pad : pad + X, pad : pad + Y, pad : pad + Z] = grid.occupancy
+    return Vp.reshape(-1), shape
+
+
+def sparse_convolution(grid: VoxelGrid, kernels: KernelSet) -> ConvHits:
+    """Eq. 8 evaluated only at cells where at least two cups touch occupied voxels.
+
+    A TCP cell ``m`` of kernel ``u`` is a hit when its first two active cups ``a < b`` both touch
+    occupied voxels: ``p = m + off_ua`` and ``p + (off_ub - off_ua)`` are occupied. So, for every distinct
+    cup-pair difference ``d`` the occupied voxels ``p`` with ``p + d`` occupied are listed once; each
+    (kernel, cup pair) then emits its list as TCP cells ``m = p - off_ua``, whose full activation is
+    gathered from the K cup offsets; a cell is kept only from the pair that is its first two active
+    cups, so each hit appears exactly once. The work grows with the number of hits, not with the
+    number of (kernel, cell) pairs.
+
+    Returns
+    -------
+    ConvHits with ``per == "kernel"``
+    """
+    K = kernels.offsets.shape[1]
+    occ = grid.occupied_indices()
+    empty = ConvHits(np.zeros(0, np.int64), np.zeros((0, 3), np.int64), np.zeros(0), np.zeros((0, K), bool), "kernel")
+    if kernels.n_kernels == 0 or len(occ) < 2:
+        return empty
+    pad = 2 * kernels.half + 1  # p + off_k - off_a stays inside the padded grid
+    Vp, pshape = _padded_occupancy(grid, pad)
+    strides = np.array([pshape[1] * pshape[2], pshape[2], 1], dtype=np.int64)
+    occ_lin = (occ + pad) @ strides  # (P,)
+    off_lin = kernels.offsets @ strides  # (U, K)
+    U = kernels.n_kernels
+    pa, pb = np.triu_indices(K, k=1)  # cup pairs a < b
+    diff = off_lin[:, pb] - off_lin[:, pa]  # (U, n_pairs)
+    d_uniq, d_inv = np.unique(diff, return_inverse=True)
+    d_inv = d_inv.reshape(diff.shape)
+    # For every distinct difference: the occupied voxels p whose partner p + d is occupied.
+    partner = Vp[occ_lin[None, :] + d_uniq[:, None]]  # (n_d, P) bool
+    d_of, p_of = np.nonzero(partner)  # sorted by d
+    counts = np.bincount(d_of, minlength=len(d_uniq))
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    # Expand every (kernel, pair) into its list of p.
+    lengths = counts[d_inv].ravel()  # (U * n_pairs,)
+    total = int(lengths.sum())
+    if total == 0:
+        return empty
+    owner = np.repeat(np.arange(lengths.size), lengths)
+    first = np.repeat(np.cumsum(lengths) - lengths, lengths)
+    within = np.arange(total) - first
+    p_idx = p_of[starts[d_inv.ravel()][owner] + within]
+    u_idx = owner // len(pa)
+    pair = owner % len(pa)
+    a, b = pa[pair], pb[pair]
+    m_lin = occ_lin[p_idx] - off_lin[u_idx, a]
+    act = Vp[m_lin[:, None] + off_lin[u_idx]]  # (E, K)
+    # keep the cell only from its first two active cups
+    ar = np.arange(K)
+    before_a = ar[None, :] < a[:, None]
+    between = (ar[None, :] > a[:, None]) & (ar[None, :] < b[:, None])
+    keep = ~np.any(act & (before_a | between), axis=1)
+    u_idx, m_lin, act = u_idx[keep], m_lin[keep], act[keep]
+    cell = np.stack(np.unravel_index(m_lin, pshape), axis=-1).astype(np.int64) - pad
+    inside = np.all((cell >= 0) & (cell < np.array(grid.shape)), axis=1)
+    u_idx, cell, act = u_idx[inside], cell[inside], act[inside]
+    res = act.astype(np.float64) @ kernels.codes  # the convolution sum, accumulated in cup order
+    active = decode(res, K, kernels.encoding)
+    return ConvHits(u_idx.astype(np.int64), cell, res, active, "kernel")
+
+
+def dense_convolution(
+    grid: VoxelGrid,
+    kernels: KernelSet,
+    orientation_idx: np.ndarray | None = None,
+    device: str = "cpu",
+    max_chunk_cells: int = 50_000_000,
+) -> ConvHits:
+    """The literal reference: ``conv3d`` of ``V`` with every orientation's dense encoded kernel.
+
+    Parameters
+    ----------
+    orientation_idx : (n,) int, optional
+        Orientations to convolve (default all); used to benchmark a reduced set.
+    device : "cpu" | "cuda" | torch device string
+    max_chunk_cells : int
+        Orientations per chunk are chosen so that ``n_chunk * X * Y * Z`` stays below this.
+
+    Returns
+    -------
+    ConvHits with ``per == "orientation"`` (orientation indices refer to the full sample set).
+    """
+    import torch
+    import torch.nn.functional as F
+
+    K = kernels.offsets.shape[1]
+    if orientation_idx is None:
+        orientation_idx = np.arange(len(kernels.orientation_kernel))
+    orientation_idx = np.asarray(orientation_idx, dtype=np.int64)
+    dtype_np = np.float64 if (kernels.encoding == "decimal" or K > 24) else np.float32
+    dtype_t = torch.float64 if dtype_np == np.float64 else torch.float32
+    X, Y, Z = grid.shape
+    V = torch.as_tensor(grid.occupancy, dtype=dtype_t, device=device)[None, None]
+    n_chunk = max(1, int(max_chunk_cells // max(1, X * Y * Z)))
+    h = kernels.half
+    min_code = float(kernels.codes.min())
+    out_src, out_cell, out_res, out_act = [], [], [], []
+    for c0 in range(0, len(orientation_idx), n_chunk):
+        idx = orientation_idx[c0 : c0 + n_chunk]
+        Kt = torch.as_tensor(dense_kernels(kernels, idx, dtype=dtype_np), device=device)[:, None]
+        with torch.no_grad():
+            res = F.conv3d(V, Kt, padding=h)[0]  # (n, X, Y, Z): cross-correlation = Eq. 8
+        nz = torch.nonzero(res > 0.5 * min_code, as_tuple=False)
+        if nz.shape[0] == 0:
+            continue
+        vals = res[nz[:, 0], nz[:, 1], nz[:, 2], nz[:, 3]].double().cpu().numpy()
+        nz = nz.cpu().numpy()
+        act = decode(vals, K, kernels.encoding)
+        keep = act.sum(axis=1) >= 2
+        out_src.append(idx[nz[keep, 0]])
+        out_cell.append(nz[keep, 1:].astype(np.int64))
+        out_res.append(vals[keep])
+        out_act.append(act[keep])
+    if not out_src:
+        return ConvHits(np.zeros(0, np.int64), np.zeros((0, 3), np.int64), np.zeros(0), np.zeros((0, K), bool), "orientation")
+    return ConvHits(
+        np.concatenate(out_src), np.concatenate(out_cell), np.concatenate(out_res), np.concatenate(out_act), "orientation"
+    )

@@ -1,0 +1,245 @@
+"""The whole planner (paper Algorithm 1): affordance + depth -> best grasp and ranked alternatives."""
+
+from __future__ import annotations
+
+import logging
+import time
+from contextlib import contextmanager
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from multicup.config import PlannerConfig
+from multicup.datasets.files import validate_affordance
+from multicup.geometry.normals import estimate_normals
+from multicup.geometry.transforms import apply_rotation, apply_transform
+from multicup.geometry.voxels import voxelize
+from multicup.gripper import GripperSpec
+from multicup.planner.checks import SceneSurface, exact_checks, voxel_mean_normals, voxel_normal_check
+from multicup.planner.clustering import cluster_affordable, voxel_labels
+from multicup.planner.convolution import dense_convolution, sparse_convolution
+from multicup.planner.decode import contact_voxels, expand_candidates, group_orientations, kernel_level, materialize
+from multicup.planner.kernels import build_kernels
+from multicup.planner.orientations import sample_orientations
+from multicup.planner.ranking import score_candidates
+from multicup.planner.single_cup import plan_single_cup
+from multicup.types import Grasp, Observation, Plan
+
+log = logging.getLogger(__name__)
+
+#: Ranked candidates checked exactly per batch, and at most in all, before giving up on multi-cup.
+_CHECK_BATCH = 256
+_MAX_EXACT_CHECKS = 8192
+#: Alternatives kept per set of contact labels, and their minimum TCP separation (in voxels).
+_PER_KEY = 3
+_MIN_SEP_VOXELS = 2.0
+
+
+class _Timer:
+    def __init__(self) -> None:
+        self.ms: dict[str, float] = {}
+        self._t0 = time.perf_counter()
+
+    @contextmanager
+    def stage(self, name: str):
+        t = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.ms[name] = self.ms.get(name, 0.0) + (time.perf_counter() - t) * 1e3
+
+    def total(self) -> dict[str, float]:
+        out = dict(self.ms)
+        out["total"] = (time.perf_counter() - self._t0) * 1e3
+        return out
+
+
+def default_current_pose(observation: Observation) -> np.ndarray:
+    """The gripper's pose before the grasp when none is given: at the camera, axis straight up (+z).
+
+    The paper's camera sits in the centre of the gripper at the robot's home position.
+    """
+    T = np.eye(4)
+    T[:3, 3] = observation.T_world_camera[:3, 3]
+    return T
+
+
+def plan(
+    observation: Observation,
+    affordance: np.ndarray,
+    gripper: GripperSpec,
+    config: PlannerConfig | None = None,
+    T_world_tcp_current: np.ndarray | None = None,
+) -> Plan:
+    """Plan a multi-cup grasp (single-cup fallback) on one depth image.
+
+    Parameters
+    ----------
+    observation : Observation (depth in metres, intrinsics, T_world_camera)
+    affordance : (H, W) float in [0, 1], single-cup affordance at the depth's resolution
+    gripper : GripperSpec
+    config : PlannerConfig, defaults to the paper's values
+    T_world_tcp_current : (4, 4) float, optional; the gripper's pose before the grasp
+        (default: at the camera, axis up), used to choose the cup of a single-cup grasp
+
+    Returns
+    -------
+    Plan with mode "multi", "single" or "none"
+
+    Examples
+    --------
+    >>> import multicup
+    >>> from multicup.datasets.procedural import two_boxes_scene
+    >>> scene = two_boxes_scene()
+    >>> p = multicup.plan(scene.observation, scene.affordance, multicup.load_gripper("two-cup"))
+    >>> p.mode, p.best.n_objects
+    ('multi', 2)
+    """
+    cfg = config or PlannerConfig()
+    aff = validate_affordance(affordance, observation.shape)
+    T = observation.T_world_camera
+    timer = _Timer()
+    counts: dict[str, int] = {}
+    cups = gripper.cups
+    K = gripper.n_cups
+    current = default_current_pose(observation) if T_world_tcp_current is None else np.asarray(T_world_tcp_current, float)
+
+    with timer.stage("point_cloud"):
+        cloud_cam = observation.intrinsics.unproject(observation.depth)
+        normals_cam = estimate_normals(cloud_cam, step=cfg.normal_step_px, window=cfg.normal_window_px)
+        cloud_world = apply_transform(T, cloud_cam)
+        normals_world = apply_rotation(T, normals_cam)
+        valid = np.isfinite(cloud_world).all(-1) & np.isfinite(normals_world).all(-1)
+        mask = valid & (aff > cfg.affordance_threshold)
+        points = cloud_world[mask]
+        normals = normals_world[mask]
+    counts["affordable_points"] = int(mask.sum())
+
+    def finish(mode: str, grasps: list[Grasp]) -> Plan:
+        counts["returned"] = len(grasps)
+        best = grasps[0] if grasps else None
+        return Plan(mode if best else "none", best, grasps[1:], counts, timer.total(), gripper.name, T.copy())
+
+    if counts["affordable_points"] == 0:
+        return finish("none", [])
+
+    tree = cKDTree(points)
+    surface = SceneSurface(points, normals, tree, cloud_world, observation.intrinsics, np.linalg.inv(T))
+
+    grasps: list[Grasp] = []
+    with timer.stage("voxel_grid"):
+        grid = voxelize(points, cfg.voxel_size_m, cfg.voxel_point_threshold)
+    counts["occupied_voxels"] = int(grid.occupancy.sum())
+    if counts["occupied_voxels"] >= 2:
+        grasps = _plan_multi(cfg, gripper, grid, points, normals, mask, cloud_world, normals_world, surface, timer, counts)
+    if grasps:
+        return finish("multi", grasps)
+    with timer.stage("single_cup"):
+        single = plan_single_cup(
+            aff, mask, cloud_world, normals_world, cups, gripper.cup_radius_m,
+            surface if cfg.disabled_cup_check else None, current, max_grasps=1 + cfg.max_alternatives,
+            collision_tolerance=cfg.collision_tolerance_m,
+        )
+    return finish("single", single)
+
+
+def _plan_multi(cfg, gripper, grid, points, normals, mask, cloud_world, normals_world, surface, timer, counts) -> list[Grasp]:
+    cups = gripper.cups
+    with timer.stage("orientations"):
+        samples = sample_orientations(normals, cfg.angle_step_deg, cfg.eps1_deg, cfg.top_normal_fraction)
+    counts["orientations"] = len(samples)
+    if len(samples) == 0:
+        return []
+    with timer.stage("kernels"):
+        kernels = build_kernels(samples.rotations, cups, cfg.voxel_size_m, cfg.encoding)
+    counts["unique_kernels"] = kernels.n_kernels
+    with timer.stage("convolution"):
+        if cfg.backend == "dense":
+            hits = dense_convolution(grid, kernels, device=cfg.device, max_chunk_cells=cfg.dense_chunk_cells)
+        else:
+            hits = sparse_convolution(grid, kernels)
+    with timer.stage("decode"):
+        hits = kernel_level(hits, kernels, grid)
+        groups = group_orientations(samples, kernels)
+        index, n_raw = expand_candidates(hits, kernels, groups)
+        contacts = contact_voxels(hits, kernels, grid)
+    counts["orientation_groups"] = len(groups)
+    counts["decoded_raw"] = n_raw
+    counts["decoded"] = len(index)
+    if len(index) == 0:
+        return []
+    eps1 = np.deg2rad(cfg.eps1_deg)
+    with timer.stage("normal_check"):
+        vnorm = voxel_mean_normals(grid, points, normals)
+        axis_ids, axis_slot = np.unique(groups.axis_index, return_inverse=True)
+        axes = samples.rotations[groups.representative, :, 2]
+        axis_dirs = np.zeros((len(axis_ids), 3))
+        axis_dirs[axis_slot.reshape(-1)] = axes
+        ok = voxel_normal_check(contacts[index.row], axis_slot.reshape(-1)[index.group], vnorm, axis_dirs, eps1)
+        cands = materialize(index.take(ok), hits, contacts, samples, groups, grid, cups)
+    counts["normal_check"] = len(cands)
+    if len(cands) == 0:
+        return []
+    with timer.stage("clustering"):
+        clusters = cluster_affordable(mask, cloud_world, normals_world)
+        occ = grid.occupied_indices()
+        vid = np.full(grid.shape, -1, dtype=np.int64)
+        vid[occ[:, 0], occ[:, 1], occ[:, 2]] = np.arange(len(occ))
+        cell = grid.cell_of(points)
+        point_vid = vid[cell[:, 0], cell[:, 1], cell[:, 2]]
+        vlab = voxel_labels(clusters.label_map[mask], point_vid, len(occ))
+    counts["clusters"] = clusters.n_clusters
+    with timer.stage("ranking"):
+        scale = float(gripper.cup_distances.max())
+        rank = score_candidates(cands, vlab, clusters.centres, clusters.axes, scale)
+    with timer.stage("exact_check"):
+        grasps = _validate_in_rank_order(cfg, gripper, cands, rank, surface, counts)
+    return grasps
+
+
+def _validate_in_rank_order(cfg, gripper, cands, rank, surface, counts) -> list[Grasp]:
+    """Walk the ranking, check candidates exactly in batches, keep the first valid ones (diversified)."""
+    want = 1 + cfg.max_alternatives
+    eps1 = np.deg2rad(cfg.eps1_deg)
+    out: list[Grasp] = []
+    kept_by_key: dict[int, list[np.ndarray]] = {}
+    checked = passed = 0
+    min_sep = _MIN_SEP_VOXELS * cfg.voxel_size_m
+    for b0 in range(0, min(len(rank.order), _MAX_EXACT_CHECKS), _CHECK_BATCH):
+        idx = rank.order[b0 : b0 + _CHECK_BATCH]
+        sub = cands.take(idx)
+        res = exact_checks(
+            sub, surface, gripper.cup_distances, gripper.cup_radius_m, eps1, cfg.eps2_m,
+            cfg.disabled_cup_check, cfg.collision_tolerance_m,
+        )
+        checked += len(idx)
+        passed += int(res.ok.sum())
+        for j in np.flatnonzero(res.ok):
+            i = int(idx[j])
+            key = int(rank.key[i])
+            prev = kept_by_key.setdefault(key, [])
+            pos = cands.positions[i]
+            if len(prev) >= _PER_KEY or any(np.linalg.norm(pos - q) < min_sep for q in prev):
+                continue
+            prev.append(pos)
+            act = cands.active[i]
+            out.append(
+                Grasp(
+                    mode="multi", position=pos.copy(), rotation=cands.rotations[i].copy(),
+                    cup_centers=cands.cup_centers[i].copy(), active_cups=act.copy(),
+                    n_objects=int(rank.max_obj[i]), contact_labels=tuple(int(x) for x in rank.labels[i][act]),
+                    score=float(rank.J[i]),
+                    scores={
+                        "J_dist": float(rank.J_dist[i]), "J_var": float(rank.J_var[i]), "J_orient": float(rank.J_orient[i]),
+                        "max_normal_error_deg": float(np.degrees(np.nanmax(res.angle_error[j]))),
+                        "max_distance_error_m": float(np.nanmax(res.distance_error[j])),
+                    },
+                )
+            )
+            if len(out) >= want:
+                break
+        if len(out) >= want:
+            break
+    counts["exact_checked"] = checked
+    counts["exact_passed"] = passed
+    return out

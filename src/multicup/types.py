@@ -1,0 +1,164 @@
+"""Core value types: the observation, candidates, grasps and the plan (frozen, shape-checked)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from multicup.datasets.files import validate_depth
+from multicup.errors import InputError
+from multicup.geometry.camera import Intrinsics
+from multicup.geometry.rotations import rotation_to_quaternion_xyzw
+from multicup.geometry.transforms import default_T_world_camera, validate_transform
+
+
+@dataclass(frozen=True)
+class Observation:
+    """A depth image with its camera.
+
+    Attributes
+    ----------
+    depth : (H, W) float32, metres, 0 = invalid (NaN is accepted and turned into 0)
+    intrinsics : Intrinsics, for an image of (H, W)
+    T_world_camera : (4, 4) float64
+        Maps camera-frame points into the world frame; default: the camera turned 180 deg about x.
+    """
+
+    depth: np.ndarray
+    intrinsics: Intrinsics
+    T_world_camera: np.ndarray = field(default_factory=default_T_world_camera)
+
+    def __post_init__(self) -> None:
+        d = validate_depth(self.depth)
+        if d.shape != self.intrinsics.shape:
+            raise InputError(f"depth is {d.shape} but the intrinsics are for {self.intrinsics.shape}")
+        object.__setattr__(self, "depth", d)
+        object.__setattr__(self, "T_world_camera", validate_transform(self.T_world_camera, "T_world_camera"))
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(H, W)``."""
+        return self.intrinsics.shape
+
+
+@dataclass(frozen=True)
+class Candidates:
+    """Multi-cup grasp candidates as a struct of arrays (world frame, metres).
+
+    Attributes
+    ----------
+    positions : (N, 3) float64, TCP positions ``P``
+    rotations : (N, 3, 3) float64, orientations ``O`` (last column = gripper axis ``n_g``)
+    cup_centers : (N, K, 3) float64, cup centres ``C``
+    active : (N, K) bool, activation ``A``
+    contact_voxels : (N, K) int64, id of the occupied voxel each active cup touches (-1 if inactive)
+    group : (N,) int64, orientation group (gripper-axis bin x integer kernel) of each candidate
+    """
+
+    positions: np.ndarray
+    rotations: np.ndarray
+    cup_centers: np.ndarray
+    active: np.ndarray
+    contact_voxels: np.ndarray
+    group: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.positions.shape[0])
+
+    def take(self, idx: np.ndarray) -> "Candidates":
+        """The candidates at ``idx`` (an index or boolean array)."""
+        return Candidates(
+            self.positions[idx], self.rotations[idx], self.cup_centers[idx], self.active[idx],
+            self.contact_voxels[idx], self.group[idx],
+        )
+
+
+@dataclass(frozen=True)
+class Grasp:
+    """One planned grasp (world frame, metres).
+
+    Attributes
+    ----------
+    mode : "multi" | "single"
+    position : (3,) float64, TCP
+    rotation : (3, 3) float64
+    cup_centers : (K, 3) float64
+    active_cups : (K,) bool
+    n_objects : int, distinct contact labels of the active cups
+    contact_labels : tuple of int, cluster label under each active cup (in cup order)
+    score : float, ``J`` (higher is better)
+    scores : dict of float, the terms of ``J``
+    """
+
+    mode: str
+    position: np.ndarray
+    rotation: np.ndarray
+    cup_centers: np.ndarray
+    active_cups: np.ndarray
+    n_objects: int
+    contact_labels: tuple[int, ...]
+    score: float
+    scores: dict
+
+    @property
+    def axis(self) -> np.ndarray:
+        """(3,) gripper axis ``n_g`` (the approach is along ``-n_g``)."""
+        return self.rotation[:, 2]
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict (SI units, lists)."""
+        return {
+            "mode": self.mode,
+            "position": [float(x) for x in self.position],
+            "rotation": [[float(x) for x in row] for row in self.rotation],
+            "quaternion_xyzw": [float(x) for x in rotation_to_quaternion_xyzw(self.rotation)],
+            "axis": [float(x) for x in self.axis],
+            "cup_centers": [[float(x) for x in c] for c in self.cup_centers],
+            "active_cups": [bool(a) for a in self.active_cups],
+            "n_active": int(np.sum(self.active_cups)),
+            "n_objects": int(self.n_objects),
+            "contact_labels": [int(x) for x in self.contact_labels],
+            "score": float(self.score),
+            "scores": {k: float(v) for k, v in self.scores.items()},
+        }
+
+
+@dataclass(frozen=True)
+class Plan:
+    """The planner's answer.
+
+    Attributes
+    ----------
+    mode : "multi" | "single" | "none"
+        ``none`` when no pixel is affordable (not an error).
+    best : Grasp or None
+    alternatives : list of Grasp, ranked, the next goals a motion planner would try
+    counts : dict of int, candidates left after each stage
+    timing_ms : dict of float, milliseconds per stage and ``total``
+    gripper : str
+    T_world_camera : (4, 4) float64
+    frame : str, the frame positions are given in ("world")
+    """
+
+    mode: str
+    best: Grasp | None
+    alternatives: list[Grasp]
+    counts: dict
+    timing_ms: dict
+    gripper: str
+    T_world_camera: np.ndarray
+    frame: str = "world"
+
+    def to_dict(self) -> dict:
+        """The ``plan.json`` layout."""
+        return {
+            "mode": self.mode,
+            "frame": self.frame,
+            "T_world_camera": [[float(x) for x in row] for row in self.T_world_camera],
+            "gripper": self.gripper,
+            "best": self.best.to_dict() if self.best is not None else None,
+            "alternatives": [g.to_dict() for g in self.alternatives],
+            "counts": {k: int(v) for k, v in self.counts.items()},
+            "timing_ms": {k: float(v) for k, v in self.timing_ms.items()},
+        }
