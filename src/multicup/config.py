@@ -43,10 +43,15 @@ class PlannerConfig(BaseModel):
         Height above the cup plane that a point under a disabled cup may reach.
     max_alternatives : int
         Ranked alternatives returned beside the best grasp.
+    max_exact_checks : int
+        Ranked candidates materialised and checked exactly (Eq. 3, Eq. 4, collisions) at most.
+    exploit_symmetry : bool
+        Beyond the paper: sample gamma over one symmetry period of the gripper (half a turn for the
+        two-cup gripper, a quarter for the four-cup one); the rest repeats the same cup positions.
+    prefer_more_cups : bool
+        Beyond the paper: at equal ``maxObj``, rank grasps with more active cups first.
     normal_step_px, normal_window_px : int, pixels
         Image-space normal estimation (central-difference half step, smoothing window).
-    refine : bool
-        Sub-voxel refinement of the returned grasps (not in the paper; off until implemented).
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -65,13 +70,17 @@ class PlannerConfig(BaseModel):
     disabled_cup_check: bool = True
     collision_tolerance_m: float = Field(0.002, ge=0)
     max_alternatives: int = Field(20, ge=0)
+    max_exact_checks: int = Field(8192, ge=1)
+    exploit_symmetry: bool = True
+    prefer_more_cups: bool = True
     normal_step_px: int = Field(2, ge=1)
     normal_window_px: int = Field(5, ge=1)
 
     @classmethod
     def paper(cls, **overrides) -> "PlannerConfig":
-        """The paper-faithful configuration: decimal encoding, no disabled-cup check, threshold > 0."""
-        base = dict(encoding="decimal", disabled_cup_check=False)
+        """The paper-faithful configuration: decimal encoding, full gamma circle, the paper's ranking order,
+        no disabled-cup check."""
+        base = dict(encoding="decimal", disabled_cup_check=False, exploit_symmetry=False, prefer_more_cups=False)
         base.update(overrides)
         return make_config(**base)
 

@@ -102,6 +102,21 @@ class GripperSpec(BaseModel):
         """(K,) float64 distances ``d^0_{c_i}`` of the cup centres from the TCP, metres."""
         return np.linalg.norm(self.cups, axis=1)
 
+    def symmetry_order(self, step_deg: float | None = None) -> int:
+        """Largest ``n`` <= 12 such that turning the gripper by ``2 pi / n`` about its axis maps the cup
+        set onto itself (and, if ``step_deg`` is given, ``360 / n`` is a multiple of it); 1 if none."""
+        cups = self.cups
+        for n in range(12, 1, -1):
+            if step_deg is not None and abs((360.0 / n) / step_deg - round((360.0 / n) / step_deg)) > 1e-9:
+                continue
+            a = 2 * np.pi / n
+            Rz = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+            turned = cups @ Rz.T
+            d = np.linalg.norm(turned[:, None] - cups[None], axis=-1)
+            if np.all(d.min(axis=1) < 1e-6):
+                return n
+        return 1
+
     @property
     def cup_area_m2(self) -> float:
         """Area of one cup's opening, square metres."""

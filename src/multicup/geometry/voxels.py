@@ -83,3 +83,21 @@ def voxelize(points: np.ndarray, voxel_size: float, point_threshold: int = 10) -
     lin = np.ravel_multi_index((idx[:, 0], idx[:, 1], idx[:, 2]), shape)
     counts = np.bincount(lin, minlength=int(np.prod(shape))).astype(np.int32).reshape(shape)
     return VoxelGrid(counts > point_threshold, counts, origin, float(voxel_size))
+
+
+def occupied_ids(grid: VoxelGrid, points: np.ndarray) -> np.ndarray:
+    """Occupied-voxel id (index into :meth:`VoxelGrid.occupied_indices`) of each point, -1 if its cell
+    is not occupied: (P, 3) metres -> (P,) int64."""
+    occ = grid.occupied_indices()
+    vid = np.full(grid.shape, -1, dtype=np.int64)
+    vid[occ[:, 0], occ[:, 1], occ[:, 2]] = np.arange(len(occ))
+    cell = np.clip(grid.cell_of(points), 0, np.array(grid.shape) - 1)
+    return vid[cell[:, 0], cell[:, 1], cell[:, 2]]
+
+
+def voxel_means(ids: np.ndarray, values: np.ndarray, n_voxels: int) -> np.ndarray:
+    """Mean of ``values`` (P, C) over the points of each occupied voxel: (n_voxels, C) float64."""
+    ok = ids >= 0
+    cnt = np.bincount(ids[ok], minlength=n_voxels)
+    out = np.stack([np.bincount(ids[ok], weights=values[ok, c], minlength=n_voxels) for c in range(values.shape[1])], axis=1)
+    return out / np.maximum(cnt, 1)[:, None]

@@ -21,21 +21,16 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from multicup.geometry.camera import Intrinsics
-from multicup.geometry.voxels import VoxelGrid
+from multicup.geometry.voxels import voxel_means
 from multicup.types import Candidates
 
 
-def voxel_mean_normals(grid: VoxelGrid, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
-    """Unit mean normal of the points in each occupied voxel: (P_occ, 3) float64 (occupied-index order)."""
-    occ = grid.occupied_indices()
-    vid = np.full(grid.shape, -1, dtype=np.int64)
-    vid[occ[:, 0], occ[:, 1], occ[:, 2]] = np.arange(len(occ))
-    cell = grid.cell_of(points)
-    ids = vid[cell[:, 0], cell[:, 1], cell[:, 2]]
-    ok = ids >= 0
-    acc = np.zeros((len(occ), 3))
-    for c in range(3):
-        acc[:, c] = np.bincount(ids[ok], weights=normals[ok, c], minlength=len(occ))
+def voxel_mean_normals(ids: np.ndarray, normals: np.ndarray, n_voxels: int) -> np.ndarray:
+    """Unit mean normal of the points in each occupied voxel: (n_voxels, 3) float64.
+
+    ``ids`` (P,) is each point's occupied-voxel id (:func:`multicup.geometry.voxels.occupied_ids`).
+    """
+    acc = voxel_means(ids, normals, n_voxels)
     norm = np.linalg.norm(acc, axis=1, keepdims=True)
     return acc / np.where(norm > 0, norm, 1.0)
 
@@ -137,8 +132,9 @@ def disabled_cup_collisions(
     z = np.maximum(C_cam[:, 2], 1e-3)
     r_px = int(np.ceil(cup_radius * max(surface.intrinsics.fx, surface.intrinsics.fy) / z.min())) + 1
     r_px = min(r_px, 64)
+    stride = max(1, r_px // 5)  # about 11 x 11 samples over the cup's footprint
     H, W, _ = surface.cloud_world.shape
-    dv, du = np.mgrid[-r_px : r_px + 1, -r_px : r_px + 1]
+    dv, du = np.mgrid[-r_px : r_px + 1 : stride, -r_px : r_px + 1 : stride]
     vv = np.rint(vu[:, 0])[:, None] + dv.ravel()[None]
     uu = np.rint(vu[:, 1])[:, None] + du.ravel()[None]
     inside = (vv >= 0) & (vv < H) & (uu >= 0) & (uu < W) & np.isfinite(vv) & np.isfinite(uu)
@@ -179,12 +175,13 @@ def exact_checks(
     act = cands.active
     normal_ok = np.all((angle < eps1) | ~act, axis=1)
     distance_ok = np.all((dist_err < eps2) | ~act, axis=1)
-    if disabled_cup_check:
+    collision_ok = np.ones(N, bool)
+    todo = normal_ok & distance_ok
+    if disabled_cup_check and todo.any():
         h = np.einsum("nkc,nc->nk", cp - cands.cup_centers, axis)
         heights = np.where(act, h, 0.0).sum(axis=1) / np.maximum(act.sum(axis=1), 1)
-        collision_ok = disabled_cup_collisions(cands, surface, cup_radius, heights, collision_tolerance)
-    else:
-        collision_ok = np.ones(N, bool)
+        sub = np.flatnonzero(todo)
+        collision_ok[sub] = disabled_cup_collisions(cands.take(sub), surface, cup_radius, heights[sub], collision_tolerance)
     return CheckResult(
         normal_ok & distance_ok & collision_ok, normal_ok, distance_ok, collision_ok, cp,
         np.where(act, angle, np.nan), np.where(act, dist_err, np.nan),

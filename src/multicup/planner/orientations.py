@@ -151,15 +151,20 @@ class OrientationSamples:
         return int(self.rotations.shape[0])
 
 
-def gamma_samples(step_deg: float) -> np.ndarray:
-    """Gamma values ``kk * da - pi`` covering ``(-pi, pi]`` once: (G,) float64 radians."""
+def gamma_samples(step_deg: float, symmetry_order: int = 1) -> np.ndarray:
+    """Gamma values ``kk * da - pi`` covering ``(-pi, -pi + 2 pi / symmetry_order]``: (G,) float64 radians.
+
+    With ``symmetry_order = n`` > 1 (a gripper that maps onto itself when turned by ``2 pi / n`` about
+    its axis), the other ``n - 1`` copies of the range give the same cup positions with the cup IDs
+    permuted, so one period suffices.
+    """
     step = np.deg2rad(step_deg)
-    n = int(round(2 * np.pi / step))
+    n = int(round(2 * np.pi / step / max(1, symmetry_order)))
     return np.arange(1, n + 1) * step - np.pi
 
 
 def sample_orientations(
-    normals: np.ndarray, step_deg: float, eps1_deg: float, top_fraction: float = 0.1
+    normals: np.ndarray, step_deg: float, eps1_deg: float, top_fraction: float = 0.1, symmetry_order: int = 1
 ) -> OrientationSamples:
     """Algorithm 2: orientations whose axis is within eps1 of the most frequent normal directions.
 
@@ -170,6 +175,8 @@ def sample_orientations(
     eps1_deg : float, degrees
     top_fraction : float
         Keep the unique normal bins whose counts are in the top ``top_fraction`` (at least one bin).
+    symmetry_order : int
+        Sample gamma over one symmetry period of the gripper only (see :func:`gamma_samples`).
 
     Returns
     -------
@@ -187,7 +194,7 @@ def sample_orientations(
     order = np.lexsort((uniq, -counts))  # by count, descending; ties by bin index (deterministic)
     entries = np.sort(uniq[order[:n_keep]])
     axes = np.flatnonzero(omap.feasible[entries].any(axis=0))
-    gammas = gamma_samples(step_deg)
+    gammas = gamma_samples(step_deg, symmetry_order)
     axis_index = np.repeat(axes, len(gammas))
     theta = bins.theta[axis_index]
     phi = bins.phi[axis_index]

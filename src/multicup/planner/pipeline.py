@@ -16,20 +16,20 @@ from multicup.geometry.transforms import apply_rotation, apply_transform
 from multicup.geometry.voxels import voxelize
 from multicup.gripper import GripperSpec
 from multicup.planner.checks import SceneSurface, exact_checks, voxel_mean_normals, voxel_normal_check
+from multicup.geometry.voxels import occupied_ids, voxel_means
 from multicup.planner.clustering import cluster_affordable, voxel_labels
 from multicup.planner.convolution import dense_convolution, sparse_convolution
 from multicup.planner.decode import contact_voxels, expand_candidates, group_orientations, kernel_level, materialize
 from multicup.planner.kernels import build_kernels
 from multicup.planner.orientations import sample_orientations
-from multicup.planner.ranking import score_candidates
+from multicup.planner.ranking import rank_order, score, top_candidates
 from multicup.planner.single_cup import plan_single_cup
 from multicup.types import Grasp, Observation, Plan
 
 log = logging.getLogger(__name__)
 
-#: Ranked candidates checked exactly per batch, and at most in all, before giving up on multi-cup.
+#: Ranked candidates checked exactly per batch.
 _CHECK_BATCH = 256
-_MAX_EXACT_CHECKS = 8192
 #: Alternatives kept per set of contact labels, and their minimum TCP separation (in voxels).
 _PER_KEY = 3
 _MIN_SEP_VOXELS = 2.0
@@ -146,7 +146,8 @@ def plan(
 def _plan_multi(cfg, gripper, grid, points, normals, mask, cloud_world, normals_world, surface, timer, counts) -> list[Grasp]:
     cups = gripper.cups
     with timer.stage("orientations"):
-        samples = sample_orientations(normals, cfg.angle_step_deg, cfg.eps1_deg, cfg.top_normal_fraction)
+        sym = gripper.symmetry_order(cfg.angle_step_deg) if cfg.exploit_symmetry else 1
+        samples = sample_orientations(normals, cfg.angle_step_deg, cfg.eps1_deg, cfg.top_normal_fraction, sym)
     counts["orientations"] = len(samples)
     if len(samples) == 0:
         return []
@@ -169,35 +170,41 @@ def _plan_multi(cfg, gripper, grid, points, normals, mask, cloud_world, normals_
     if len(index) == 0:
         return []
     eps1 = np.deg2rad(cfg.eps1_deg)
+    n_vox = counts["occupied_voxels"]
     with timer.stage("normal_check"):
-        vnorm = voxel_mean_normals(grid, points, normals)
+        point_vid = occupied_ids(grid, points)
+        vnorm = voxel_mean_normals(point_vid, normals, n_vox)
         axis_ids, axis_slot = np.unique(groups.axis_index, return_inverse=True)
-        axes = samples.rotations[groups.representative, :, 2]
+        axis_slot = axis_slot.reshape(-1)
         axis_dirs = np.zeros((len(axis_ids), 3))
-        axis_dirs[axis_slot.reshape(-1)] = axes
-        ok = voxel_normal_check(contacts[index.row], axis_slot.reshape(-1)[index.group], vnorm, axis_dirs, eps1)
-        cands = materialize(index.take(ok), hits, contacts, samples, groups, grid, cups)
-    counts["normal_check"] = len(cands)
-    if len(cands) == 0:
+        axis_dirs[axis_slot] = samples.rotations[groups.representative, :, 2]
+        ok = voxel_normal_check(contacts[index.row], axis_slot[index.group], vnorm, axis_dirs, eps1)
+        index = index.take(ok)
+    counts["normal_check"] = len(index)
+    if len(index) == 0:
         return []
     with timer.stage("clustering"):
         clusters = cluster_affordable(mask, cloud_world, normals_world)
-        occ = grid.occupied_indices()
-        vid = np.full(grid.shape, -1, dtype=np.int64)
-        vid[occ[:, 0], occ[:, 1], occ[:, 2]] = np.arange(len(occ))
-        cell = grid.cell_of(points)
-        point_vid = vid[cell[:, 0], cell[:, 1], cell[:, 2]]
-        vlab = voxel_labels(clusters.label_map[mask], point_vid, len(occ))
+        vlab = voxel_labels(clusters.label_map[mask], point_vid, n_vox)
+        vcent = voxel_means(point_vid, points, n_vox)
     counts["clusters"] = clusters.n_clusters
+    scale = float(gripper.cup_distances.max())
     with timer.stage("ranking"):
-        scale = float(gripper.cup_distances.max())
-        rank = score_candidates(cands, vlab, clusters.centres, clusters.axes, scale)
+        top = top_candidates(
+            contacts[index.row], hits.active[index.row], vlab, vcent, clusters.centres, clusters.axes, scale,
+            cfg.max_exact_checks, cfg.prefer_more_cups,
+        )
+        cands = materialize(index.take(top), hits, contacts, samples, groups, grid, cups)
+        scores = score(vlab[np.maximum(cands.contact_voxels, 0)], cands.active, cands.cup_centers,
+                       clusters.centres, clusters.axes, scale)
+        order = rank_order(scores, cfg.prefer_more_cups)
+    counts["ranked"] = len(order)
     with timer.stage("exact_check"):
-        grasps = _validate_in_rank_order(cfg, gripper, cands, rank, surface, counts)
+        grasps = _validate_in_rank_order(cfg, gripper, cands, scores, order, surface, counts)
     return grasps
 
 
-def _validate_in_rank_order(cfg, gripper, cands, rank, surface, counts) -> list[Grasp]:
+def _validate_in_rank_order(cfg, gripper, cands, rank, order, surface, counts) -> list[Grasp]:
     """Walk the ranking, check candidates exactly in batches, keep the first valid ones (diversified)."""
     want = 1 + cfg.max_alternatives
     eps1 = np.deg2rad(cfg.eps1_deg)
@@ -205,8 +212,8 @@ def _validate_in_rank_order(cfg, gripper, cands, rank, surface, counts) -> list[
     kept_by_key: dict[int, list[np.ndarray]] = {}
     checked = passed = 0
     min_sep = _MIN_SEP_VOXELS * cfg.voxel_size_m
-    for b0 in range(0, min(len(rank.order), _MAX_EXACT_CHECKS), _CHECK_BATCH):
-        idx = rank.order[b0 : b0 + _CHECK_BATCH]
+    for b0 in range(0, len(order), _CHECK_BATCH):
+        idx = order[b0 : b0 + _CHECK_BATCH]
         sub = cands.take(idx)
         res = exact_checks(
             sub, surface, gripper.cup_distances, gripper.cup_radius_m, eps1, cfg.eps2_m,

@@ -17,8 +17,12 @@ For each candidate the contact label of every active cup is the cluster label of
     has two cups.
 
 Candidates are sorted by ``maxObj`` (descending), then ``J`` (descending): the result of the paper's
-key-level sorting followed by the global selection. The key (the set of contact labels) is returned
-too, so alternatives can be spread over keys.
+key-level sorting followed by the global selection. By default, between the two, more active cups rank
+higher (a firmer hold on the same objects); ``prefer_more_cups=False`` gives the paper's order.
+
+Ranking runs twice: on every candidate with the contact voxels' centroids standing in for the cup
+centres (cheap, lattice level, in chunks), then exactly, on the materialised top of the ranking, with
+the true cup centres.
 """
 
 from __future__ import annotations
@@ -27,24 +31,22 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from multicup.types import Candidates
-
 
 @dataclass(frozen=True)
-class Ranking:
-    """Scores of every candidate and the ranked order.
+class Scores:
+    """Scores of candidates.
 
     Attributes
     ----------
-    order : (N,) int64, candidate indices, best first
     max_obj : (N,) int64
+    n_active : (N,) int64, active cups with a contact label
     J, J_dist, J_var, J_orient : (N,) float64
     labels : (N, K) int64, contact label per cup (-1 for disabled cups)
-    key : (N,) int64, id of the candidate's set of contact labels
+    key : (N,) int64, a hash of the candidate's set of contact labels
     """
 
-    order: np.ndarray
     max_obj: np.ndarray
+    n_active: np.ndarray
     J: np.ndarray
     J_dist: np.ndarray
     J_var: np.ndarray
@@ -52,37 +54,94 @@ class Ranking:
     labels: np.ndarray
     key: np.ndarray
 
+    def primary(self, prefer_more_cups: bool = True) -> np.ndarray:
+        """Integer rank key before ``J``: ``maxObj`` (then active cups): (N,) int64, higher is better."""
+        K1 = self.labels.shape[1] + 1 if self.labels.ndim == 2 else 1
+        return self.max_obj * K1 + (self.n_active if prefer_more_cups else 0)
 
-def score_candidates(
-    cands: Candidates, voxel_label: np.ndarray, centres: np.ndarray, axes: np.ndarray, scale: float
-) -> Ranking:
-    """Compute ``maxObj`` and ``J`` of every candidate and rank them."""
-    N, K = cands.active.shape
-    act = cands.active
-    lab = np.where(act, voxel_label[np.maximum(cands.contact_voxels, 0)], -1)
-    act = act & (lab >= 0)
+
+def score(labels: np.ndarray, active: np.ndarray, cup_points: np.ndarray, centres: np.ndarray, axes: np.ndarray, scale: float) -> Scores:
+    """``maxObj`` and ``J`` of candidates.
+
+    Parameters
+    ----------
+    labels : (N, K) int, contact label of each cup (ignored where not active; -1 = no label)
+    active : (N, K) bool
+    cup_points : (N, K, 3) float, metres, world: cup centres (or their stand-ins)
+    centres : (L, 3) float, cluster centres; axes : (L, 3) float, cluster long axes
+    scale : float, metres, ``s``
+    """
+    N, K = active.shape
+    act = active & (labels >= 0)
+    lab = np.where(act, labels, -1)
     same = (lab[:, :, None] == lab[:, None, :]) & act[:, :, None] & act[:, None, :]
-    cnt = same.sum(axis=2)  # (N, K)
-    tri = np.tril(np.ones((K, K), bool), k=-1)  # j < k
+    cnt = same.sum(axis=2)
+    tri = np.tril(np.ones((K, K), bool), k=-1)
     first = act & ~np.any(same & tri[None], axis=2)
     max_obj = first.sum(axis=1)
-    C = cands.cup_centers
+    C = cup_points
     mean_c = np.einsum("nkj,njc->nkc", same.astype(np.float64), C) / np.maximum(cnt, 1)[..., None]
-    d = np.linalg.norm(mean_c - centres[np.maximum(lab, 0)], axis=-1) / scale
+    safe = np.maximum(lab, 0)
+    d = np.linalg.norm(mean_c - centres[safe], axis=-1) / scale
     n_lab = np.maximum(max_obj, 1)
     d_mean = np.where(first, d, 0.0).sum(axis=1) / n_lab
     J_dist = -d_mean
     J_var = -np.where(first, (d - d_mean[:, None]) ** 2, 0.0).sum(axis=1) / n_lab
-    last_idx = np.where(same, np.arange(K)[None, None, :], -1).max(axis=2)  # (N, K)
-    poly = C[np.arange(N)[:, None], np.maximum(last_idx, 0)] - C
+    last_idx = np.where(same, np.arange(K)[None, None, :], -1).max(axis=2)
+    poly = np.take_along_axis(C, np.maximum(last_idx, 0)[..., None], axis=1) - C
     plen = np.linalg.norm(poly, axis=-1)
     multi = first & (cnt >= 2) & (plen > 0)
-    align = np.abs(np.einsum("nkc,nkc->nk", poly / np.maximum(plen, 1e-12)[..., None], axes[np.maximum(lab, 0)]))
+    align = np.abs(np.einsum("nkc,nkc->nk", poly / np.maximum(plen, 1e-12)[..., None], axes[safe]))
     n_multi = multi.sum(axis=1)
     J_orient = np.where(n_multi > 0, np.where(multi, align, 0.0).sum(axis=1) / np.maximum(n_multi, 1), 0.0)
-    J = J_dist + J_var + J_orient
-    big = np.iinfo(np.int64).max
-    key_rows = np.sort(np.where(first, lab, big), axis=1)
-    _, key = np.unique(key_rows, axis=0, return_inverse=True) if N else (None, np.zeros(0, np.int64))
-    order = np.lexsort((np.arange(N), -J, -max_obj))
-    return Ranking(order, max_obj.astype(np.int64), J, J_dist, J_var, J_orient, lab.astype(np.int64), key.reshape(-1).astype(np.int64))
+    # a hash of the sorted set of first-cup labels: the key of the paper's rankingRes dictionary
+    srt = np.sort(np.where(first, lab, -1), axis=1)
+    key = np.zeros(N, np.int64)
+    for k in range(K):
+        key = key * np.int64(1_000_003) + (srt[:, k] + 1)
+    return Scores(max_obj.astype(np.int64), act.sum(axis=1).astype(np.int64), J_dist + J_var + J_orient, J_dist, J_var, J_orient, lab.astype(np.int64), key)
+
+
+def rank_order(scores: Scores, prefer_more_cups: bool = True) -> np.ndarray:
+    """Candidate indices best first: by primary key (descending), then ``J`` (descending), then index."""
+    n = len(scores.J)
+    return np.lexsort((np.arange(n), -scores.J, -scores.primary(prefer_more_cups)))
+
+
+def top_candidates(
+    contacts: np.ndarray,
+    active: np.ndarray,
+    voxel_label: np.ndarray,
+    voxel_centroid: np.ndarray,
+    centres: np.ndarray,
+    axes: np.ndarray,
+    scale: float,
+    n_top: int,
+    prefer_more_cups: bool = True,
+    chunk: int = 262_144,
+) -> np.ndarray:
+    """Lattice-level ranking of every candidate; returns the indices of the best ``n_top``, best first.
+
+    Parameters
+    ----------
+    contacts : (N, K) int, occupied-voxel id under each cup (-1 inactive)
+    active : (N, K) bool
+    voxel_label : (P_occ,) int, cluster label per occupied voxel
+    voxel_centroid : (P_occ, 3) float, mean affordable point per occupied voxel (stand-in cup centre)
+    """
+    N = len(contacts)
+    prim = np.empty(N, np.int64)
+    J = np.empty(N)
+    for c0 in range(0, N, chunk):
+        ids = np.maximum(contacts[c0 : c0 + chunk], 0)
+        s = score(voxel_label[ids], active[c0 : c0 + chunk], voxel_centroid[ids], centres, axes, scale)
+        prim[c0 : c0 + chunk] = s.primary(prefer_more_cups)
+        J[c0 : c0 + chunk] = s.J
+    if N > n_top:
+        # composite: the primary key dominates (|J| is far below 1e4 for any real scene)
+        comp = prim * 1e4 + np.clip(J, -5e3, 5e3)
+        sel = np.argpartition(-comp, n_top - 1)[:n_top]
+    else:
+        sel = np.arange(N)
+    order = np.lexsort((sel, -J[sel], -prim[sel]))
+    return sel[order]
