@@ -1,13 +1,20 @@
 """multicup: grasp planning for vacuum grippers with several suction cups.
 
-Public API (see the README for a ten-line example)::
+Public API::
 
     import multicup
-    gripper = multicup.load_gripper("two-cup")
-    plan = multicup.plan(observation, affordance, gripper)
+    plan = multicup.plan(multicup.Observation(depth, intrinsics), affordance, multicup.load_gripper("two-cup"))
 """
 
+from multicup.config import PlannerConfig
 from multicup.errors import ConfigError, EncodingError, InputError, ModelError, MulticupError
+from multicup.geometry.camera import Intrinsics
+from multicup.gripper import GripperSpec, load_gripper
+from multicup.planner.pipeline import plan
+from multicup.types import Candidates, Grasp, Observation, Plan
 
-__all__ = ["MulticupError", "InputError", "ConfigError", "EncodingError", "ModelError"]
+__all__ = [
+    "plan", "load_gripper", "GripperSpec", "PlannerConfig", "Observation", "Intrinsics", "Plan", "Grasp",
+    "Candidates", "MulticupError", "InputError", "ConfigError", "EncodingError", "ModelError",
+]
 __version__ = "0.1.0"

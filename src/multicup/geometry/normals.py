@@ -25,7 +25,7 @@ def smooth_points(points_cam: np.ndarray, window: int = 5) -> np.ndarray:
     -------
     (H, W, 3) float64, NaN where the input was NaN.
     """
-    valid = np.all(np.isfinite(points_cam), axis=-1)
+    valid = np.isfinite(points_cam[..., 2])
     filled = np.where(valid[..., None], points_cam, 0.0)
     weight = uniform_filter(valid.astype(np.float64), size=window, mode="constant")
     out = np.empty_like(filled, dtype=np.float64)

@@ -74,8 +74,9 @@ def cluster_affordable(
         na, nb = normals_world[tuple(a)], normals_world[tuple(b)]
         both = mask[tuple(a)] & mask[tuple(b)]
         with np.errstate(invalid="ignore"):
-            gap = np.linalg.norm(pa - pb, axis=-1) > jump_m
-            crease = np.einsum("hwc,hwc->hw", na, nb) < cos_t
+            diff = pa - pb
+            gap = (diff[..., 0] ** 2 + diff[..., 1] ** 2 + diff[..., 2] ** 2) > jump_m**2
+            crease = (na[..., 0] * nb[..., 0] + na[..., 1] * nb[..., 1] + na[..., 2] * nb[..., 2]) < cos_t
         cut = both & (gap | crease)
         boundary[tuple(a)] |= cut
         boundary[tuple(b)] |= cut
@@ -83,13 +84,14 @@ def cluster_affordable(
     labels, n = ndimage.label(core)
     if n == 0:
         labels, n = ndimage.label(mask)
-    # boundary pixels join the nearest core region
-    if n > 0 and (mask & (labels == 0)).any():
-        _, (iv, iu) = ndimage.distance_transform_edt(labels == 0, return_indices=True)
-        nearest = labels[iv, iu]
+    # boundary pixels join an adjacent core region (two 3x3 growth steps); the rest stay unlabelled
+    for _ in range(2):
         fill = mask & (labels == 0)
-        labels[fill] = nearest[fill]
-    label_map = np.where(mask, labels - 1, -1).astype(np.int32)
+        if not fill.any():
+            break
+        grown = ndimage.maximum_filter(labels, size=3)
+        labels[fill] = grown[fill]
+    label_map = np.where(mask & (labels > 0), labels - 1, -1).astype(np.int32)
     L = int(label_map.max()) + 1 if mask.any() else 0
     m = label_map >= 0
     lab = label_map[m]

@@ -109,7 +109,7 @@ def plan(
         normals_cam = estimate_normals(cloud_cam, step=cfg.normal_step_px, window=cfg.normal_window_px)
         cloud_world = apply_transform(T, cloud_cam)
         normals_world = apply_rotation(T, normals_cam)
-        valid = np.isfinite(cloud_world).all(-1) & np.isfinite(normals_world).all(-1)
+        valid = (observation.depth > 0) & np.isfinite(normals_world[..., 0])
         mask = valid & (aff > cfg.affordance_threshold)
         points = cloud_world[mask]
         normals = normals_world[mask]

@@ -1,0 +1,120 @@
+"""``multicup plan``: plan a grasp on one depth image and write ``plan.json`` and ``plan.png``."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from multicup.errors import InputError
+
+
+def add_planner_options(p: argparse.ArgumentParser) -> None:
+    """Options shared by the commands that run the planner."""
+    p.add_argument("--gripper", default="two-cup", help="bundled preset (two-cup, four-cup) or a gripper YAML file (default: two-cup)")
+    p.add_argument("--backend", choices=("sparse", "dense"), default="sparse", help="convolution backend (default: sparse)")
+    p.add_argument("--encoding", choices=("bitmask", "decimal"), default="bitmask", help="cup-ID kernel encoding (default: bitmask)")
+    p.add_argument("--device", default="cpu", help="torch device of the dense backend (default: cpu)")
+    p.add_argument("--affordance-threshold", type=float, default=0.5, help="a pixel is affordable above this (default: 0.5)")
+    p.add_argument("--paper", action="store_true", help="paper-faithful settings: decimal encoding, full gamma circle, paper ranking, no disabled-cup check")
+
+
+def planner_config(args: argparse.Namespace):
+    """PlannerConfig from the shared options."""
+    from multicup.config import PlannerConfig, make_config
+
+    kw = dict(backend=args.backend, encoding=args.encoding, device=args.device, affordance_threshold=args.affordance_threshold)
+    if args.paper:
+        if args.encoding == "bitmask" and "--encoding" not in getattr(args, "_given", ()):
+            kw.pop("encoding")
+        return PlannerConfig.paper(**kw)
+    return make_config(**kw)
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "plan",
+        help="plan a multi-cup grasp on a depth image",
+        description="Plan a multi-cup grasp (single-cup fallback) on one depth image; writes DIR/plan.json and DIR/plan.png.",
+    )
+    p.add_argument("--depth", required=True, help="depth image: 16-bit PNG (with --depth-scale) or .npy in metres")
+    p.add_argument("--depth-scale", type=float, default=None, help="metres per depth unit of a 16-bit PNG (e.g. 0.0001 Suction FCN, 0.001 RealSense)")
+    p.add_argument("--intrinsics", required=True, help="3x3 camera matrix: .txt (Suction FCN layout), .npy or .json")
+    p.add_argument("--camera-pose", default=None, help="T_world_camera 4x4 (.txt, .npy, .json); default: camera turned 180 deg about x")
+    p.add_argument("--affordance", default=None, help="affordance map: .png, .npy or Suction FCN .h5 (default: the analytic backend when available)")
+    p.add_argument("--color", default=None, help="optional colour image drawn under the overlay")
+    p.add_argument("--out", required=True, help="output folder")
+    add_planner_options(p)
+    p.set_defaults(func=run)
+
+
+def load_inputs(args: argparse.Namespace):
+    """Read the observation and the affordance named on the command line."""
+    from multicup.datasets.files import read_affordance, read_camera_pose, read_depth, read_intrinsics
+    from multicup.geometry.transforms import default_T_world_camera
+    from multicup.types import Observation
+
+    depth = read_depth(args.depth, args.depth_scale)
+    H, W = depth.shape
+    intr = read_intrinsics(args.intrinsics, W, H)
+    T = read_camera_pose(args.camera_pose) if args.camera_pose else default_T_world_camera()
+    obs = Observation(depth, intr, T)
+    if args.affordance is None:
+        raise InputError("no --affordance given (the learned and analytic backends arrive with the affordance module)")
+    aff = read_affordance(args.affordance, depth.shape)
+    return obs, aff
+
+
+def write_plan_outputs(out: Path, plan, affordance: np.ndarray, intrinsics, background=None, extra: dict | None = None) -> None:
+    """Write plan.json and plan.png atomically (a failure leaves earlier files untouched)."""
+    from multicup.outputs import atomic_write_bytes, atomic_write_json
+    from multicup.viz import plan_figure_png
+
+    png = plan_figure_png(plan, affordance, intrinsics, background)
+    data = plan.to_dict()
+    if extra:
+        data.update(extra)
+    atomic_write_bytes(out / "plan.png", png)
+    atomic_write_json(out / "plan.json", data)
+
+
+def summary_lines(plan) -> list[str]:
+    """A short human summary of a plan."""
+    lines = [f"mode: {plan.mode}  gripper: {plan.gripper}"]
+    if plan.best is not None:
+        b = plan.best
+        lines.append(
+            f"best: active cups {''.join('1' if a else '0' for a in b.active_cups)}, objects {b.n_objects}, "
+            f"TCP {np.round(b.position, 4).tolist()} m, axis {np.round(b.axis, 3).tolist()}, score {b.score:.3f}"
+        )
+        lines.append(f"alternatives: {len(plan.alternatives)}")
+    stages = ", ".join(f"{k} {v:.1f}" for k, v in plan.timing_ms.items() if k != "total")
+    lines.append(f"time [ms]: {stages}; total {plan.timing_ms['total']:.1f}")
+    return lines
+
+
+def run(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
+    from multicup.gripper import load_gripper
+    from multicup.planner.pipeline import plan as run_plan
+
+    gripper = load_gripper(args.gripper)
+    cfg = planner_config(args)
+    obs, aff = load_inputs(args)
+    background = None
+    if args.color:
+        from multicup.datasets.files import _existing, _read_image
+
+        background = _read_image(_existing(args.color, "colour"), "colour")
+        if background.shape[:2] != obs.shape:
+            raise InputError(f"colour image is {background.shape[:2]}, the depth is {obs.shape}")
+    result = run_plan(obs, aff, gripper, cfg)
+    out = Path(args.out)
+    write_plan_outputs(out, result, aff, obs.intrinsics, background if background is not None else obs.depth)
+    console = Console(stderr=False)
+    for line in summary_lines(result):
+        console.print(line, highlight=False, markup=False)
+    console.print(f"wrote {out / 'plan.json'} and {out / 'plan.png'}", highlight=False)
+    return 0

@@ -1,0 +1,87 @@
+"""Pictures: plan overlays like the paper's Fig. 10 (activated cups large, disabled cups small)."""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+
+from multicup.geometry.camera import Intrinsics
+from multicup.types import Plan
+
+
+def _project(points_world: np.ndarray, intrinsics: Intrinsics, T_world_camera: np.ndarray) -> np.ndarray:
+    T = np.linalg.inv(T_world_camera)
+    p = np.asarray(points_world) @ T[:3, :3].T + T[:3, 3]
+    return intrinsics.project(p)
+
+
+def plan_figure_png(
+    plan: Plan,
+    affordance: np.ndarray,
+    intrinsics: Intrinsics,
+    background: np.ndarray | None = None,
+    title: str | None = None,
+    n_alternatives: int = 5,
+) -> bytes:
+    """Render the plan over the affordance map and return PNG bytes.
+
+    Parameters
+    ----------
+    plan : Plan
+    affordance : (H, W) float in [0, 1]
+    intrinsics : Intrinsics of the image
+    background : (H, W) depth in metres or (H, W, 3) uint8 colour, drawn under the affordance
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    H, W = affordance.shape
+    fig, ax = plt.subplots(figsize=(W / 100, H / 100), dpi=100)
+    if background is not None:
+        bg = np.asarray(background)
+        if bg.ndim == 2:
+            valid = bg > 0
+            lo, hi = (np.percentile(bg[valid], [2, 98]) if valid.any() else (0, 1))
+            ax.imshow(np.where(valid, bg, hi), cmap="gray_r", vmin=lo, vmax=hi)
+        else:
+            ax.imshow(bg)
+    ax.imshow(np.ma.masked_less(affordance, 0.05), cmap="viridis", alpha=0.6, vmin=0, vmax=1)
+    T = plan.T_world_camera
+    for alt in plan.alternatives[:n_alternatives][::-1]:
+        vu = _project(alt.cup_centers, intrinsics, T)
+        ax.scatter(vu[alt.active_cups, 1], vu[alt.active_cups, 0], s=30, c="orange", alpha=0.6, edgecolors="none")
+    if plan.best is not None:
+        b = plan.best
+        vu = _project(b.cup_centers, intrinsics, T)
+        tcp = _project(b.position[None], intrinsics, T)[0]
+        for c in vu:
+            ax.plot([tcp[1], c[1]], [tcp[0], c[0]], color="white", lw=1.5)
+        ax.scatter(vu[b.active_cups, 1], vu[b.active_cups, 0], s=260, c="red", edgecolors="white", linewidths=1.5, label="active cup")
+        ax.scatter(vu[~b.active_cups, 1], vu[~b.active_cups, 0], s=40, c="red", edgecolors="white", linewidths=1, label="disabled cup")
+        ax.scatter([tcp[1]], [tcp[0]], s=60, marker="+", c="white", label="TCP")
+        ax.legend(loc="lower right", fontsize=8, framealpha=0.7)
+    label = title or f"{plan.gripper}: {plan.mode}"
+    if plan.best is not None:
+        label += f", {int(plan.best.active_cups.sum())} active cups, {plan.best.n_objects} object(s)"
+    ax.set_title(label, fontsize=10)
+    ax.set_xlim(0, W)
+    ax.set_ylim(H, 0)
+    ax.axis("off")
+    fig.tight_layout(pad=0.2)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def affordance_png(affordance: np.ndarray) -> bytes:
+    """16-bit greyscale PNG of an affordance map in [0, 1]."""
+    from PIL import Image
+
+    arr = np.clip(np.rint(np.asarray(affordance) * 65535), 0, 65535).astype(np.uint16)
+    buf = io.BytesIO()
+    Image.fromarray(arr).save(buf, format="PNG")
+    return buf.getvalue()

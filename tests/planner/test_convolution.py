@@ -1,0 +1,70 @@
+"""The sparse backend equals the literal dense conv3d reference, hit for hit."""
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from multicup.geometry.rotations import rotation_zyz
+from multicup.geometry.voxels import VoxelGrid
+from multicup.planner.convolution import dense_convolution, sparse_convolution
+from multicup.planner.decode import kernel_level
+from multicup.planner.kernels import build_kernels
+
+CUPS = {
+    2: np.array([[0.025, 0, 0], [-0.025, 0, 0]]),
+    3: np.array([[0.02, 0, 0], [-0.01, 0.017, 0], [-0.01, -0.017, 0]]),
+    4: np.array([[0.025, 0.025, 0], [-0.025, 0.025, 0], [-0.025, -0.025, 0], [0.025, -0.025, 0]]),
+}
+
+
+def _grid(occ):
+    return VoxelGrid(occ, occ.astype(np.int32) * 11, np.zeros(3), 0.005)
+
+
+def _rotations(rng, n):
+    return rotation_zyz(rng.uniform(-np.pi, np.pi, n), rng.uniform(0, 0.5, n), rng.uniform(-np.pi, np.pi, n))
+
+
+def _same(a, b):
+    return np.array_equal(a.source, b.source) and np.array_equal(a.cell, b.cell) and np.array_equal(a.active, b.active)
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2**31 - 1), K=st.sampled_from([2, 3, 4]), density=st.floats(0.02, 0.5),
+       shape=st.tuples(st.integers(1, 14), st.integers(1, 14), st.integers(1, 6)))
+def test_sparse_equals_dense_on_random_grids(seed, K, density, shape):
+    rng = np.random.default_rng(seed)
+    grid = _grid(rng.random(shape) < density)
+    ks = build_kernels(_rotations(rng, 24), CUPS[K], 0.005, "bitmask")
+    dense = kernel_level(dense_convolution(grid, ks), ks, grid)
+    sparse = sparse_convolution(grid, ks).sorted()
+    assert _same(dense, sparse)
+    # per orientation too (the paper's layout)
+    d_o = dense_convolution(grid, ks).sorted()
+    s_o = sparse_convolution(grid, ks).per_orientation(ks)
+    assert _same(d_o, s_o)
+    assert np.all(sparse.active.sum(axis=1) >= 2)
+
+
+@pytest.mark.parametrize("K", [2, 4])
+def test_decimal_and_bitmask_give_identical_activations(K):
+    rng = np.random.default_rng(K)
+    grid = _grid(rng.random((20, 20, 6)) < 0.3)
+    R = _rotations(rng, 60)
+    hb = sparse_convolution(grid, build_kernels(R, CUPS[K], 0.005, "bitmask")).sorted()
+    hd = sparse_convolution(grid, build_kernels(R, CUPS[K], 0.005, "decimal")).sorted()
+    kd = build_kernels(R, CUPS[K], 0.005, "decimal")
+    dd = kernel_level(dense_convolution(grid, kd), kd, grid)
+    assert _same(hb, hd) and _same(hd, dd)
+    assert len(hb) > 0
+
+
+def test_known_answer_two_voxels():
+    occ = np.zeros((15, 3, 3), bool)
+    occ[2, 1, 1] = occ[12, 1, 1] = True  # 10 cells = 50 mm apart along x
+    ks = build_kernels(rotation_zyz(np.zeros(1), np.zeros(1), np.zeros(1)), CUPS[2], 0.005)
+    h = sparse_convolution(_grid(occ), ks)
+    assert len(h) == 1
+    assert h.cell.tolist() == [[7, 1, 1]] and h.active.tolist() == [[True, True]]
+    assert _same(kernel_level(dense_convolution(_grid(occ), ks), ks, _grid(occ)), h.sorted())

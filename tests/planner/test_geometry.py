@@ -1,0 +1,62 @@
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from multicup.geometry.rotations import (
+    quaternion_xyzw_to_rotation, rotation_to_quaternion_xyzw, rotation_zyz, spherical_angles,
+)
+from multicup.geometry.voxels import voxelize
+
+
+def _Rz(a):
+    return np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+
+
+def _Ry(a):
+    return np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+
+
+angles = st.floats(-np.pi, np.pi, allow_nan=False)
+
+
+@given(angles, st.floats(0, np.pi / 2), angles)
+def test_eq1_term_by_term(theta, phi, gamma):
+    R = rotation_zyz(theta, phi, gamma)
+    c, s = np.cos, np.sin
+    # Eq. 1 of the paper, with the (1,1) typo corrected (s_theta s_gamma, not s_theta c_gamma)
+    eq1 = np.array([
+        [c(phi) * c(theta) * c(gamma) - s(theta) * s(gamma), -c(phi) * c(theta) * s(gamma) - s(theta) * c(gamma), s(phi) * c(theta)],
+        [c(phi) * s(theta) * c(gamma) + c(theta) * s(gamma), -c(phi) * s(theta) * s(gamma) + c(theta) * c(gamma), s(phi) * s(theta)],
+        [-s(phi) * c(gamma), s(phi) * s(gamma), c(phi)],
+    ])
+    np.testing.assert_allclose(R, eq1, atol=1e-12)
+    np.testing.assert_allclose(R, _Rz(theta) @ _Ry(phi) @ _Rz(gamma), atol=1e-12)
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+    # the last column is the gripper axis with azimuth theta and polar angle phi (Eq. 5)
+    t, p = spherical_angles(R[:, 2])
+    assert abs(p - phi) < 1e-7
+    if phi > 1e-6:
+        assert abs(np.angle(np.exp(1j * (t - theta)))) < 1e-6
+
+
+def test_printed_eq1_entry_is_a_typo():
+    theta, phi, gamma = 0.3, 0.4, 1.1
+    R = rotation_zyz(theta, phi, gamma)
+    printed = np.cos(phi) * np.cos(theta) * np.cos(gamma) - np.sin(theta) * np.cos(gamma)
+    assert abs(R[0, 0] - printed) > 1e-3
+
+
+@given(angles, st.floats(0, np.pi), angles)
+def test_quaternion_round_trip(a, b, c):
+    R = rotation_zyz(a, b, c)
+    q = rotation_to_quaternion_xyzw(R)
+    assert abs(np.linalg.norm(q) - 1) < 1e-12 and q[3] >= 0
+    np.testing.assert_allclose(quaternion_xyzw_to_rotation(q), R, atol=1e-9)
+
+
+def test_voxelize_counts_and_threshold():
+    pts = np.array([[0.0, 0, 0]] * 11 + [[0.012, 0, 0]] * 10 + [[0.0051, 0.0, 0.0]] * 3)
+    g = voxelize(pts, 0.005, point_threshold=10)
+    assert g.shape == (3, 1, 1)
+    assert g.counts.tolist() == [[[11]], [[3]], [[10]]]
+    assert g.occupancy.ravel().tolist() == [True, False, False]  # "more than 10 points"

@@ -1,0 +1,99 @@
+"""Known-answer synthetic scenes through the whole planner."""
+
+import numpy as np
+import pytest
+
+import multicup.datasets.procedural as P
+from multicup.config import PlannerConfig
+from multicup.gripper import load_gripper
+from multicup.planner.pipeline import plan
+
+
+def _object_under(scene, points):
+    vu = scene.observation.intrinsics.project((points - scene.observation.T_world_camera[:3, 3]) @ scene.observation.T_world_camera[:3, :3])
+    v, u = np.rint(vu[:, 0]).astype(int), np.rint(vu[:, 1]).astype(int)
+    return scene.segmentation[v, u]
+
+
+def test_two_boxes_two_cups_two_objects():
+    s = P.two_boxes_scene()
+    p = plan(s.observation, s.affordance, load_gripper("two-cup"))
+    assert p.mode == "multi" and p.best.n_objects == 2
+    assert p.best.active_cups.all()
+    assert sorted(_object_under(s, p.best.cup_centers).tolist()) == [0, 1]
+    assert 0 < len(p.alternatives) <= 20
+
+
+def test_one_large_box_both_cups_on_it():
+    s = P.large_box_scene()
+    p = plan(s.observation, s.affordance, load_gripper("two-cup"))
+    assert p.mode == "multi" and p.best.n_objects == 1 and p.best.active_cups.all()
+    assert _object_under(s, p.best.cup_centers).tolist() == [0, 0]
+
+
+def test_small_object_falls_back_to_single_cup():
+    s = P.small_object_scene()
+    p = plan(s.observation, s.affordance, load_gripper("two-cup"))
+    assert p.mode == "single" and p.best.active_cups.sum() == 1
+    c = p.best.cup_centers[p.best.active_cups][0]
+    assert _object_under(s, c[None])[0] == 0
+    # the cup sits on the highest-affordance point, the axis along its normal (straight up)
+    assert p.best.axis[2] > 0.999
+
+
+def test_tilted_plane_axis_follows_the_normal():
+    s = P.tilted_plane_scene(20.0)
+    p = plan(s.observation, s.affordance, load_gripper("two-cup"))
+    normal = np.array([np.sin(np.deg2rad(20)), 0, np.cos(np.deg2rad(20))])
+    assert p.mode == "multi"
+    assert np.degrees(np.arccos(p.best.axis @ normal)) < 11.5
+    for g in p.alternatives:
+        assert np.degrees(np.arccos(g.axis @ normal)) < 11.5
+
+
+def test_four_cup_gripper_over_four_boxes():
+    s = P.four_boxes_scene()
+    p = plan(s.observation, s.affordance, load_gripper("four-cup"))
+    assert p.mode == "multi" and p.best.active_cups.sum() == 4 and p.best.n_objects == 4
+    assert sorted(_object_under(s, p.best.cup_centers).tolist()) == [0, 1, 2, 3]
+
+
+def test_no_affordable_pixel_gives_mode_none():
+    s = P.two_boxes_scene()
+    p = plan(s.observation, np.zeros_like(s.affordance), load_gripper("two-cup"))
+    assert p.mode == "none" and p.best is None and p.alternatives == []
+    assert p.to_dict()["best"] is None
+
+
+@pytest.mark.parametrize("backend,encoding", [("dense", "bitmask"), ("sparse", "decimal")])
+def test_backends_and_encodings_give_the_same_plan(backend, encoding):
+    s = P.two_boxes_scene()
+    g = load_gripper("two-cup")
+    ref = plan(s.observation, s.affordance, g)
+    other = plan(s.observation, s.affordance, g, PlannerConfig(backend=backend, encoding=encoding))
+    assert ref.counts == other.counts
+    np.testing.assert_array_equal(ref.best.position, other.best.position)
+    np.testing.assert_array_equal(ref.best.active_cups, other.best.active_cups)
+
+
+def test_disabled_cup_collision_check():
+    # a low box beside a tall one: a two-cup grasp with one cup on the low box and the other cup
+    # disabled over the tall box would crash; with the check on no returned grasp does that
+    boxes = [P.Box(np.array([0.0, 0.0, 0.02]), np.array([0.03, 0.03, 0.04])),
+             P.Box(np.array([0.0, 0.05, 0.06]), np.array([0.06, 0.04, 0.12]), affordable=False),
+             P.Box(np.array([0.0, -0.05, 0.06]), np.array([0.06, 0.04, 0.12]), affordable=False),
+             P.Box(np.array([0.05, 0.0, 0.06]), np.array([0.04, 0.06, 0.12]), affordable=False),
+             P.Box(np.array([-0.05, 0.0, 0.06]), np.array([0.04, 0.06, 0.12]), affordable=False)]
+    s = P.render(boxes, *P.look_down_camera(0.6))
+    on = plan(s.observation, s.affordance, load_gripper("two-cup"))
+    off = plan(s.observation, s.affordance, load_gripper("two-cup"), PlannerConfig(disabled_cup_check=False))
+    assert off.mode == "single"  # the paper's fallback ignores the walls around the small box
+    assert on.mode == "none"  # every single-cup choice puts the disabled cup into a wall
+
+
+def test_plan_is_deterministic():
+    s = P.bin_scene(seed=3)
+    g = load_gripper("two-cup")
+    a, b = plan(s.observation, s.affordance, g), plan(s.observation, s.affordance, g)
+    assert a.counts == b.counts
+    assert [x.to_dict() for x in [a.best, *a.alternatives]] == [x.to_dict() for x in [b.best, *b.alternatives]]
