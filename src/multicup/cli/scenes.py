@@ -1,0 +1,250 @@
+"""``multicup scenes generate``: a seeded, resumable synthetic bin-scene dataset (PyBullet).
+
+Example::
+
+    multicup scenes generate --n 2000 --out data/scenes --seed 0 --width 320 --height 240 \\
+        --objects-dir /path/to/ycb --families box,sphere,ellipsoid,cylinder,ycb
+
+Scene ``i`` depends only on ``(seed, i, settings)``, so an interrupted run resumes where it stopped
+(scenes whose ``.npz`` and ``.json`` both exist are skipped) and ``--workers`` gives the same files.
+The format is described in :mod:`multicup.datasets.synthetic` and ``docs/scenes.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Callable, Sequence
+
+from multicup.errors import InputError
+
+PRIMITIVES = ("box", "sphere", "ellipsoid", "cylinder")
+
+
+@dataclass
+class GenerateSummary:
+    """What a :func:`generate_dataset` run did; ``seconds`` = compute time per generated scene."""
+
+    out_dir: Path
+    n: int
+    generated: list[int] = field(default_factory=list)
+    skipped: int = 0
+    seconds: list[float] = field(default_factory=list)
+
+    @property
+    def mean_seconds(self) -> float:
+        """Mean generate-and-write time per generated scene, seconds (0 if none)."""
+        return sum(self.seconds) / len(self.seconds) if self.seconds else 0.0
+
+
+def register(subparsers) -> None:
+    """Add the ``scenes`` command (with its ``generate`` action) to the top-level sub-parsers."""
+    parser = subparsers.add_parser(
+        "scenes", help="synthetic bin scenes (PyBullet)", description="Synthetic bin scenes rendered with PyBullet."
+    )
+    actions = parser.add_subparsers(dest="scenes_action", required=True, metavar="ACTION")
+    g = actions.add_parser(
+        "generate",
+        help="generate (or resume) a seeded scene dataset",
+        description="Generate scenes 0..N-1 into OUT; scenes already complete there are skipped.",
+    )
+    g.add_argument("--n", type=int, required=True, help="number of scenes (indices 0..N-1)")
+    g.add_argument("--out", type=Path, required=True, help="output folder")
+    g.add_argument("--seed", type=int, default=0, help="dataset seed (>= 0), default 0")
+    g.add_argument("--width", type=int, default=320, help="image width in pixels (default 320)")
+    g.add_argument("--height", type=int, default=240, help="image height in pixels (default 240)")
+    g.add_argument("--objects-dir", type=Path, default=None, help="folder of */model.urdf (e.g. the YCB data)")
+    g.add_argument(
+        "--families", default=None,
+        help="comma-separated object families from box,sphere,ellipsoid,cylinder,ycb "
+        "(default: the four primitives, plus ycb when --objects-dir is given)",
+    )
+    g.add_argument("--min-objects", type=int, default=5, help="fewest objects dropped per scene (default 5)")
+    g.add_argument("--max-objects", type=int, default=15, help="most objects dropped per scene (default 15)")
+    g.add_argument("--no-noise", action="store_true", help="store the clean render as depth too")
+    g.add_argument(
+        "--renderer", choices=("tiny", "egl"), default="tiny",
+        help="tiny (CPU TinyRenderer, default) or egl (EGL plugin, falls back to tiny if it fails to load)",
+    )
+    g.add_argument("--workers", type=int, default=1, help="parallel processes (default 1)")
+    g.set_defaults(func=run_generate)
+
+
+def parse_families(text: str | None, objects_dir: Path | None) -> tuple[str, ...]:
+    """``"box, ycb"`` -> ``("box", "ycb")``; ``None`` -> the primitives (plus ``ycb`` with an objects dir)."""
+    if text is None:
+        return PRIMITIVES + (("ycb",) if objects_dir is not None else ())
+    names = tuple(s.strip() for s in text.split(",") if s.strip())
+    if not names:
+        raise InputError(f"--families must name at least one family, got {text!r}")
+    return names
+
+
+def config_from_args(args: argparse.Namespace):
+    """Build the :class:`multicup.sim.scene.SceneConfig` of a ``generate`` command line.
+
+    Raises
+    ------
+    InputError
+        For a missing objects folder or any setting the configuration refuses.
+    """
+    from pydantic import ValidationError
+
+    from multicup.sim.scene import SceneConfig
+
+    objects_dir = args.objects_dir
+    if objects_dir is not None:
+        objects_dir = Path(objects_dir).expanduser()
+        if not objects_dir.is_dir():
+            raise InputError(f"--objects-dir not found: {objects_dir}")
+        objects_dir = objects_dir.resolve()
+    families = parse_families(args.families, objects_dir)
+    try:
+        return SceneConfig(
+            width=args.width,
+            height=args.height,
+            families=families,
+            objects_dir=objects_dir,
+            n_objects=(args.min_objects, args.max_objects),
+            noise=not args.no_noise,
+            renderer=args.renderer,
+        )
+    except ValidationError as exc:
+        problems = "; ".join(
+            f"{'.'.join(str(x) for x in e['loc']) or 'settings'}: {e['msg'].removeprefix('Value error, ')}"
+            for e in exc.errors()
+        )
+        raise InputError(f"invalid scene settings: {problems}") from None
+
+
+def _generate_one(out_dir: Path, seed: int, index: int, config, catalog) -> tuple[int, float]:
+    from multicup.datasets.synthetic import write_scene
+    from multicup.sim.scene import generate_scene
+
+    t0 = time.perf_counter()
+    write_scene(out_dir, generate_scene(seed, index, config, catalog=catalog))
+    return index, time.perf_counter() - t0
+
+
+def generate_dataset(
+    out_dir: str | Path,
+    n: int,
+    seed: int,
+    config,
+    *,
+    workers: int = 1,
+    on_scene: Callable[[int, float], None] | None = None,
+    on_start: Callable[[int, int], None] | None = None,
+) -> GenerateSummary:
+    """Generate the missing scenes among ``0..n-1`` into ``out_dir`` (resumable).
+
+    Parameters
+    ----------
+    out_dir : path
+        Created if needed; holds ``manifest.json`` and ``scene_{index:05d}.npz/.json``.
+    n : int, >= 1
+    seed : int, >= 0
+    config : SceneConfig
+    workers : int, keyword-only
+        Processes; scenes are the same for any number.
+    on_scene : callable, optional, keyword-only
+        ``on_scene(index, seconds)`` after each scene is written.
+    on_start : callable, optional, keyword-only
+        ``on_start(n_todo, n_skipped)`` once the missing scenes are known.
+
+    Returns
+    -------
+    GenerateSummary
+
+    Raises
+    ------
+    InputError
+        For bad ``n``, ``seed`` or ``workers``, an output path that is a file, an unreadable objects
+        folder, or a folder that holds scenes made with other settings.
+    """
+    from multicup.datasets.synthetic import ensure_manifest, missing_indices
+    from multicup.sim.objects import load_ycb_catalog
+
+    for name, value, low in (("n", n, 1), ("seed", seed, 0), ("workers", workers, 1)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise InputError(f"--{name} must be an integer >= {low}, got {value!r}")
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out must be a folder, got a file: {out}")
+    catalog: Sequence = load_ycb_catalog(config.objects_dir) if "ycb" in config.families else ()
+    out.mkdir(parents=True, exist_ok=True)
+    ensure_manifest(out, {"seed": seed, "config": config.model_dump(mode="json")})
+    todo = missing_indices(out, n)
+    summary = GenerateSummary(out_dir=out, n=n, skipped=n - len(todo))
+    if on_start is not None:
+        on_start(len(todo), summary.skipped)
+
+    def done(index: int, seconds: float) -> None:
+        summary.generated.append(index)
+        summary.seconds.append(seconds)
+        if on_scene is not None:
+            on_scene(index, seconds)
+
+    if workers == 1 or len(todo) <= 1:
+        for i in todo:
+            done(*_generate_one(out, seed, i, config, catalog))
+        return summary
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=get_context("spawn"))
+    try:
+        pending = {pool.submit(_generate_one, out, seed, i, config, catalog) for i in todo}
+        while pending:
+            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for f in finished:
+                done(*f.result())
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+    summary.generated.sort()
+    return summary
+
+
+def run_generate(args: argparse.Namespace) -> int:
+    """The ``scenes generate`` action: parse, generate with a progress bar, print a summary."""
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    for name in ("n", "workers"):
+        if getattr(args, name) < 1:
+            raise InputError(f"--{name} must be >= 1, got {getattr(args, name)}")
+    if args.seed < 0:
+        raise InputError(f"--seed must be >= 0, got {args.seed}")
+    config = config_from_args(args)
+    console = Console(stderr=True)
+    # Refreshed by hand between scenes: PyBullet's output is silenced at file-descriptor level while it
+    # runs, and a background refresh during that time would be lost.
+    progress = Progress(
+        TextColumn("scenes"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]}"),
+        TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn(), console=console, auto_refresh=False,
+    )
+    task = None
+    total_s = [0.0, 0]
+
+    def on_start(n_todo: int, n_skipped: int) -> None:
+        nonlocal task
+        if n_skipped:
+            console.print(f"resuming: {n_skipped} of {args.n} scenes already complete in {args.out}")
+        task = progress.add_task("scenes", total=n_todo, rate="")
+        progress.refresh()
+
+    def on_scene(index: int, seconds: float) -> None:
+        total_s[0] += seconds
+        total_s[1] += 1
+        progress.update(task, advance=1, rate=f"{total_s[0] / total_s[1]:.2f} s/scene", refresh=True)
+
+    with progress:
+        summary = generate_dataset(
+            args.out, args.n, args.seed, config, workers=args.workers, on_scene=on_scene, on_start=on_start
+        )
+    Console().print(
+        f"{len(summary.generated)} scenes generated, {summary.skipped} already complete, "
+        f"{summary.mean_seconds:.3f} s/scene ({config.width}x{config.height}) -> {summary.out_dir}"
+    )
+    return 0

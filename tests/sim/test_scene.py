@@ -1,0 +1,335 @@
+"""Synthetic bin scenes: geometry of the render, determinism, labels, object families, sensor model."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from multicup.errors import InputError
+from multicup.geometry.camera import Intrinsics
+from multicup.geometry.transforms import apply_transform
+from multicup.sim import objects as obj
+from multicup.sim.sensor import (
+    SensorNoiseConfig,
+    SensorParams,
+    apply_sensor_model,
+    depth_sigma,
+    projector_shadow_mask,
+    sample_sensor_params,
+)
+
+pybullet = pytest.importorskip("pybullet", reason="needs pybullet (pip install multicup[sim])")
+
+from multicup.sim.scene import (  # noqa: E402  (after the importorskip)
+    BinSpec,
+    SceneConfig,
+    SimClient,
+    build_bin,
+    create_object_body,
+    generate_scene,
+    look_at_pose,
+    render_depth,
+)
+
+
+def _shared_data() -> Path:
+    env = os.environ.get("MULTICUP_SHARED_DATA")
+    return Path(env) if env else Path(__file__).resolve().parents[2].parent / "shared" / "data"
+
+
+YCB_DIR = _shared_data() / "ycb"
+SMALL = SceneConfig(width=160, height=120, n_objects=(4, 6))
+
+
+def _world_points(scene) -> np.ndarray:
+    return apply_transform(scene.T_world_camera, scene.camera.unproject(scene.depth_clean))
+
+
+# ------------------------------------------------------------------------------------------- geometry
+
+
+@pytest.mark.parametrize("renderer", ["tiny", "egl"])
+def test_known_box_top_face_lands_at_its_height(renderer):
+    """Unprojected top-face pixels of a box of known pose lie on its top face (depth, projection, pose)."""
+    size = (0.12, 0.08, 0.05)
+    centre = (0.03, -0.02, size[2] / 2)
+    spec = obj.ObjectSpec("box", "box", "box", size, 0.3, 0.08, 0.5, (0.8, 0.2, 0.2, 1.0))
+    K = Intrinsics(305.0, 306.0, 163.7, 116.2, 320, 240)  # off-centre principal point
+    T = look_at_pose([0.15, 0.10, 0.70], [0.0, 0.0, 0.0], math.radians(7.0))  # ~15 deg tilt, yawed
+    with SimClient(renderer=renderer) as client:
+        if client.renderer != renderer:
+            pytest.skip(f"the {renderer} renderer is not available here (fell back to {client.renderer})")
+        bin_ids, _ = build_bin(client, BinSpec((0.40, 0.30, 0.13), 0.01))
+        body = create_object_body(client, spec, centre, (0.0, 0.0, 0.0, 1.0))
+        depth, body_ids = render_depth(client, K, T)
+    assert depth.dtype == np.float32 and depth.shape == (240, 320)
+    points_world = apply_transform(T, K.unproject(depth))
+    top = size[2]
+    on_box = body_ids == body
+    assert on_box.sum() > 300
+    # Pixels whose ray (from the intrinsics and pose alone) hits the top face at least 3 mm inside it.
+    v, u = np.indices(depth.shape, dtype=np.float64)
+    rays_world = np.stack([(u - K.cx) / K.fx, (v - K.cy) / K.fy, np.ones_like(u)], axis=-1) @ T[:3, :3].T
+    t = (top - T[2, 3]) / rays_world[..., 2]
+    hit = T[:3, 3] + rays_world * t[..., None]
+    top_face = (np.abs(hit[..., 0] - centre[0]) < size[0] / 2 - 0.003) & (
+        np.abs(hit[..., 1] - centre[1]) < size[1] / 2 - 0.003
+    )
+    assert top_face.sum() > 200
+    assert np.all(on_box[top_face])  # the render puts the box where the camera model says
+    z = points_world[..., 2]
+    assert np.max(np.abs(z[top_face] - top)) < 0.002
+    assert np.max(np.linalg.norm(points_world[top_face] - hit[top_face], axis=-1)) < 0.002
+    assert not np.any(on_box & (z > top + 0.002))  # nothing of the box above its top
+    floor = np.isin(body_ids, bin_ids[:1])
+    assert np.nanmax(np.abs(z[floor])) < 0.002
+
+
+def test_look_at_pose_straight_down_is_the_default_frame():
+    T = look_at_pose([0.0, 0.0, 1.0], [0.0, 0.0, 0.0])
+    np.testing.assert_allclose(T[:3, :3], np.diag([1.0, -1.0, -1.0]), atol=1e-12)
+
+
+# ---------------------------------------------------------------------------------------- determinism
+
+
+def test_same_seed_and_index_give_identical_scenes_and_other_indices_differ():
+    a = generate_scene(11, 4, SMALL)
+    b = generate_scene(11, 4, SMALL)
+    for key in ("depth", "depth_clean", "segmentation", "intrinsics", "T_world_camera"):
+        assert getattr(a, key).tobytes() == getattr(b, key).tobytes(), key
+    assert json.dumps(a.metadata) == json.dumps(b.metadata)
+    c = generate_scene(11, 5, SMALL)
+    assert not np.array_equal(a.depth_clean, c.depth_clean)
+    assert a.metadata["camera"] != c.metadata["camera"]
+
+
+def test_noise_off_leaves_world_and_camera_unchanged():
+    noisy = generate_scene(2, 1, SMALL)
+    clean = generate_scene(2, 1, SMALL.model_copy(update={"noise": False}))
+    assert np.array_equal(noisy.depth_clean, clean.depth_clean)
+    assert np.array_equal(clean.depth, clean.depth_clean)
+    assert not np.array_equal(noisy.depth, noisy.depth_clean)
+    assert clean.metadata["sensor"] is None and noisy.metadata["sensor"] is not None
+
+
+# ------------------------------------------------------------------------------------ labels and bin
+
+
+def test_segmentation_ids_match_the_objects_and_their_poses():
+    scene = generate_scene(5, 0, SceneConfig())
+    objects = scene.objects
+    ids = [o["id"] for o in objects]
+    assert ids == list(range(1, len(objects) + 1))
+    seg_ids = set(np.unique(scene.segmentation).tolist())
+    assert seg_ids <= {-1, 0, *ids}
+    assert len(seg_ids - {-1, 0}) >= 1
+    points = _world_points(scene)
+    for o in objects:
+        mask = scene.segmentation == o["id"]
+        if not mask.any():
+            continue  # fully hidden under others
+        radius = 0.5 * float(np.linalg.norm(o["size_m"])) + 0.005
+        dist = np.linalg.norm(points[mask] - np.asarray(o["position"]), axis=1)
+        assert dist.max() < radius, (o["id"], o["family"], dist.max(), radius)
+    inner = scene.metadata["bin"]["inner_size_m"]
+    for o in objects:
+        x, y, z = o["position"]
+        assert abs(x) <= inner[0] / 2 and abs(y) <= inner[1] / 2 and z >= 0
+        assert len(o["quaternion_xyzw"]) == 4 and o["mass_kg"] > 0
+
+
+def test_bin_floor_walls_and_rim_are_visible():
+    scene = generate_scene(0, 3, SceneConfig(camera_tilt_range_deg=(20.0, 25.0)))
+    bin_px = scene.segmentation == 0
+    assert bin_px.mean() > 0.05
+    z = _world_points(scene)[..., 2]
+    wall_h = scene.metadata["bin"]["inner_size_m"][2]
+    assert np.any(bin_px & (np.abs(z) < 0.002))  # floor
+    assert np.any(bin_px & (z > 0.03) & (z < wall_h - 0.005))  # inner wall faces
+    assert np.any(bin_px & (np.abs(z - wall_h) < 0.002))  # rim
+    assert np.any(scene.segmentation == -1)  # ground around the bin
+
+
+def test_camera_and_intrinsics_stay_in_their_ranges():
+    cfg = SceneConfig(width=640, height=480)
+    for i in range(3):
+        cam = generate_scene(1, i, cfg.model_copy(update={"n_objects": (1, 1)})).metadata["camera"]
+        assert 0.5 <= cam["height_m"] <= 0.9 and 0.0 <= cam["tilt_deg"] <= 25.0
+        assert 0.95 * 0.96 * 640 <= cam["fx"] <= 1.05 * 0.96 * 640
+        assert abs(cam["cx"] - 319.5) <= 10 and abs(cam["cy"] - 239.5) <= 10
+
+
+# --------------------------------------------------------------------------------------- bad settings
+
+
+def test_bad_settings_raise_clear_errors():
+    with pytest.raises(ValidationError, match="unknown object families"):
+        SceneConfig(families=("cube",))
+    with pytest.raises(ValidationError, match="objects_dir"):
+        SceneConfig(families=("box", "ycb"))
+    with pytest.raises(ValidationError, match="n_objects"):
+        SceneConfig(n_objects=(5, 2))
+    with pytest.raises(ValidationError):
+        SceneConfig(widht=320)  # typo: extra keys are refused
+    with pytest.raises(InputError, match="seed"):
+        generate_scene(-1, 0, SMALL)
+    with pytest.raises(InputError, match="objects folder not found"):
+        generate_scene(0, 0, SceneConfig(families=("ycb",), objects_dir="/nonexistent/ycb"))
+
+
+# ------------------------------------------------------------------------------------ object families
+
+
+@pytest.mark.parametrize("family", obj.PRIMITIVE_FAMILIES)
+def test_primitive_families_have_realistic_sizes_and_masses(family):
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        s = obj.sample_object(family, rng)
+        size = np.asarray(s.size_m)
+        if family == "box":
+            assert np.all((size >= 0.03) & (size <= 0.20))
+            density = s.mass_kg / np.prod(size)
+            assert 150 - 1e-6 <= density <= 400 + 1e-6 or s.mass_kg == 0.01
+        elif family == "sphere":
+            assert 0.05 <= size[0] <= 0.10
+            assert 850 <= s.mass_kg / (math.pi / 6 * size[0] ** 3) <= 950
+        elif family == "ellipsoid":
+            assert 0.06 <= size[0] <= 0.12 and np.all(size[1:] <= size[0]) and np.all(size[1:] >= 0.04)
+        elif family == "cylinder":
+            assert 0.06 <= size[0] <= 0.08 and 0.08 <= size[2] <= 0.20
+        assert s.bounding_radius_m >= size.max() / 2 - 1e-12
+
+
+def test_unknown_family_is_an_input_error():
+    with pytest.raises(InputError, match="unknown object family"):
+        obj.sample_object("cube", np.random.default_rng(0))
+
+
+@pytest.mark.skipif(not YCB_DIR.is_dir(), reason=f"YCB data not found at {YCB_DIR} (set MULTICUP_SHARED_DATA)")
+def test_ycb_family_loads_models_with_real_masses_and_renders_them():
+    catalog = obj.load_ycb_catalog(YCB_DIR)
+    by_name = {m.name: m for m in catalog}
+    assert len(catalog) >= 10
+    assert by_name["cracker_box"].mass_kg == pytest.approx(0.411) and by_name["cracker_box"].mass_source == "ycb"
+    assert all(m.mass_source in ("ycb", "estimate") for m in catalog)
+    spec = obj.sample_ycb(np.random.default_rng(0), [by_name["sugar_box"]])
+    with SimClient() as client:  # the URDF's 0.1 kg placeholder is replaced in the simulation
+        body = create_object_body(client, spec, (0.0, 0.0, 0.3), (0.0, 0.0, 0.0, 1.0))
+        assert client.p.getDynamicsInfo(body, -1, physicsClientId=client.id)[0] == pytest.approx(0.514)
+    assert all(0.01 < max(m.size_m) < 0.4 for m in catalog)  # metres
+    cfg = SceneConfig(width=160, height=120, families=("ycb",), objects_dir=YCB_DIR, n_objects=(3, 4))
+    scene = generate_scene(0, 0, cfg, catalog=catalog)
+    assert scene.objects and all(o["family"] == "ycb" and o["name"] in by_name for o in scene.objects)
+    assert all(o["mass_kg"] == by_name[o["name"]].mass_kg for o in scene.objects)
+    assert (scene.segmentation >= 1).sum() > 50
+
+
+def test_ycb_catalog_refuses_folders_without_models(tmp_path):
+    with pytest.raises(InputError, match="no sub-folders"):
+        obj.load_ycb_catalog(tmp_path)
+
+
+# --------------------------------------------------------------------------------------- sensor model
+
+
+K_SENSOR = Intrinsics(300.0, 300.0, 159.5, 119.5, 320, 240)
+
+
+def _step_scene() -> np.ndarray:
+    """A floor at 0.8 m with a 20 cm high block (at 0.6 m) in the middle."""
+    depth = np.full((240, 320), 0.8)
+    depth[80:160, 120:200] = 0.6
+    return depth
+
+
+def test_sensor_model_makes_holes_at_edges_and_keeps_its_input():
+    depth = _step_scene()
+    before = depth.copy()
+    noisy = apply_sensor_model(depth, K_SENSOR, SensorParams(blob_count_mean=0, speckle_probability=0), np.random.default_rng(0))
+    assert np.array_equal(depth, before)
+    assert noisy.dtype == np.float32 and noisy.shape == depth.shape
+    holes = noisy == 0
+    assert 0.001 < holes.mean() < 0.2
+    edge_band = np.zeros_like(holes)
+    edge_band[78:162, 118:202] = True
+    edge_band[82:158, 122:198] = False
+    assert holes[edge_band].mean() > 0.3  # edges lose many pixels ...
+    assert holes[100:140, 140:180].mean() < 0.01  # ... flat interiors almost none
+
+
+def test_projector_shadow_falls_on_the_far_side_of_the_emitter():
+    depth = _step_scene()
+    right = projector_shadow_mask(depth, 300.0, 0.03)  # emitter on +x: shadow left of the block
+    width = 300.0 * 0.03 * (1 / 0.6 - 1 / 0.8)  # 3.75 px
+    assert right[120, 120 - int(width) : 120].all() and not right[120, 200:].any()
+    left = projector_shadow_mask(depth, 300.0, -0.03)
+    assert left[120, 200 : 200 + int(width)].all() and not left[120, :120].any()
+
+
+def test_noise_grows_with_depth_and_is_quantised():
+    params = SensorParams(
+        baseline_m=0.0, edge_hole_probability=0.0, blob_count_mean=0.0, speckle_probability=0.0, quantisation_m=1e-4
+    )
+    rng = np.random.default_rng(1)
+    stds = []
+    for z in (0.5, 1.0):
+        noisy = apply_sensor_model(np.full((240, 320), z), K_SENSOR, params, rng).astype(np.float64)
+        assert np.all(noisy > 0)
+        stds.append(np.std(noisy - z))
+        q = noisy / 1e-4
+        assert np.max(np.abs(q - np.round(q))) < 0.01
+    expected = depth_sigma(np.array([0.5, 1.0]), params)
+    np.testing.assert_allclose(stds, expected, rtol=0.25)
+    assert stds[1] > 2 * stds[0]
+
+
+def test_steep_surfaces_lose_pixels():
+    """A plane turned 80 deg away from the camera loses most pixels; a fronto-parallel one almost none."""
+    u = np.indices((240, 320), dtype=np.float64)[1]
+    t = (u - K_SENSOR.cx) / K_SENSOR.fx
+    with np.errstate(divide="ignore"):
+        steep = 0.6 / (1.0 - math.tan(math.radians(80.0)) * t)  # z = 0.6 + tan(80 deg) x
+    steep = np.where((steep > 0.3) & (steep < 1.4), steep, 0.0)
+    params = SensorParams(baseline_m=0.0, edge_hole_probability=0.0, blob_count_mean=0.0, speckle_probability=0.0)
+    rng = np.random.default_rng(0)
+    noisy = apply_sensor_model(steep, K_SENSOR, params, rng)
+    valid = steep > 0
+    assert valid.sum() > 1000
+    assert (noisy[valid] == 0).mean() > 0.4
+    flat = apply_sensor_model(np.full((240, 320), 0.6), K_SENSOR, params, rng)
+    assert (flat == 0).mean() < 0.001
+
+
+def test_sensor_params_are_drawn_from_their_ranges_and_scaled():
+    cfg = SensorNoiseConfig()
+    p640 = sample_sensor_params(np.random.default_rng(3), cfg, 640)
+    p320 = sample_sensor_params(np.random.default_rng(3), cfg, 320)
+    assert p320.correlation_length_px == pytest.approx(p640.correlation_length_px / 2)
+    assert cfg.sigma_const_m_range[0] <= p640.sigma_const_m <= cfg.sigma_const_m_range[1]
+    assert 0.02 <= abs(p640.baseline_m) <= 0.05
+    with pytest.raises(InputError):
+        apply_sensor_model(np.zeros((10, 10)), K_SENSOR, p640, np.random.default_rng(0))
+
+
+def test_egl_that_fails_to_load_falls_back_to_tiny_renderer(monkeypatch):
+    import importlib.util
+    import types
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec",
+        lambda name, *a: types.SimpleNamespace(origin="/nonexistent/eglRenderer.so") if name == "eglRenderer" else real(name, *a),
+    )
+    with SimClient(renderer="egl") as client:
+        assert client.renderer == "tiny"
+        build_bin(client, BinSpec())
+        depth, _ = render_depth(client, Intrinsics(60.0, 60.0, 31.5, 23.5, 64, 48), look_at_pose([0, 0, 0.8], [0, 0, 0]))
+        assert np.all(depth > 0)
+    assert client.id == -1  # disconnected
