@@ -34,6 +34,7 @@ from multicup.sim.scene import (  # noqa: E402  (after the importorskip)
     create_object_body,
     generate_scene,
     look_at_pose,
+    plan_drop,
     render_depth,
 )
 
@@ -89,6 +90,19 @@ def test_known_box_top_face_lands_at_its_height(renderer):
     assert not np.any(on_box & (z > top + 0.002))  # nothing of the box above its top
     floor = np.isin(body_ids, bin_ids[:1])
     assert np.nanmax(np.abs(z[floor])) < 0.002
+
+
+def test_drop_plan_starts_every_object_above_the_rim_without_overlaps():
+    rng = np.random.default_rng(4)
+    specs = [obj.sample_object(f, rng) for f in ["box", "sphere", "ellipsoid", "cylinder"] * 5]
+    bin_spec = BinSpec((0.40, 0.30, 0.13), 0.01)
+    positions, quats = plan_drop(rng, specs, bin_spec)
+    radii = np.array([s.bounding_radius_m for s in specs])
+    assert np.all(positions[:, 2] - radii > 0.13)
+    assert np.all(np.abs(positions[:, 0]) <= 0.20) and np.all(np.abs(positions[:, 1]) <= 0.15)
+    gaps = np.linalg.norm(positions[:, None] - positions[None], axis=-1) - (radii[:, None] + radii[None])
+    assert np.all(gaps[~np.eye(len(specs), dtype=bool)] > 0)
+    np.testing.assert_allclose(np.linalg.norm(quats, axis=1), 1.0)
 
 
 def test_look_at_pose_straight_down_is_the_default_frame():
@@ -252,7 +266,8 @@ def _step_scene() -> np.ndarray:
 def test_sensor_model_makes_holes_at_edges_and_keeps_its_input():
     depth = _step_scene()
     before = depth.copy()
-    noisy = apply_sensor_model(depth, K_SENSOR, SensorParams(blob_count_mean=0, speckle_probability=0), np.random.default_rng(0))
+    params = SensorParams(blob_count_mean=0, speckle_probability=0)
+    noisy = apply_sensor_model(depth, K_SENSOR, params, np.random.default_rng(0))
     assert np.array_equal(depth, before)
     assert noisy.dtype == np.float32 and noisy.shape == depth.shape
     holes = noisy == 0
@@ -323,13 +338,13 @@ def test_egl_that_fails_to_load_falls_back_to_tiny_renderer(monkeypatch):
     import types
 
     real = importlib.util.find_spec
-    monkeypatch.setattr(
-        importlib.util, "find_spec",
-        lambda name, *a: types.SimpleNamespace(origin="/nonexistent/eglRenderer.so") if name == "eglRenderer" else real(name, *a),
-    )
+    broken = types.SimpleNamespace(origin="/nonexistent/eglRenderer.so")
+    fake = lambda name, *a: broken if name == "eglRenderer" else real(name, *a)  # noqa: E731
+    monkeypatch.setattr(importlib.util, "find_spec", fake)
     with SimClient(renderer="egl") as client:
         assert client.renderer == "tiny"
         build_bin(client, BinSpec())
-        depth, _ = render_depth(client, Intrinsics(60.0, 60.0, 31.5, 23.5, 64, 48), look_at_pose([0, 0, 0.8], [0, 0, 0]))
+        K = Intrinsics(60.0, 60.0, 31.5, 23.5, 64, 48)
+        depth, _ = render_depth(client, K, look_at_pose([0, 0, 0.8], [0, 0, 0]))
         assert np.all(depth > 0)
     assert client.id == -1  # disconnected

@@ -209,7 +209,9 @@ def generate_dataset(
 def run_generate(args: argparse.Namespace) -> int:
     """The ``scenes generate`` action: parse, generate with a progress bar, print a summary."""
     from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    from rich.progress import (
+        BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn,
+    )
 
     for name in ("n", "workers"):
         if getattr(args, name) < 1:

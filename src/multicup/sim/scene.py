@@ -365,7 +365,9 @@ def random_quaternions(rng: np.random.Generator, n: int) -> np.ndarray:
     return q / np.linalg.norm(q, axis=1, keepdims=True)
 
 
-def plan_drop(rng: np.random.Generator, specs: Sequence[ObjectSpec], bin_spec: BinSpec) -> tuple[np.ndarray, np.ndarray]:
+def plan_drop(
+    rng: np.random.Generator, specs: Sequence[ObjectSpec], bin_spec: BinSpec
+) -> tuple[np.ndarray, np.ndarray]:
     """Start poses above the bin: random x, y inside it, stacked so no two bounding spheres overlap.
 
     Each object starts with its bounding sphere above the rim, as low as the ones placed before allow;
@@ -384,12 +386,19 @@ def plan_drop(rng: np.random.Generator, specs: Sequence[ObjectSpec], bin_spec: B
         mx = max(ix / 2 - 0.75 * r, ix / 8)
         my = max(iy / 2 - 0.75 * r, iy / 8)
         x, y = rng.uniform(-mx, mx), rng.uniform(-my, my)
-        z = h + r + 0.01
+        # Heights at which this sphere would overlap an earlier one are intervals; take the lowest free
+        # height above the rim (one pass over the intervals sorted by their lower end suffices).
+        blocked = []
         for px, py, pz, pr in placed:
+            reach2 = (r + pr + 0.002) ** 2
             d2 = (x - px) ** 2 + (y - py) ** 2
-            reach = (r + pr + 0.002) ** 2
-            if d2 < reach:
-                z = max(z, pz + math.sqrt(reach - d2))
+            if d2 < reach2:
+                half = math.sqrt(reach2 - d2)
+                blocked.append((pz - half, pz + half))
+        z = h + r + 0.01
+        for lo, hi in sorted(blocked):
+            if lo < z < hi:
+                z = hi
         placed.append((x, y, z, r))
         positions[i] = (x, y, z)
     return positions, random_quaternions(rng, len(specs))
@@ -575,7 +584,8 @@ def build_world(
     for o in escaped:
         world.remove(o)
     if escaped and world.objects:
-        more, settled, _ = settle(client, [o.body_id for o in world.objects], max_steps=max(config.max_settle_steps // 4, 1))
+        rest = [o.body_id for o in world.objects]
+        more, settled, _ = settle(client, rest, max_steps=max(config.max_settle_steps // 4, 1))
         steps += more
     world.objects = [PlacedObject(k, o.body_id, o.spec) for k, o in enumerate(world.objects, start=1)]
     info = {"dropped": n, "removed": len(gone) + len(escaped), "steps": steps, "settled": settled,
@@ -649,7 +659,9 @@ def sample_camera(rng: np.random.Generator, config: SceneConfig) -> CameraSample
     return CameraSample(K, T, params)
 
 
-def opengl_projection(intrinsics: Intrinsics, near_m: float, far_m: float, *, sample_offset_px: float = 0.5) -> np.ndarray:
+def opengl_projection(
+    intrinsics: Intrinsics, near_m: float, far_m: float, *, sample_offset_px: float = 0.5
+) -> np.ndarray:
     """OpenGL projection matrix (4, 4, row-major) equivalent to pinhole intrinsics.
 
     Maps OpenGL eye coordinates (x right, y up, z backward) to clip space so that the rasterizer's
@@ -739,7 +751,7 @@ def generate_scene(
     Examples
     --------
     >>> scene = generate_scene(0, 0, SceneConfig(width=160, height=120))  # doctest: +SKIP
-    >>> scene.depth.shape
+    >>> scene.depth.shape  # doctest: +SKIP
     (120, 160)
     """
     config = config or SceneConfig()
