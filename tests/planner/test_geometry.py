@@ -60,3 +60,23 @@ def test_voxelize_counts_and_threshold():
     assert g.shape == (3, 1, 1)
     assert g.counts.tolist() == [[[11]], [[3]], [[10]]]
     assert g.occupancy.ravel().tolist() == [True, False, False]  # "more than 10 points"
+
+
+def test_depth_normals_match_cloud_normals_and_respect_invalid_pixels():
+    import multicup.datasets.procedural as P
+    from multicup.geometry.normals import estimate_normals, normals_from_depth
+
+    s = P.tilted_plane_scene(20.0)
+    obs = s.observation
+    depth = obs.depth.copy()
+    depth[200:210, 300:310] = 0.0  # a hole
+    a = estimate_normals(obs.intrinsics.unproject(depth))
+    b = normals_from_depth(depth, obs.intrinsics)
+    assert np.all(np.isnan(b[depth == 0]))
+    both = np.isfinite(a[..., 0]) & np.isfinite(b[..., 0])
+    ang = np.degrees(np.arccos(np.clip(np.sum(a[both] * b[both], axis=-1), -1, 1)))
+    assert np.percentile(ang, 99) < 1.0
+    # the plate's normal, in the camera frame (camera looks down, world = diag(1,-1,-1))
+    v, u = 240, 320
+    n_world = obs.T_world_camera[:3, :3] @ b[v, u]
+    assert np.degrees(np.arccos(min(1.0, n_world @ [np.sin(np.deg2rad(20)), 0, np.cos(np.deg2rad(20))]))) < 0.5

@@ -5,7 +5,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 from multicup.datasets.files import read_affordance, read_depth, read_intrinsics
-from multicup.geometry.normals import estimate_normals
+from multicup.geometry.normals import normals_from_depth
 from multicup.geometry.transforms import apply_rotation, apply_transform
 from multicup.gripper import load_gripper
 from multicup.planner.pipeline import plan
@@ -36,7 +36,7 @@ def test_grasps_satisfy_eq3_and_eq4(frame, gripper):
     assert p.mode == "multi" and p.best.active_cups.sum() >= 2
     # independent re-check: nearest affordable cloud point of each active cup, its normal, its distance
     pc = obs.intrinsics.unproject(obs.depth)
-    n = estimate_normals(pc)
+    n = normals_from_depth(obs.depth, obs.intrinsics)
     m = (aff > 0.5) & np.isfinite(n).all(-1)
     pts = apply_transform(obs.T_world_camera, pc[m])
     nrm = apply_rotation(obs.T_world_camera, n[m])

@@ -84,3 +84,63 @@ def estimate_normals(points_cam: np.ndarray, step: int = 2, window: int = 5) -> 
     bad = ~(np.isfinite(norm) & (norm > 0) & np.isfinite(toward))
     n[bad] = np.nan
     return n
+
+
+def normals_from_depth(depth: np.ndarray, intrinsics, step: int = 2, window: int = 5) -> np.ndarray:
+    """Unit normals straight from a depth image (camera frame), about 3x faster than
+    :func:`estimate_normals` on the unprojected cloud.
+
+    The depth (not the 3-D points) is box-filtered, NaN-aware, in float32; the points are rebuilt from the
+    smoothed depth and the normal is the cross product of their central differences, oriented to the
+    camera. On a smooth surface the two functions agree to a fraction of a degree.
+
+    Parameters
+    ----------
+    depth : (H, W) float, metres, 0 or NaN = invalid
+    intrinsics : multicup.geometry.camera.Intrinsics of the image
+    step, window : int, pixels (as in :func:`estimate_normals`)
+
+    Returns
+    -------
+    normals_cam : (H, W, 3) float32, NaN where the pixel or a neighbour is invalid.
+    """
+    z = np.nan_to_num(np.asarray(depth, dtype=np.float32), nan=0.0)
+    if z.shape != intrinsics.shape:
+        raise InputError(f"depth must be {intrinsics.shape} to match the intrinsics, got {z.shape}")
+    if step < 1:
+        raise InputError(f"step must be >= 1, got {step}")
+    valid = z > 0
+    if window > 1:
+        w = uniform_filter(valid.astype(np.float32), size=window, mode="constant")
+        zs = uniform_filter(z, size=window, mode="constant")
+        with np.errstate(invalid="ignore", divide="ignore"):
+            zs = zs / w
+    else:
+        zs = z.copy()
+    zs[~valid] = np.nan
+    H, W = z.shape
+    s = step
+    u = (np.arange(W, dtype=np.float32) - np.float32(intrinsics.cx)) / np.float32(intrinsics.fx)
+    v = (np.arange(H, dtype=np.float32) - np.float32(intrinsics.cy)) / np.float32(intrinsics.fy)
+    X, Y, Z = zs * u[None, :], zs * v[:, None], zs
+    inner = (slice(s, H - s), slice(s, W - s))
+
+    def d_u(a):
+        return (a[:, 2 * s :] - a[:, : -2 * s])[s : H - s]
+
+    def d_v(a):
+        return (a[2 * s :, :] - a[: -2 * s, :])[:, s : W - s]
+
+    ax, ay, az = d_u(X), d_u(Y), d_u(Z)
+    bx, by, bz = d_v(X), d_v(Y), d_v(Z)
+    nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+    with np.errstate(invalid="ignore", divide="ignore"):
+        inv = 1.0 / np.sqrt(nx * nx + ny * ny + nz * nz)
+        toward = nx * X[inner] + ny * Y[inner] + nz * Z[inner]
+    scale = np.where(toward > 0, -inv, inv)
+    scale[~(np.isfinite(toward) & np.isfinite(inv))] = np.nan
+    n = np.full((H, W, 3), np.nan, dtype=np.float32)
+    n[inner + (0,)] = nx * scale
+    n[inner + (1,)] = ny * scale
+    n[inner + (2,)] = nz * scale
+    return n

@@ -63,15 +63,27 @@ def cluster_affordable(
         Neighbouring pixels whose normals differ by more than this are not connected.
     """
     H, W = mask.shape
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if len(rows) == 0:
+        return Clusters(np.full((H, W), -1, np.int32), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64))
+    # work on the mask's bounding box (one pixel of margin), in float32
+    r0, r1 = max(rows[0] - 1, 0), min(rows[-1] + 2, H)
+    c0, c1 = max(cols[0] - 1, 0), min(cols[-1] + 2, W)
+    mask = mask[r0:r1, c0:c1]
+    cloud_world = cloud_world[r0:r1, c0:c1]
+    normals_world = normals_world[r0:r1, c0:c1]
+    cloud_f = cloud_world.astype(np.float32)
+    normals_f = normals_world.astype(np.float32)
+    h, w = mask.shape
     cos_t = np.cos(np.deg2rad(crease_deg))
-    boundary = np.zeros((H, W), bool)
+    boundary = np.zeros((h, w), bool)
     for axis in (0, 1):
         a = [slice(None)] * 2
         b = [slice(None)] * 2
         a[axis] = slice(0, -1)
         b[axis] = slice(1, None)
-        pa, pb = cloud_world[tuple(a)], cloud_world[tuple(b)]
-        na, nb = normals_world[tuple(a)], normals_world[tuple(b)]
+        pa, pb = cloud_f[tuple(a)], cloud_f[tuple(b)]
+        na, nb = normals_f[tuple(a)], normals_f[tuple(b)]
         both = mask[tuple(a)] & mask[tuple(b)]
         with np.errstate(invalid="ignore"):
             diff = pa - pb
@@ -91,10 +103,12 @@ def cluster_affordable(
             break
         grown = ndimage.maximum_filter(labels, size=3)
         labels[fill] = grown[fill]
-    label_map = np.where(mask & (labels > 0), labels - 1, -1).astype(np.int32)
-    L = int(label_map.max()) + 1 if mask.any() else 0
-    m = label_map >= 0
-    lab = label_map[m]
+    label_map = np.full((H, W), -1, np.int32)
+    label_map[r0:r1, c0:c1] = np.where(mask & (labels > 0), labels - 1, -1)
+    L = int(label_map.max()) + 1
+    crop = label_map[r0:r1, c0:c1]
+    m = crop >= 0
+    lab = crop[m]
     pts = cloud_world[m]
     nrm = normals_world[m]
     sizes = np.bincount(lab, minlength=L)

@@ -11,7 +11,7 @@ from scipy.spatial import cKDTree
 
 from multicup.config import PlannerConfig
 from multicup.datasets.files import validate_affordance
-from multicup.geometry.normals import estimate_normals
+from multicup.geometry.normals import normals_from_depth
 from multicup.geometry.transforms import apply_rotation, apply_transform
 from multicup.geometry.voxels import voxelize
 from multicup.gripper import GripperSpec
@@ -106,7 +106,7 @@ def plan(
 
     with timer.stage("point_cloud"):
         cloud_cam = observation.intrinsics.unproject(observation.depth)
-        normals_cam = estimate_normals(cloud_cam, step=cfg.normal_step_px, window=cfg.normal_window_px)
+        normals_cam = normals_from_depth(observation.depth, observation.intrinsics, cfg.normal_step_px, cfg.normal_window_px)
         cloud_world = apply_transform(T, cloud_cam)
         normals_world = apply_rotation(T, normals_cam)
         valid = (observation.depth > 0) & np.isfinite(normals_world[..., 0])
