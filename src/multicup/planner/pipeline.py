@@ -22,7 +22,7 @@ from multicup.planner.convolution import dense_convolution, sparse_convolution
 from multicup.planner.decode import contact_voxels, expand_candidates, group_orientations, kernel_level, materialize
 from multicup.planner.kernels import build_kernels
 from multicup.planner.orientations import sample_orientations
-from multicup.planner.ranking import rank_order, score, top_candidates
+from multicup.planner.ranking import lattice_scores, rank_order, score, top_candidates
 from multicup.planner.single_cup import plan_single_cup
 from multicup.types import Grasp, Observation, Plan
 
@@ -190,10 +190,15 @@ def _plan_multi(cfg, gripper, grid, points, normals, mask, cloud_world, normals_
     counts["clusters"] = clusters.n_clusters
     scale = float(gripper.cup_distances.max())
     with timer.stage("ranking"):
-        top = top_candidates(
-            contacts[index.row], hits.active[index.row], vlab, vcent, clusters.centres, clusters.axes, scale,
-            cfg.max_exact_checks, cfg.prefer_more_cups,
+        used = np.zeros(len(hits), bool)
+        used[index.row] = True
+        rows = np.flatnonzero(used)
+        prim_rows = np.zeros(len(hits), np.int64)
+        J_rows = np.zeros(len(hits))
+        prim_rows[rows], J_rows[rows] = lattice_scores(
+            contacts[rows], hits.active[rows], vlab, vcent, clusters.centres, clusters.axes, scale, cfg.prefer_more_cups
         )
+        top = top_candidates(prim_rows[index.row], J_rows[index.row], cfg.max_exact_checks)
         cands = materialize(index.take(top), hits, contacts, samples, groups, grid, cups)
         scores = score(vlab[np.maximum(cands.contact_voxels, 0)], cands.active, cands.cup_centers,
                        clusters.centres, clusters.axes, scale)
@@ -205,34 +210,48 @@ def _plan_multi(cfg, gripper, grid, points, normals, mask, cloud_world, normals_
 
 
 def _validate_in_rank_order(cfg, gripper, cands, rank, order, surface, counts) -> list[Grasp]:
-    """Walk the ranking, check candidates exactly in batches, keep the first valid ones (diversified)."""
+    """Walk the ranking and keep the first candidates that pass the exact checks, diversified: at most
+    ``_PER_KEY`` per set of contact labels, at least ``_MIN_SEP_VOXELS`` voxels apart within a set.
+    Candidates the diversity rule would drop anyway are not checked."""
     want = 1 + cfg.max_alternatives
     eps1 = np.deg2rad(cfg.eps1_deg)
     out: list[Grasp] = []
-    kept_by_key: dict[int, list[np.ndarray]] = {}
+    kept: dict[int, list[np.ndarray]] = {}
     checked = passed = 0
     min_sep = _MIN_SEP_VOXELS * cfg.voxel_size_m
-    for b0 in range(0, len(order), _CHECK_BATCH):
-        idx = order[b0 : b0 + _CHECK_BATCH]
-        sub = cands.take(idx)
+
+    def admissible(i: int) -> bool:
+        prev = kept.get(int(rank.key[i]), [])
+        if len(prev) >= _PER_KEY:
+            return False
+        return not prev or bool(np.min(np.linalg.norm(np.asarray(prev) - cands.positions[i], axis=1)) >= min_sep)
+
+    pos = 0
+    while pos < len(order) and len(out) < want:
+        batch = []
+        while pos < len(order) and len(batch) < _CHECK_BATCH:
+            i = int(order[pos])
+            pos += 1
+            if admissible(i):
+                batch.append(i)
+        if not batch:
+            break
+        idx = np.asarray(batch)
         res = exact_checks(
-            sub, surface, gripper.cup_distances, gripper.cup_radius_m, eps1, cfg.eps2_m,
+            cands.take(idx), surface, gripper.cup_distances, gripper.cup_radius_m, eps1, cfg.eps2_m,
             cfg.disabled_cup_check, cfg.collision_tolerance_m,
         )
         checked += len(idx)
         passed += int(res.ok.sum())
         for j in np.flatnonzero(res.ok):
             i = int(idx[j])
-            key = int(rank.key[i])
-            prev = kept_by_key.setdefault(key, [])
-            pos = cands.positions[i]
-            if len(prev) >= _PER_KEY or any(np.linalg.norm(pos - q) < min_sep for q in prev):
+            if not admissible(i):
                 continue
-            prev.append(pos)
+            kept.setdefault(int(rank.key[i]), []).append(cands.positions[i])
             act = cands.active[i]
             out.append(
                 Grasp(
-                    mode="multi", position=pos.copy(), rotation=cands.rotations[i].copy(),
+                    mode="multi", position=cands.positions[i].copy(), rotation=cands.rotations[i].copy(),
                     cup_centers=cands.cup_centers[i].copy(), active_cups=act.copy(),
                     n_objects=int(rank.max_obj[i]), contact_labels=tuple(int(x) for x in rank.labels[i][act]),
                     score=float(rank.J[i]),
@@ -245,8 +264,6 @@ def _validate_in_rank_order(cfg, gripper, cands, rank, order, surface, counts) -
             )
             if len(out) >= want:
                 break
-        if len(out) >= want:
-            break
     counts["exact_checked"] = checked
     counts["exact_passed"] = passed
     return out

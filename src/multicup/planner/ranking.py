@@ -108,7 +108,7 @@ def rank_order(scores: Scores, prefer_more_cups: bool = True) -> np.ndarray:
     return np.lexsort((np.arange(n), -scores.J, -scores.primary(prefer_more_cups)))
 
 
-def top_candidates(
+def lattice_scores(
     contacts: np.ndarray,
     active: np.ndarray,
     voxel_label: np.ndarray,
@@ -116,32 +116,45 @@ def top_candidates(
     centres: np.ndarray,
     axes: np.ndarray,
     scale: float,
-    n_top: int,
     prefer_more_cups: bool = True,
     chunk: int = 262_144,
-) -> np.ndarray:
-    """Lattice-level ranking of every candidate; returns the indices of the best ``n_top``, best first.
+) -> tuple[np.ndarray, np.ndarray]:
+    """Lattice-level primary key and ``J`` of kernel hits (the contact voxels' centroids stand in for the
+    cup centres). Hits are shared by every orientation group of their kernel, so this runs once per hit.
 
     Parameters
     ----------
-    contacts : (N, K) int, occupied-voxel id under each cup (-1 inactive)
-    active : (N, K) bool
+    contacts : (M, K) int, occupied-voxel id under each cup (-1 inactive)
+    active : (M, K) bool
     voxel_label : (P_occ,) int, cluster label per occupied voxel
-    voxel_centroid : (P_occ, 3) float, mean affordable point per occupied voxel (stand-in cup centre)
+    voxel_centroid : (P_occ, 3) float, mean affordable point per occupied voxel
+
+    Returns
+    -------
+    primary : (M,) int64 ; J : (M,) float64
     """
-    N = len(contacts)
-    prim = np.empty(N, np.int64)
-    J = np.empty(N)
-    for c0 in range(0, N, chunk):
+    M = len(contacts)
+    prim = np.empty(M, np.int64)
+    J = np.empty(M)
+    for c0 in range(0, M, chunk):
         ids = np.maximum(contacts[c0 : c0 + chunk], 0)
         s = score(voxel_label[ids], active[c0 : c0 + chunk], voxel_centroid[ids], centres, axes, scale)
         prim[c0 : c0 + chunk] = s.primary(prefer_more_cups)
         J[c0 : c0 + chunk] = s.J
+    return prim, J
+
+
+def top_candidates(primary: np.ndarray, J: np.ndarray, n_top: int) -> np.ndarray:
+    """Indices of the best ``n_top`` of candidates with the given keys, best first.
+
+    Order: ``primary`` descending, then ``J`` descending, then index.
+    """
+    N = len(J)
     if N > n_top:
         # composite: the primary key dominates (|J| is far below 1e4 for any real scene)
-        comp = prim * 1e4 + np.clip(J, -5e3, 5e3)
+        comp = primary * 1e4 + np.clip(J, -5e3, 5e3)
         sel = np.argpartition(-comp, n_top - 1)[:n_top]
     else:
         sel = np.arange(N)
-    order = np.lexsort((sel, -J[sel], -prim[sel]))
+    order = np.lexsort((sel, -J[sel], -primary[sel]))
     return sel[order]
