@@ -45,6 +45,9 @@ class PlannerConfig(BaseModel):
         Ranked alternatives returned beside the best grasp.
     max_exact_checks : int
         Ranked candidates materialised and checked exactly (Eq. 3, Eq. 4, collisions) at most.
+    refine : bool
+        Beyond the paper: sub-voxel refinement of the returned grasps (axis from the footprint planes of
+        the active cups, TCP onto the surface), kept only when it passes the checks again.
     exploit_symmetry : bool
         Beyond the paper: sample gamma over one symmetry period of the gripper (half a turn for the
         two-cup gripper, a quarter for the four-cup one); the rest repeats the same cup positions.
@@ -71,6 +74,7 @@ class PlannerConfig(BaseModel):
     collision_tolerance_m: float = Field(0.002, ge=0)
     max_alternatives: int = Field(20, ge=0)
     max_exact_checks: int = Field(8192, ge=1)
+    refine: bool = True
     exploit_symmetry: bool = True
     prefer_more_cups: bool = True
     normal_step_px: int = Field(2, ge=1)
@@ -79,8 +83,9 @@ class PlannerConfig(BaseModel):
     @classmethod
     def paper(cls, **overrides) -> "PlannerConfig":
         """The paper-faithful configuration: decimal encoding, full gamma circle, the paper's ranking order,
-        no disabled-cup check."""
-        base = dict(encoding="decimal", disabled_cup_check=False, exploit_symmetry=False, prefer_more_cups=False)
+        no disabled-cup check, no refinement."""
+        base = dict(encoding="decimal", disabled_cup_check=False, exploit_symmetry=False, prefer_more_cups=False,
+                    refine=False)
         base.update(overrides)
         return make_config(**base)
 

@@ -97,3 +97,29 @@ def test_plan_is_deterministic():
     a, b = plan(s.observation, s.affordance, g), plan(s.observation, s.affordance, g)
     assert a.counts == b.counts
     assert [x.to_dict() for x in [a.best, *a.alternatives]] == [x.to_dict() for x in [b.best, *b.alternatives]]
+
+
+def test_refinement_reduces_the_error_and_keeps_the_checks():
+    from scipy.spatial import cKDTree
+
+    from multicup.geometry.planes import footprint_planes
+
+    s = P.tilted_plane_scene(20.0)
+    g = load_gripper("two-cup")
+    raw = plan(s.observation, s.affordance, g, PlannerConfig(refine=False))
+    ref = plan(s.observation, s.affordance, g)
+    assert ref.counts["refined"] >= 1
+    normal = np.array([np.sin(np.deg2rad(20)), 0, np.cos(np.deg2rad(20))])
+    err_raw = np.degrees(np.arccos(np.clip(raw.best.axis @ normal, -1, 1)))
+    err_ref = np.degrees(np.arccos(np.clip(ref.best.axis @ normal, -1, 1)))
+    assert err_ref < 0.5 < err_raw
+    pc = s.observation.intrinsics.unproject(s.observation.depth)
+    m = (s.affordance > 0.5) & np.isfinite(pc[..., 2])
+    world = pc[m] @ s.observation.T_world_camera[:3, :3].T + s.observation.T_world_camera[:3, 3]
+    tree = cKDTree(world)
+    for grasp in [ref.best, *ref.alternatives]:
+        c = grasp.cup_centers[grasp.active_cups]
+        cp, n, _, _ = footprint_planes(tree, world, c, g.cup_radius_m, up=grasp.axis)
+        assert np.all(np.degrees(np.arccos(np.clip(n @ grasp.axis, -1, 1))) < 11.5)
+        assert np.all(np.abs(np.linalg.norm(cp - grasp.position, axis=1) - 0.025) < 0.01)
+        assert np.all(np.abs((cp - c) @ grasp.axis) < 0.0021)  # the cups sit on the plate

@@ -10,6 +10,8 @@ from multicup.geometry.transforms import apply_rotation, apply_transform
 from multicup.gripper import load_gripper
 from multicup.planner.pipeline import plan
 from multicup.types import Observation
+from multicup.config import PlannerConfig
+from multicup.geometry.planes import footprint_planes
 
 
 @pytest.fixture(scope="module")
@@ -30,9 +32,10 @@ def test_readers_give_known_units(frame):
 
 @pytest.mark.parametrize("gripper", ["two-cup", "four-cup"])
 def test_grasps_satisfy_eq3_and_eq4(frame, gripper):
+    """Unrefined grasps, checked at the nearest affordable point and its normal (the paper's check)."""
     obs, aff = frame
     g = load_gripper(gripper)
-    p = plan(obs, aff, g)
+    p = plan(obs, aff, g, PlannerConfig(refine=False))
     assert p.mode == "multi" and p.best.active_cups.sum() >= 2
     # independent re-check: nearest affordable cloud point of each active cup, its normal, its distance
     pc = obs.intrinsics.unproject(obs.depth)
@@ -48,3 +51,23 @@ def test_grasps_satisfy_eq3_and_eq4(frame, gripper):
         d = np.abs(np.linalg.norm(pts[i] - grasp.position, axis=1) - g.cup_distances[grasp.active_cups])
         assert np.all(ang < 11.5), ang
         assert np.all(d < 0.01), d
+
+
+@pytest.mark.parametrize("gripper", ["two-cup", "four-cup"])
+def test_refined_grasps_satisfy_eq3_and_eq4_on_footprint_planes(frame, gripper):
+    """Refined grasps (the default), checked against the plane fitted under each cup's footprint."""
+    obs, aff = frame
+    g = load_gripper(gripper)
+    p = plan(obs, aff, g)
+    assert p.mode == "multi" and p.counts["refined"] >= 1
+    pc = obs.intrinsics.unproject(obs.depth)
+    m = (aff > 0.5) & np.isfinite(pc[..., 2])
+    pts = apply_transform(obs.T_world_camera, pc[m])
+    tree = cKDTree(pts)
+    for grasp in [p.best, *p.alternatives]:
+        c = grasp.cup_centers[grasp.active_cups]
+        cp, n, _, _ = footprint_planes(tree, pts, c, g.cup_radius_m, up=grasp.axis)
+        if grasp.scores.get("refined"):
+            assert np.all(np.degrees(np.arccos(np.clip(n @ grasp.axis, -1, 1))) < 11.5)
+        d = np.abs(np.linalg.norm(cp - grasp.position, axis=1) - g.cup_distances[grasp.active_cups])
+        assert np.all(d < 0.01)

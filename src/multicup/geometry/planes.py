@@ -1,0 +1,68 @@
+"""Local plane fits under a suction cup's footprint."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+
+def fit_planes(points: np.ndarray, groups: list[np.ndarray], up: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Least-squares planes through groups of points.
+
+    Parameters
+    ----------
+    points : (P, 3) float, metres
+    groups : list of (n_i,) int index arrays into ``points``
+    up : (G, 3) or (3,) float, optional; normals are flipped to have a positive dot product with it
+
+    Returns
+    -------
+    centroids : (G, 3) float64, metres (NaN for groups with fewer than 3 points)
+    normals : (G, 3) float64, unit (NaN likewise)
+    rms : (G,) float64, metres, RMS distance of the group's points from its plane
+    """
+    G = len(groups)
+    centroids = np.full((G, 3), np.nan)
+    normals = np.full((G, 3), np.nan)
+    rms = np.full(G, np.nan)
+    ups = None if up is None else np.broadcast_to(np.asarray(up, float), (G, 3))
+    for g, idx in enumerate(groups):
+        if len(idx) < 3:
+            continue
+        p = points[idx]
+        c = p.mean(axis=0)
+        _, s, vt = np.linalg.svd(p - c, full_matrices=False)
+        n = vt[-1]
+        if ups is not None and n @ ups[g] < 0:
+            n = -n
+        centroids[g], normals[g] = c, n
+        rms[g] = s[-1] / np.sqrt(len(p))
+    return centroids, normals, rms
+
+
+def footprint_planes(
+    tree: cKDTree, points: np.ndarray, centres: np.ndarray, radius: float, up: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Contact point and footprint plane of suction cups.
+
+    The contact point is the cloud point nearest to each cup centre; the plane is fitted to the cloud
+    points within ``radius`` (the cup radius) of the contact point.
+
+    Parameters
+    ----------
+    tree : cKDTree over ``points`` (P, 3)
+    centres : (M, 3) float, metres, cup centres
+    radius : float, metres
+    up : (M, 3) or (3,) float, optional orientation for the normals (e.g. the gripper axis)
+
+    Returns
+    -------
+    contact : (M, 3) float64 ; normals : (M, 3) float64 ; rms : (M,) float64 ; n_points : (M,) int64
+    """
+    centres = np.asarray(centres, float).reshape(-1, 3)
+    _, nn = tree.query(centres)
+    contact = points[nn]
+    groups = tree.query_ball_point(contact, r=radius)
+    groups = [np.asarray(g, dtype=np.int64) for g in groups]
+    _, normals, rms = fit_planes(points, groups, up)
+    return contact, normals, rms, np.array([len(g) for g in groups], dtype=np.int64)
