@@ -80,3 +80,19 @@ def test_depth_normals_match_cloud_normals_and_respect_invalid_pixels():
     v, u = 240, 320
     n_world = obs.T_world_camera[:3, :3] @ b[v, u]
     assert np.degrees(np.arccos(min(1.0, n_world @ [np.sin(np.deg2rad(20)), 0, np.cos(np.deg2rad(20))]))) < 0.5
+
+
+def test_fit_planes_known_answer():
+    from multicup.geometry.planes import fit_planes
+
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(-0.01, 0.01, (200, 2))
+    n = np.array([0.2, -0.1, 1.0]) / np.linalg.norm([0.2, -0.1, 1.0])
+    # points on the plane n . p = 0.3, plus 0.1 mm noise along n
+    base = np.c_[xy, np.zeros(200)]
+    base[:, 2] = (0.3 - base[:, :2] @ n[:2]) / n[2]
+    pts = base + rng.normal(0, 1e-4, (200, 1)) * n
+    c, normals, rms = fit_planes(pts, [np.arange(200), np.arange(2)], up=[0, 0, 1])
+    assert np.degrees(np.arccos(normals[0] @ n)) < 0.2
+    assert abs(rms[0] - 1e-4) < 3e-5
+    assert np.isnan(normals[1]).all()  # fewer than 3 points

@@ -15,7 +15,7 @@ import numpy as np
 def register(sub) -> None:
     p = sub.add_parser("bench", help="benchmark the planner stages", description=__doc__)
     p.add_argument("--repeats", type=int, default=7, help="runs per workload (default: 7)")
-    p.add_argument("--dense-orientations", type=int, default=64, help="orientations in the reduced dense/sparse comparison (default: 64)")
+    p.add_argument("--dense-orientations", type=int, default=512, help="orientations (evenly spaced over the sampled set) in the dense/sparse comparison (default: 512)")
     p.add_argument("--data", default=None, help="shared data folder (default: $MULTICUP_SHARED_DATA or ../shared/data)")
     p.add_argument("--grippers", nargs="+", default=["two-cup", "four-cup"])
     p.set_defaults(func=run)

@@ -25,18 +25,27 @@ def fit_planes(points: np.ndarray, groups: list[np.ndarray], up: np.ndarray | No
     centroids = np.full((G, 3), np.nan)
     normals = np.full((G, 3), np.nan)
     rms = np.full(G, np.nan)
-    ups = None if up is None else np.broadcast_to(np.asarray(up, float), (G, 3))
-    for g, idx in enumerate(groups):
-        if len(idx) < 3:
-            continue
-        p = points[idx]
-        c = p.mean(axis=0)
-        _, s, vt = np.linalg.svd(p - c, full_matrices=False)
-        n = vt[-1]
-        if ups is not None and n @ ups[g] < 0:
-            n = -n
-        centroids[g], normals[g] = c, n
-        rms[g] = s[-1] / np.sqrt(len(p))
+    if G == 0:
+        return centroids, normals, rms
+    sizes = np.array([len(g) for g in groups], dtype=np.int64)
+    owner = np.repeat(np.arange(G), sizes)
+    idx = np.concatenate([np.asarray(g, dtype=np.int64) for g in groups]) if sizes.sum() else np.zeros(0, np.int64)
+    p = points[idx]
+    cnt = np.maximum(sizes, 1)
+    mean = np.stack([np.bincount(owner, weights=p[:, c], minlength=G) for c in range(3)], axis=1) / cnt[:, None]
+    rel = p - mean[owner]
+    cov = np.empty((G, 3, 3))
+    for i in range(3):
+        for j in range(i, 3):
+            cov[:, i, j] = cov[:, j, i] = np.bincount(owner, weights=rel[:, i] * rel[:, j], minlength=G) / cnt
+    w, v = np.linalg.eigh(cov)
+    n = v[:, :, 0]  # eigenvector of the smallest eigenvalue
+    if up is not None:
+        ups = np.broadcast_to(np.asarray(up, float), (G, 3))
+        n = np.where((np.einsum("gc,gc->g", n, ups) < 0)[:, None], -n, n)
+    ok = sizes >= 3
+    centroids[ok], normals[ok] = mean[ok], n[ok]
+    rms[ok] = np.sqrt(np.maximum(w[ok, 0], 0.0))
     return centroids, normals, rms
 
 

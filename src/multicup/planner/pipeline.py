@@ -22,7 +22,7 @@ from multicup.planner.convolution import dense_convolution, sparse_convolution
 from multicup.planner.decode import contact_voxels, expand_candidates, group_orientations, kernel_level, materialize
 from multicup.planner.kernels import build_kernels
 from multicup.planner.orientations import sample_orientations
-from multicup.planner.refine import refine_grasp
+from multicup.planner.refine import refine_grasps
 from multicup.planner.ranking import lattice_scores, rank_order, score, top_candidates
 from multicup.planner.single_cup import plan_single_cup
 from multicup.types import Grasp, Observation, Plan
@@ -119,11 +119,8 @@ def plan(
     def finish(mode: str, grasps: list[Grasp]) -> Plan:
         if cfg.refine and grasps:
             with timer.stage("refine"):
-                refined = [
-                    refine_grasp(g, surface, cups, gripper.cup_radius_m, np.deg2rad(cfg.eps1_deg), cfg.eps2_m,
-                                 cfg.disabled_cup_check, cfg.collision_tolerance_m)
-                    for g in grasps
-                ]
+                refined = refine_grasps(grasps, surface, cups, gripper.cup_radius_m, np.deg2rad(cfg.eps1_deg), cfg.eps2_m,
+                                        cfg.disabled_cup_check, cfg.collision_tolerance_m)
             grasps = [g for g, _ in refined]
             counts["refined"] = sum(int(r) for _, r in refined)
         counts["returned"] = len(grasps)

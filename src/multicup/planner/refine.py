@@ -28,18 +28,8 @@ from multicup.planner.single_cup import align_rotation
 from multicup.types import Candidates, Grasp
 
 
-def _errors(surface: SceneSurface, position, rotation, cups, active, radius):
-    centres = position + cups @ rotation.T
-    axis = rotation[:, 2]
-    cp, n, _, npts = footprint_planes(surface.tree, surface.points, centres[active], radius, up=axis)
-    ang = np.arccos(np.clip(n @ axis, -1, 1))
-    d_err = np.abs(np.linalg.norm(cp - position, axis=1) - np.linalg.norm(cups[active], axis=1))
-    offset = (cp - centres[active]) @ axis
-    return centres, cp, n, ang, d_err, offset, npts
-
-
-def refine_grasp(
-    grasp: Grasp,
+def refine_grasps(
+    grasps: list[Grasp],
     surface: SceneSurface,
     cups: np.ndarray,
     cup_radius: float,
@@ -49,36 +39,67 @@ def refine_grasp(
     collision_tolerance: float = 0.003,
     iterations: int = 2,
     max_offset: float = 0.002,
-) -> tuple[Grasp, bool]:
-    """Refine one grasp; returns ``(grasp, refined)`` where ``refined`` says whether it was replaced."""
-    active = np.asarray(grasp.active_cups, bool)
-    if active.sum() < 1:
-        return grasp, False
-    P, R = np.asarray(grasp.position, float), np.asarray(grasp.rotation, float)
-    _, _, _, ang0, _, _, _ = _errors(surface, P, R, cups, active, cup_radius)
+) -> list[tuple[Grasp, bool]]:
+    """Refine grasps together (one KD-tree query per step for all their cups).
+
+    Returns
+    -------
+    list of ``(grasp, refined)``: the refined grasp where it passed, else the original and False.
+    """
+    if not grasps:
+        return []
+    G = len(grasps)
+    act = np.stack([np.asarray(g.active_cups, bool) for g in grasps])  # (G, K)
+    P = np.stack([np.asarray(g.position, float) for g in grasps])
+    R = np.stack([np.asarray(g.rotation, float) for g in grasps])
+    gi, ki = np.nonzero(act)  # one row per active cup
+
+    def footprints(P, R):
+        centres = P[:, None, :] + np.einsum("gij,kj->gki", R, cups)
+        axis = R[:, :, 2]
+        cp, n, _, _ = footprint_planes(surface.tree, surface.points, centres[gi, ki], cup_radius, up=axis[gi])
+        return centres, axis, cp, n
+
+    _, axis0, _, n0 = footprints(P, R)
+    ang0 = np.arccos(np.clip(np.einsum("mc,mc->m", n0, axis0[gi]), -1, 1))
+    P1, R1 = P.copy(), R.copy()
     for _ in range(iterations):
-        centres, cp, n, ang, d_err, offset, npts = _errors(surface, P, R, cups, active, cup_radius)
+        centres, axis, cp, n = footprints(P1, R1)
         ok = np.isfinite(n).all(axis=1)
-        if not ok.any():
-            return grasp, False
-        axis = n[ok].mean(axis=0)
-        axis /= np.linalg.norm(axis)
-        R = align_rotation(R, axis)
-        centres = P + cups @ R.T
-        # signed distance of each active cup centre from its footprint plane, along the new axis
-        plane_off = np.einsum("mc,mc->m", cp[ok] - centres[active][ok], n[ok]) / np.maximum(n[ok] @ axis, 1e-6)
-        P = P + axis * plane_off.mean()
-    centres, cp, n, ang, d_err, offset, _ = _errors(surface, P, R, cups, active, cup_radius)
-    passes = bool(
-        np.all(np.isfinite(ang)) and np.all(ang < eps1) and np.all(d_err < eps2) and np.all(np.abs(offset) <= max_offset)
-    )
-    if passes and disabled_cup_check and (~active).any():
-        c = Candidates(P[None], R[None], centres[None], active[None], np.full((1, len(cups)), -1), np.zeros(1, np.int64))
-        passes = bool(disabled_cup_collisions(c, surface, cup_radius, np.array([offset.mean()]), collision_tolerance)[0])
-    if not passes or np.nanmean(ang) > np.nanmean(ang0) + 1e-9:
-        return grasp, False
-    scores = dict(grasp.scores)
-    scores["max_normal_error_deg"] = float(np.degrees(ang.max()))
-    scores["max_distance_error_m"] = float(d_err.max())
-    scores["refined"] = 1.0
-    return dataclasses.replace(grasp, position=P, rotation=R, cup_centers=centres, scores=scores), True
+        acc = np.zeros((G, 3))
+        np.add.at(acc, gi[ok], n[ok])
+        norm = np.linalg.norm(acc, axis=1)
+        good = norm > 0
+        new_axis = np.where(good[:, None], acc / np.maximum(norm, 1e-12)[:, None], axis)
+        R1 = np.stack([align_rotation(R1[g], new_axis[g]) if good[g] else R1[g] for g in range(G)])
+        centres = P1[:, None, :] + np.einsum("gij,kj->gki", R1, cups)
+        dot = np.maximum(np.einsum("mc,mc->m", n, new_axis[gi]), 1e-6)
+        off = np.where(ok, np.einsum("mc,mc->m", cp - centres[gi, ki], np.nan_to_num(n)) / dot, 0.0)
+        shift = np.bincount(gi, weights=off, minlength=G) / np.maximum(np.bincount(gi[ok], minlength=G), 1)
+        P1 = P1 + new_axis * shift[:, None]
+    centres, axis, cp, n = footprints(P1, R1)
+    ang = np.arccos(np.clip(np.einsum("mc,mc->m", n, axis[gi]), -1, 1))
+    d_err = np.abs(np.linalg.norm(cp - P1[gi], axis=1) - np.linalg.norm(cups[ki], axis=1))
+    offset = np.einsum("mc,mc->m", cp - centres[gi, ki], axis[gi])
+    bad_cup = ~np.isfinite(ang) | (ang >= eps1) | (d_err >= eps2) | (np.abs(offset) > max_offset)
+    passes = np.bincount(gi, weights=bad_cup.astype(float), minlength=G) == 0
+    mean_new = np.bincount(gi, weights=np.nan_to_num(ang, nan=np.pi), minlength=G) / np.maximum(act.sum(1), 1)
+    mean_old = np.bincount(gi, weights=np.nan_to_num(ang0, nan=np.pi), minlength=G) / np.maximum(act.sum(1), 1)
+    passes &= mean_new <= mean_old + 1e-9
+    if disabled_cup_check and passes.any() and (~act[passes]).any():
+        heights = np.bincount(gi, weights=offset, minlength=G) / np.maximum(act.sum(1), 1)
+        c = Candidates(P1, R1, centres, act, np.full(act.shape, -1), np.zeros(G, np.int64))
+        sub = np.flatnonzero(passes)
+        passes[sub] = disabled_cup_collisions(c.take(sub), surface, cup_radius, heights[sub], collision_tolerance)
+    out = []
+    for g, grasp in enumerate(grasps):
+        if not passes[g]:
+            out.append((grasp, False))
+            continue
+        m = gi == g
+        scores = dict(grasp.scores)
+        scores["max_normal_error_deg"] = float(np.degrees(ang[m].max()))
+        scores["max_distance_error_m"] = float(d_err[m].max())
+        scores["refined"] = 1.0
+        out.append((dataclasses.replace(grasp, position=P1[g], rotation=R1[g], cup_centers=centres[g], scores=scores), True))
+    return out
