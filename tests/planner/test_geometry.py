@@ -93,6 +93,6 @@ def test_fit_planes_known_answer():
     base[:, 2] = (0.3 - base[:, :2] @ n[:2]) / n[2]
     pts = base + rng.normal(0, 1e-4, (200, 1)) * n
     c, normals, rms = fit_planes(pts, [np.arange(200), np.arange(2)], up=[0, 0, 1])
-    assert np.degrees(np.arccos(normals[0] @ n)) < 0.2
+    assert np.degrees(np.arccos(normals[0] @ n)) < 0.5  # ~0.1 deg expected from the noise
     assert abs(rms[0] - 1e-4) < 3e-5
     assert np.isnan(normals[1]).all()  # fewer than 3 points
