@@ -80,7 +80,8 @@ def run(args: argparse.Namespace) -> int:
     data = Path(args.data or os.environ.get("MULTICUP_SHARED_DATA") or Path(__file__).resolve().parents[4] / "shared" / "data")
     cfg = PlannerConfig()
     console.print(f"multicup bench: {args.repeats} runs per workload, torch threads {torch.get_num_threads()}, cpus {os.cpu_count()}", highlight=False)
-    for name, obs, aff in _workloads(data):
+    workloads = list(_workloads(data))
+    for name, obs, aff in workloads:
         for gname in args.grippers:
             gripper = load_gripper(gname)
             runs = [plan(obs, aff, gripper, cfg) for _ in range(args.repeats + 1)][1:]  # first run warms caches
@@ -93,10 +94,15 @@ def run(args: argparse.Namespace) -> int:
             console.print(table)
             c = runs[0].counts
             console.print(f"  mode {runs[0].mode}; counts: " + ", ".join(f"{k} {v}" for k, v in c.items()), highlight=False)
+    sparse_peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    console.print(f"peak resident memory after all sparse plans: {sparse_peak_mb:.0f} MB", highlight=False)
+    for name, obs, aff in workloads:
+        for gname in args.grippers:
+            gripper = load_gripper(gname)
             td, ts, n, eq = _dense_vs_sparse(obs, aff, gripper, cfg, args.dense_orientations)
             console.print(
-                f"  convolution on {n} orientations: dense {td * 1e3:.1f} ms, sparse {ts * 1e3:.2f} ms, "
+                f"{name}, {gname}: convolution on {n} orientations: dense {td * 1e3:.1f} ms, sparse {ts * 1e3:.2f} ms, "
                 f"ratio {td / max(ts, 1e-9):.0f}x, identical hits: {eq}", highlight=False)
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    console.print(f"peak resident memory of this process: {peak_mb:.0f} MB", highlight=False)
+    console.print(f"peak resident memory with the dense comparisons: {peak_mb:.0f} MB", highlight=False)
     return 0
