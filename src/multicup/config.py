@@ -53,6 +53,8 @@ class PlannerConfig(BaseModel):
         two-cup gripper, a quarter for the four-cup one); the rest repeats the same cup positions.
     prefer_more_cups : bool
         Beyond the paper: at equal ``maxObj``, rank grasps with more active cups first.
+    rank_normal_alignment : bool
+        Beyond the paper: add ``J_align`` to ``J``, preferring contacts that face the gripper squarely.
     normal_step_px, normal_window_px : int, pixels
         Image-space normal estimation (central-difference half step, smoothing window).
     """
@@ -77,6 +79,7 @@ class PlannerConfig(BaseModel):
     refine: bool = True
     exploit_symmetry: bool = True
     prefer_more_cups: bool = True
+    rank_normal_alignment: bool = True
     normal_step_px: int = Field(2, ge=1)
     normal_window_px: int = Field(5, ge=1)
 
@@ -85,7 +88,7 @@ class PlannerConfig(BaseModel):
         """The paper-faithful configuration: decimal encoding, full gamma circle, the paper's ranking order,
         no disabled-cup check, no refinement."""
         base = dict(encoding="decimal", disabled_cup_check=False, exploit_symmetry=False, prefer_more_cups=False,
-                    refine=False)
+                    refine=False, rank_normal_alignment=False)
         base.update(overrides)
         return make_config(**base)
 

@@ -15,7 +15,7 @@ import numpy as np
 def register(sub) -> None:
     p = sub.add_parser("bench", help="benchmark the planner stages", description=__doc__)
     p.add_argument("--repeats", type=int, default=7, help="runs per workload (default: 7)")
-    p.add_argument("--dense-orientations", type=int, default=512, help="orientations (evenly spaced over the sampled set) in the dense/sparse comparison (default: 512)")
+    p.add_argument("--dense-orientations", type=int, default=0, help="orientations (evenly spaced over the sampled set) in the dense/sparse comparison; 0 = all (default)")
     p.add_argument("--data", default=None, help="shared data folder (default: $MULTICUP_SHARED_DATA or ../shared/data)")
     p.add_argument("--grippers", nargs="+", default=["two-cup", "four-cup"])
     p.set_defaults(func=run)
@@ -53,7 +53,8 @@ def _dense_vs_sparse(obs, aff, gripper, cfg, n_orient: int) -> tuple[float, floa
     nrm = apply_rotation(obs.T_world_camera, n[m])
     grid = voxelize(pts, cfg.voxel_size_m, cfg.voxel_point_threshold)
     S = sample_orientations(nrm, cfg.angle_step_deg, cfg.eps1_deg, cfg.top_normal_fraction, gripper.symmetry_order(cfg.angle_step_deg))
-    sel = np.linspace(0, len(S) - 1, min(n_orient, len(S))).astype(int)
+    n = len(S) if n_orient <= 0 else min(n_orient, len(S))
+    sel = np.linspace(0, len(S) - 1, n).astype(int)
     R = S.rotations[sel]
     ks = build_kernels(R, gripper.cups, cfg.voxel_size_m)
     t = time.perf_counter()

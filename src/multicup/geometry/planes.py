@@ -75,3 +75,38 @@ def footprint_planes(
     groups = [np.asarray(g, dtype=np.int64) for g in groups]
     _, normals, rms = fit_planes(points, groups, up)
     return contact, normals, rms, np.array([len(g) for g in groups], dtype=np.int64)
+
+
+def dominant_plane(points: np.ndarray, threshold: float = 0.005, iterations: int = 300, seed: int = 0,
+                   sample: int = 20000) -> tuple[np.ndarray, float]:
+    """RANSAC fit of the largest plane (e.g. a table) in a cloud.
+
+    Parameters
+    ----------
+    points : (P, 3) float, metres
+    threshold : float, metres, inlier distance
+    iterations : int ; seed : int ; sample : int, points used for the search
+
+    Returns
+    -------
+    normal : (3,) float64, unit ; offset : float, metres, with ``normal . p = offset`` on the plane
+    (refined by least squares on all inliers).
+    """
+    rng = np.random.default_rng(seed)
+    pts = np.asarray(points, float)
+    sub = pts[rng.choice(len(pts), size=min(sample, len(pts)), replace=False)]
+    best_n, best_d, best_count = np.array([0.0, 0.0, 1.0]), 0.0, -1
+    tri = rng.integers(0, len(sub), size=(iterations, 3))
+    for a, b, c in tri:
+        n = np.cross(sub[b] - sub[a], sub[c] - sub[a])
+        norm = np.linalg.norm(n)
+        if norm < 1e-12:
+            continue
+        n /= norm
+        d = n @ sub[a]
+        count = int(np.sum(np.abs(sub @ n - d) < threshold))
+        if count > best_count:
+            best_n, best_d, best_count = n, d, count
+    inl = np.abs(pts @ best_n - best_d) < threshold
+    c, n, _ = fit_planes(pts, [np.flatnonzero(inl)], up=best_n)
+    return n[0], float(n[0] @ c[0])

@@ -23,7 +23,7 @@ from multicup.planner.decode import contact_voxels, expand_candidates, group_ori
 from multicup.planner.kernels import build_kernels
 from multicup.planner.orientations import sample_orientations
 from multicup.planner.refine import refine_grasps
-from multicup.planner.ranking import lattice_scores, rank_order, score, top_candidates
+from multicup.planner.ranking import lattice_scores, normal_alignment, rank_order, score, top_candidates
 from multicup.planner.single_cup import plan_single_cup
 from multicup.types import Grasp, Observation, Plan
 
@@ -205,10 +205,18 @@ def _plan_multi(cfg, gripper, grid, points, normals, mask, cloud_world, normals_
         prim_rows[rows], J_rows[rows] = lattice_scores(
             contacts[rows], hits.active[rows], vlab, vcent, clusters.centres, clusters.axes, scale, cfg.prefer_more_cups
         )
-        top = top_candidates(prim_rows[index.row], J_rows[index.row], cfg.max_exact_checks)
+        J_cand = J_rows[index.row]
+        if cfg.rank_normal_alignment:
+            c_rows = contacts[index.row]
+            J_cand = J_cand + normal_alignment(vnorm[np.maximum(c_rows, 0)], hits.active[index.row],
+                                               axis_dirs[axis_slot[index.group]], eps1)
+        top = top_candidates(prim_rows[index.row], J_cand, cfg.max_exact_checks)
         cands = materialize(index.take(top), hits, contacts, samples, groups, grid, cups)
+        align = None
+        if cfg.rank_normal_alignment:
+            align = normal_alignment(vnorm[np.maximum(cands.contact_voxels, 0)], cands.active, cands.rotations[:, :, 2], eps1)
         scores = score(vlab[np.maximum(cands.contact_voxels, 0)], cands.active, cands.cup_centers,
-                       clusters.centres, clusters.axes, scale)
+                       clusters.centres, clusters.axes, scale, align)
         order = rank_order(scores, cfg.prefer_more_cups)
     counts["ranked"] = len(order)
     with timer.stage("exact_check"):
@@ -264,6 +272,7 @@ def _validate_in_rank_order(cfg, gripper, cands, rank, order, surface, counts) -
                     score=float(rank.J[i]),
                     scores={
                         "J_dist": float(rank.J_dist[i]), "J_var": float(rank.J_var[i]), "J_orient": float(rank.J_orient[i]),
+                        **({"J_align": float(rank.J_align[i])} if rank.J_align is not None else {}),
                         "max_normal_error_deg": float(np.degrees(np.nanmax(res.angle_error[j]))),
                         "max_distance_error_m": float(np.nanmax(res.distance_error[j])),
                     },

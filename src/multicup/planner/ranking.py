@@ -16,6 +16,9 @@ For each candidate the contact label of every active cup is the cluster label of
     polygon (first to last cup of that label, in cup order) with the cluster's long axis; 0 if no label
     has two cups.
 
+Beyond the paper, the default adds ``J_align`` (:func:`normal_alignment`), which prefers contacts that
+face the gripper squarely; ``rank_normal_alignment=False`` (paper mode) leaves it out.
+
 Candidates are sorted by ``maxObj`` (descending), then ``J`` (descending): the result of the paper's
 key-level sorting followed by the global selection. By default, between the two, more active cups rank
 higher (a firmer hold on the same objects); ``prefer_more_cups=False`` gives the paper's order.
@@ -53,6 +56,7 @@ class Scores:
     J_orient: np.ndarray
     labels: np.ndarray
     key: np.ndarray
+    J_align: np.ndarray | None = None
 
     def primary(self, prefer_more_cups: bool = True) -> np.ndarray:
         """Integer rank key before ``J``: ``maxObj`` (then active cups): (N,) int64, higher is better."""
@@ -60,7 +64,22 @@ class Scores:
         return self.max_obj * K1 + (self.n_active if prefer_more_cups else 0)
 
 
-def score(labels: np.ndarray, active: np.ndarray, cup_points: np.ndarray, centres: np.ndarray, axes: np.ndarray, scale: float) -> Scores:
+def normal_alignment(contact_normals: np.ndarray, active: np.ndarray, axis: np.ndarray, eps1: float) -> np.ndarray:
+    """``J_align`` (beyond the paper): ``-(1/n_active) sum (1 - cos a_i) / (1 - cos eps1)`` over the active
+    cups, with ``a_i`` the angle between cup ``i``'s contact normal and the gripper axis: 0 when every
+    contact faces the gripper squarely, -1 when all sit at the ``eps1`` limit.
+
+    Parameters
+    ----------
+    contact_normals : (N, K, 3) float, unit ; active : (N, K) bool ; axis : (N, 3) float, unit
+    """
+    cos = np.einsum("nkc,nc->nk", contact_normals, axis)
+    dev = np.where(active, (1.0 - cos) / (1.0 - np.cos(eps1)), 0.0)
+    return -dev.sum(axis=1) / np.maximum(active.sum(axis=1), 1)
+
+
+def score(labels: np.ndarray, active: np.ndarray, cup_points: np.ndarray, centres: np.ndarray, axes: np.ndarray, scale: float,
+          J_align: np.ndarray | None = None) -> Scores:
     """``maxObj`` and ``J`` of candidates.
 
     Parameters
@@ -99,7 +118,8 @@ def score(labels: np.ndarray, active: np.ndarray, cup_points: np.ndarray, centre
     key = np.zeros(N, np.int64)
     for k in range(K):
         key = key * np.int64(1_000_003) + (srt[:, k] + 1)
-    return Scores(max_obj.astype(np.int64), act.sum(axis=1).astype(np.int64), J_dist + J_var + J_orient, J_dist, J_var, J_orient, lab.astype(np.int64), key)
+    J = J_dist + J_var + J_orient + (J_align if J_align is not None else 0.0)
+    return Scores(max_obj.astype(np.int64), act.sum(axis=1).astype(np.int64), J, J_dist, J_var, J_orient, lab.astype(np.int64), key, J_align)
 
 
 def rank_order(scores: Scores, prefer_more_cups: bool = True) -> np.ndarray:

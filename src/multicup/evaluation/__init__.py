@@ -1,0 +1,1 @@
+"""Evaluation of planned grasps: pose-error metrics and the paper's Table 1."""

@@ -1,0 +1,144 @@
+"""The paper's Table 1 as a rerunnable evaluation: pose accuracy of planned multi-cup grasps.
+
+For each frame of a dataset, each gripper and each planner mode ("paper": ``PlannerConfig.paper()``,
+no refinement; "refined": the default planner), the top 20 ranked grasps (best + 19 alternatives) are
+scored per active cup with :mod:`multicup.evaluation.metrics`.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterable
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from multicup.config import PlannerConfig
+from multicup.errors import InputError
+from multicup.evaluation.metrics import grasp_errors, mean_sd
+from multicup.geometry.transforms import apply_transform
+from multicup.gripper import GripperSpec
+from multicup.planner.pipeline import plan
+from multicup.types import Observation, Plan
+
+#: The paper's Table 1: (position mean m, position SD m, orientation mean deg, orientation SD deg).
+PAPER_TABLE1 = {
+    ("suction-fcn", "two-cup"): (6.28e-3, 0.80e-4, 4.50, 6.94),
+    ("suction-fcn", "four-cup"): (5.94e-3, 0.23e-4, 5.04, 11.00),
+    ("suctionnet", "two-cup"): (7.67e-3, 2.43e-4, 4.66, 6.30),
+    ("suctionnet", "four-cup"): (7.64e-3, 1.41e-4, 4.59, 6.98),
+    ("synthetic", "two-cup"): (2.88e-3, 0.18e-4, 2.85, 10.2),
+    ("synthetic", "four-cup"): (2.30e-3, 0.07e-4, 2.68, 8.07),
+}
+#: The figures the refined planner must reach (position m, orientation deg, plane offset m), issue 4.
+TARGETS = {"suction-fcn": (3.1e-3, 2.3, 2e-3), "suctionnet": (3.8e-3, 2.3, 2e-3), "synthetic": (1.0e-3, 2.0, 2e-3)}
+MODES = {"paper": PlannerConfig.paper, "refined": PlannerConfig}
+N_EVALUATED = 20
+
+
+@dataclass(frozen=True)
+class EvalFrame:
+    """One frame to evaluate.
+
+    Attributes
+    ----------
+    name : str
+    observation : Observation
+    affordance : (H, W) float32 in [0, 1]
+    background : (H, W, 3) uint8 or (H, W) depth, for the overlay
+    region : (H, W) bool, the pixels whose points form the metric cloud (valid depth inside the workspace)
+    note : str, how the affordance was obtained
+    """
+
+    name: str
+    observation: Observation
+    affordance: np.ndarray
+    background: np.ndarray
+    region: np.ndarray
+    note: str = ""
+
+
+@dataclass
+class EvalResult:
+    """Everything an evaluation measured (JSON-ready through :meth:`to_dict`)."""
+
+    dataset: str
+    frames: list[str] = field(default_factory=list)
+    skipped: list[dict] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+    grasps: list[dict] = field(default_factory=list)
+    cups: list[dict] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        return {"dataset": self.dataset, "frames": self.frames, "skipped": self.skipped, "notes": self.notes,
+                "grasps": self.grasps, "cups": self.cups}
+
+
+def evaluate(
+    dataset: str,
+    frames: Iterable[EvalFrame],
+    grippers: list[GripperSpec],
+    modes: list[str],
+    on_plan: Callable[[EvalFrame, GripperSpec, str, Plan], None] | None = None,
+    progress: Callable[[], None] | None = None,
+) -> EvalResult:
+    """Plan on every frame with every gripper and mode; score the top 20 grasps per active cup."""
+    res = EvalResult(dataset)
+    for fr in frames:
+        res.frames.append(fr.name)
+        if fr.note and fr.note not in res.notes:
+            res.notes.append(fr.note)
+        cloud = fr.observation.intrinsics.unproject(fr.observation.depth)
+        pts = apply_transform(fr.observation.T_world_camera, cloud[fr.region & (fr.observation.depth > 0)])
+        tree = cKDTree(pts)
+        for g in grippers:
+            for mode in modes:
+                t0 = time.perf_counter()
+                p = plan(fr.observation, fr.affordance, g, MODES[mode]())
+                t_plan = time.perf_counter() - t0
+                grasps = ([p.best] if p.best else []) + p.alternatives[: N_EVALUATED - 1]
+                err = grasp_errors(grasps, pts, g.cups, g.cup_radius_m, tree)
+                for i, gr in enumerate(grasps):
+                    res.grasps.append({
+                        "frame": fr.name, "gripper": g.name, "mode": mode, "rank": i, "plan_mode": p.mode,
+                        "n_objects": gr.n_objects, "n_active": int(gr.active_cups.sum()),
+                        "refined": bool(gr.scores.get("refined", 0.0)), "plan_time_s": t_plan,
+                    })
+                if not grasps:
+                    res.grasps.append({"frame": fr.name, "gripper": g.name, "mode": mode, "rank": -1,
+                                       "plan_mode": p.mode, "plan_time_s": t_plan})
+                for row in err.rows():
+                    row.update({"frame": fr.name, "gripper": g.name, "mode": mode})
+                    res.cups.append(row)
+                if on_plan is not None:
+                    on_plan(fr, g, mode, p)
+                if progress is not None:
+                    progress()
+    return res
+
+
+def summarise(res: EvalResult, gripper: str, mode: str) -> dict:
+    """Mean (SD) of the per-cup errors and the per-grasp rates for one gripper and mode."""
+    cups = [c for c in res.cups if c["gripper"] == gripper and c["mode"] == mode]
+    grasps = [g for g in res.grasps if g["gripper"] == gripper and g["mode"] == mode]
+    real = [g for g in grasps if g["rank"] >= 0]
+    frames = {g["frame"] for g in grasps}
+    multi_frames = {g["frame"] for g in grasps if g["plan_mode"] == "multi"}
+    times = {(g["frame"]): g["plan_time_s"] for g in grasps}
+    out = {"frames": len(frames), "grasps": len(real), "cups": len(cups)}
+    for key in ("position_error_m", "orientation_error_deg", "plane_offset_m"):
+        out[key] = mean_sd([c[key] for c in cups])
+    out["multi_rate"] = len(multi_frames) / max(len(frames), 1)
+    out["objects_per_grasp"] = float(np.mean([g["n_objects"] for g in real])) if real else float("nan")
+    out["active_cups_per_grasp"] = float(np.mean([g["n_active"] for g in real])) if real else float("nan")
+    out["refined_fraction"] = float(np.mean([g["refined"] for g in real])) if real else float("nan")
+    out["plan_time_s"] = float(np.mean(list(times.values()))) if times else float("nan")
+    return out
+
+
+def require_frames(frames: list[EvalFrame], dataset: str, path: Path) -> list[EvalFrame]:
+    if not frames:
+        raise InputError(f"no evaluable {dataset} frame found in {path}")
+    return frames
