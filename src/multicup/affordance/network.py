@@ -1,0 +1,296 @@
+"""SG-U-Net++: a small nested U-Net (U-Net++, Zhou et al. 2018) for single-cup suction affordance.
+
+Depth in, two maps out: grasp quality and approachability (sigmoid), affordance = their product. The
+architecture, its size and how to (re)train it are described in ``docs/model.md``.
+
+Weight files are written with ``torch.save`` as a dict of plain types and tensors::
+
+    {"format": "multicup.sgunetpp", "version": 1, "config": {...UNetPPConfig...}, "state_dict": {...}}
+
+and read back with ``torch.load(..., map_location="cpu", weights_only=True)``, which refuses to unpickle
+arbitrary objects, so a weights file cannot run code.
+"""
+
+from __future__ import annotations
+
+import os
+from importlib import resources
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from torch import nn
+
+from multicup.affordance.analytic import AffordanceMaps, validate_depth
+from multicup.errors import InputError, ModelError
+from multicup.outputs import atomic_write_with
+
+__all__ = [
+    "UNetPPConfig",
+    "UNetPlusPlus",
+    "normalise_depth",
+    "predict",
+    "save_model",
+    "load_model",
+    "load_default_model",
+    "default_model_path",
+    "WEIGHTS_FORMAT",
+    "CHECKPOINT_FORMAT",
+]
+
+WEIGHTS_FORMAT = "multicup.sgunetpp"
+CHECKPOINT_FORMAT = "multicup.sgunetpp.checkpoint"  # training checkpoints (weights + optimiser state)
+WEIGHTS_VERSION = 1
+IN_CHANNELS = 2  # normalised depth, validity
+OUT_CHANNELS = 2  # quality, approachability (logits)
+
+
+class UNetPPConfig(BaseModel):
+    """Architecture and input normalisation of SG-U-Net++. Frozen; an unknown key fails.
+
+    Attributes
+    ----------
+    levels : int
+        Resolution levels of the nested U-Net (``levels - 1`` poolings by 2).
+    base_width : int
+        Channels of the nested U-Net's top level; level ``i`` has ``base_width * 2 ** i``.
+    stem_stride : int, 1 or 2
+        1: the nested U-Net runs at the input resolution. 2: a strided 3x3 convolution halves the
+        resolution first, and a light full-resolution branch (two 3x3 convolutions of ``base_width // 2``
+        channels, one of them on the upsampled U-Net++ output) restores the detail; the nested part sees
+        a quarter of the pixels (chosen to meet the CPU latency targets, see ``docs/model.md``).
+    depth_scale : float, metres
+        Input normalisation: ``(depth - median of the valid depth) / depth_scale``.
+
+    Input sizes are padded to a multiple of ``stem_stride * 2 ** (levels - 1)``.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    levels: int = Field(4, ge=2, le=6)
+    base_width: int = Field(16, ge=4, le=128)
+    stem_stride: Literal[1, 2] = 2
+    depth_scale: float = Field(0.1, gt=0.0, le=10.0)
+
+    @property
+    def multiple(self) -> int:
+        """Input sizes are padded to a multiple of this."""
+        return self.stem_stride * 2 ** (self.levels - 1)
+
+
+def _conv_bn_relu(c_in: int, c_out: int, stride: int = 1) -> list[nn.Module]:
+    return [nn.Conv2d(c_in, c_out, 3, stride=stride, padding=1, bias=False), nn.BatchNorm2d(c_out), nn.ReLU(inplace=True)]
+
+
+class _ConvBlock(nn.Sequential):
+    """Two 3x3 convolutions, each followed by batch norm and ReLU."""
+
+    def __init__(self, c_in: int, c_out: int) -> None:
+        super().__init__(*_conv_bn_relu(c_in, c_out), *_conv_bn_relu(c_out, c_out))
+
+
+class UNetPlusPlus(nn.Module):
+    """Nested U-Net. Node ``X[i][j]`` (level ``i``, ``j`` convolution blocks along the skip pathway):
+
+    * ``X[i][0] = block(pool(X[i-1][0]))``, ``X[0][0] = block(stem(input))`` (the encoder);
+    * ``X[i][j] = block(concat(X[i][0], ..., X[i][j-1], up(X[i+1][j-1])))`` for ``j >= 1``
+      (the dense skip pathways);
+    * output: 2 logits (quality, approachability) from ``X[0][levels-1]``, through the full-resolution
+      branch when ``stem_stride == 2``.
+
+    ``forward`` takes ``(B, 2, H, W)`` (see :func:`normalise_depth`) of any ``H, W``: it pads with zeros
+    (= invalid pixels) to a multiple of ``config.multiple`` and crops the logits back to ``(B, 2, H, W)``.
+    """
+
+    def __init__(self, config: UNetPPConfig = UNetPPConfig()) -> None:
+        super().__init__()
+        self.config = config
+        L = config.levels
+        widths = [config.base_width * 2**i for i in range(L)]
+        self.widths = widths
+        if config.stem_stride == 2:
+            w_full = max(4, config.base_width // 2)
+            self.stem = nn.Sequential(*_conv_bn_relu(IN_CHANNELS, widths[0], stride=2))
+            self.full = nn.Sequential(*_conv_bn_relu(IN_CHANNELS, w_full))
+            self.refine = nn.Sequential(*_conv_bn_relu(widths[0] + w_full, w_full))
+            c_top, c_head = widths[0], w_full
+        else:
+            self.stem = nn.Identity()
+            c_top, c_head = IN_CHANNELS, widths[0]
+        nodes = {}
+        for i in range(L):
+            nodes[f"x{i}_0"] = _ConvBlock(c_top if i == 0 else widths[i - 1], widths[i])
+        for j in range(1, L):
+            for i in range(L - j):
+                nodes[f"x{i}_{j}"] = _ConvBlock(j * widths[i] + widths[i + 1], widths[i])
+        self.nodes = nn.ModuleDict(nodes)
+        self.head = nn.Conv2d(c_head, OUT_CHANNELS, 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, 2, H, W) float -> (B, 2, H, W) logits (quality, approachability)."""
+        if x.ndim != 4 or x.shape[1] != IN_CHANNELS:
+            raise InputError(f"network input must be (B, {IN_CHANNELS}, H, W), got {tuple(x.shape)}")
+        H, W = x.shape[-2:]
+        m = self.config.multiple
+        pad_h, pad_w = (-H) % m, (-W) % m
+        if pad_h or pad_w:
+            x = F.pad(x, (0, pad_w, 0, pad_h))
+        L = self.config.levels
+        X: dict[tuple[int, int], torch.Tensor] = {}
+        for i in range(L):
+            X[i, 0] = self.nodes[f"x{i}_0"](self.stem(x) if i == 0 else F.max_pool2d(X[i - 1, 0], 2))
+        for j in range(1, L):
+            for i in range(L - j):
+                up = F.interpolate(X[i + 1, j - 1], scale_factor=2.0, mode="bilinear", align_corners=False)
+                X[i, j] = self.nodes[f"x{i}_{j}"](torch.cat([X[i, k] for k in range(j)] + [up], dim=1))
+        top = X[0, L - 1]
+        if self.config.stem_stride == 2:
+            up = F.interpolate(top, scale_factor=2.0, mode="bilinear", align_corners=False)
+            top = self.refine(torch.cat([up, self.full(x)], dim=1))
+        return self.head(top)[..., :H, :W]
+
+
+def normalise_depth(depth: np.ndarray, depth_scale: float = 0.1) -> np.ndarray:
+    """Network input of one depth image.
+
+    Parameters
+    ----------
+    depth : (H, W) float, metres, 0 or NaN = invalid
+    depth_scale : float, metres
+
+    Returns
+    -------
+    (2, H, W) float32
+        Channel 0: ``(depth - median of the valid depth) / depth_scale``, 0 where invalid. Channel 1: 1
+        where the depth is valid, else 0. (Per-image centring makes the input independent of the camera
+        height; the fixed scale keeps heights comparable between images.)
+    """
+    depth = validate_depth(depth)
+    valid = np.isfinite(depth) & (depth > 0)
+    out = np.zeros((2,) + depth.shape, dtype=np.float32)
+    if valid.any():
+        median = np.median(depth[valid])
+        out[0][valid] = (depth[valid] - median) / np.float32(depth_scale)
+    out[1] = valid
+    return out
+
+
+def predict(model: UNetPlusPlus, depth: np.ndarray) -> AffordanceMaps:
+    """Infer quality and approachability of one depth image.
+
+    Parameters
+    ----------
+    model : UNetPlusPlus
+        Put in eval mode (and channels-last memory format) by this call.
+    depth : (H, W) float32 or float64, metres, 0 or NaN = invalid
+
+    Returns
+    -------
+    AffordanceMaps
+        (H, W) float32 maps in [0, 1]; quality and approachability are 0 where the depth is invalid.
+
+    Raises
+    ------
+    InputError
+        If ``depth`` is not a 2-D floating-point array.
+    """
+    x = normalise_depth(depth, model.config.depth_scale)
+    model.eval()
+    cl = torch.channels_last
+    if not model.head.weight.is_contiguous(memory_format=cl):
+        model.to(memory_format=cl)  # measured faster with oneDNN on CPU (docs/model.md)
+    with torch.inference_mode():
+        inp = torch.from_numpy(x)[None].to(next(model.parameters()).device).contiguous(memory_format=cl)
+        prob = torch.sigmoid(model(inp).float())[0].cpu().numpy()
+    valid = x[1]
+    return AffordanceMaps(quality=prob[0] * valid, approachability=prob[1] * valid)
+
+
+def save_model(model: UNetPlusPlus, path: str | os.PathLike, extra: dict[str, Any] | None = None) -> Path:
+    """Write the weights and architecture config to ``path`` atomically (safe to load, see the module docs).
+
+    ``extra`` may hold more plain values (str, int, float, bool, lists/dicts of them) to store with them.
+    """
+    obj: dict[str, Any] = {
+        "format": WEIGHTS_FORMAT,
+        "version": WEIGHTS_VERSION,
+        "config": model.config.model_dump(),
+        "state_dict": {k: v.detach().cpu().clone() for k, v in model.state_dict().items()},
+    }
+    if extra:
+        obj["extra"] = extra
+    return atomic_write_with(path, lambda f: torch.save(obj, f))
+
+
+def _read_weights_file(path: Path) -> dict[str, Any]:
+    """``torch.load`` with ``weights_only=True``; every failure becomes a :class:`ModelError`."""
+    if not path.is_file():
+        raise ModelError(f"weights file {str(path)!r} does not exist")
+    try:
+        obj = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # corrupt zip, truncated file, a pickle with arbitrary objects, ...
+        first_line = str(exc).splitlines()[0] if str(exc) else ""
+        raise ModelError(f"cannot read weights file {str(path)!r} ({type(exc).__name__}: {first_line})") from exc
+    if not isinstance(obj, dict) or obj.get("format") not in (WEIGHTS_FORMAT, CHECKPOINT_FORMAT):
+        raise ModelError(f"{str(path)!r} is not a multicup SG-U-Net++ weights file (no format {WEIGHTS_FORMAT!r})")
+    if obj.get("version") != WEIGHTS_VERSION:
+        raise ModelError(f"{str(path)!r} has weights format version {obj.get('version')!r}, expected {WEIGHTS_VERSION}")
+    return obj
+
+
+def load_model(path: str | os.PathLike) -> UNetPlusPlus:
+    """Rebuild the model stored at ``path`` by :func:`save_model` (or a training checkpoint); eval mode.
+
+    Raises
+    ------
+    ModelError
+        If the file is missing, unreadable, not a multicup weights file, or its tensors do not fit the
+        stored architecture.
+    """
+    path = Path(path)
+    obj = _read_weights_file(path)
+    try:
+        config = UNetPPConfig(**obj.get("config", {}))
+    except (ValidationError, TypeError) as exc:
+        raise ModelError(f"{str(path)!r} has an invalid architecture config: {exc}") from exc
+    model = UNetPlusPlus(config)
+    state = obj.get("state_dict")
+    if not isinstance(state, dict):
+        raise ModelError(f"{str(path)!r} holds no state_dict")
+    try:
+        model.load_state_dict(state, strict=True)
+    except (RuntimeError, TypeError) as exc:
+        raise ModelError(f"weights in {str(path)!r} do not fit the architecture {config.model_dump()}: {exc}") from exc
+    model.eval()
+    return model
+
+
+def _default_model_resource():
+    """The bundled model as an importlib.resources Traversable (it may not exist)."""
+    return resources.files("multicup").joinpath("data", "models", "sgunetpp.pt")
+
+
+def default_model_path() -> Path:
+    """Where the bundled model lives: ``multicup/data/models/sgunetpp.pt`` (package data)."""
+    return Path(str(_default_model_resource()))
+
+
+def load_default_model() -> UNetPlusPlus:
+    """Load the bundled SG-U-Net++ weights (``multicup/data/models/sgunetpp.pt``).
+
+    Raises
+    ------
+    ModelError
+        If no model is bundled yet (train one with ``multicup train``, or use the analytic backend).
+    """
+    res = _default_model_resource()
+    if not res.is_file():
+        raise ModelError(
+            f"no bundled SG-U-Net++ model at {str(res)!r}; train one with `multicup train --data DIR --out FILE` "
+            "and pass --weights FILE, or use --backend analytic"
+        )
+    with resources.as_file(res) as path:
+        return load_model(path)

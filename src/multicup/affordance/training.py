@@ -1,0 +1,547 @@
+"""Training SG-U-Net++ on synthetic scenes labelled by the analytic method.
+
+* Labels: :func:`multicup.affordance.analytic.analytic_affordance` on each scene's ``depth_clean`` and
+  ``segmentation``, computed once and cached beside the scene as ``scene_XXXXX.labels.npz`` (written
+  atomically; recomputed when the scene's arrays or the analytic parameters change).
+* Input: the noisy ``depth``, normalised by :func:`multicup.affordance.network.normalise_depth`.
+* Loss: binary cross-entropy per map (quality, approachability), averaged over the pixels with a valid
+  input depth, summed over the two maps.
+* Each epoch: validation loss and metrics (precision of the top 1 % pixels, IoU of the affordable mask),
+  a checkpoint (``OUT.ckpt.pt``, atomic), the best weights so far (``OUT``) and a record
+  (``OUT.json``: configuration, seed, split, history of measured values).
+* Seeded: the same seed gives the same split, initial weights, batch order and crops.
+
+The library reports progress through a callback; the CLI draws it with rich.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import math
+import os
+import platform
+import time
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from multicup.affordance.analytic import AnalyticParams, analytic_affordance
+from multicup.affordance.network import CHECKPOINT_FORMAT, UNetPlusPlus, UNetPPConfig, normalise_depth, save_model
+from multicup.datasets.synthetic import list_scenes, load_scene
+from multicup.errors import InputError, ModelError
+from multicup.outputs import atomic_write_json, atomic_write_with
+
+__all__ = [
+    "TrainConfig",
+    "TrainEvent",
+    "TrainResult",
+    "LABEL_VERSION",
+    "labels_path",
+    "scene_labels",
+    "split_scenes",
+    "SceneDataset",
+    "masked_bce",
+    "top_percent_precision",
+    "mask_iou",
+    "init_model",
+    "train",
+    "artifact_paths",
+]
+
+log = logging.getLogger(__name__)
+
+LABEL_VERSION = 1  # bump when the analytic method changes its output for the same parameters
+RECORD_FORMAT = "multicup.sgunetpp.training/1"
+
+
+class TrainConfig(BaseModel):
+    """Settings of a training run. Frozen; an unknown key fails."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    epochs: int = Field(30, ge=1, le=100000)
+    batch_size: int = Field(4, ge=1, le=4096)
+    learning_rate: float = Field(1e-3, gt=0.0, le=1.0)
+    weight_decay: float = Field(0.0, ge=0.0, le=1.0)
+    seed: int = Field(0, ge=0)
+    val_fraction: float = Field(0.2, ge=0.0, lt=1.0)
+    crop_size: int | None = Field(None, ge=16, description="px, random square crops for training (None = whole images)")
+    max_steps: int | None = Field(None, ge=1, description="stop after this many optimiser steps in all")
+    bf16: bool = Field(False, description="bfloat16 autocast for the forward pass")
+    device: str = Field("cpu", description="torch device: cpu, cuda, cuda:0, ...")
+    top_percent: float = Field(1.0, gt=0.0, le=100.0, description="%, pixels ranked for the precision metric")
+    pred_threshold: float = Field(0.25, ge=0.0, lt=1.0, description="predicted affordance > this = affordable (half the stability floor)")
+    model: UNetPPConfig = UNetPPConfig()
+    analytic: AnalyticParams = AnalyticParams()
+
+    @field_validator("device")
+    @classmethod
+    def _device(cls, v: str) -> str:
+        try:
+            torch.device(v)
+        except (RuntimeError, ValueError) as exc:
+            raise ValueError(f"not a torch device: {v!r} ({exc})") from None
+        return v
+
+
+@dataclass(frozen=True)
+class TrainEvent:
+    """A progress report. ``stage`` is ``"labels"``, ``"train"``, ``"val"`` or ``"epoch"``."""
+
+    stage: str
+    epoch: int
+    done: int
+    total: int
+    loss: float | None = None
+    metrics: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """What a run produced: the paths written and the per-epoch history (measured values)."""
+
+    weights: Path
+    checkpoint: Path
+    record: Path
+    history: list[dict[str, Any]]
+    best_epoch: int | None
+
+
+# --- labels ---------------------------------------------------------------------------------------
+
+
+def labels_path(scene_path: str | os.PathLike) -> Path:
+    """``DIR/scene_XXXXX.labels.npz`` beside ``DIR/scene_XXXXX.npz``."""
+    p = Path(scene_path)
+    stem = p.name[: -len(".npz")] if p.name.endswith(".npz") else p.name
+    return p.with_name(f"{stem}.labels.npz")
+
+
+def _labels_key(scene, params: AnalyticParams) -> str:
+    """What the labels depend on: the label version, the parameters and a hash of the scene's arrays."""
+    h = hashlib.sha256()
+    for arr in (scene.depth_clean, scene.segmentation, scene.intrinsics, scene.T_world_camera):
+        h.update(np.ascontiguousarray(arr).tobytes())
+    return json.dumps({"label_version": LABEL_VERSION, "params": params.model_dump(), "scene_sha256": h.hexdigest()}, sort_keys=True)
+
+
+def scene_labels(scene_path: str | os.PathLike, params: AnalyticParams = AnalyticParams(), *, scene=None) -> tuple[np.ndarray, np.ndarray]:
+    """Analytic quality and approachability of a synthetic scene, from its cache when up to date.
+
+    Parameters
+    ----------
+    scene_path : path of ``scene_XXXXX.npz``
+    params : AnalyticParams
+    scene : SyntheticScene, optional
+        The loaded scene (saves reading it again).
+
+    Returns
+    -------
+    quality, approachability : (H, W) float32 in [0, 1]
+        From ``depth_clean`` and ``segmentation``; cached in :func:`labels_path` (atomic write).
+    """
+    scene = load_scene(scene_path) if scene is None else scene
+    key = _labels_key(scene, params)
+    cache = labels_path(scene_path)
+    shape = scene.depth_clean.shape
+    if cache.is_file():
+        try:
+            with np.load(cache, allow_pickle=False) as z:
+                if str(z["key"]) == key and z["quality"].shape == shape and z["approachability"].shape == shape:
+                    return z["quality"].astype(np.float32), z["approachability"].astype(np.float32)
+            log.info("labels of %s are out of date; recomputing", scene_path)
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+            log.warning("unreadable label cache %s (%s); recomputing", cache, exc)
+    maps = analytic_affordance(
+        scene.depth_clean,
+        scene.camera,
+        segmentation=scene.segmentation,
+        T_world_camera=scene.T_world_camera,
+        params=params,
+    )
+    q, a = maps.quality, maps.approachability
+    atomic_write_with(cache, lambda f: np.savez_compressed(f, quality=q, approachability=a, key=np.array(key)))
+    return q, a
+
+
+# --- data -----------------------------------------------------------------------------------------
+
+
+def split_scenes(paths: list[Path], val_fraction: float, seed: int) -> tuple[list[Path], list[Path]]:
+    """Seeded split into (train, validation), each in the input order.
+
+    ``round(val_fraction * n)`` scenes (at least 1 when ``val_fraction > 0``, and at most ``n - 1``) go to
+    validation.
+    """
+    n = len(paths)
+    if n == 0:
+        raise InputError("no scenes to split")
+    if val_fraction <= 0:
+        return list(paths), []
+    if n < 2:
+        raise InputError(f"a validation split needs at least 2 scenes, got {n} (or use val_fraction 0)")
+    n_val = min(n - 1, max(1, round(val_fraction * n)))
+    val_idx = set(np.random.default_rng(seed).permutation(n)[:n_val].tolist())
+    return [p for i, p in enumerate(paths) if i not in val_idx], [p for i, p in enumerate(paths) if i in val_idx]
+
+
+class SceneDataset:
+    """Synthetic scenes as network inputs and analytic targets.
+
+    ``item(i)`` returns ``x`` (2, H, W) float32 (normalised noisy depth, validity), ``target`` (2, H, W)
+    float32 (quality, approachability labels) and ``valid`` (H, W) bool (valid input depth).
+    """
+
+    def __init__(self, paths: list[Path], params: AnalyticParams, depth_scale: float) -> None:
+        self.paths = [Path(p) for p in paths]
+        self.params = params
+        self.depth_scale = depth_scale
+
+    def __len__(self) -> int:
+        return len(self.paths)
+
+    def prepare(self, progress: Callable[[int, int], None] | None = None) -> None:
+        """Compute (or check) the cached labels of every scene."""
+        for i, p in enumerate(self.paths):
+            scene_labels(p, self.params)
+            if progress:
+                progress(i + 1, len(self.paths))
+
+    def item(self, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        scene = load_scene(self.paths[i])
+        q, a = scene_labels(self.paths[i], self.params, scene=scene)
+        x = normalise_depth(scene.depth, self.depth_scale)
+        return x, np.stack([q, a]), x[1] > 0
+
+
+def _crop(arrays: tuple[np.ndarray, ...], size: int | None, rng: np.random.Generator) -> tuple[np.ndarray, ...]:
+    """The same random ``size`` x ``size`` crop of (..., H, W) arrays (none if the image is smaller)."""
+    if size is None:
+        return arrays
+    H, W = arrays[0].shape[-2:]
+    h, w = min(size, H), min(size, W)
+    r0 = int(rng.integers(0, H - h + 1))
+    c0 = int(rng.integers(0, W - w + 1))
+    return tuple(a[..., r0 : r0 + h, c0 : c0 + w] for a in arrays)
+
+
+def _collate(items: list[tuple[np.ndarray, np.ndarray, np.ndarray]], device: torch.device):
+    """Stack items, zero-padding to the largest size (padding is invalid input, so it has no loss)."""
+    H = max(it[0].shape[-2] for it in items)
+    W = max(it[0].shape[-1] for it in items)
+    x = np.zeros((len(items), 2, H, W), np.float32)
+    y = np.zeros((len(items), 2, H, W), np.float32)
+    v = np.zeros((len(items), H, W), bool)
+    for b, (xi, yi, vi) in enumerate(items):
+        h, w = xi.shape[-2:]
+        x[b, :, :h, :w], y[b, :, :h, :w], v[b, :h, :w] = xi, yi, vi
+    return torch.from_numpy(x).to(device), torch.from_numpy(y).to(device), torch.from_numpy(v).to(device)
+
+
+# --- loss and metrics -----------------------------------------------------------------------------
+
+
+def masked_bce(logits: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """Binary cross-entropy of each map over the valid pixels, summed over the maps.
+
+    Parameters
+    ----------
+    logits, target : (B, C, H, W) float; target in [0, 1]
+    valid : (B, H, W) bool
+
+    Returns
+    -------
+    scalar tensor: ``sum_c mean_{valid pixels} BCE``; 0 if no pixel is valid.
+    """
+    loss = F.binary_cross_entropy_with_logits(logits.float(), target.float(), reduction="none")
+    w = valid[:, None].to(loss.dtype)
+    per_map = (loss * w).sum(dim=(0, 2, 3)) / w.sum(dim=(0, 2, 3)).clamp_min(1.0)
+    return per_map.sum()
+
+
+def top_percent_precision(
+    pred: np.ndarray,
+    label: np.ndarray,
+    *,
+    percent: float = 1.0,
+    valid: np.ndarray | None = None,
+    label_threshold: float = 0.0,
+) -> float:
+    """Share of the top ``percent`` % pixels by ``pred`` whose ``label`` is above ``label_threshold``.
+
+    Parameters
+    ----------
+    pred, label : (H, W) float
+    percent : float, % of the valid pixels (at least one pixel is ranked)
+    valid : (H, W) bool, optional, pixels to rank (default all)
+    label_threshold : float
+
+    Returns
+    -------
+    float in [0, 1]; NaN when no pixel is valid. Ties in ``pred`` are broken by pixel order.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> pred = np.arange(100.0).reshape(10, 10); label = np.zeros((10, 10)); label.flat[95:] = 1
+    >>> top_percent_precision(pred, label, percent=10.0)
+    0.5
+    """
+    pred = np.asarray(pred, dtype=np.float64)
+    label = np.asarray(label, dtype=np.float64)
+    if pred.shape != label.shape:
+        raise InputError(f"pred and label must have the same shape, got {pred.shape} and {label.shape}")
+    keep = np.ones(pred.shape, bool) if valid is None else np.asarray(valid, bool)
+    p, lab = pred[keep], label[keep]
+    if p.size == 0:
+        return float("nan")
+    k = max(1, math.ceil(p.size * percent / 100.0))
+    top = np.argsort(-p, kind="stable")[:k]
+    return float(np.mean(lab[top] > label_threshold))
+
+
+def mask_iou(
+    pred: np.ndarray,
+    label: np.ndarray,
+    *,
+    pred_threshold: float = 0.25,
+    label_threshold: float = 0.0,
+    valid: np.ndarray | None = None,
+) -> float:
+    """IoU of the affordable masks ``pred > pred_threshold`` and ``label > label_threshold``.
+
+    Returns 1.0 when both masks are empty (nothing to find, nothing found).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> a = np.zeros((4, 4)); a[:2] = 1; b = np.zeros((4, 4)); b[1:3] = 1
+    >>> round(mask_iou(a, b), 4)
+    0.3333
+    """
+    pred = np.asarray(pred, dtype=np.float64)
+    label = np.asarray(label, dtype=np.float64)
+    if pred.shape != label.shape:
+        raise InputError(f"pred and label must have the same shape, got {pred.shape} and {label.shape}")
+    A = pred > pred_threshold
+    B = label > label_threshold
+    if valid is not None:
+        v = np.asarray(valid, bool)
+        A, B = A & v, B & v
+    union = np.count_nonzero(A | B)
+    return 1.0 if union == 0 else float(np.count_nonzero(A & B) / union)
+
+
+# --- model and run --------------------------------------------------------------------------------
+
+
+def init_model(config: UNetPPConfig, seed: int) -> UNetPlusPlus:
+    """A freshly initialised model; the same seed gives the same weights (global RNG left untouched)."""
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        return UNetPlusPlus(config)
+
+
+def artifact_paths(out: str | os.PathLike) -> tuple[Path, Path, Path]:
+    """``(weights, checkpoint, record)`` for an output ``OUT``: ``OUT``, ``OUT.ckpt.pt`` (stem-based), ``OUT.json``."""
+    out = Path(out)
+    return out, out.with_name(out.stem + ".ckpt.pt"), out.with_suffix(".json")
+
+
+def _evaluate(model: UNetPlusPlus, data: SceneDataset, config: TrainConfig, device: torch.device, progress, epoch: int) -> dict[str, float]:
+    """Validation loss and metrics, averaged over the scenes (each scene whole, batch of 1)."""
+    model.eval()
+    losses, precisions, ious = [], [], []
+    with torch.inference_mode():
+        for i in range(len(data)):
+            x, y, v = _collate([data.item(i)], device)
+            with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=config.bf16):
+                logits = model(x)
+            losses.append(float(masked_bce(logits, y, v)))
+            prob = torch.sigmoid(logits.float())[0].cpu().numpy()
+            lab = y[0].cpu().numpy()
+            valid = v[0].cpu().numpy()
+            pred_aff = prob[0] * prob[1]
+            label_aff = lab[0] * lab[1]
+            precisions.append(top_percent_precision(pred_aff, label_aff, percent=config.top_percent, valid=valid))
+            ious.append(mask_iou(pred_aff, label_aff, pred_threshold=config.pred_threshold, valid=valid))
+            if progress:
+                progress(TrainEvent("val", epoch, i + 1, len(data), losses[-1]))
+    finite = [p for p in precisions if np.isfinite(p)]
+    return {
+        "val_loss": float(np.mean(losses)),
+        # None (JSON null) when no validation image had a valid pixel
+        f"val_precision_top{config.top_percent:g}pct": float(np.mean(finite)) if finite else None,
+        "val_iou": float(np.mean(ious)),
+    }
+
+
+def _environment(device: torch.device) -> dict[str, Any]:
+    return {
+        "torch": torch.__version__,
+        "numpy": np.__version__,
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "device": str(device),
+        "torch_threads": torch.get_num_threads(),
+    }
+
+
+def train(
+    data_dir: str | os.PathLike,
+    out: str | os.PathLike,
+    config: TrainConfig = TrainConfig(),
+    *,
+    resume: bool = False,
+    progress: Callable[[TrainEvent], None] | None = None,
+) -> TrainResult:
+    """Train SG-U-Net++ on the synthetic scenes in ``data_dir``; write weights, checkpoint and record.
+
+    Parameters
+    ----------
+    data_dir : folder of ``scene_XXXXX.npz`` + ``.json`` (see :mod:`multicup.datasets.synthetic`)
+    out : path of the weights file (the best epoch by validation loss, or the last without validation)
+    config : TrainConfig
+    resume : bool
+        Continue from the checkpoint if it exists (its settings must match ``config``, except ``epochs``,
+        ``max_steps`` and ``device``).
+    progress : callable(TrainEvent), optional
+
+    Returns
+    -------
+    TrainResult
+
+    Raises
+    ------
+    InputError
+        If the folder has no scenes, or too few for the split.
+    ModelError
+        If ``resume`` finds a checkpoint that is unreadable or from other settings.
+    """
+    weights_path, ckpt_path, record_path = artifact_paths(out)
+    device = torch.device(config.device)
+    paths = list_scenes(data_dir)
+    if not paths:
+        raise InputError(f"no complete scenes (scene_XXXXX.npz + .json) in {str(data_dir)!r}")
+    train_paths, val_paths = split_scenes(paths, config.val_fraction, config.seed)
+    params = config.analytic
+    train_data = SceneDataset(train_paths, params, config.model.depth_scale)
+    val_data = SceneDataset(val_paths, params, config.model.depth_scale)
+
+    def label_progress(done: int, total: int) -> None:
+        if progress:
+            progress(TrainEvent("labels", 0, done, total))
+
+    SceneDataset(paths, params, config.model.depth_scale).prepare(label_progress)
+
+    model = init_model(config.model, config.seed).to(device)
+    optimiser = torch.optim.Adam(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
+    history: list[dict[str, Any]] = []
+    start_epoch, step = 0, 0
+    best_loss, best_epoch = math.inf, None
+    comparable = config.model_dump(exclude={"epochs", "max_steps", "device"})
+    if resume and ckpt_path.is_file():
+        ck = _read_checkpoint(ckpt_path)
+        if ck.get("train_config") != json.dumps(comparable, sort_keys=True):
+            raise ModelError(f"checkpoint {str(ckpt_path)!r} was made with other settings; remove it or match them")
+        try:
+            model.load_state_dict(ck["state_dict"])
+            optimiser.load_state_dict(ck["optimizer"])
+        except (KeyError, RuntimeError, ValueError) as exc:
+            raise ModelError(f"checkpoint {str(ckpt_path)!r} does not fit the model: {exc}") from exc
+        start_epoch, step = int(ck["epoch"]) + 1, int(ck["step"])
+        history = json.loads(ck["history"])
+        best_loss = float(ck["best_loss"])
+        best_epoch = None if ck["best_epoch"] < 0 else int(ck["best_epoch"])
+        log.info("resuming from %s after epoch %d", ckpt_path, start_epoch - 1)
+
+    n_batches = math.ceil(len(train_data) / config.batch_size)
+    record: dict[str, Any] = {
+        "format": RECORD_FORMAT,
+        "seed": config.seed,
+        "config": config.model_dump(),
+        "data_dir": str(Path(data_dir).resolve()),
+        "split": {"train": [p.name for p in train_paths], "val": [p.name for p in val_paths]},
+        "label_version": LABEL_VERSION,
+        "environment": _environment(device),
+        "weights": weights_path.name,
+        "checkpoint": ckpt_path.name,
+        "history": history,
+        "note": "every number in history was measured by this run",
+    }
+    for epoch in range(start_epoch, config.epochs):
+        if config.max_steps is not None and step >= config.max_steps:
+            break
+        t0 = time.perf_counter()
+        rng = np.random.default_rng([config.seed, epoch])
+        order = rng.permutation(len(train_data))
+        model.train()
+        losses = []
+        for b in range(n_batches):
+            items = [_crop(train_data.item(int(i)), config.crop_size, rng) for i in order[b * config.batch_size : (b + 1) * config.batch_size]]
+            x, y, v = _collate(items, device)
+            with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=config.bf16):
+                logits = model(x)
+            loss = masked_bce(logits, y, v)
+            optimiser.zero_grad(set_to_none=True)
+            loss.backward()
+            optimiser.step()
+            step += 1
+            losses.append(float(loss.detach()))
+            if progress:
+                progress(TrainEvent("train", epoch, b + 1, n_batches, losses[-1]))
+            if config.max_steps is not None and step >= config.max_steps:
+                break
+        entry: dict[str, Any] = {"epoch": epoch, "steps": step, "train_loss": float(np.mean(losses))}
+        if len(val_data):
+            entry.update(_evaluate(model, val_data, config, device, progress, epoch))
+        entry["seconds"] = round(time.perf_counter() - t0, 3)
+        history.append(entry)
+        # the weights file holds the epoch with the lowest validation loss (the last one without validation)
+        if not len(val_data) or entry["val_loss"] < best_loss or best_epoch is None:
+            best_loss, best_epoch = entry.get("val_loss", math.inf), epoch
+            save_model(model, weights_path, extra={"epoch": epoch, "seed": config.seed})
+        _write_checkpoint(ckpt_path, model, optimiser, epoch, step, history, best_loss, best_epoch, comparable)
+        record.update(history=history, best_epoch=best_epoch, steps=step)
+        atomic_write_json(record_path, record)
+        if progress:
+            progress(TrainEvent("epoch", epoch, epoch + 1, config.epochs, entry["train_loss"], dict(entry)))
+    if not record_path.is_file():  # nothing left to do after a resume
+        record.update(history=history, best_epoch=best_epoch, steps=step)
+        atomic_write_json(record_path, record)
+    return TrainResult(weights_path, ckpt_path, record_path, history, best_epoch)
+
+
+def _write_checkpoint(path: Path, model, optimiser, epoch, step, history, best_loss, best_epoch, comparable) -> None:
+    obj = {
+        "format": CHECKPOINT_FORMAT,
+        "version": 1,
+        "config": model.config.model_dump(),
+        "state_dict": {k: v.detach().cpu().clone() for k, v in model.state_dict().items()},
+        "optimizer": optimiser.state_dict(),
+        "epoch": int(epoch),
+        "step": int(step),
+        "history": json.dumps(history),
+        "best_loss": float(best_loss),
+        "best_epoch": -1 if best_epoch is None else int(best_epoch),
+        "train_config": json.dumps(comparable, sort_keys=True),
+    }
+    atomic_write_with(path, lambda f: torch.save(obj, f))
+
+
+def _read_checkpoint(path: Path) -> dict[str, Any]:
+    try:
+        obj = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise ModelError(f"cannot read checkpoint {str(path)!r}: {type(exc).__name__}") from exc
+    if not isinstance(obj, dict) or obj.get("format") != CHECKPOINT_FORMAT:
+        raise ModelError(f"{str(path)!r} is not a multicup SG-U-Net++ training checkpoint")
+    return obj

@@ -1,0 +1,322 @@
+"""Training: label cache, split, seeding, loss, metrics, a tiny run, resume and the CLI."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from multicup.affordance.analytic import AnalyticParams
+from multicup.affordance.network import UNetPPConfig, load_model
+from multicup.affordance.training import (
+    TrainConfig,
+    artifact_paths,
+    init_model,
+    labels_path,
+    mask_iou,
+    masked_bce,
+    scene_labels,
+    split_scenes,
+    top_percent_precision,
+    train,
+)
+from multicup.errors import InputError, ModelError
+from tests.affordance.test_analytic import camera, render
+
+TINY_MODEL = UNetPPConfig(levels=3, base_width=8)
+
+
+def write_scenes(directory, n: int = 6, seed: int = 0, h: int = 72, w: int = 96):
+    """``n`` synthetic scenes (format multicup-scene/1) with 1-3 random boxes each, noisy depth with holes."""
+    rng = np.random.default_rng(seed)
+    K, T = camera(h, w, f=150.0, height=0.45)
+    directory.mkdir(parents=True, exist_ok=True)
+    for index in range(n):
+        boxes, objects = [], []
+        for k in range(1, int(rng.integers(1, 4)) + 1):
+            cx, cy = rng.uniform(-0.08, 0.08, 2)
+            sx, sy, sz = rng.uniform(0.04, 0.08), rng.uniform(0.04, 0.08), rng.uniform(0.03, 0.12)
+            boxes.append(((cx - sx / 2, cy - sy / 2, 0.0), (cx + sx / 2, cy + sy / 2, sz), k))
+            objects.append({"id": k, "family": "box", "size_m": [sx, sy, sz], "mass_kg": 0.2,
+                            "position": [cx, cy, sz / 2], "quaternion_xyzw": [0.0, 0.0, 0.0, 1.0]})
+        clean, seg = render(K, T, boxes)
+        noisy = np.where(clean > 0, clean + rng.normal(0.0, 0.001, clean.shape), 0.0).astype(np.float32)
+        noisy[rng.random(clean.shape) < 0.02] = 0.0
+        np.savez_compressed(directory / f"scene_{index:05d}.npz", depth=noisy, depth_clean=clean, segmentation=seg,
+                            intrinsics=K.matrix, T_world_camera=T)
+        meta = {"format": "multicup-scene/1", "seed": seed, "index": index, "width": w, "height": h, "objects": objects}
+        (directory / f"scene_{index:05d}.json").write_text(json.dumps(meta))
+    return sorted(directory.glob("scene_?????.npz"))
+
+
+@pytest.fixture(scope="module")
+def scenes(tmp_path_factory):
+    d = tmp_path_factory.mktemp("scenes")
+    return d, write_scenes(d)
+
+
+# --- labels -------------------------------------------------------------------------------------
+
+
+def test_labels_are_cached_and_invalidated(tmp_path):
+    paths = write_scenes(tmp_path / "s", n=1)
+    p = paths[0]
+    cache = labels_path(p)
+    assert cache.name == "scene_00000.labels.npz"
+    q, a = scene_labels(p)
+    assert cache.is_file() and q.shape == (72, 96) and q.dtype == np.float32 and a.dtype == np.float32
+    assert q.max() > 0 and a.max() == 1.0
+    stamp = cache.stat().st_mtime_ns
+    q2, a2 = scene_labels(p)
+    assert cache.stat().st_mtime_ns == stamp  # read from the cache
+    np.testing.assert_array_equal(q, q2)
+    np.testing.assert_array_equal(a, a2)
+    q3, _ = scene_labels(p, AnalyticParams(cup_radius=0.02))  # other parameters: recomputed
+    assert cache.stat().st_mtime_ns != stamp and np.count_nonzero(q3) < np.count_nonzero(q)
+    cache.write_bytes(b"garbage")  # a corrupt cache is recomputed, not fatal
+    q4, _ = scene_labels(p)
+    np.testing.assert_array_equal(q, q4)
+    assert not list(tmp_path.glob("s/.*.tmp"))  # atomic writes leave no temporary files
+
+
+def test_labels_come_from_clean_depth_and_segmentation(tmp_path):
+    from multicup.affordance.analytic import analytic_affordance
+    from multicup.datasets.synthetic import load_scene
+
+    p = write_scenes(tmp_path / "s", n=1, seed=3)[0]
+    scene = load_scene(p)
+    want = analytic_affordance(scene.depth_clean, scene.camera, segmentation=scene.segmentation, T_world_camera=scene.T_world_camera)
+    q, a = scene_labels(p)
+    np.testing.assert_array_equal(q, want.quality)
+    np.testing.assert_array_equal(a, want.approachability)
+
+
+# --- split and seeding --------------------------------------------------------------------------
+
+
+def test_split_is_seeded_and_disjoint(tmp_path):
+    from pathlib import Path
+
+    paths = [Path(f"scene_{i:05d}.npz") for i in range(20)]
+    tr, va = split_scenes(paths, 0.25, seed=0)
+    assert len(va) == 5 and len(tr) == 15 and not set(tr) & set(va) and set(tr) | set(va) == set(paths)
+    assert split_scenes(paths, 0.25, seed=0) == (tr, va)
+    assert split_scenes(paths, 0.25, seed=1)[1] != va
+    assert split_scenes(paths, 0.0, seed=0) == (paths, [])
+    assert len(split_scenes(paths[:2], 0.01, seed=0)[1]) == 1  # at least one validation scene
+    with pytest.raises(InputError):
+        split_scenes(paths[:1], 0.2, seed=0)
+    with pytest.raises(InputError):
+        split_scenes([], 0.2, seed=0)
+
+
+def test_same_seed_same_initial_weights():
+    a, b, c = init_model(TINY_MODEL, 7), init_model(TINY_MODEL, 7), init_model(TINY_MODEL, 8)
+    for (k, va), vb, vc in zip(a.state_dict().items(), b.state_dict().values(), c.state_dict().values()):
+        assert torch.equal(va, vb), k
+    assert any(not torch.equal(va, vc) for va, vc in zip(a.state_dict().values(), c.state_dict().values()))
+
+
+# --- loss and metrics ---------------------------------------------------------------------------
+
+
+def test_masked_bce_ignores_invalid_pixels():
+    torch.manual_seed(0)
+    target = (torch.rand(2, 2, 8, 8) > 0.5).float()
+    valid = torch.ones(2, 8, 8, dtype=torch.bool)
+    valid[:, :4] = False
+    logits = torch.randn(2, 2, 8, 8)
+    other = logits.clone()
+    other[:, :, :4] = 50.0 * (1 - 2 * target[:, :, :4])  # confidently wrong where invalid
+    assert torch.allclose(masked_bce(logits, target, valid), masked_bce(other, target, valid))
+    perfect = 50.0 * (2 * target - 1)
+    assert float(masked_bce(perfect, target, valid)) < 1e-6
+    assert float(masked_bce(logits, target, torch.zeros_like(valid))) == 0.0
+    # a constant logit of 0 costs ln 2 per map
+    assert np.isclose(float(masked_bce(torch.zeros(1, 2, 4, 4), torch.ones(1, 2, 4, 4), torch.ones(1, 4, 4, dtype=torch.bool))), 2 * np.log(2))
+
+
+def test_top_percent_precision_known_answers():
+    pred = np.arange(10000, dtype=float).reshape(100, 100)  # the top 1 % are flat indices 9900..9999
+    label = np.zeros((100, 100))
+    label.flat[9950:] = 1.0
+    assert top_percent_precision(pred, label) == 0.5
+    label.flat[9900:] = 0.3
+    assert top_percent_precision(pred, label) == 1.0
+    assert top_percent_precision(pred, label, label_threshold=0.5) == 0.0
+    assert top_percent_precision(pred, label, percent=2.0) == 0.5  # top 200: 100 positives
+    valid = np.zeros((100, 100), bool)
+    valid.flat[:100] = True  # only 100 valid pixels -> the top 1 pixel (index 99) is negative
+    assert top_percent_precision(pred, label, valid=valid) == 0.0
+    assert np.isnan(top_percent_precision(pred, label, valid=np.zeros((100, 100), bool)))
+    with pytest.raises(InputError):
+        top_percent_precision(pred, label[:5])
+
+
+def test_mask_iou_known_answers():
+    a = np.zeros((10, 10))
+    b = np.zeros((10, 10))
+    a[:4] = 0.9  # 40 pixels
+    b[2:6] = 0.5  # 40 pixels, 20 shared
+    assert mask_iou(a, b) == pytest.approx(20 / 60)
+    assert mask_iou(a, a) == 1.0
+    assert mask_iou(np.zeros((3, 3)), np.zeros((3, 3))) == 1.0
+    assert mask_iou(a, np.zeros((10, 10))) == 0.0
+    assert mask_iou(a, b, pred_threshold=0.95) == 0.0  # nothing predicted
+    valid = np.zeros((10, 10), bool)
+    valid[2:4] = True
+    assert mask_iou(a, b, valid=valid) == 1.0
+
+
+# --- a tiny run ---------------------------------------------------------------------------------
+
+
+def _tiny_config(**kw) -> TrainConfig:
+    base = dict(epochs=10, batch_size=2, val_fraction=0.34, seed=0, learning_rate=5e-3, model=TINY_MODEL)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def test_tiny_training_run_lowers_the_loss_and_records_everything(scenes, tmp_path):
+    data, paths = scenes
+    out = tmp_path / "model.pt"
+    events = []
+    result = train(data, out, _tiny_config(), progress=events.append)
+    weights, ckpt, record = artifact_paths(out)
+    assert (result.weights, result.checkpoint, result.record) == (weights, ckpt, record)
+    assert weights.is_file() and ckpt.is_file() and record.is_file()
+    assert ckpt.name == "model.ckpt.pt" and record.name == "model.json"
+    hist = result.history
+    assert len(hist) == 10 and hist[-1]["steps"] == 20  # 4 training scenes, batches of 2
+    assert hist[-1]["train_loss"] < 0.85 * hist[0]["train_loss"]
+    for h in hist:
+        assert {"val_loss", "val_iou", "val_precision_top1pct", "seconds"} <= set(h)
+        assert 0.0 <= h["val_iou"] <= 1.0
+    rec = json.loads(record.read_text())
+    assert rec["seed"] == 0 and rec["config"]["model"] == TINY_MODEL.model_dump()
+    assert len(rec["split"]["val"]) == 2 and len(rec["split"]["train"]) == 4
+    assert rec["history"] == hist and rec["best_epoch"] == result.best_epoch
+    assert rec["environment"]["torch"] == torch.__version__
+    assert {e.stage for e in events} == {"labels", "train", "val", "epoch"}
+    assert all(labels_path(p).is_file() for p in paths)
+    model = load_model(weights)  # loads with the safe loader; so does the checkpoint
+    assert model.config == TINY_MODEL and load_model(ckpt).config == TINY_MODEL
+    best = min(range(len(hist)), key=lambda i: hist[i]["val_loss"])
+    assert result.best_epoch == best
+
+
+def test_same_seed_same_run(scenes, tmp_path):
+    data, _ = scenes
+    cfg = _tiny_config(epochs=1, max_steps=2)
+    a = train(data, tmp_path / "a.pt", cfg).history
+    b = train(data, tmp_path / "b.pt", cfg).history
+    strip = lambda hist: [{k: v for k, v in h.items() if k != "seconds"} for h in hist]  # noqa: E731
+    assert strip(a) == strip(b)
+    wa, wb = torch.load(tmp_path / "a.pt", weights_only=True), torch.load(tmp_path / "b.pt", weights_only=True)
+    assert all(torch.equal(wa["state_dict"][k], wb["state_dict"][k]) for k in wa["state_dict"])
+
+
+def test_resume_continues_from_the_checkpoint(scenes, tmp_path):
+    data, _ = scenes
+    out = tmp_path / "r.pt"
+    first = train(data, out, _tiny_config(epochs=2, max_steps=None, crop_size=48))
+    assert [h["epoch"] for h in first.history] == [0, 1]
+    more = train(data, out, _tiny_config(epochs=3, crop_size=48), resume=True)
+    assert [h["epoch"] for h in more.history] == [0, 1, 2]
+    assert more.history[:2] == first.history
+    with pytest.raises(ModelError, match="other settings"):
+        train(data, out, _tiny_config(epochs=4, crop_size=48, learning_rate=1e-4), resume=True)
+
+
+def test_no_validation_keeps_the_last_epoch(scenes, tmp_path):
+    data, _ = scenes
+    result = train(data, tmp_path / "nv.pt", _tiny_config(epochs=2, val_fraction=0.0, max_steps=4))
+    assert result.best_epoch == 1 and "val_loss" not in result.history[-1]
+
+
+def test_empty_folder_raises_input_error(tmp_path):
+    with pytest.raises(InputError):
+        train(tmp_path, tmp_path / "m.pt", _tiny_config())
+
+
+# --- CLI ----------------------------------------------------------------------------------------
+
+
+def _parser():
+    from multicup.cli import affordance as cli
+
+    parser = argparse.ArgumentParser(prog="multicup")
+    sub = parser.add_subparsers(dest="command", required=True)
+    cli.register(sub)
+    return parser
+
+
+def test_register_adds_train_and_affordance():
+    parser = _parser()
+    args = parser.parse_args(["train", "--data", "d", "--out", "m.pt"])
+    assert callable(args.func) and args.epochs == 30 and args.seed == 0
+    args = parser.parse_args(["affordance", "--depth", "d.npy", "--intrinsics", "k.json", "--out", "a.png"])
+    assert callable(args.func) and args.backend == "model"
+
+
+def test_cli_train_and_affordance(scenes, tmp_path, capsys):
+    from PIL import Image
+
+    from multicup.datasets.synthetic import load_scene
+
+    data, paths = scenes
+    parser = _parser()
+    out = tmp_path / "cli.pt"
+    args = parser.parse_args(["train", "--data", str(data), "--out", str(out), "--epochs", "1", "--batch-size", "2",
+                              "--max-steps", "2", "--levels", "3", "--base-width", "8", "--val-fraction", "0.34"])
+    assert args.func(args) == 0 and out.is_file() and out.with_suffix(".json").is_file()
+
+    scene = load_scene(paths[0])
+    np.save(tmp_path / "depth.npy", scene.depth)
+    K = scene.camera
+    (tmp_path / "k.json").write_text(json.dumps({"fx": K.fx, "fy": K.fy, "cx": K.cx, "cy": K.cy}))
+    for backend in ("analytic", "model"):
+        png = tmp_path / f"aff_{backend}.png"
+        argv = ["affordance", "--depth", str(tmp_path / "depth.npy"), "--intrinsics", str(tmp_path / "k.json"),
+                "--backend", backend, "--out", str(png), "--save-maps", str(tmp_path / f"{backend}.npz")]
+        if backend == "model":
+            argv += ["--weights", str(out)]
+        args = parser.parse_args(argv)
+        assert args.func(args) == 0
+        img = np.asarray(Image.open(png))
+        assert img.shape == scene.depth.shape and img.dtype == np.uint8
+        with np.load(tmp_path / f"{backend}.npz") as z:
+            np.testing.assert_array_equal(img, np.round(z["affordance"] * 255).astype(np.uint8))
+    assert "wrote" in capsys.readouterr().out
+
+
+def test_cli_errors(tmp_path):
+    from multicup.errors import ConfigError, MulticupError
+
+    parser = _parser()
+    args = parser.parse_args(["train", "--data", str(tmp_path), "--out", str(tmp_path / "m.pt"), "--val-fraction", "1.5"])
+    with pytest.raises(ConfigError, match="val_fraction"):
+        args.func(args)
+    np.save(tmp_path / "d.npy", np.full((8, 8), 0.5, np.float32))
+    (tmp_path / "k.json").write_text(json.dumps({"fx": 50, "fy": 50, "cx": 3.5, "cy": 3.5}))
+    base = ["affordance", "--depth", str(tmp_path / "d.npy"), "--intrinsics", str(tmp_path / "k.json"), "--out", str(tmp_path / "a.png")]
+    args = parser.parse_args(base + ["--backend", "analytic", "--weights", "w.pt"])
+    with pytest.raises(InputError):
+        args.func(args)
+    args = parser.parse_args(base + ["--weights", str(tmp_path / "missing.pt")])
+    with pytest.raises(ModelError):
+        args.func(args)
+    assert issubclass(ModelError, MulticupError)
+
+
+def test_bf16_autocast_and_device_validation(scenes, tmp_path):
+    from pydantic import ValidationError
+
+    data, _ = scenes
+    result = train(data, tmp_path / "bf16.pt", _tiny_config(epochs=1, max_steps=1, bf16=True))
+    assert np.isfinite(result.history[0]["train_loss"]) and np.isfinite(result.history[0]["val_loss"])
+    with pytest.raises(ValidationError):
+        TrainConfig(device="gpu0")
