@@ -55,13 +55,14 @@ def test_grasps_satisfy_eq3_and_eq4(frame, gripper):
 
 @pytest.mark.parametrize("gripper", ["two-cup", "four-cup"])
 def test_refined_grasps_satisfy_eq3_and_eq4_on_footprint_planes(frame, gripper):
-    """Refined grasps (the default), checked against the plane fitted under each cup's footprint."""
+    """Refined grasps (the default), checked against the plane fitted to the scene under each cup's
+    footprint (all valid points, as the evaluation metric does)."""
     obs, aff = frame
     g = load_gripper(gripper)
     p = plan(obs, aff, g)
     assert p.mode == "multi" and p.counts["refined"] >= 1
     pc = obs.intrinsics.unproject(obs.depth)
-    m = (aff > 0.5) & np.isfinite(pc[..., 2])
+    m = np.isfinite(pc[..., 2])
     pts = apply_transform(obs.T_world_camera, pc[m])
     tree = cKDTree(pts)
     for grasp in [p.best, *p.alternatives]:

@@ -290,7 +290,7 @@ def load_default_model() -> UNetPlusPlus:
     if not res.is_file():
         raise ModelError(
             f"no bundled SG-U-Net++ model at {str(res)!r}; train one with `multicup train --data DIR --out FILE` "
-            "and pass --weights FILE, or use --backend analytic"
+            "and pass --weights FILE, or use the analytic backend (--affordance analytic / --backend analytic)"
         )
     with resources.as_file(res) as path:
         return load_model(path)

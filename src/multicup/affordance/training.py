@@ -26,7 +26,7 @@ import time
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Literal
 
 import numpy as np
 import torch
@@ -71,6 +71,10 @@ class TrainConfig(BaseModel):
     batch_size: int = Field(4, ge=1, le=4096)
     learning_rate: float = Field(1e-3, gt=0.0, le=1.0)
     weight_decay: float = Field(0.0, ge=0.0, le=1.0)
+    lr_schedule: Literal["constant", "cosine"] = Field(
+        "constant", description="constant, or cosine decay from learning_rate to lr_final_fraction x learning_rate over the run's steps"
+    )
+    lr_final_fraction: float = Field(0.02, ge=0.0, le=1.0, description="cosine: the last step's learning rate / learning_rate")
     seed: int = Field(0, ge=0)
     val_fraction: float = Field(0.2, ge=0.0, lt=1.0)
     crop_size: int | None = Field(None, ge=16, description="px, random square crops for training (None = whole images)")
@@ -464,6 +468,17 @@ def train(
         log.info("resuming from %s after epoch %d", ckpt_path, start_epoch - 1)
 
     n_batches = math.ceil(len(train_data) / config.batch_size)
+    total_steps = config.epochs * n_batches if config.max_steps is None else min(config.max_steps, config.epochs * n_batches)
+
+    def set_lr(at_step: int) -> None:
+        """The learning rate of optimiser step ``at_step`` (0-based) under ``config.lr_schedule``."""
+        lr = config.learning_rate
+        if config.lr_schedule == "cosine":
+            t = min(at_step, total_steps - 1) / max(1, total_steps - 1)
+            f = config.lr_final_fraction
+            lr = config.learning_rate * (f + (1.0 - f) * 0.5 * (1.0 + math.cos(math.pi * t)))
+        for g in optimiser.param_groups:
+            g["lr"] = lr
     record: dict[str, Any] = {
         "format": RECORD_FORMAT,
         "seed": config.seed,
@@ -491,6 +506,7 @@ def train(
             with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=config.bf16):
                 logits = model(x)
             loss = masked_bce(logits, y, v)
+            set_lr(step)
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
             optimiser.step()
@@ -500,7 +516,7 @@ def train(
                 progress(TrainEvent("train", epoch, b + 1, n_batches, losses[-1]))
             if config.max_steps is not None and step >= config.max_steps:
                 break
-        entry: dict[str, Any] = {"epoch": epoch, "steps": step, "train_loss": float(np.mean(losses))}
+        entry: dict[str, Any] = {"epoch": epoch, "steps": step, "train_loss": float(np.mean(losses)), "lr": optimiser.param_groups[0]["lr"]}
         if len(val_data):
             entry.update(_evaluate(model, val_data, config, device, progress, epoch))
         entry["seconds"] = round(time.perf_counter() - t0, 3)

@@ -42,7 +42,10 @@ def register(sub) -> None:
     p.add_argument("--depth-scale", type=float, default=None, help="metres per depth unit of a 16-bit PNG (e.g. 0.0001 Suction FCN, 0.001 RealSense)")
     p.add_argument("--intrinsics", required=True, help="3x3 camera matrix: .txt (Suction FCN layout), .npy or .json")
     p.add_argument("--camera-pose", default=None, help="T_world_camera 4x4 (.txt, .npy, .json); default: camera turned 180 deg about x")
-    p.add_argument("--affordance", default=None, help="affordance map: .png, .npy or Suction FCN .h5 (default: the analytic backend when available)")
+    p.add_argument("--affordance", default="model", help="'model' (the shipped SG-U-Net++, default), 'analytic', or a map file: .png, .npy or Suction FCN .h5")
+    p.add_argument("--weights", default=None, help="weights file for --affordance model (default: the shipped one)")
+    p.add_argument("--mask", default=None, help="workspace (bin region) mask: .png or .npy, non-zero = inside")
+    p.add_argument("--background", default=None, help="depth of the empty bin (same format and scale as --depth): pixels within 2 cm of it are not affordable")
     p.add_argument("--color", default=None, help="optional colour image drawn under the overlay")
     p.add_argument("--out", required=True, help="output folder")
     add_planner_options(p)
@@ -50,8 +53,14 @@ def register(sub) -> None:
 
 
 def load_inputs(args: argparse.Namespace):
-    """Read the observation and the affordance named on the command line."""
-    from multicup.datasets.files import read_affordance, read_camera_pose, read_depth, read_intrinsics
+    """Read the observation named on the command line and compute or read its affordance.
+
+    Returns
+    -------
+    observation, affordance (H, W) float32, description of the affordance source
+    """
+    from multicup.affordance.source import BACKENDS, compute_affordance
+    from multicup.datasets.files import read_camera_pose, read_depth, read_intrinsics, read_mask
     from multicup.geometry.transforms import default_T_world_camera
     from multicup.types import Observation
 
@@ -60,10 +69,18 @@ def load_inputs(args: argparse.Namespace):
     intr = read_intrinsics(args.intrinsics, W, H)
     T = read_camera_pose(args.camera_pose) if args.camera_pose else default_T_world_camera()
     obs = Observation(depth, intr, T)
-    if args.affordance is None:
-        raise InputError("no --affordance given (the learned and analytic backends arrive with the affordance module)")
-    aff = read_affordance(args.affordance, depth.shape)
-    return obs, aff
+    mask = read_mask(args.mask, depth.shape) if args.mask else None
+    background = None
+    if args.background:
+        background = read_depth(args.background, args.depth_scale)
+        if background.shape != depth.shape:
+            raise InputError(f"background {args.background} is {background.shape}, the depth is {depth.shape}")
+    if args.weights and args.affordance != "model":
+        raise InputError("--weights applies to --affordance model only")
+    if args.affordance not in BACKENDS and not Path(args.affordance).exists():
+        raise InputError(f"affordance file not found: {args.affordance} (or use 'model' or 'analytic')")
+    aff, desc = compute_affordance(args.affordance, obs.depth, intr, T, mask, background, args.weights)
+    return obs, aff, desc
 
 
 def write_plan_outputs(out: Path, plan, affordance: np.ndarray, intrinsics, background=None, extra: dict | None = None) -> None:
@@ -102,7 +119,7 @@ def run(args: argparse.Namespace) -> int:
 
     gripper = load_gripper(args.gripper)
     cfg = planner_config(args)
-    obs, aff = load_inputs(args)
+    obs, aff, aff_desc = load_inputs(args)
     background = None
     if args.color:
         from multicup.datasets.files import _existing, _read_image
@@ -112,8 +129,10 @@ def run(args: argparse.Namespace) -> int:
             raise InputError(f"colour image is {background.shape[:2]}, the depth is {obs.shape}")
     result = run_plan(obs, aff, gripper, cfg)
     out = Path(args.out)
-    write_plan_outputs(out, result, aff, obs.intrinsics, background if background is not None else obs.depth)
+    write_plan_outputs(out, result, aff, obs.intrinsics, background if background is not None else obs.depth,
+                       extra={"affordance_source": aff_desc})
     console = Console(stderr=False)
+    console.print(f"affordance: {aff_desc}", highlight=False)
     for line in summary_lines(result):
         console.print(line, highlight=False, markup=False)
     console.print(f"wrote {out / 'plan.json'} and {out / 'plan.png'}", highlight=False)

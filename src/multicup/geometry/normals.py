@@ -86,7 +86,29 @@ def estimate_normals(points_cam: np.ndarray, step: int = 2, window: int = 5) -> 
     return n
 
 
-def normals_from_depth(depth: np.ndarray, intrinsics, step: int = 2, window: int = 5) -> np.ndarray:
+def smooth_depth(depth: np.ndarray, window: int = 5) -> np.ndarray:
+    """NaN-aware box filter of a depth image: (H, W) -> (H, W) float32, NaN where the input is invalid.
+
+    Parameters
+    ----------
+    depth : (H, W) float, metres, 0 or NaN = invalid
+    window : int, pixels (1 = no smoothing)
+    """
+    z = np.nan_to_num(np.asarray(depth, dtype=np.float32), nan=0.0)
+    valid = z > 0
+    if window > 1:
+        w = uniform_filter(valid.astype(np.float32), size=window, mode="constant")
+        zs = uniform_filter(z, size=window, mode="constant")
+        with np.errstate(invalid="ignore", divide="ignore"):
+            zs = zs / w
+    else:
+        zs = z.copy()
+    zs[~valid] = np.nan
+    return zs
+
+
+def normals_from_depth(depth: np.ndarray, intrinsics, step: int = 2, window: int = 5,
+                       smoothed: np.ndarray | None = None) -> np.ndarray:
     """Unit normals straight from a depth image (camera frame), about 3x faster than
     :func:`estimate_normals` on the unprojected cloud.
 
@@ -99,6 +121,7 @@ def normals_from_depth(depth: np.ndarray, intrinsics, step: int = 2, window: int
     depth : (H, W) float, metres, 0 or NaN = invalid
     intrinsics : multicup.geometry.camera.Intrinsics of the image
     step, window : int, pixels (as in :func:`estimate_normals`)
+    smoothed : (H, W) float32, optional, :func:`smooth_depth` of ``depth`` if already computed
 
     Returns
     -------
@@ -109,15 +132,7 @@ def normals_from_depth(depth: np.ndarray, intrinsics, step: int = 2, window: int
         raise InputError(f"depth must be {intrinsics.shape} to match the intrinsics, got {z.shape}")
     if step < 1:
         raise InputError(f"step must be >= 1, got {step}")
-    valid = z > 0
-    if window > 1:
-        w = uniform_filter(valid.astype(np.float32), size=window, mode="constant")
-        zs = uniform_filter(z, size=window, mode="constant")
-        with np.errstate(invalid="ignore", divide="ignore"):
-            zs = zs / w
-    else:
-        zs = z.copy()
-    zs[~valid] = np.nan
+    zs = smooth_depth(z, window) if smoothed is None else smoothed
     H, W = z.shape
     s = step
     u = (np.arange(W, dtype=np.float32) - np.float32(intrinsics.cx)) / np.float32(intrinsics.fx)

@@ -186,3 +186,50 @@ def exact_checks(
         normal_ok & distance_ok & collision_ok, normal_ok, distance_ok, collision_ok, cp,
         np.where(act, angle, np.nan), np.where(act, dist_err, np.nan),
     )
+
+
+def image_footprints(surface: SceneSurface, centres: np.ndarray, radius: float, up: np.ndarray,
+                     window_px: int | None = None, stride: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Contact point and footprint plane of cups on the whole organised cloud (not only affordable points).
+
+    The contact is the scene point nearest to each cup centre within a pixel window around the centre's
+    projection; the plane is fitted to the scene points within ``radius`` of the contact.
+
+    Parameters
+    ----------
+    centres : (M, 3) float, metres, world ; radius : float, metres ; up : (M, 3) float, normal orientation
+
+    Returns
+    -------
+    contact : (M, 3) float64 (NaN if no point) ; normals : (M, 3) float64 ; n_points : (M,) int64
+    """
+    M = len(centres)
+    T = surface.T_camera_world
+    C_cam = centres @ T[:3, :3].T + T[:3, 3]
+    vu = surface.intrinsics.project(C_cam)
+    z = np.maximum(np.nan_to_num(C_cam[:, 2], nan=1.0), 1e-3)
+    f = max(surface.intrinsics.fx, surface.intrinsics.fy)
+    r_px = window_px or min(64, int(np.ceil(1.3 * radius * f / z.min())) + 1)
+    step = stride or max(1, r_px // 8)  # about 16 x 16 samples over the window
+    H, W, _ = surface.cloud_world.shape
+    dv, du = np.mgrid[-r_px : r_px + 1 : step, -r_px : r_px + 1 : step]
+    vv = np.rint(np.nan_to_num(vu[:, 0], nan=-1e6))[:, None] + dv.ravel()[None]
+    uu = np.rint(np.nan_to_num(vu[:, 1], nan=-1e6))[:, None] + du.ravel()[None]
+    inside = (vv >= 0) & (vv < H) & (uu >= 0) & (uu < W)
+    P = surface.cloud_world[np.where(inside, vv, 0).astype(np.int64), np.where(inside, uu, 0).astype(np.int64)]
+    ok = inside & np.isfinite(P[..., 2])
+    d = np.where(ok, np.linalg.norm(P - centres[:, None, :], axis=-1), np.inf)
+    nearest = np.argmin(d, axis=1)
+    contact = P[np.arange(M), nearest]
+    has = np.isfinite(d[np.arange(M), nearest])
+    contact[~has] = np.nan
+    inr = ok & (np.linalg.norm(P - contact[:, None, :], axis=-1) < radius)
+    cnt = inr.sum(axis=1)
+    mean = (np.where(inr[..., None], P, 0.0)).sum(axis=1) / np.maximum(cnt, 1)[:, None]
+    rel = np.where(inr[..., None], P - mean[:, None, :], 0.0)
+    cov = np.einsum("msi,msj->mij", rel, rel) / np.maximum(cnt, 1)[:, None, None]
+    _, vecs = np.linalg.eigh(cov)
+    n = vecs[:, :, 0]
+    n = np.where((np.einsum("mc,mc->m", n, up) < 0)[:, None], -n, n)
+    n[cnt < 3] = np.nan
+    return contact, n, cnt.astype(np.int64)

@@ -47,34 +47,40 @@ def cluster_affordable(
     mask: np.ndarray,
     cloud_world: np.ndarray,
     normals_world: np.ndarray,
+    surface: np.ndarray | None = None,
     jump_m: float = 0.004,
     crease_deg: float = 25.0,
+    margin_px: int = 16,
 ) -> Clusters:
-    """Label the affordable pixels by region.
+    """Label the affordable pixels by the surface region they lie on.
+
+    Regions are grown over ``surface`` (all valid pixels; default: the affordable ones), so an object's
+    face stays one region even where its affordance has holes (a cup rim crossing a missing depth reading
+    makes a ring of zero affordance); then every affordable pixel takes its region's label.
 
     Parameters
     ----------
     mask : (H, W) bool, affordable pixels with valid points and normals
     cloud_world : (H, W, 3) float, metres, world frame
     normals_world : (H, W, 3) float, unit, world frame
+    surface : (H, W) bool, optional, the valid pixels regions may grow over
     jump_m : float, metres
         Neighbouring pixels further apart than this (in 3-D) are not connected.
     crease_deg : float, degrees
         Neighbouring pixels whose normals differ by more than this are not connected.
+    margin_px : int, pixels around the mask's bounding box that regions may grow through
     """
     H, W = mask.shape
     rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
     if len(rows) == 0:
         return Clusters(np.full((H, W), -1, np.int32), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64))
-    # work on the mask's bounding box (one pixel of margin), in float32
-    r0, r1 = max(rows[0] - 1, 0), min(rows[-1] + 2, H)
-    c0, c1 = max(cols[0] - 1, 0), min(cols[-1] + 2, W)
-    mask = mask[r0:r1, c0:c1]
-    cloud_world = cloud_world[r0:r1, c0:c1]
-    normals_world = normals_world[r0:r1, c0:c1]
-    cloud_f = cloud_world.astype(np.float32)
-    normals_f = normals_world.astype(np.float32)
-    h, w = mask.shape
+    r0, r1 = max(rows[0] - margin_px, 0), min(rows[-1] + margin_px + 1, H)
+    c0, c1 = max(cols[0] - margin_px, 0), min(cols[-1] + margin_px + 1, W)
+    m = mask[r0:r1, c0:c1]
+    surf = m if surface is None else (surface[r0:r1, c0:c1] | m)
+    cloud_f = cloud_world[r0:r1, c0:c1].astype(np.float32)
+    normals_f = normals_world[r0:r1, c0:c1].astype(np.float32)
+    h, w = m.shape
     cos_t = np.cos(np.deg2rad(crease_deg))
     boundary = np.zeros((h, w), bool)
     for axis in (0, 1):
@@ -84,7 +90,7 @@ def cluster_affordable(
         b[axis] = slice(1, None)
         pa, pb = cloud_f[tuple(a)], cloud_f[tuple(b)]
         na, nb = normals_f[tuple(a)], normals_f[tuple(b)]
-        both = mask[tuple(a)] & mask[tuple(b)]
+        both = surf[tuple(a)] & surf[tuple(b)]
         with np.errstate(invalid="ignore"):
             diff = pa - pb
             gap = (diff[..., 0] ** 2 + diff[..., 1] ** 2 + diff[..., 2] ** 2) > jump_m**2
@@ -92,25 +98,26 @@ def cluster_affordable(
         cut = both & (gap | crease)
         boundary[tuple(a)] |= cut
         boundary[tuple(b)] |= cut
-    core = mask & ~boundary
-    labels, n = ndimage.label(core)
-    if n == 0:
-        labels, n = ndimage.label(mask)
-    # boundary pixels join an adjacent core region (two 3x3 growth steps); the rest stay unlabelled
+    labels, n = ndimage.label(surf & ~boundary)
+    # boundary pixels join an adjacent region (two 3x3 growth steps); the rest stay unlabelled
     for _ in range(2):
-        fill = mask & (labels == 0)
+        fill = surf & (labels == 0)
         if not fill.any():
             break
         grown = ndimage.maximum_filter(labels, size=3)
         labels[fill] = grown[fill]
+    lab_m = np.where(m, labels, 0)
+    used = np.unique(lab_m[lab_m > 0])
+    remap = np.zeros(n + 1, np.int32) - 1
+    remap[used] = np.arange(len(used), dtype=np.int32)
     label_map = np.full((H, W), -1, np.int32)
-    label_map[r0:r1, c0:c1] = np.where(mask & (labels > 0), labels - 1, -1)
+    label_map[r0:r1, c0:c1] = np.where(lab_m > 0, remap[lab_m], -1)
     L = int(label_map.max()) + 1
     crop = label_map[r0:r1, c0:c1]
-    m = crop >= 0
-    lab = crop[m]
-    pts = cloud_world[m]
-    nrm = normals_world[m]
+    sel = crop >= 0
+    lab = crop[sel]
+    pts = cloud_world[r0:r1, c0:c1][sel]
+    nrm = normals_world[r0:r1, c0:c1][sel]
     sizes = np.bincount(lab, minlength=L)
     centres = np.stack([np.bincount(lab, weights=pts[:, c], minlength=L) for c in range(3)], axis=1) / np.maximum(sizes, 1)[:, None]
     mean_n = np.stack([np.bincount(lab, weights=nrm[:, c], minlength=L) for c in range(3)], axis=1)

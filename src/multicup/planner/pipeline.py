@@ -11,7 +11,7 @@ from scipy.spatial import cKDTree
 
 from multicup.config import PlannerConfig
 from multicup.datasets.files import validate_affordance
-from multicup.geometry.normals import normals_from_depth
+from multicup.geometry.normals import normals_from_depth, smooth_depth
 from multicup.geometry.transforms import apply_rotation, apply_transform
 from multicup.geometry.voxels import voxelize
 from multicup.gripper import GripperSpec
@@ -33,6 +33,8 @@ log = logging.getLogger(__name__)
 _CHECK_BATCH = 256
 #: Alternatives kept per set of contact labels, and their minimum TCP separation (in voxels).
 _PER_KEY = 3
+#: With refinement on, candidates collected per returned grasp before the final re-ranking.
+_POOL = 3
 _MIN_SEP_VOXELS = 2.0
 
 
@@ -107,7 +109,8 @@ def plan(
 
     with timer.stage("point_cloud"):
         cloud_cam = observation.intrinsics.unproject(observation.depth)
-        normals_cam = normals_from_depth(observation.depth, observation.intrinsics, cfg.normal_step_px, cfg.normal_window_px)
+        depth_s = smooth_depth(observation.depth, cfg.normal_window_px)
+        normals_cam = normals_from_depth(observation.depth, observation.intrinsics, cfg.normal_step_px, cfg.normal_window_px, depth_s)
         cloud_world = apply_transform(T, cloud_cam)
         normals_world = apply_rotation(T, normals_cam)
         valid = (observation.depth > 0) & np.isfinite(normals_world[..., 0])
@@ -116,13 +119,19 @@ def plan(
         normals = normals_world[mask]
     counts["affordable_points"] = int(mask.sum())
 
+    want = 1 + cfg.max_alternatives
+
     def finish(mode: str, grasps: list[Grasp]) -> Plan:
         if cfg.refine and grasps:
             with timer.stage("refine"):
                 refined = refine_grasps(grasps, surface, cups, gripper.cup_radius_m, np.deg2rad(cfg.eps1_deg), cfg.eps2_m,
                                         cfg.disabled_cup_check, cfg.collision_tolerance_m)
-            grasps = [g for g, _ in refined]
-            counts["refined"] = sum(int(r) for _, r in refined)
+                counts["refined"] = sum(int(r) for _, r, _ in refined[:want])
+                if mode == "multi":
+                    grasps = _rerank_by_footprint(refined, cfg)
+                else:
+                    grasps = [g for g, _, _ in refined]
+        grasps = grasps[:want]
         counts["returned"] = len(grasps)
         best = grasps[0] if grasps else None
         return Plan(mode if best else "none", best, grasps[1:], counts, timer.total(), gripper.name, T.copy())
@@ -138,7 +147,8 @@ def plan(
         grid = voxelize(points, cfg.voxel_size_m, cfg.voxel_point_threshold)
     counts["occupied_voxels"] = int(grid.occupancy.sum())
     if counts["occupied_voxels"] >= 2:
-        grasps = _plan_multi(cfg, gripper, grid, points, normals, mask, cloud_world, normals_world, surface, timer, counts)
+        grasps = _plan_multi(cfg, gripper, grid, points, normals, mask, cloud_world, normals_world, surface, timer, counts,
+                             observation, depth_s)
     if grasps:
         return finish("multi", grasps)
     with timer.stage("single_cup"):
@@ -150,7 +160,8 @@ def plan(
     return finish("single", single)
 
 
-def _plan_multi(cfg, gripper, grid, points, normals, mask, cloud_world, normals_world, surface, timer, counts) -> list[Grasp]:
+def _plan_multi(cfg, gripper, grid, points, normals, mask, cloud_world, normals_world, surface, timer, counts,
+                observation, depth_s) -> list[Grasp]:
     cups = gripper.cups
     with timer.stage("orientations"):
         sym = gripper.symmetry_order(cfg.angle_step_deg) if cfg.exploit_symmetry else 1
@@ -191,7 +202,10 @@ def _plan_multi(cfg, gripper, grid, points, normals, mask, cloud_world, normals_
     if len(index) == 0:
         return []
     with timer.stage("clustering"):
-        clusters = cluster_affordable(mask, cloud_world, normals_world)
+        # regions of affordable pixels (the paper's clustering), cut at jumps of the smoothed surface so
+        # that sensor noise does not read as depth jumps
+        cloud_s = apply_transform(observation.T_world_camera, observation.intrinsics.unproject(np.nan_to_num(depth_s)))
+        clusters = cluster_affordable(mask, cloud_s, normals_world)
         vlab = voxel_labels(clusters.label_map[mask], point_vid, n_vox)
         vcent = voxel_means(point_vid, points, n_vox)
     counts["clusters"] = clusters.n_clusters
@@ -224,11 +238,26 @@ def _plan_multi(cfg, gripper, grid, points, normals, mask, cloud_world, normals_
     return grasps
 
 
+def _rerank_by_footprint(refined: list, cfg: PlannerConfig) -> list[Grasp]:
+    """Re-rank the refined pool (beyond the paper): ``maxObj`` (then active cups) first as before, then
+    grasps whose refinement passed before those kept unrefined, then ``J`` with the lattice alignment term
+    replaced by the footprint-plane alignment of the final pose."""
+    eps1 = np.deg2rad(cfg.eps1_deg)
+    keys = []
+    for i, (g, ok, mean_angle) in enumerate(refined):
+        base = g.score - g.scores.get("J_align", 0.0)
+        align = -(1.0 - np.cos(mean_angle)) / (1.0 - np.cos(eps1)) if cfg.rank_normal_alignment else 0.0
+        prim = g.n_objects * (len(g.active_cups) + 1) + (int(g.active_cups.sum()) if cfg.prefer_more_cups else 0)
+        keys.append((-prim, -int(ok), -(base + align), i))
+    return [refined[k[-1]][0] for k in sorted(keys)]
+
+
 def _validate_in_rank_order(cfg, gripper, cands, rank, order, surface, counts) -> list[Grasp]:
     """Walk the ranking and keep the first candidates that pass the exact checks, diversified: at most
     ``_PER_KEY`` per set of contact labels, at least ``_MIN_SEP_VOXELS`` voxels apart within a set.
-    Candidates the diversity rule would drop anyway are not checked."""
-    want = 1 + cfg.max_alternatives
+    Candidates the diversity rule would drop anyway are not checked. With refinement on, a pool of
+    ``_POOL`` times the returned number is collected, refined and re-ranked (see ``_rerank_by_footprint``)."""
+    want = (1 + cfg.max_alternatives) * (_POOL if cfg.refine else 1)
     eps1 = np.deg2rad(cfg.eps1_deg)
     out: list[Grasp] = []
     kept: dict[int, list[np.ndarray]] = {}

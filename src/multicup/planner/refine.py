@@ -3,8 +3,9 @@
 The lattice puts the TCP on a voxel corner and the gripper axis on a 5-degree bin, which leaves
 millimetre offsets and degree-level tilts. For each returned multi-cup grasp:
 
-1. for every active cup, the contact point (the affordable cloud point nearest to the cup centre) and the
-   plane fitted to the cloud within one cup radius of it (the cup's footprint);
+1. for every active cup, the contact point (the scene point nearest to the cup centre) and the plane
+   fitted to the scene points within one cup radius of it (the cup's footprint), on the whole depth
+   image, not only the affordable pixels: the cup touches whatever is there;
 2. the gripper axis becomes the normalised mean of the active cups' footprint normals, reached by the
    smallest rotation from the current orientation (the rotation about the axis is kept);
 3. the TCP moves along the new axis so that the active cups' centres lie, on average, on their footprint
@@ -23,7 +24,7 @@ import dataclasses
 import numpy as np
 
 from multicup.geometry.planes import footprint_planes
-from multicup.planner.checks import SceneSurface, disabled_cup_collisions
+from multicup.planner.checks import SceneSurface, disabled_cup_collisions, image_footprints
 from multicup.planner.single_cup import align_rotation
 from multicup.types import Candidates, Grasp
 
@@ -38,13 +39,15 @@ def refine_grasps(
     disabled_cup_check: bool = True,
     collision_tolerance: float = 0.003,
     iterations: int = 2,
-    max_offset: float = 0.002,
-) -> list[tuple[Grasp, bool]]:
+    max_offset: float = 0.004,
+) -> list[tuple[Grasp, bool, float]]:
     """Refine grasps together (one KD-tree query per step for all their cups).
 
     Returns
     -------
-    list of ``(grasp, refined)``: the refined grasp where it passed, else the original and False.
+    list of ``(grasp, refined, mean_angle)``: the refined grasp where it passed, else the original and
+    False; ``mean_angle`` (radians) is the mean angle between the active cups' footprint normals and the
+    returned grasp's axis.
     """
     if not grasps:
         return []
@@ -57,7 +60,7 @@ def refine_grasps(
     def footprints(P, R):
         centres = P[:, None, :] + np.einsum("gij,kj->gki", R, cups)
         axis = R[:, :, 2]
-        cp, n, _, _ = footprint_planes(surface.tree, surface.points, centres[gi, ki], cup_radius, up=axis[gi])
+        cp, n, _ = image_footprints(surface, centres[gi, ki], cup_radius, axis[gi])
         return centres, axis, cp, n
 
     _, axis0, _, n0 = footprints(P, R)
@@ -94,12 +97,13 @@ def refine_grasps(
     out = []
     for g, grasp in enumerate(grasps):
         if not passes[g]:
-            out.append((grasp, False))
+            out.append((grasp, False, float(mean_old[g])))
             continue
         m = gi == g
         scores = dict(grasp.scores)
         scores["max_normal_error_deg"] = float(np.degrees(ang[m].max()))
         scores["max_distance_error_m"] = float(d_err[m].max())
         scores["refined"] = 1.0
-        out.append((dataclasses.replace(grasp, position=P1[g], rotation=R1[g], cup_centers=centres[g], scores=scores), True))
+        out.append((dataclasses.replace(grasp, position=P1[g], rotation=R1[g], cup_centers=centres[g], scores=scores), True,
+                    float(mean_new[g])))
     return out

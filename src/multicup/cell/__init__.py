@@ -1,0 +1,1 @@
+"""Simulated picking cell (PyBullet): suction model, floating gripper, motion timing, picking trials."""

@@ -1,0 +1,1011 @@
+"""The simulated picking cell and one picking trial (paper Sec. 6.2, Table 2).
+
+A bin (default 0.60 x 0.40 x 0.20 m inner) with a tote beside it (+x), a depth camera at the gripper's
+home position above the bin looking straight down, and a floating gripper body
+(:mod:`multicup.cell.gripper_body`) with the per-cup suction model (:mod:`multicup.cell.suction`).
+One PyBullet ``DIRECT`` client per trial; everything random comes from ``(seed, trial, object set)``,
+never from the planner, so both planners face the same bins.
+
+One attempt: capture depth at home -> affordance -> plan -> try the ranked grasps in order until one
+passes the pre-checks (reach, collision of the gripper along the approach) -> move to the pre-grasp
+pose -> approach along ``-n_g`` with a weak drive -> open the active cups' valves, wait for the vacuum,
+test each cup's seal -> retreat along ``n_g`` -> lift to the carry height -> carry to the tote -> vent ->
+return home while what was released falls. An attempt succeeds when something reaches the tote and
+nothing dropped on the way. Failure reasons: :data:`FAILURES`.
+
+Objects come in waves of at most ``wave_size`` (the bin cannot hold 50 boxes of 3-20 cm): when the bin
+is clear the next wave is dropped in; refilling costs no simulated time. Objects knocked out of the bin
+onto the floor are put back in (as an operator would) and counted as ``returned``.
+
+Stop rules: all objects delivered (``cleared``), ``max_attempts`` executed attempts,
+``max_consecutive_failures`` failed attempts in a row, or ``max_no_grasp`` captures in a row with no
+executable grasp.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Literal, Sequence
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+from scipy import ndimage
+
+from multicup.config import PlannerConfig
+from multicup.errors import ConfigError, InputError
+from multicup.geometry.camera import Intrinsics
+from multicup.gripper import GripperSpec, load_gripper
+from multicup.types import Grasp, Observation
+
+from multicup.cell.gripper_body import RAY_MASK, ApproachProbe, GripperBody, GripperGeometry
+from multicup.cell.suction import SuctionConfig, SuctionHold, check_seals, cup_forces_n
+from multicup.cell.timing import MotionTiming, PoseSegment
+
+log = logging.getLogger(__name__)
+
+ObjectSet = Literal["boxes", "fruits", "daily"]
+PlannerName = Literal["single", "multi"]
+AffordanceSource = Literal["oracle", "model", "analytic"]
+
+OBJECT_SETS: tuple[str, ...] = ("boxes", "fruits", "daily")
+PLANNERS: tuple[str, ...] = ("single", "multi")
+#: Objects per trial in the paper: 50 boxes, 50 fruits, 51 daily necessities.
+DEFAULT_COUNTS = {"boxes": 50, "fruits": 50, "daily": 51}
+#: Why an attempt failed (``None`` = success).
+FAILURES = ("no_seal", "missed", "collision", "slipped", "dropped_in_transit", "released_outside", "no_grasp")
+_SET_INDEX = {name: i for i, name in enumerate(OBJECT_SETS)}
+
+# Procedural mixes of each object set: (kind, weight).
+_PROCEDURAL_MIX = {
+    "boxes": (("box", 1.0),),
+    "fruits": (("sphere", 0.5), ("ellipsoid", 0.5)),
+    "daily": (("cylinder", 0.4), ("box", 0.3), ("mug", 0.15), ("bowl", 0.15)),
+}
+# YCB/OCRTOC models of the shared ycb folder by set (daily: every model that is not a fruit).
+_YCB_BOXES = ("cracker_box", "sugar_box", "pudding_box", "gelatin_box", "lipton_tea", "orion_pie", "soap", "toothpaste_1")
+_YCB_FRUIT_WORDS = ("apple", "banana", "lemon", "orange", "peach", "pear", "plum", "strawberry")
+
+
+# ------------------------------------------------------------------------------------------- config
+
+
+class CellConfig(BaseModel):
+    """Everything about the cell and the trial besides the planner, the seed and the trial index.
+
+    Distances in metres, times in seconds, forces in newtons (frozen; unknown keys are errors).
+
+    Attributes
+    ----------
+    objects : "boxes" | "fruits" | "daily"
+    count : int or None
+        Objects per trial (default :data:`DEFAULT_COUNTS`: 50 / 50 / 51).
+    objects_dir : path or None
+        A folder of ``*/model.urdf`` (e.g. the shared ``ycb`` folder): use its models instead of the
+        procedural shapes. Read at run time, never copied.
+    wave_size : int
+        Most objects in the bin at once (see the module docstring).
+    gripper : str
+        Bundled preset name or a YAML path.
+    bin_inner_m, tote_inner_m : (3,) float
+        Inner length, width and wall height.
+    tote_gap_m : float
+        Gap between the bin's +x wall and the tote's -x wall.
+    camera_height_m : float
+        Camera above the bin floor at the home pose (the TCP is 5 mm above the camera).
+    width, height : int
+        Planner camera resolution (640 x 480 keeps >= 10 points per 5 mm voxel at the floor).
+    focal_ref : float
+        ``fx = focal_ref x width`` (about 58 deg horizontal field of view).
+    noise : bool
+        Apply the depth sensor model of :mod:`multicup.sim.sensor` to the planner's image.
+    affordance : "oracle" | "model" | "analytic"
+    oracle_max_tilt_deg : float
+    planner : PlannerConfig
+    timing : MotionTiming
+    suction : SuctionConfig
+    time_step_s, transport_time_step_s : float
+        Physics step near the bin (approach, grasp, lift) and during free motions (carry, return).
+    solver_iterations : int
+    drive_force_n, approach_force_n : float
+        Drive force limit in free motion; push limit during the approach (on top of the gripper's weight).
+    stall_tolerance_m : float
+        An approach that stops farther than this short of its target counts as a collision.
+    max_axis_tilt_deg : float
+        Reach limit: largest angle of the gripper axis from vertical.
+    carry_clearance_m : float
+        Carry height above the bin rim.
+    settle_steps : int
+        Most physics steps to settle each drop batch when filling.
+    max_attempts, max_consecutive_failures, max_no_grasp : int or None
+        Stop rules (``max_attempts`` default: 3 x count).
+    frames : int
+        Attempts of which rendered frames are saved (when a frames folder is given).
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    objects: ObjectSet = "boxes"
+    count: int | None = Field(None, ge=1, le=500)
+    objects_dir: Path | None = None
+    wave_size: int = Field(17, ge=1, le=60)
+    gripper: str = "two-cup"
+    bin_inner_m: tuple[float, float, float] = (0.60, 0.40, 0.20)
+    tote_inner_m: tuple[float, float, float] = (0.40, 0.30, 0.15)
+    tote_gap_m: float = Field(0.10, ge=0)
+    camera_height_m: float = Field(0.75, gt=0)
+    width: int = Field(640, ge=32, le=2048)
+    height: int = Field(480, ge=32, le=2048)
+    focal_ref: float = Field(0.96, gt=0)
+    noise: bool = True
+    affordance: AffordanceSource = "oracle"
+    oracle_max_tilt_deg: float = Field(30.0, gt=0, lt=90)
+    planner: PlannerConfig = PlannerConfig()
+    timing: MotionTiming = MotionTiming()
+    suction: SuctionConfig = SuctionConfig()
+    time_step_s: float = Field(1.0 / 240.0, gt=0, le=0.02)
+    transport_time_step_s: float = Field(1.0 / 120.0, gt=0, le=0.02)
+    solver_iterations: int = Field(30, ge=1, le=500)
+    drive_force_n: float = Field(300.0, gt=0)
+    approach_force_n: float = Field(15.0, gt=0)
+    stall_tolerance_m: float = Field(0.015, gt=0)
+    max_axis_tilt_deg: float = Field(60.0, gt=0, le=90)
+    carry_clearance_m: float = Field(0.25, gt=0)
+    settle_steps: int = Field(480, ge=10)
+    max_attempts: int | None = Field(None, ge=1)
+    max_consecutive_failures: int = Field(10, ge=1)
+    max_no_grasp: int = Field(3, ge=1)
+    frames: int = Field(2, ge=0)
+
+    @model_validator(mode="after")
+    def _check(self) -> "CellConfig":
+        if min(self.bin_inner_m) <= 0 or min(self.tote_inner_m) <= 0:
+            raise ValueError("bin_inner_m and tote_inner_m must be > 0")
+        if self.camera_height_m < self.bin_inner_m[2] + 0.15:
+            raise ValueError(f"camera_height_m must be >= the wall height + 0.15, got {self.camera_height_m}")
+        return self
+
+    @property
+    def n_objects(self) -> int:
+        """Objects per trial."""
+        return int(self.count if self.count is not None else DEFAULT_COUNTS[self.objects])
+
+    @property
+    def attempt_limit(self) -> int:
+        """Executed attempts after which a trial stops."""
+        return int(self.max_attempts if self.max_attempts is not None else 3 * self.n_objects)
+
+    def load_gripper(self) -> GripperSpec:
+        """The gripper spec named by ``gripper``."""
+        return load_gripper(self.gripper)
+
+
+# -------------------------------------------------------------------------------------- object sets
+
+
+def _vessel_spec(kind: str, rng: np.random.Generator):
+    """A procedural mug (with handle) or bowl: an open shell of boxes on a disc."""
+    from multicup.sim.objects import FRICTION_RANGE, ObjectSpec
+
+    if kind == "mug":
+        d, h, mass = rng.uniform(0.075, 0.09), rng.uniform(0.08, 0.105), rng.uniform(0.25, 0.38)
+        size = (d + 0.025, d, h)
+    else:
+        d, h, mass = rng.uniform(0.12, 0.17), rng.uniform(0.05, 0.075), rng.uniform(0.15, 0.35)
+        size = (d, d, h)
+    rgba = tuple(float(c) for c in rng.uniform(0.2, 0.95, 3)) + (1.0,)
+    return ObjectSpec(
+        family=kind, name=kind, shape=kind, size_m=tuple(float(s) for s in size), mass_kg=float(mass),
+        bounding_radius_m=float(math.hypot(max(size[:2]) / 2, h / 2)), friction=float(rng.uniform(*FRICTION_RANGE)),
+        rgba=rgba, mass_source="estimate",
+    )
+
+
+def sample_set_object(objects: str, rng: np.random.Generator, catalog: Sequence = ()):
+    """Draw one object of an object set (an :class:`multicup.sim.objects.ObjectSpec`).
+
+    Procedural by default: ``boxes`` = retail boxes; ``fruits`` = balls and ellipsoids (they roll);
+    ``daily`` = cans and bottles (cylinders) 40 %, packages (boxes) 30 %, mugs 15 %, bowls 15 %.
+    With a ``catalog`` (YCB models of the set, :func:`set_catalog`) one of its models, uniformly.
+    """
+    from multicup.sim.objects import sample_object
+
+    if catalog:
+        return sample_object("ycb", rng, catalog=catalog)
+    kinds, weights = zip(*_PROCEDURAL_MIX[objects])
+    kind = kinds[int(rng.choice(len(kinds), p=np.asarray(weights) / sum(weights)))]
+    if kind in ("mug", "bowl"):
+        return _vessel_spec(kind, rng)
+    return sample_object(kind, rng)
+
+
+def set_catalog(objects: str, objects_dir: Path | None) -> tuple:
+    """The models of ``objects_dir`` that belong to an object set (empty without a folder)."""
+    if objects_dir is None:
+        return ()
+    from multicup.sim.objects import load_ycb_catalog
+
+    models = load_ycb_catalog(objects_dir)
+    is_fruit = lambda n: any(w in n for w in _YCB_FRUIT_WORDS)  # noqa: E731
+    if objects == "boxes":
+        chosen = [m for m in models if m.name in _YCB_BOXES or "box" in m.name]
+    elif objects == "fruits":
+        chosen = [m for m in models if is_fruit(m.name)]
+    else:
+        chosen = [m for m in models if not is_fruit(m.name)]
+    if not chosen:
+        raise InputError(f"objects folder {objects_dir} has no models for the {objects!r} set")
+    return tuple(chosen)
+
+
+def _vessel_parts(spec) -> list[tuple[int, list[float], list[float], list[float]]]:
+    """(geom, half extents or (radius, length, 0), position, quaternion_xyzw) of a mug or bowl."""
+    from multicup.geometry.rotations import rotation_to_quaternion_xyzw
+
+    t, n = 0.005, 14
+    sx, sy, h = spec.size_m
+    if spec.shape == "mug":
+        r_bot = r_top = sy / 2
+    else:
+        r_top, r_bot = sx / 2, 0.35 * sx / 2
+    parts = [("cyl", [r_bot, t, 0.0], [0.0, 0.0, t / 2], [0, 0, 0, 1])]
+    beta = math.atan2(r_top - r_bot, h)
+    length = math.hypot(r_top - r_bot, h)
+    r_mid = (r_top + r_bot) / 2
+    half_w = math.pi * max(r_top, r_bot) / n * 1.05
+    for i in range(n):
+        th = 2 * math.pi * i / n
+        Rz = np.array([[math.cos(th), -math.sin(th), 0], [math.sin(th), math.cos(th), 0], [0, 0, 1]])
+        Ry = np.array([[math.cos(beta), 0, math.sin(beta)], [0, 1, 0], [-math.sin(beta), 0, math.cos(beta)]])
+        pos = [(r_mid - t / 2 * math.cos(beta)) * math.cos(th), (r_mid - t / 2 * math.cos(beta)) * math.sin(th), h / 2]
+        parts.append(("box", [t / 2, half_w, length / 2], pos, rotation_to_quaternion_xyzw(Rz @ Ry).tolist()))
+    if spec.shape == "mug":
+        parts.append(("box", [0.006, 0.006, 0.3 * h], [r_top + 0.012, 0.0, 0.5 * h], [0, 0, 0, 1]))
+        parts.append(("box", [0.008, 0.006, 0.005], [r_top + 0.005, 0.0, 0.8 * h], [0, 0, 0, 1]))
+        parts.append(("box", [0.008, 0.006, 0.005], [r_top + 0.005, 0.0, 0.2 * h], [0, 0, 0, 1]))
+    # centre the parts on their (area-weighted, roughly) centroid so that the body origin is near the COM
+    com_z = 0.35 * h if spec.shape == "mug" else 0.3 * h
+    return [(g, e, [x, y, z - com_z], q) for g, e, (x, y, z), q in parts]
+
+
+def create_set_body(client, spec, position, quaternion_xyzw) -> int:
+    """A body for ``spec``: mugs and bowls here, everything else through ``sim.scene.create_object_body``."""
+    from multicup.sim.scene import create_object_body
+
+    if spec.shape not in ("mug", "bowl"):
+        return create_object_body(client, spec, position, quaternion_xyzw)
+    p, cid = client.p, client.id
+    parts = _vessel_parts(spec)
+    types = [p.GEOM_CYLINDER if g == "cyl" else p.GEOM_BOX for g, *_ in parts]
+    radii = [e[0] if g == "cyl" else 0.0 for g, e, *_ in parts]
+    lengths = [e[1] if g == "cyl" else 0.0 for g, e, *_ in parts]
+    halves = [[0, 0, 0] if g == "cyl" else e for g, e, *_ in parts]
+    pos = [q for _, _, q, _ in parts]
+    orn = [q for *_, q in parts]
+    col = p.createCollisionShapeArray(types, radii=radii, lengths=lengths, halfExtents=halves,
+                                      collisionFramePositions=pos, collisionFrameOrientations=orn, physicsClientId=cid)
+    vis = p.createVisualShapeArray(types, radii=radii, lengths=lengths, halfExtents=halves, visualFramePositions=pos,
+                                   visualFrameOrientations=orn, physicsClientId=cid)
+    body = p.createMultiBody(spec.mass_kg, col, vis, list(position), list(quaternion_xyzw), physicsClientId=cid)
+    p.changeVisualShape(body, -1, rgbaColor=list(spec.rgba), physicsClientId=cid)
+    p.changeDynamics(body, -1, lateralFriction=spec.friction, rollingFriction=0.002, spinningFriction=0.002, physicsClientId=cid)
+    return body
+
+
+# ------------------------------------------------------------------------------------ affordance
+
+
+def oracle_affordance(
+    depth: np.ndarray,
+    segmentation: np.ndarray,
+    intrinsics: Intrinsics,
+    T_world_camera: np.ndarray,
+    cup_radius_m: float,
+    *,
+    max_tilt_deg: float = 30.0,
+) -> np.ndarray:
+    """Simulator-side affordance from a clean render and its segmentation.
+
+    A pixel is affordable when it shows an object (label >= 1, never the bin), its surface normal
+    (estimated from ``depth``) is within ``max_tilt_deg`` of world +z, and it lies at least one cup
+    radius (in pixels at its depth) inside the object's visible silhouette and inside the part of it
+    that faces up (so that a rim does not straddle a box's edge onto a side face). Affordable pixels get
+    ``0.6 + 0.4 x c`` with ``c`` in (0, 1] the distance to the silhouette's edge over the largest such
+    distance on that object (centres first, like the stability term of the learned affordance); all
+    others 0.
+
+    Parameters
+    ----------
+    depth : (H, W) float, metres, 0 = nothing
+    segmentation : (H, W) int, -1 nothing, 0 bin, k >= 1 object k
+    intrinsics : Intrinsics
+    T_world_camera : (4, 4) float
+    cup_radius_m : float, metres
+    max_tilt_deg : float, keyword-only
+
+    Returns
+    -------
+    (H, W) float32 in [0, 1]
+    """
+    from multicup.geometry.normals import normals_from_depth
+
+    depth = np.asarray(depth, dtype=np.float64)
+    seg = np.asarray(segmentation)
+    if depth.shape != intrinsics.shape or seg.shape != depth.shape:
+        raise InputError(f"depth {depth.shape} and segmentation {seg.shape} must both be {intrinsics.shape}")
+    lab = np.where(depth > 0, seg, -1).astype(np.int64)
+    normals_cam = normals_from_depth(depth.astype(np.float32), intrinsics)
+    nz_world = normals_cam @ np.asarray(T_world_camera, dtype=np.float64)[:3, :3].T
+    up = np.nan_to_num(nz_world[..., 2], nan=-1.0) >= math.cos(math.radians(max_tilt_deg))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r_px = np.where(depth > 0, cup_radius_m * intrinsics.fx / np.where(depth > 0, depth, 1.0), np.inf)
+    # erode the silhouettes, and also the up-facing part of each object (a cup next to a box's edge
+    # would straddle it even when the side face belongs to the same silhouette)
+    dist = np.minimum(_edge_distance(lab), _edge_distance(np.where(up & (lab >= 1), lab, -1)))
+    ok = (lab >= 1) & (dist >= r_px) & up
+    out = np.zeros(depth.shape, np.float32)
+    if not ok.any():
+        return out
+    ids = np.unique(lab[ok])
+    maxd = np.zeros(int(ids.max()) + 1)
+    maxd[ids] = ndimage.maximum(np.where(ok, dist, 0.0), labels=np.where(ok, lab, 0), index=ids)
+    out[ok] = (0.6 + 0.4 * dist[ok] / np.maximum(maxd[lab[ok]], 1e-9)).astype(np.float32)
+    return out
+
+
+def _edge_distance(labels: np.ndarray) -> np.ndarray:
+    """Distance (pixels) of each pixel to the nearest pixel whose 4-neighbour has another label."""
+    pad = np.pad(labels, 1, constant_values=-2)
+    c = pad[1:-1, 1:-1]
+    edge = (c != pad[:-2, 1:-1]) | (c != pad[2:, 1:-1]) | (c != pad[1:-1, :-2]) | (c != pad[1:-1, 2:])
+    return ndimage.distance_transform_edt(~edge)
+
+
+AffordanceFn = Callable[[np.ndarray, Intrinsics, np.ndarray], np.ndarray]
+
+
+def learned_affordance_fn() -> AffordanceFn:
+    """The bundled SG-U-Net++ (``multicup.affordance.network``) as an ``affordance_fn``."""
+    try:
+        from multicup.affordance.network import load_default_model, predict
+    except ImportError as exc:
+        raise ConfigError(f"affordance 'model' needs multicup.affordance.network, which is not available ({exc})") from None
+    model = load_default_model()
+
+    def fn(depth, intrinsics, T_world_camera):
+        return predict(model, depth).affordance
+
+    return fn
+
+
+def analytic_affordance_fn(background: np.ndarray | None = None) -> AffordanceFn:
+    """The analytic backend (``multicup.affordance.analytic``), segmentation-free, with an empty-bin
+    ``background`` depth so that the bin itself is never affordable."""
+    try:
+        from multicup.affordance.analytic import analytic_affordance
+    except ImportError as exc:
+        raise ConfigError(f"affordance 'analytic' needs multicup.affordance.analytic, which is not available ({exc})") from None
+
+    def fn(depth, intrinsics, T_world_camera):
+        return analytic_affordance(depth, intrinsics, T_world_camera=T_world_camera, background=background).affordance
+
+    return fn
+
+
+# ------------------------------------------------------------------------------------------ planners
+
+
+def plan_single(observation: Observation, affordance: np.ndarray, gripper: GripperSpec, config: PlannerConfig,
+                T_world_tcp_current: np.ndarray) -> list[Grasp]:
+    """The paper's single-object baseline (its ref. [39]): the planner's single-cup fallback, called
+    directly. Ranked grasps, best first (the highest-affordance points, each with the cup that reaches
+    it by the least motion)."""
+    from scipy.spatial import cKDTree
+
+    from multicup.datasets.files import validate_affordance
+    from multicup.geometry.normals import normals_from_depth
+    from multicup.geometry.transforms import apply_rotation, apply_transform
+    from multicup.planner.checks import SceneSurface
+    from multicup.planner.single_cup import plan_single_cup
+
+    aff = validate_affordance(affordance, observation.shape)
+    T = observation.T_world_camera
+    cloud_world = apply_transform(T, observation.intrinsics.unproject(observation.depth))
+    normals_world = apply_rotation(T, normals_from_depth(observation.depth, observation.intrinsics,
+                                                         config.normal_step_px, config.normal_window_px))
+    mask = (observation.depth > 0) & np.isfinite(normals_world[..., 0]) & (aff > config.affordance_threshold)
+    if not mask.any():
+        return []
+    points, normals = cloud_world[mask], normals_world[mask]
+    surface = SceneSurface(points, normals, cKDTree(points), cloud_world, observation.intrinsics, np.linalg.inv(T))
+    return plan_single_cup(
+        aff, mask, cloud_world, normals_world, gripper.cups, gripper.cup_radius_m,
+        surface if config.disabled_cup_check else None, T_world_tcp_current,
+        max_grasps=1 + config.max_alternatives, collision_tolerance=config.collision_tolerance_m,
+    )
+
+
+# ------------------------------------------------------------------------------------------ the cell
+
+
+@dataclass
+class _Obj:
+    body: int
+    spec: Any
+    index: int  # 0..count-1 in the trial's object list
+
+
+@dataclass
+class AttemptOutcome:
+    """What happened to one executed grasp."""
+
+    success: bool
+    failure: str | None
+    delivered: list[int]
+    sealed_cups: list[bool]
+    seal_reasons: list[str]
+    sim_time_s: float
+    returned: int = 0
+    events: list[str] = field(default_factory=list)
+
+
+def _up_rotation(R: np.ndarray) -> np.ndarray:
+    from multicup.planner.single_cup import align_rotation
+
+    return align_rotation(R, np.array([0.0, 0.0, 1.0]))
+
+
+class PickingCell:
+    """The cell in a live client: bin, tote, camera, gripper, suction and the objects.
+
+    Parameters
+    ----------
+    client : multicup.sim.scene.SimClient
+    config : CellConfig
+    gripper : GripperSpec
+    visual : bool
+        Give the gripper visual shapes (for rendered frames).
+    """
+
+    def __init__(self, client, config: CellConfig, gripper: GripperSpec, *, visual: bool = False) -> None:
+        from multicup.sim.scene import BinSpec, build_bin, look_at_pose
+
+        self.client = client
+        self.config = config
+        self.gripper = gripper
+        p, cid = client.p, client.id
+        p.setGravity(0, 0, -9.81, physicsClientId=cid)
+        p.setTimeStep(config.time_step_s, physicsClientId=cid)
+        p.setPhysicsEngineParameter(deterministicOverlappingPairs=1, numSolverIterations=config.solver_iterations,
+                                    physicsClientId=cid)
+        self.dt = config.time_step_s
+        self.bin = BinSpec(tuple(config.bin_inner_m), 0.01)
+        self.bin_ids, self.ground_id = build_bin(client, self.bin, ground=True)
+        self.tote_center = np.array([config.bin_inner_m[0] / 2 + 0.02 + config.tote_gap_m + config.tote_inner_m[0] / 2, 0.0, 0.0])
+        self.tote_ids = self._build_tote()
+        self.static_ids = tuple(self.bin_ids) + tuple(self.tote_ids) + ((self.ground_id,) if self.ground_id is not None else ())
+        cam = np.array([0.0, 0.0, config.camera_height_m])
+        self.T_world_camera = look_at_pose(cam, cam - np.array([0, 0, 1.0]))
+        fx = config.focal_ref * config.width
+        self.intrinsics = Intrinsics(fx, fx, (config.width - 1) / 2, (config.height - 1) / 2, config.width, config.height)
+        self.T_home = np.eye(4)
+        self.T_home[:3, 3] = cam + np.array([0, 0, 0.005])
+        self.body = GripperBody(client, gripper, self.T_home, geometry=GripperGeometry(),
+                                drive_force_n=config.drive_force_n, visual=visual)
+        self.probe = ApproachProbe(client, gripper)
+        self.hold = SuctionHold(client, self.body.id, gripper.cups, gripper.cup_radius_m, config.suction)
+        self.objects: list[_Obj] = []
+        self.sim_time_s = 0.0
+        self.frame_hook: Callable[[str], None] | None = None
+
+    # -- building
+    def _build_tote(self) -> tuple[int, ...]:
+        p, cid = self.client.p, self.client.id
+        ix, iy, h = self.config.tote_inner_m
+        t = 0.01
+        cx = float(self.tote_center[0])
+        boxes = [((ix / 2 + t, iy / 2 + t, t / 2), (cx, 0, -t / 2))]
+        for sx in (1, -1):
+            boxes.append(((t / 2, iy / 2 + t, h / 2), (cx + sx * (ix / 2 + t / 2), 0, h / 2)))
+        for sy in (1, -1):
+            boxes.append(((ix / 2, t / 2, h / 2), (cx, sy * (iy / 2 + t / 2), h / 2)))
+        ids = []
+        for half, pos in boxes:
+            col = p.createCollisionShape(p.GEOM_BOX, halfExtents=list(half), physicsClientId=cid)
+            vis = p.createVisualShape(p.GEOM_BOX, halfExtents=list(half), rgbaColor=[0.55, 0.35, 0.25, 1.0], physicsClientId=cid)
+            ids.append(p.createMultiBody(0.0, col, vis, list(pos), physicsClientId=cid))
+        return tuple(ids)
+
+    def in_bin(self, pos: np.ndarray) -> bool:
+        ix, iy, _ = self.bin.inner_size_m
+        return abs(pos[0]) <= ix / 2 and abs(pos[1]) <= iy / 2 and pos[2] >= -0.005
+
+    def in_tote(self, pos: np.ndarray) -> bool:
+        ix, iy, h = self.config.tote_inner_m
+        d = pos - self.tote_center
+        return abs(d[0]) <= ix / 2 and abs(d[1]) <= iy / 2 and -0.005 <= pos[2] <= h + 0.05
+
+    def position(self, body: int) -> np.ndarray:
+        return np.asarray(self.client.p.getBasePositionAndOrientation(body, physicsClientId=self.client.id)[0])
+
+    def fill(self, specs: Sequence, indices: Sequence[int], rng: np.random.Generator, batch: int = 6) -> int:
+        """Drop objects into the bin in batches, settling after each; re-drop any that land outside.
+
+        Returns the number of physics steps taken (not counted as picking time).
+        """
+        from multicup.sim.scene import plan_drop, settle
+
+        todo = list(zip(indices, specs))
+        steps = 0
+        for _ in range(6):
+            if not todo:
+                break
+            again = []
+            for s in range(0, len(todo), batch):
+                chunk = todo[s : s + batch]
+                pos, quat = plan_drop(rng, [sp for _, sp in chunk], self.bin)
+                new = [(_Obj(create_set_body(self.client, sp, x, q), sp, i)) for (i, sp), x, q in zip(chunk, pos, quat)]
+                n, _, _ = settle(self.client, [o.body for o in self.objects + new], max_steps=self.config.settle_steps)
+                steps += n
+                for o in new:
+                    if self.in_bin(self.position(o.body)):
+                        self.objects.append(o)
+                    else:
+                        self.client.p.removeBody(o.body, physicsClientId=self.client.id)
+                        again.append((o.index, o.spec))
+            todo = again
+        for i, sp in todo:  # could not be placed after 6 rounds: put them in gently, one by one
+            pos, quat = plan_drop(rng, [sp], self.bin)
+            pos[0, 2] = min(pos[0, 2], self.bin.inner_size_m[2] + sp.bounding_radius_m + 0.01)
+            self.objects.append(_Obj(create_set_body(self.client, sp, pos[0], quat[0]), sp, i))
+            steps += settle(self.client, [o.body for o in self.objects], max_steps=self.config.settle_steps)[0]
+        return steps
+
+    # -- perception
+    def capture(self) -> tuple[np.ndarray, np.ndarray]:
+        """Clean depth (H, W) float32 metres and segmentation (H, W) int32 (-1 nothing, 0 bin/tote/ground,
+        k >= 1 = 1 + the object's trial index) from the home camera."""
+        from multicup.sim.scene import render_depth
+
+        depth, body_ids = render_depth(self.client, self.intrinsics, self.T_world_camera, near_m=0.1, far_m=3.0)
+        top = max([int(body_ids.max(initial=-1))] + [o.body for o in self.objects] + list(self.static_ids))
+        lut = np.full(top + 2, -1, np.int32)
+        lut[np.asarray(self.static_ids) + 1] = 0
+        for o in self.objects:
+            lut[o.body + 1] = o.index + 1
+        return depth, lut[np.clip(body_ids, -1, None) + 1]
+
+    # -- stepping
+    def _step(self, n: int, dt: float, phase: str) -> list:
+        p, cid = self.client.p, self.client.id
+        if dt != self.dt:
+            p.setTimeStep(dt, physicsClientId=cid)
+            self.dt = dt
+        events = []
+        for _ in range(n):
+            p.stepSimulation(physicsClientId=cid)
+            ev = self.hold.check(dt)
+            events.extend((phase, e) for e in ev)
+        self.sim_time_s += n * dt
+        return events
+
+    def move(self, segment: PoseSegment, dt: float, phase: str) -> tuple[float, list]:
+        """Drive the gripper along ``segment``; returns (simulated seconds, hold events)."""
+        T = segment.duration_s
+        n = max(1, int(math.ceil(T / dt - 1e-9)))
+        events = []
+        for i in range(1, n + 1):
+            self.body.set_target(segment.pose_at(i * dt))
+            events += self._step(1, dt, phase)
+        return n * dt, events
+
+    def dwell(self, seconds: float, dt: float, phase: str) -> tuple[float, list]:
+        n = int(math.ceil(seconds / dt - 1e-9))
+        return n * dt, (self._step(n, dt, phase) if n else [])
+
+    def segment(self, A: np.ndarray, B: np.ndarray, kind: str) -> PoseSegment:
+        t = self.config.timing
+        if kind == "approach":
+            return PoseSegment(A, B, t.approach_speed_mps, t.approach_accel_mps2, t.w_max_rps, t.alpha_max_rps2)
+        return PoseSegment(A, B, t.v_max_mps, t.a_max_mps2, t.w_max_rps, t.alpha_max_rps2)
+
+    # -- feasibility
+    def precheck(self, grasp: Grasp) -> str | None:
+        """``None`` if the grasp can be tried, else why not (``reach``, ``collision``)."""
+        R = grasp.rotation
+        a = R[:, 2]
+        if math.degrees(math.acos(min(1.0, max(-1.0, float(a[2]))))) > self.config.max_axis_tilt_deg:
+            return "reach"
+        ix, iy, _ = self.bin.inner_size_m
+        if abs(grasp.position[0]) > ix / 2 or abs(grasp.position[1]) > iy / 2:
+            return "reach"
+        bodies = list(self.static_ids) + [o.body for o in self.objects]
+        d = self.config.timing.approach_distance_m
+        for off in (d, 0.5 * d, 0.02, 0.008):
+            T = np.eye(4)
+            T[:3, :3] = R
+            T[:3, 3] = grasp.position + off * a
+            depth, _ = self.probe.penetration(T, bodies)
+            if depth > 0.001:
+                self.probe.park()
+                return "collision"
+        self.probe.park()
+        return None
+
+    # -- one grasp
+    def execute(self, grasp: Grasp) -> AttemptOutcome:
+        """Run one grasp from home back to home (see the module docstring)."""
+        cfg, tm = self.config, self.config.timing
+        dt_c, dt_t = cfg.time_step_s, cfg.transport_time_step_s
+        t0 = self.sim_time_s
+        R = grasp.rotation.copy()
+        a = R[:, 2]
+        T_grasp = np.eye(4)
+        T_grasp[:3, :3] = R
+        T_grasp[:3, 3] = grasp.position
+        T_pre, T_press = T_grasp.copy(), T_grasp.copy()
+        T_pre[:3, 3] = grasp.position + tm.approach_distance_m * a
+        T_press[:3, 3] = grasp.position - tm.press_m * a
+        z_carry = self.bin.inner_size_m[2] + cfg.carry_clearance_m
+        T_lift = T_pre.copy()
+        T_lift[:3, 3] = [T_pre[0, 3], T_pre[1, 3], max(z_carry, T_pre[2, 3])]
+        T_drop = np.eye(4)
+        T_drop[:3, :3] = _up_rotation(R)
+        T_drop[:3, 3] = [self.tote_center[0], self.tote_center[1], self.config.tote_inner_m[2] + cfg.carry_clearance_m]
+        weight = self.gripper_weight_n
+
+        self.move(self.segment(self.T_home, T_pre, "free"), dt_t, "to_pregrasp")
+        self.body.set_drive_force(cfg.approach_force_n + weight)
+        self.move(self.segment(T_pre, T_press, "approach"), dt_c, "approach")
+        self._frame("contact")
+        active = np.flatnonzero(grasp.active_cups)
+        # valves open: the vacuum builds while the lip rests on the surface, then the seals are read
+        self.dwell(max(tm.vacuum_build_s - 2 * dt_c, 0.0), dt_c, "vacuum")
+        # the lip has settled: stop pushing (target = where the gripper is) before the vacuum takes hold
+        self.body.set_target(self.body.pose())
+        self.dwell(2 * dt_c, dt_c, "vacuum")
+        pose = self.body.pose()
+        self.body.set_target(pose)
+        centers = self.body.cup_centers_world(pose)
+        seals = check_seals(self.client, centers[active], pose[:3, :3], self.gripper.cup_radius_m,
+                            [o.body for o in self.objects], cfg.suction, ray_mask=RAY_MASK)
+        seal_map = {int(k): s for k, s in zip(active, seals)}
+        sealed = [bool(seal_map[k].sealed) if k in seal_map else False for k in range(self.gripper.n_cups)]
+        reasons = [seal_map[k].reason if k in seal_map else "disabled" for k in range(self.gripper.n_cups)]
+        n_leak = sum(1 for s in seals if not s.sealed)
+        held = self.hold.attach(seal_map, cup_forces_n(self.gripper, cfg.suction, n_leak)) if any(sealed) else []
+        self.body.set_drive_force(cfg.drive_force_n)
+        failure: str | None = None
+        if not held:
+            short = float(np.dot(pose[:3, 3] - T_press[:3, 3], a))
+            if short > cfg.stall_tolerance_m:
+                failure = "collision"
+            elif all(s.reason == "no_surface" for s in seals):
+                failure = "missed"
+            else:
+                failure = "no_seal"
+            self.move(self.segment(pose, T_pre, "approach"), dt_c, "retreat")
+            self.move(self.segment(T_pre, T_lift, "free"), dt_c, "lift")
+            self.move(self.segment(T_lift, self.T_home, "free"), dt_t, "return")
+            returned = self._tidy()
+            return AttemptOutcome(False, failure, [], sealed, reasons, self.sim_time_s - t0, returned)
+
+        # retreat straight up (world z), not back along a tilted axis that may push the load into a wall
+        T_up = pose.copy()
+        T_up[2, 3] += tm.approach_distance_m
+        T_lift2 = T_up.copy()
+        T_lift2[2, 3] = max(z_carry, T_up[2, 3])
+        events = []
+        events += self.move(self.segment(pose, T_up, "approach"), dt_c, "retreat")[1]
+        events += self.move(self.segment(T_up, T_lift2, "free"), dt_c, "lift")[1]
+        self._frame("lift")
+        events += self.move(self.segment(T_lift2, T_drop, "free"), dt_t, "carry")[1]
+        events += self.dwell(tm.vacuum_release_s, dt_t, "release")[1]
+        released = self.hold.release()
+        self.move(self.segment(T_drop, self.T_home, "free"), dt_t, "return")
+        drops = [(ph, e) for ph, e in events if e.dropped]
+        if drops:
+            first_phase = drops[0][0]
+            failure = "slipped" if first_phase in ("retreat", "lift") else "dropped_in_transit"
+        delivered = self._collect_tote()
+        if failure is None and not delivered:
+            failure = "released_outside" if released else "dropped_in_transit"
+        returned = self._tidy()
+        self.hold.restore_collisions([o.body for o in self.objects])
+        return AttemptOutcome(failure is None, failure, delivered, sealed, reasons, self.sim_time_s - t0, returned,
+                              [f"{ph}:{e.reason}:cup{e.cup}" for ph, e in events])
+
+    @property
+    def gripper_weight_n(self) -> float:
+        return self.body.geometry.mass_kg * 9.81
+
+    def _collect_tote(self) -> list[int]:
+        """Remove objects that lie in the tote; returns their trial indices."""
+        out = []
+        for o in list(self.objects):
+            if self.in_tote(self.position(o.body)):
+                self.client.p.removeBody(o.body, physicsClientId=self.client.id)
+                self.objects.remove(o)
+                out.append(o.index)
+        return out
+
+    def _tidy(self) -> int:
+        """Objects outside the bin and the tote go back into the bin (dropped in from above)."""
+        self._collect_tote()
+        p, cid = self.client.p, self.client.id
+        ix, iy, h = self.bin.inner_size_m
+        n = 0
+        for k, o in enumerate(self.objects):
+            if not self.in_bin(self.position(o.body)):
+                x = 0.25 * ix * math.cos(1.3 * (o.index + k))
+                y = 0.25 * iy * math.sin(1.7 * (o.index + k))
+                p.resetBasePositionAndOrientation(o.body, [x, y, h + o.spec.bounding_radius_m + 0.02], [0, 0, 0, 1], physicsClientId=cid)
+                p.resetBaseVelocity(o.body, [0, 0, 0], [0, 0, 0], physicsClientId=cid)
+                n += 1
+        if n:  # the operator's drop: simulated, but not counted as picking time
+            p.setTimeStep(self.config.time_step_s, physicsClientId=cid)
+            self.dt = self.config.time_step_s
+            for _ in range(int(0.5 / self.dt)):
+                p.stepSimulation(physicsClientId=cid)
+        return n
+
+    def _frame(self, tag: str) -> None:
+        if self.frame_hook is not None:
+            self.frame_hook(tag)
+
+
+# --------------------------------------------------------------------------------------------- trial
+
+
+@dataclass(frozen=True)
+class TrialSpec:
+    """One trial: an object set, a planner, a trial index and the run seed (plus the cell config)."""
+
+    planner: str
+    trial: int
+    seed: int
+    config: CellConfig
+
+    @property
+    def objects(self) -> str:
+        return self.config.objects
+
+    @property
+    def key(self) -> tuple[str, str, int]:
+        """``(objects, planner, trial)``, unique within a run."""
+        return (self.config.objects, self.planner, self.trial)
+
+
+@dataclass
+class TrialResult:
+    """Summary of one trial (one line of ``trials.jsonl``); ``attempts`` are the attempt records."""
+
+    objects: str
+    planner: str
+    trial: int
+    seed: int
+    count: int
+    picked: int
+    attempts: int
+    successes: int
+    no_grasp: int
+    cleared: bool
+    stop_reason: str
+    sim_time_s: float
+    compute_time_s: float
+    wall_time_s: float
+    waves: int
+    returned: int
+    records: list[dict] = field(default_factory=list, repr=False)
+
+    def summary(self) -> dict:
+        """JSON-ready dict without the attempt records."""
+        d = dataclasses.asdict(self)
+        d.pop("records")
+        return d
+
+
+def trial_rng(seed: int, trial: int, objects: str, *stream: int) -> np.random.Generator:
+    """The generator of one random stream of a trial; independent of the planner."""
+    return np.random.default_rng([int(seed), int(trial), _SET_INDEX[objects], *stream])
+
+
+def _make_affordance(cell: PickingCell, source: str, holder: dict) -> AffordanceFn:
+    if source == "oracle":
+        radius = cell.gripper.cup_radius_m
+        tilt = cell.config.oracle_max_tilt_deg
+
+        def fn(depth, intrinsics, T_world_camera):
+            return oracle_affordance(holder["clean"], holder["seg"], intrinsics, T_world_camera, radius, max_tilt_deg=tilt)
+
+        return fn
+    if source == "model":
+        return learned_affordance_fn()
+    background, _ = cell.capture()
+    return analytic_affordance_fn(background)
+
+
+def run_trial(
+    spec: TrialSpec,
+    on_attempt: Callable[[dict], None] | None = None,
+    *,
+    frames_dir: str | Path | None = None,
+    affordance_fn: AffordanceFn | None = None,
+) -> TrialResult:
+    """Run one picking trial in its own PyBullet client.
+
+    Parameters
+    ----------
+    spec : TrialSpec
+    on_attempt : callable, optional
+        Called with each attempt record (a JSON-ready dict) as soon as the attempt ends.
+    frames_dir : path, optional, keyword-only
+        Save overview frames (PNG) of the first ``config.frames`` attempts and of the end here.
+    affordance_fn : callable, optional, keyword-only
+        ``(depth, intrinsics, T_world_camera) -> (H, W) float32 in [0, 1]``; overrides ``config.affordance``.
+
+    Returns
+    -------
+    TrialResult (deterministic in ``spec`` except the measured ``compute_time_s`` and ``wall_time_s``)
+    """
+    from multicup.sim.scene import SimClient
+    from multicup.sim.sensor import SensorNoiseConfig, apply_sensor_model, sample_sensor_params
+
+    if spec.planner not in PLANNERS:
+        raise InputError(f"planner must be one of {PLANNERS}, got {spec.planner!r}")
+    wall0 = time.perf_counter()
+    cfg = spec.config
+    gripper = cfg.load_gripper()
+    catalog = set_catalog(cfg.objects, cfg.objects_dir)
+    n = cfg.n_objects
+    rng_objects = trial_rng(spec.seed, spec.trial, cfg.objects, 0)
+    specs = [sample_set_object(cfg.objects, rng_objects, catalog) for _ in range(n)]
+    sensor = sample_sensor_params(trial_rng(spec.seed, spec.trial, cfg.objects, 1), SensorNoiseConfig(), cfg.width)
+    waves = [list(range(s, min(s + cfg.wave_size, n))) for s in range(0, n, cfg.wave_size)]
+    frames = Path(frames_dir) if frames_dir is not None else None
+    if frames is not None:
+        frames.mkdir(parents=True, exist_ok=True)
+
+    records: list[dict] = []
+    picked = attempts = successes = no_grasp_total = returned = 0
+    compute_total = 0.0
+    stop = "cleared"
+    with SimClient() as client:
+        cell = PickingCell(client, cfg, gripper, visual=frames is not None)
+        holder: dict = {}
+        aff_fn = affordance_fn or _make_affordance(cell, cfg.affordance, holder)
+        state = {"attempt": 0}
+        if frames is not None:
+            cell.frame_hook = lambda tag: (
+                _save_frame(cell, frames / f"{cfg.objects}_{spec.planner}_t{spec.trial}_a{state['attempt']:03d}_{tag}.png")
+                if state["attempt"] <= cfg.frames else None
+            )
+        consecutive = no_grasp_run = 0
+        for w, idx in enumerate(waves):
+            cell.fill([specs[i] for i in idx], idx, trial_rng(spec.seed, spec.trial, cfg.objects, 2, w))
+            if frames is not None and w == 0:
+                _save_frame(cell, frames / f"{cfg.objects}_{spec.planner}_t{spec.trial}_start.png")
+            while cell.objects:
+                if attempts >= cfg.attempt_limit:
+                    stop = "max_attempts"
+                    break
+                if consecutive >= cfg.max_consecutive_failures:
+                    stop = "consecutive_failures"
+                    break
+                if no_grasp_run >= cfg.max_no_grasp:
+                    stop = "no_grasp"
+                    break
+                sim0 = cell.sim_time_s
+                cell.dwell(cfg.timing.capture_s, cfg.time_step_s, "capture")
+                clean, seg = cell.capture()
+                depth = clean
+                if cfg.noise:
+                    rng_cap = trial_rng(spec.seed, spec.trial, cfg.objects, 3, attempts + no_grasp_total)
+                    depth = apply_sensor_model(clean, cell.intrinsics, sensor, rng_cap, segmentation=seg)
+                holder["clean"], holder["seg"] = clean, seg
+                obs = Observation(depth, cell.intrinsics, cell.T_world_camera)
+                c0 = time.perf_counter()
+                affordance = np.asarray(aff_fn(depth, cell.intrinsics, cell.T_world_camera), dtype=np.float32)
+                c1 = time.perf_counter()
+                candidates, plan_mode = _plan(spec.planner, obs, affordance, gripper, cfg.planner, cell.T_home)
+                chosen, tried, skipped = None, 0, {}
+                fallback_done = plan_mode != "multi"
+                k = 0
+                while chosen is None:
+                    if k >= len(candidates):
+                        if fallback_done:
+                            break
+                        candidates = candidates + plan_single(obs, affordance, gripper, cfg.planner, cell.T_home)
+                        fallback_done = True
+                        continue
+                    g = candidates[k]
+                    k += 1
+                    tried += 1
+                    why = cell.precheck(g)
+                    if why is None:
+                        chosen = g
+                    else:
+                        skipped[why] = skipped.get(why, 0) + 1
+                c2 = time.perf_counter()
+                compute = c2 - c0
+                compute_total += compute
+                base = {
+                    "objects": cfg.objects, "planner": spec.planner, "trial": spec.trial, "seed": spec.seed,
+                    "wave": w, "objects_in_bin": len(cell.objects),
+                    "affordance_time_s": c1 - c0, "planning_time_s": c2 - c1, "compute_time_s": compute,
+                    "candidates": len(candidates), "candidates_tried": tried, "skipped": skipped,
+                }
+                if chosen is None:
+                    no_grasp_total += 1
+                    no_grasp_run += 1
+                    rec = base | {
+                        "attempt": attempts + 1, "executed": False, "success": False, "objects_picked": 0,
+                        "active_cups": [], "sealed_cups": [], "mode": "none", "planned_objects": 0,
+                        "failure": "no_grasp", "sim_time_s": cell.sim_time_s - sim0,
+                    }
+                else:
+                    no_grasp_run = 0
+                    attempts += 1
+                    state["attempt"] = attempts
+                    out = cell.execute(chosen)
+                    picked += len(out.delivered)
+                    returned += out.returned
+                    successes += int(out.success)
+                    consecutive = 0 if out.success else consecutive + 1
+                    rec = base | {
+                        "attempt": attempts, "executed": True, "success": out.success,
+                        "objects_picked": len(out.delivered), "active_cups": [bool(x) for x in chosen.active_cups],
+                        "sealed_cups": out.sealed_cups, "seal_reasons": out.seal_reasons, "mode": chosen.mode,
+                        "planned_objects": int(chosen.n_objects), "failure": out.failure,
+                        "sim_time_s": cell.sim_time_s - sim0, "returned": out.returned, "hold_events": out.events,
+                    }
+                rec["cumulative_sim_time_s"] = cell.sim_time_s
+                rec["cumulative_picked"] = picked
+                records.append(rec)
+                if on_attempt is not None:
+                    on_attempt(rec)
+            else:
+                continue
+            break
+        cleared = picked >= n and not cell.objects
+        if cleared:
+            stop = "cleared"
+        if frames is not None:
+            _save_frame(cell, frames / f"{cfg.objects}_{spec.planner}_t{spec.trial}_end.png")
+        sim_total = cell.sim_time_s
+    return TrialResult(
+        objects=cfg.objects, planner=spec.planner, trial=spec.trial, seed=spec.seed, count=n, picked=picked,
+        attempts=attempts, successes=successes, no_grasp=no_grasp_total, cleared=cleared, stop_reason=stop,
+        sim_time_s=sim_total, compute_time_s=compute_total, wall_time_s=time.perf_counter() - wall0,
+        waves=len(waves), returned=returned, records=records,
+    )
+
+
+def _plan(planner: str, obs: Observation, affordance: np.ndarray, gripper: GripperSpec, config: PlannerConfig,
+          T_home: np.ndarray) -> tuple[list[Grasp], str]:
+    if planner == "single":
+        return plan_single(obs, affordance, gripper, config, T_home), "single"
+    from multicup.planner.pipeline import plan
+
+    result = plan(obs, affordance, gripper, config, T_home)
+    grasps = ([result.best] if result.best is not None else []) + list(result.alternatives)
+    return grasps, result.mode
+
+
+def _save_frame(cell: PickingCell, path: Path, size: tuple[int, int] = (480, 360)) -> None:
+    """An overview RGB render of the cell (bin, tote, gripper) as a PNG."""
+    from PIL import Image
+
+    p, cid = cell.client.p, cell.client.id
+    target = [cell.tote_center[0] / 2, 0.0, 0.1]
+    view = p.computeViewMatrix([target[0] - 0.15, -1.05, 0.95], target, [0, 0, 1], physicsClientId=cid)
+    proj = p.computeProjectionMatrixFOV(50.0, size[0] / size[1], 0.1, 5.0, physicsClientId=cid)
+    with cell.client.silenced():
+        _, _, rgb, _, _ = p.getCameraImage(size[0], size[1], view, proj, shadow=0, renderer=cell.client.render_flag,
+                                           physicsClientId=cid)
+    img = np.asarray(rgb, dtype=np.uint8).reshape(size[1], size[0], 4)[..., :3]
+    Image.fromarray(img).save(path)

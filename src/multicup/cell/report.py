@@ -1,0 +1,271 @@
+"""Run records of ``multicup simulate`` and the Table 2 report.
+
+Layout of a run folder::
+
+    DIR/run.json          settings of the run (a resumed run must match them)
+    DIR/attempts.jsonl    one line per attempt, appended as it happens
+    DIR/trials.jsonl      one line per finished trial (its summary); a trial without a line is redone
+    DIR/report.md         Table 2 layout beside the paper's numbers, ratios, breakdowns, frames
+    DIR/frames/*.png      overview renders of trial 0 of each object set and planner
+
+Attempt keys (at least): ``objects, planner, trial, seed, attempt, success, objects_picked,
+active_cups, mode, failure, sim_time_s, compute_time_s`` (see ``docs/simulation.md`` for all).
+
+Resuming (:func:`prepare_resume`) keeps the attempts of finished trials, drops those of unfinished ones
+(the trial is re-run from its start; it is deterministic, so the totals are those of an uninterrupted
+run, except the measured compute and wall times).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections import Counter, defaultdict
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+
+from multicup.errors import InputError
+
+__all__ = [
+    "PAPER_TABLE2", "append_jsonl", "read_jsonl", "prepare_resume", "summarise", "write_report", "RUN_FORMAT",
+]
+
+RUN_FORMAT = "multicup-simulate/1"
+
+#: The paper's Table 2: (total attempts, successful attempts, success rate, PPH).
+PAPER_TABLE2 = {
+    ("boxes", "single"): (59, 50, 0.85, 468),
+    ("boxes", "multi"): (36, 36, 1.00, 677),
+    ("fruits", "single"): (64, 50, 0.78, 472),
+    ("fruits", "multi"): (33, 31, 0.94, 779),
+    ("daily", "single"): (56, 51, 0.91, 502),
+    ("daily", "multi"): (53, 40, 0.75, 583),
+}
+_SET_TITLE = {"boxes": "Boxes", "fruits": "Fruits", "daily": "Daily necessities"}
+_METHOD = {"single": "Single-object grasping", "multi": "Multiple-object grasping"}
+
+
+def append_jsonl(path: str | Path, record: dict) -> None:
+    """Append one JSON line and flush it to disk (so an interrupted run loses at most that line)."""
+    with open(path, "a", encoding="utf-8") as f:
+        f.write(json.dumps(record, sort_keys=True) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def read_jsonl(path: str | Path) -> list[dict]:
+    """All complete JSON lines of a file ([] if it does not exist); a cut-off last line is skipped."""
+    path = Path(path)
+    if not path.exists():
+        return []
+    out = []
+    with open(path, encoding="utf-8") as f:
+        for line in f:
+            line = line.strip()
+            if not line:
+                continue
+            try:
+                out.append(json.loads(line))
+            except json.JSONDecodeError:
+                continue
+    return out
+
+
+def _key(rec: dict) -> tuple[str, str, int]:
+    return (str(rec["objects"]), str(rec["planner"]), int(rec["trial"]))
+
+
+def prepare_resume(out_dir: str | Path, run: dict) -> set[tuple[str, str, int]]:
+    """Get a run folder ready to (re)start: returns the ``(objects, planner, trial)`` already finished.
+
+    Writes ``run.json`` if the folder is new; if it exists its settings must equal ``run`` (else
+    :class:`InputError`). Attempts of trials without a ``trials.jsonl`` line are removed from
+    ``attempts.jsonl`` (rewritten atomically).
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    run_path = out / "run.json"
+    if run_path.exists():
+        old = json.loads(run_path.read_text(encoding="utf-8"))
+        if old.get("settings") != run.get("settings") or old.get("seed") != run.get("seed"):
+            raise InputError(f"{out} holds a run with other settings (seed or cell config); use another --out")
+    else:
+        run_path.write_text(json.dumps(run, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    done = {_key(t) for t in read_jsonl(out / "trials.jsonl")}
+    attempts = read_jsonl(out / "attempts.jsonl")
+    keep = [a for a in attempts if _key(a) in done]
+    if len(keep) != len(attempts) or (out / "attempts.jsonl").exists():
+        tmp = out / "attempts.jsonl.tmp"
+        with open(tmp, "w", encoding="utf-8") as f:
+            for a in keep:
+                f.write(json.dumps(a, sort_keys=True) + "\n")
+        os.replace(tmp, out / "attempts.jsonl")
+    return done
+
+
+def _mean_sd(values: Iterable[float]) -> tuple[float, float]:
+    v = np.asarray(list(values), dtype=np.float64)
+    if v.size == 0:
+        return math.nan, math.nan
+    return float(v.mean()), float(v.std(ddof=1)) if v.size > 1 else 0.0
+
+
+def summarise(trials: list[dict], attempts: list[dict]) -> dict[tuple[str, str], dict[str, Any]]:
+    """Per ``(objects, planner)``: totals, rates, PPH and breakdowns over the finished trials.
+
+    PPH of a trial = 3600 x objects delivered / (simulated time + measured compute time);
+    ``pph_motion`` leaves the compute time out. Pooled values sum over trials; ``*_trial`` are
+    (mean, SD) over trials.
+    """
+    done = {_key(t) for t in trials}
+    by_trial: dict[tuple, list[dict]] = defaultdict(list)
+    for a in attempts:
+        if _key(a) in done:
+            by_trial[_key(a)].append(a)
+    groups: dict[tuple[str, str], list[dict]] = defaultdict(list)
+    for t in trials:
+        groups[(t["objects"], t["planner"])].append(t)
+    out: dict[tuple[str, str], dict[str, Any]] = {}
+    for (objects, planner), ts in sorted(groups.items()):
+        ts = sorted(ts, key=lambda t: t["trial"])
+        recs = [a for t in ts for a in by_trial[_key(t)]]
+        executed = [a for a in recs if a.get("executed", True)]
+        n_att = sum(t["attempts"] for t in ts)
+        n_succ = sum(t["successes"] for t in ts)
+        picked = sum(t["picked"] for t in ts)
+        sim = sum(t["sim_time_s"] for t in ts)
+        comp = sum(t["compute_time_s"] for t in ts)
+        pph = lambda t, c=True: 3600.0 * t["picked"] / max(t["sim_time_s"] + (t["compute_time_s"] if c else 0.0), 1e-9)  # noqa: E731
+        succ_recs = [a for a in executed if a["success"]]
+        out[(objects, planner)] = {
+            "trials": len(ts),
+            "cleared": sum(bool(t["cleared"]) for t in ts),
+            "count": sum(t["count"] for t in ts),
+            "attempts": n_att,
+            "successes": n_succ,
+            "success_rate": n_succ / n_att if n_att else math.nan,
+            "picked": picked,
+            "sim_time_s": sim,
+            "compute_time_s": comp,
+            "pph": 3600.0 * picked / max(sim + comp, 1e-9),
+            "pph_motion": 3600.0 * picked / max(sim, 1e-9),
+            "objects_per_success": (sum(a["objects_picked"] for a in succ_recs) / len(succ_recs)) if succ_recs else math.nan,
+            "objects_per_attempt": picked / n_att if n_att else math.nan,
+            "sim_time_per_attempt_s": (sum(a["sim_time_s"] for a in executed) / len(executed)) if executed else math.nan,
+            "compute_time_per_attempt_s": (sum(a["compute_time_s"] for a in executed) / len(executed)) if executed else math.nan,
+            "attempts_trial": _mean_sd(t["attempts"] for t in ts),
+            "successes_trial": _mean_sd(t["successes"] for t in ts),
+            "success_rate_trial": _mean_sd(t["successes"] / t["attempts"] for t in ts if t["attempts"]),
+            "pph_trial": _mean_sd(pph(t) for t in ts),
+            "pph_motion_trial": _mean_sd(pph(t, False) for t in ts),
+            "wall_time_trial_s": _mean_sd(t["wall_time_s"] for t in ts),
+            "failures": dict(Counter(a["failure"] for a in recs if a["failure"])),
+            "modes": dict(Counter(a["mode"] for a in executed)),
+            "objects_per_pick": dict(Counter(int(a["objects_picked"]) for a in succ_recs)),
+            "no_grasp": sum(t.get("no_grasp", 0) for t in ts),
+            "returned": sum(t.get("returned", 0) for t in ts),
+            "stop_reasons": dict(Counter(t["stop_reason"] for t in ts)),
+        }
+    return out
+
+
+def _fmt(ms: tuple[float, float], digits: int = 0, pct: bool = False) -> str:
+    m, s = ms
+    if math.isnan(m):
+        return "-"
+    if pct:
+        return f"{100 * m:.{digits}f}% ({100 * s:.{digits}f})"
+    return f"{m:.{digits}f} ({s:.{digits}f})"
+
+
+def write_report(out_dir: str | Path, title_note: str = "") -> Path:
+    """Write ``DIR/report.md`` from the run's records; returns its path."""
+    out = Path(out_dir)
+    trials = read_jsonl(out / "trials.jsonl")
+    attempts = read_jsonl(out / "attempts.jsonl")
+    run = json.loads((out / "run.json").read_text(encoding="utf-8")) if (out / "run.json").exists() else {}
+    stats = summarise(trials, attempts)
+    L: list[str] = ["# Simulated picking: Table 2 layout", ""]
+    if title_note:
+        L += [title_note, ""]
+    s = run.get("settings", {})
+    L += [
+        f"Run: seed {run.get('seed')}, gripper `{s.get('gripper')}`, affordance `{s.get('affordance')}`, "
+        f"planner camera {s.get('width')}x{s.get('height')}, depth noise {s.get('noise')}. "
+        f"{len(trials)} finished trials. Means over trials with the SD in brackets; PPH = 3600 x objects "
+        "delivered / (simulated motion time + measured perception and planning time on this machine).",
+        "",
+        "| Object set | Method | Trials (cleared) | Total attempts | Successful attempts | Success rate | PPH "
+        "| Paper: attempts | Paper: successful | Paper: rate | Paper: PPH |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for objects in ("boxes", "fruits", "daily"):
+        for planner in ("single", "multi"):
+            st = stats.get((objects, planner))
+            pa = PAPER_TABLE2[(objects, planner)]
+            paper = f"{pa[0]} | {pa[1]} | {100 * pa[2]:.0f}% | {pa[3]}"
+            if st is None:
+                continue
+            L.append(
+                f"| {_SET_TITLE[objects]} | {_METHOD[planner]} | {st['trials']} ({st['cleared']}) | "
+                f"{_fmt(st['attempts_trial'], 1)} | {_fmt(st['successes_trial'], 1)} | "
+                f"{_fmt(st['success_rate_trial'], 0, pct=True)} | {_fmt(st['pph_trial'], 0)} | {paper} |"
+            )
+    L += ["", "## Multi / single PPH ratio", "",
+          "| Object set | PPH single | PPH multi | Ratio (pooled) | Ratio (mean of per-trial ratios) | Paper ratio |",
+          "| --- | --- | --- | --- | --- | --- |"]
+    for objects in ("boxes", "fruits", "daily"):
+        a, b = stats.get((objects, "single")), stats.get((objects, "multi"))
+        if not a or not b:
+            continue
+        paired = _paired_ratios(trials, objects)
+        pr = PAPER_TABLE2[(objects, "multi")][3] / PAPER_TABLE2[(objects, "single")][3]
+        L.append(f"| {_SET_TITLE[objects]} | {a['pph']:.0f} | {b['pph']:.0f} | {b['pph'] / a['pph']:.2f} | "
+                 f"{_fmt(_mean_sd(paired), 2)} | {pr:.2f} |")
+    L += ["", "## Details per object set and method", "",
+          "| Object set | Method | Objects / delivered | Picked / attempt | Motion s / attempt | Compute s / attempt "
+          "| PPH motion only | Wall s / trial | No grasp | Returned to bin | Stop reasons |",
+          "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for (objects, planner), st in stats.items():
+        stops = ", ".join(f"{k} {v}" for k, v in sorted(st["stop_reasons"].items()))
+        L.append(
+            f"| {_SET_TITLE[objects]} | {planner} | {st['picked']} / {st['count']} | {st['objects_per_attempt']:.2f} | "
+            f"{st['sim_time_per_attempt_s']:.2f} | {st['compute_time_per_attempt_s']:.3f} | "
+            f"{_fmt(st['pph_motion_trial'], 0)} | {_fmt(st['wall_time_trial_s'], 0)} | {st['no_grasp']} | "
+            f"{st['returned']} | {stops} |"
+        )
+    L += ["", "## Objects per successful attempt", "", "| Object set | Method | 1 | 2 | 3 | 4+ | mean |",
+          "| --- | --- | --- | --- | --- | --- | --- |"]
+    for (objects, planner), st in stats.items():
+        c = st["objects_per_pick"]
+        four = sum(v for k, v in c.items() if k >= 4)
+        L.append(f"| {_SET_TITLE[objects]} | {planner} | {c.get(1, 0)} | {c.get(2, 0)} | {c.get(3, 0)} | {four} | "
+                 f"{st['objects_per_success']:.2f} |")
+    reasons = ("no_seal", "missed", "collision", "slipped", "dropped_in_transit", "released_outside", "no_grasp")
+    L += ["", "## Failures", "", "| Object set | Method | " + " | ".join(reasons) + " | grasp modes executed |",
+          "| --- | --- | " + " | ".join("---" for _ in reasons) + " | --- |"]
+    for (objects, planner), st in stats.items():
+        f = st["failures"]
+        modes = ", ".join(f"{k} {v}" for k, v in sorted(st["modes"].items()))
+        L.append(f"| {_SET_TITLE[objects]} | {planner} | " + " | ".join(str(f.get(r, 0)) for r in reasons) + f" | {modes} |")
+    frames = sorted((out / "frames").glob("*.png")) if (out / "frames").is_dir() else []
+    if frames:
+        L += ["", "## Frames of trial 0", ""]
+        for p in frames[:24]:
+            L.append(f"![{p.stem}](frames/{p.name})")
+    L.append("")
+    path = out / "report.md"
+    path.write_text("\n".join(L), encoding="utf-8")
+    return path
+
+
+def _paired_ratios(trials: list[dict], objects: str) -> list[float]:
+    """multi/single PPH of the same trial index (same seed, same bins) for one object set."""
+    pph = {}
+    for t in trials:
+        if t["objects"] == objects:
+            pph[(t["planner"], t["trial"])] = 3600.0 * t["picked"] / max(t["sim_time_s"] + t["compute_time_s"], 1e-9)
+    return [pph[("multi", k)] / pph[("single", k)] for (pl, k) in pph if pl == "single" and ("multi", k) in pph and pph[("single", k)] > 0]
