@@ -48,6 +48,9 @@ class PlannerConfig(BaseModel):
     refine : bool
         Beyond the paper: sub-voxel refinement of the returned grasps (axis from the footprint planes of
         the active cups, TCP onto the surface), kept only when it passes the checks again.
+    refine_max_angle_deg : float, degrees
+        With refinement on, returned grasps must have their active cups' footprint normals within this
+        mean angle of the final axis (a quality gate on top of Eq. 3's ``eps1``), unless none does.
     exploit_symmetry : bool
         Beyond the paper: sample gamma over one symmetry period of the gripper (half a turn for the
         two-cup gripper, a quarter for the four-cup one); the rest repeats the same cup positions.
@@ -77,6 +80,7 @@ class PlannerConfig(BaseModel):
     max_alternatives: int = Field(20, ge=0)
     max_exact_checks: int = Field(8192, ge=1)
     refine: bool = True
+    refine_max_angle_deg: float = Field(5.0, gt=0, le=90)
     exploit_symmetry: bool = True
     prefer_more_cups: bool = True
     rank_normal_alignment: bool = True

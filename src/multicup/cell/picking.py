@@ -118,7 +118,8 @@ class CellConfig(BaseModel):
     max_axis_tilt_deg : float
         Reach limit: largest angle of the gripper axis from vertical.
     carry_clearance_m : float
-        Carry height above the bin rim.
+        Gap kept under a carried load: it is lifted until its lowest point is this far above the
+        higher of the bin rim and the pile, and dropped from this far above the tote's rim.
     settle_steps : int
         Most physics steps to settle each drop batch when filling.
     max_attempts, max_consecutive_failures, max_no_grasp : int or None
@@ -154,7 +155,7 @@ class CellConfig(BaseModel):
     approach_force_n: float = Field(15.0, gt=0)
     stall_tolerance_m: float = Field(0.015, gt=0)
     max_axis_tilt_deg: float = Field(60.0, gt=0, le=90)
-    carry_clearance_m: float = Field(0.25, gt=0)
+    carry_clearance_m: float = Field(0.05, gt=0)
     settle_steps: int = Field(480, ge=10)
     max_attempts: int | None = Field(None, ge=1)
     max_consecutive_failures: int = Field(10, ge=1)
@@ -650,12 +651,9 @@ class PickingCell:
         T_pre, T_press = T_grasp.copy(), T_grasp.copy()
         T_pre[:3, 3] = grasp.position + tm.approach_distance_m * a
         T_press[:3, 3] = grasp.position - tm.press_m * a
-        z_carry = self.bin.inner_size_m[2] + cfg.carry_clearance_m
+        z_carry = max(self.pile_top(), self.bin.inner_size_m[2]) + cfg.carry_clearance_m
         T_lift = T_pre.copy()
         T_lift[:3, 3] = [T_pre[0, 3], T_pre[1, 3], max(z_carry, T_pre[2, 3])]
-        T_drop = np.eye(4)
-        T_drop[:3, :3] = _up_rotation(R)
-        T_drop[:3, 3] = [self.tote_center[0], self.tote_center[1], self.config.tote_inner_m[2] + cfg.carry_clearance_m]
         weight = self.gripper_weight_n
 
         self.move(self.segment(self.T_home, T_pre, "free"), dt_t, "to_pregrasp")
@@ -694,11 +692,16 @@ class PickingCell:
             returned = self._tidy()
             return AttemptOutcome(False, failure, [], sealed, reasons, self.sim_time_s - t0, returned)
 
-        # retreat straight up (world z), not back along a tilted axis that may push the load into a wall
+        # retreat straight up (world z), not back along a tilted axis that may push the load into a wall;
+        # carry high enough that the load clears the pile and the walls (the robot sees the pile height)
+        hang = self.hang_below(held, pose)
         T_up = pose.copy()
         T_up[2, 3] += tm.approach_distance_m
         T_lift2 = T_up.copy()
-        T_lift2[2, 3] = max(z_carry, T_up[2, 3])
+        T_lift2[2, 3] = max(max(self.pile_top(held), self.bin.inner_size_m[2]) + hang + cfg.carry_clearance_m, T_up[2, 3])
+        T_drop = np.eye(4)
+        T_drop[:3, :3] = _up_rotation(R)
+        T_drop[:3, 3] = [self.tote_center[0], self.tote_center[1], cfg.tote_inner_m[2] + hang + cfg.carry_clearance_m]
         events = []
         events += self.move(self.segment(pose, T_up, "approach"), dt_c, "retreat")[1]
         events += self.move(self.segment(T_up, T_lift2, "free"), dt_c, "lift")[1]
@@ -718,6 +721,19 @@ class PickingCell:
         self.hold.restore_collisions([o.body for o in self.objects])
         return AttemptOutcome(failure is None, failure, delivered, sealed, reasons, self.sim_time_s - t0, returned,
                               [f"{ph}:{e.reason}:cup{e.cup}" for ph, e in events])
+
+    def pile_top(self, exclude=()) -> float:
+        """Highest point (world z, metres) of the objects in the bin, ``exclude`` left out."""
+        skip = set(exclude)
+        p, cid = self.client.p, self.client.id
+        tops = [p.getAABB(o.body, physicsClientId=cid)[1][2] for o in self.objects if o.body not in skip]
+        return float(max(tops, default=0.0))
+
+    def hang_below(self, bodies, T_world_tcp: np.ndarray) -> float:
+        """How far (metres) the held ``bodies`` reach below the TCP."""
+        p, cid = self.client.p, self.client.id
+        lows = [p.getAABB(b, physicsClientId=cid)[0][2] for b in bodies]
+        return float(max(0.0, T_world_tcp[2, 3] - min(lows, default=T_world_tcp[2, 3])))
 
     @property
     def gripper_weight_n(self) -> float:

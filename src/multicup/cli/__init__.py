@@ -16,7 +16,7 @@ import sys
 from multicup.errors import MulticupError
 
 # Sub-command modules, in the order `multicup --help` lists them.
-_COMMAND_MODULES = ("demo", "plan", "bench", "scenes", "affordance")
+_COMMAND_MODULES = ("demo", "plan", "bench", "scenes", "affordance", "evaluate")
 
 
 def build_parser() -> argparse.ArgumentParser:

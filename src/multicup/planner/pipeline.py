@@ -241,8 +241,14 @@ def _plan_multi(cfg, gripper, grid, points, normals, mask, cloud_world, normals_
 def _rerank_by_footprint(refined: list, cfg: PlannerConfig) -> list[Grasp]:
     """Re-rank the refined pool (beyond the paper): ``maxObj`` (then active cups) first as before, then
     grasps whose refinement passed before those kept unrefined, then ``J`` with the lattice alignment term
-    replaced by the footprint-plane alignment of the final pose."""
+    replaced by the footprint-plane alignment of the final pose. Grasps whose active cups' footprint
+    normals deviate from the final axis by more than ``refine_max_angle_deg`` on average are dropped,
+    unless no grasp is left."""
     eps1 = np.deg2rad(cfg.eps1_deg)
+    tight = np.deg2rad(cfg.refine_max_angle_deg)
+    good = [r for r in refined if r[2] <= tight]
+    if good:  # the quality gate: contacts that face the final gripper axis within the tight angle
+        refined = good
     keys = []
     for i, (g, ok, mean_angle) in enumerate(refined):
         base = g.score - g.scores.get("J_align", 0.0)

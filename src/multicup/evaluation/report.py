@@ -1,0 +1,107 @@
+"""The Table 1 report: ``report.md`` (tables beside the paper's), error histograms, overlays, ``results.json``."""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import numpy as np
+
+from multicup.evaluation.table1 import PAPER_TABLE1, TARGETS, EvalResult, summarise
+from multicup.outputs import atomic_write_bytes, atomic_write_json, atomic_write_text
+
+MODE_TITLES = {"paper": "paper-faithful (`--no-refine`: PlannerConfig.paper())", "refined": "ours (default planner, refined)"}
+
+
+def _fmt_m(ms: tuple[float, float]) -> str:
+    m, s = ms
+    return "n/a" if not np.isfinite(m) else f"{m:.2e} ({s:.2e})"
+
+
+def _fmt_deg(ms: tuple[float, float]) -> str:
+    m, s = ms
+    return "n/a" if not np.isfinite(m) else f"{m:.2f} ({s:.2f})"
+
+
+def histogram_png(results: list[EvalResult], grippers: list[str], modes: list[str]) -> bytes:
+    """Histograms of the per-cup position error, orientation error and plane offset."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = [("position_error_m", 1e3, "position error [mm]"), ("orientation_error_deg", 1.0, "orientation error [deg]"),
+            ("plane_offset_m", 1e3, "plane offset [mm]")]
+    fig, axes = plt.subplots(len(results), 3, figsize=(12, 3 * len(results)), squeeze=False)
+    for r, res in enumerate(results):
+        for c, (key, scale, label) in enumerate(keys):
+            ax = axes[r, c]
+            for g in grippers:
+                for m in modes:
+                    x = np.array([cup[key] for cup in res.cups if cup["gripper"] == g and cup["mode"] == m]) * scale
+                    if len(x):
+                        ax.hist(x, bins=30, histtype="step", label=f"{g}, {m}")
+            ax.set_xlabel(label)
+            ax.set_title(res.dataset, fontsize=9)
+            if c == 0:
+                ax.set_ylabel("cups")
+        axes[r, 0].legend(fontsize=7)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90)
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def write_report(out: Path, results: list[EvalResult], grippers: list[str], modes: list[str], command: str,
+                 overlays: dict[str, str]) -> None:
+    """Write ``report.md``, ``errors.png`` and ``results.json`` into ``out`` (atomically)."""
+    lines = ["# Table 1: pose accuracy of planned multi-cup grasps", "", f"Command: `{command}`", "",
+             "Per active cup of the top 20 ranked grasps of every frame: position error (Eq. 4, "
+             "`| |cp - TCP| - d0 |`), orientation error (Eq. 3, `arccos(n_cp . n_g)`) and plane offset "
+             "(`|(cp - C) . n_g|`). The contact point `cp` is the scene point nearest to the cup centre; its "
+             "normal is the plane fitted to the scene within one cup radius of it (the cup's footprint), not a "
+             "normal from a handful of neighbours, which would measure sensor noise rather than the grasp.", ""]
+    for mode in modes:
+        lines += [f"## {MODE_TITLES.get(mode, mode)}", "",
+                  "| Dataset | gripper | position error, mean (SD) [m] | orientation error, mean (SD) [deg] | "
+                  "plane offset, mean (SD) [m] | paper: position | paper: orientation | frames | multi-cup rate | "
+                  "objects / grasp | active cups / grasp | refined | plan time [s] |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        for res in results:
+            for g in grippers:
+                s = summarise(res, g, mode)
+                paper = PAPER_TABLE1.get((res.dataset, g))
+                pp = f"{paper[0]:.2e} ({paper[1]:.2e})" if paper else "-"
+                po = f"{paper[2]:.2f} ({paper[3]:.2f})" if paper else "-"
+                lines.append(
+                    f"| {res.dataset} | {g} | {_fmt_m(s['position_error_m'])} | {_fmt_deg(s['orientation_error_deg'])} | "
+                    f"{_fmt_m(s['plane_offset_m'])} | {pp} | {po} | {s['frames']} | {s['multi_rate']:.2f} | "
+                    f"{s['objects_per_grasp']:.2f} | {s['active_cups_per_grasp']:.2f} | {s['refined_fraction']:.2f} | "
+                    f"{s['plan_time_s']:.2f} |")
+        lines.append("")
+    if "refined" in modes:
+        lines += ["## Against the issue's figures (refined)", "",
+                  "| Dataset | gripper | position <= | orientation <= | plane offset <= | reached |", "|---|---|---|---|---|---|"]
+        for res in results:
+            t = TARGETS.get(res.dataset)
+            if not t:
+                continue
+            for g in grippers:
+                s = summarise(res, g, "refined")
+                ok = [s["position_error_m"][0] <= t[0], s["orientation_error_deg"][0] <= t[1], s["plane_offset_m"][0] <= t[2]]
+                verdict = "yes" if all(ok) else "no: " + ", ".join(n for n, o in zip(("position", "orientation", "offset"), ok) if not o)
+                lines.append(f"| {res.dataset} | {g} | {t[0]:.1e} m ({s['position_error_m'][0]:.2e}) | {t[1]} deg "
+                             f"({s['orientation_error_deg'][0]:.2f}) | {t[2]:.0e} m ({s['plane_offset_m'][0]:.2e}) | {verdict} |")
+        lines.append("")
+    notes = [n for res in results for n in res.notes]
+    skipped = [sk for res in results for sk in res.skipped]
+    if notes or skipped:
+        lines += ["## Data notes", ""] + [f"- {n}" for n in notes] + [f"- skipped {sk['frame']}: {sk['reason']}" for sk in skipped] + [""]
+    lines += ["## Error histograms", "", "![errors](errors.png)", ""]
+    if overlays:
+        lines += ["## Overlays (best grasp: large dots = active cups, small = disabled; orange = alternatives)", ""]
+        lines += [f"![{name}]({path})" for name, path in overlays.items()] + [""]
+    atomic_write_bytes(out / "errors.png", histogram_png(results, grippers, modes))
+    atomic_write_json(out / "results.json", {"command": command, "results": [r.to_dict() for r in results]})
+    atomic_write_text(out / "report.md", "\n".join(lines))
