@@ -1,0 +1,59 @@
+"""Pose-error metrics on hand-built grasps with known errors."""
+
+import dataclasses
+
+import numpy as np
+
+from multicup.evaluation.metrics import grasp_errors, mean_sd
+from multicup.geometry.rotations import rotation_zyz
+from multicup.gripper import load_gripper
+from multicup.types import Grasp
+
+
+def _plane(n_pts=40000, size=0.2, tilt_deg=0.0, z0=0.1, seed=0):
+    rng = np.random.default_rng(seed)
+    xy = rng.uniform(-size / 2, size / 2, (n_pts, 2))
+    t = np.deg2rad(tilt_deg)
+    z = z0 + xy[:, 0] * np.tan(t)
+    return np.c_[xy, z], np.array([-np.sin(t), 0.0, np.cos(t)])
+
+
+def _grasp(position, R, cups, active=None):
+    centres = position + cups @ R.T
+    act = np.ones(len(cups), bool) if active is None else np.asarray(active)
+    return Grasp("multi", np.asarray(position, float), R, centres, act, 1, (0,) * int(act.sum()), 0.0, {})
+
+
+def test_perfect_grasp_has_zero_error():
+    g = load_gripper("two-cup")
+    pts, n = _plane()
+    grasp = _grasp([0.0, 0.0, 0.1], np.eye(3), g.cups)
+    e = grasp_errors([grasp], pts, g.cups, g.cup_radius_m)
+    assert len(e.position_error) == 2
+    assert e.position_error.max() < 5e-4  # nearest of 40000 random points lies within a fraction of a mm
+    assert e.orientation_error_deg.max() < 0.1
+    assert e.plane_offset.max() < 1e-9
+
+
+def test_known_tilt_hover_and_shift():
+    g = load_gripper("two-cup")
+    pts, n = _plane(tilt_deg=6.0)
+    # gripper axis straight up over a plane tilted 6 deg: orientation error 6 deg per cup
+    grasp = _grasp([0.0, 0.0, 0.1], np.eye(3), g.cups)
+    e = grasp_errors([grasp], pts, g.cups, g.cup_radius_m)
+    np.testing.assert_allclose(e.orientation_error_deg, 6.0, atol=0.2)
+    # on a flat plane, a gripper hovering 3 mm above: plane offset 3 mm, position error ~ sqrt(25^2+3^2)-25
+    flat, _ = _plane()
+    hover = _grasp([0.0, 0.0, 0.103], np.eye(3), g.cups)
+    e = grasp_errors([hover], flat, g.cups, g.cup_radius_m)
+    np.testing.assert_allclose(e.plane_offset, 0.003, atol=2e-4)
+    np.testing.assert_allclose(e.position_error, np.hypot(0.025, 0.003) - 0.025, atol=4e-4)
+    # only active cups count
+    half = dataclasses.replace(hover, active_cups=np.array([True, False]))
+    assert len(grasp_errors([half], flat, g.cups, g.cup_radius_m).cup) == 1
+
+
+def test_mean_sd_ignores_nan():
+    assert mean_sd(np.array([1.0, 3.0, np.nan])) == (2.0, 1.0)
+    m, s = mean_sd(np.array([]))
+    assert np.isnan(m) and np.isnan(s)
