@@ -179,7 +179,7 @@ def run_affordance(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
     from multicup.affordance.analytic import AffordanceMaps, AnalyticParams, analytic_affordance, workspace_keep
-    from multicup.datasets.files import read_camera_pose, read_depth, read_intrinsics, read_mask
+    from multicup.datasets.files import read_camera_pose, read_depth, read_intrinsics, read_workspace
     from multicup.outputs import atomic_write_with
 
     if args.backend == "analytic" and args.weights:
@@ -187,12 +187,7 @@ def run_affordance(args: argparse.Namespace) -> int:
     depth = read_depth(args.depth, args.depth_scale)
     H, W = depth.shape
     intrinsics = read_intrinsics(args.intrinsics, W, H)
-    mask = read_mask(args.mask, depth.shape) if args.mask else None
-    background = None
-    if args.background:
-        background = read_depth(args.background, args.depth_scale)
-        if background.shape != depth.shape:
-            raise InputError(f"background {args.background} is {background.shape}, the depth is {depth.shape}")
+    mask, background = read_workspace(args.mask, args.background, depth.shape, args.depth_scale)
     T = read_camera_pose(args.camera_pose) if args.camera_pose else None
 
     t0 = time.perf_counter()

@@ -60,7 +60,7 @@ def load_inputs(args: argparse.Namespace):
     observation, affordance (H, W) float32, description of the affordance source
     """
     from multicup.affordance.source import BACKENDS, compute_affordance
-    from multicup.datasets.files import read_camera_pose, read_depth, read_intrinsics, read_mask
+    from multicup.datasets.files import read_camera_pose, read_depth, read_intrinsics, read_workspace
     from multicup.geometry.transforms import default_T_world_camera
     from multicup.types import Observation
 
@@ -69,12 +69,7 @@ def load_inputs(args: argparse.Namespace):
     intr = read_intrinsics(args.intrinsics, W, H)
     T = read_camera_pose(args.camera_pose) if args.camera_pose else default_T_world_camera()
     obs = Observation(depth, intr, T)
-    mask = read_mask(args.mask, depth.shape) if args.mask else None
-    background = None
-    if args.background:
-        background = read_depth(args.background, args.depth_scale)
-        if background.shape != depth.shape:
-            raise InputError(f"background {args.background} is {background.shape}, the depth is {depth.shape}")
+    mask, background = read_workspace(args.mask, args.background, depth.shape, args.depth_scale)
     if args.weights and args.affordance != "model":
         raise InputError("--weights applies to --affordance model only")
     if args.affordance not in BACKENDS and not Path(args.affordance).exists():

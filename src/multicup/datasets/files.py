@@ -265,3 +265,18 @@ def read_mask(path: str | Path, shape: tuple[int, int]) -> np.ndarray:
     if arr.shape != tuple(shape):
         raise InputError(f"mask {p} is {arr.shape}, the depth is {tuple(shape)}")
     return arr.astype(bool)
+
+
+def read_workspace(
+    mask_path: str | Path | None, background_path: str | Path | None, shape: tuple[int, int], depth_scale: float | None
+) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The optional workspace inputs of a bin-picking cell: a mask of the bin region and the depth of
+    the empty bin (same format and scale as the depth). Returns ``(mask, background)``, each None if
+    its path is None."""
+    mask = read_mask(mask_path, shape) if mask_path else None
+    background = None
+    if background_path:
+        background = read_depth(background_path, depth_scale)
+        if background.shape != tuple(shape):
+            raise InputError(f"background {background_path} is {background.shape}, the depth is {tuple(shape)}")
+    return mask, background
