@@ -60,6 +60,8 @@ log = logging.getLogger(__name__)
 
 LABEL_VERSION = 1  # bump when the analytic method changes its output for the same parameters
 RECORD_FORMAT = "multicup.sgunetpp.training/1"
+# settings a --resume may change (the augmentation changes what later epochs see, not the model or the labels)
+RESUME_MAY_CHANGE = {"epochs", "max_steps", "device", "zoom_probability", "zoom_max"}
 
 
 class TrainConfig(BaseModel):
@@ -75,6 +77,12 @@ class TrainConfig(BaseModel):
         "constant", description="constant, or cosine decay from learning_rate to lr_final_fraction x learning_rate over the run's steps"
     )
     lr_final_fraction: float = Field(0.02, ge=0.0, le=1.0, description="cosine: the last step's learning rate / learning_rate")
+    zoom_probability: float = Field(
+        0.0, ge=0.0, le=1.0, description="augmentation: share of training images replaced by a random zoom (see zoom_max)"
+    )
+    zoom_max: float = Field(
+        2.0, ge=1.0, le=8.0, description="augmentation: largest zoom factor; a zoom by s in U[1, zoom_max] crops H/s x W/s and resamples it to H x W (a camera with s x the focal length)"
+    )
     seed: int = Field(0, ge=0)
     val_fraction: float = Field(0.2, ge=0.0, lt=1.0)
     crop_size: int | None = Field(None, ge=16, description="px, random square crops for training (None = whole images)")
@@ -235,6 +243,35 @@ def _crop(arrays: tuple[np.ndarray, ...], size: int | None, rng: np.random.Gener
     r0 = int(rng.integers(0, H - h + 1))
     c0 = int(rng.integers(0, W - w + 1))
     return tuple(a[..., r0 : r0 + h, c0 : c0 + w] for a in arrays)
+
+
+def _zoom(item: tuple[np.ndarray, np.ndarray, np.ndarray], probability: float, max_zoom: float, rng: np.random.Generator):
+    """With ``probability``: a random ``H/s x W/s`` window (s ~ U[1, max_zoom]) resampled to ``H x W``.
+
+    This is the view of a camera with ``s`` x the focal length (the same scene at a smaller pixel
+    footprint): the depth channel is interpolated bilinearly and kept only where all its neighbours were
+    valid (no blending across holes), then re-centred on the window's median (as ``normalise_depth``
+    would); the labels are resampled nearest-neighbour (they are per-point properties of the surface).
+    No random number is drawn when ``probability`` is 0.
+    """
+    if probability <= 0.0 or rng.random() >= probability:
+        return item
+    x, y, _ = item
+    H, W = x.shape[-2:]
+    s = float(rng.uniform(1.0, max_zoom))
+    h, w = max(2, round(H / s)), max(2, round(W / s))
+    r0 = int(rng.integers(0, H - h + 1))
+    c0 = int(rng.integers(0, W - w + 1))
+    xt = torch.from_numpy(np.ascontiguousarray(x[:, r0 : r0 + h, c0 : c0 + w]))[None]
+    yt = torch.from_numpy(np.ascontiguousarray(y[:, r0 : r0 + h, c0 : c0 + w]))[None]
+    xz = F.interpolate(xt, size=(H, W), mode="bilinear", align_corners=False)[0].numpy()
+    yz = F.interpolate(yt, size=(H, W), mode="nearest")[0].numpy()
+    valid = xz[1] >= 1.0 - 1e-4
+    out = np.zeros_like(xz)
+    if valid.any():
+        out[0][valid] = xz[0][valid] - np.median(xz[0][valid])
+    out[1] = valid
+    return out, yz.astype(np.float32), valid
 
 
 def _collate(items: list[tuple[np.ndarray, np.ndarray, np.ndarray]], device: torch.device):
@@ -416,7 +453,7 @@ def train(
     config : TrainConfig
     resume : bool
         Continue from the checkpoint if it exists (its settings must match ``config``, except ``epochs``,
-        ``max_steps`` and ``device``).
+        ``max_steps``, ``device`` and the zoom augmentation).
     progress : callable(TrainEvent), optional
 
     Returns
@@ -451,7 +488,7 @@ def train(
     history: list[dict[str, Any]] = []
     start_epoch, step = 0, 0
     best_loss, best_epoch = math.inf, None
-    comparable = config.model_dump(exclude={"epochs", "max_steps", "device"})
+    comparable = config.model_dump(exclude=RESUME_MAY_CHANGE)
     if resume and ckpt_path.is_file():
         ck = _read_checkpoint(ckpt_path)
         if ck.get("train_config") != json.dumps(comparable, sort_keys=True):
@@ -501,7 +538,10 @@ def train(
         model.train()
         losses = []
         for b in range(n_batches):
-            items = [_crop(train_data.item(int(i)), config.crop_size, rng) for i in order[b * config.batch_size : (b + 1) * config.batch_size]]
+            items = [
+                _crop(_zoom(train_data.item(int(i)), config.zoom_probability, config.zoom_max, rng), config.crop_size, rng)
+                for i in order[b * config.batch_size : (b + 1) * config.batch_size]
+            ]
             x, y, v = _collate(items, device)
             with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=config.bf16):
                 logits = model(x)

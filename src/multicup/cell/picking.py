@@ -89,6 +89,10 @@ class CellConfig(BaseModel):
         procedural shapes. Read at run time, never copied.
     wave_size : int
         Most objects in the bin at once (see the module docstring).
+    max_object_mass_kg : float, "auto" or None
+        Objects heavier than this are drawn again (None: no limit). ``auto`` = what one cup holds with
+        a safety factor of 2 (``F / (2 g)``, 0.96 kg for the bundled grippers): the paper's
+        single-cup baseline cleared every set, so its objects were all liftable by one cup.
     gripper : str
         Bundled preset name or a YAML path.
     bin_inner_m, tote_inner_m : (3,) float
@@ -105,6 +109,12 @@ class CellConfig(BaseModel):
         Apply the depth sensor model of :mod:`multicup.sim.sensor` to the planner's image.
     affordance : "oracle" | "model" | "analytic"
     oracle_max_tilt_deg : float
+        Steepest surface (degrees from horizontal) the oracle affordance marks.
+    oracle_relax_tilts_deg : tuple of float
+        When no grasp is found, the oracle is asked again with these steeper limits in turn (a cell
+        policy: with nothing flat left, try what is reachable).
+    oracle_margin_m : float
+        The oracle erodes silhouettes and faces by the cup radius plus this.
     planner : PlannerConfig
     timing : MotionTiming
     suction : SuctionConfig
@@ -114,7 +124,8 @@ class CellConfig(BaseModel):
     drive_force_n, approach_force_n : float
         Drive force limit in free motion; push limit during the approach (on top of the gripper's weight).
     stall_tolerance_m : float
-        An approach that stops farther than this short of its target counts as a collision.
+        An approach that stops farther than this short of its target counts as a collision (as does one
+        that stops short against the bin or the tote).
     max_axis_tilt_deg : float
         Reach limit: largest angle of the gripper axis from vertical.
     carry_clearance_m : float
@@ -124,6 +135,9 @@ class CellConfig(BaseModel):
         Most physics steps to settle each drop batch when filling.
     max_attempts, max_consecutive_failures, max_no_grasp : int or None
         Stop rules (``max_attempts`` default: 3 x count).
+    retry_exclusion_m, retry_memory : float, int
+        Cell policy after a failed attempt: for the next ``retry_memory`` attempts the affordance is 0
+        within ``retry_exclusion_m`` of where its active cups were (0 turns it off).
     frames : int
         Attempts of which rendered frames are saved (when a frames folder is given).
     """
@@ -134,6 +148,7 @@ class CellConfig(BaseModel):
     count: int | None = Field(None, ge=1, le=500)
     objects_dir: Path | None = None
     wave_size: int = Field(17, ge=1, le=60)
+    max_object_mass_kg: float | Literal["auto"] | None = "auto"
     gripper: str = "two-cup"
     bin_inner_m: tuple[float, float, float] = (0.60, 0.40, 0.20)
     tote_inner_m: tuple[float, float, float] = (0.40, 0.30, 0.15)
@@ -145,6 +160,8 @@ class CellConfig(BaseModel):
     noise: bool = True
     affordance: AffordanceSource = "oracle"
     oracle_max_tilt_deg: float = Field(30.0, gt=0, lt=90)
+    oracle_relax_tilts_deg: tuple[float, ...] = (45.0, 60.0)
+    oracle_margin_m: float = Field(0.004, ge=0)
     planner: PlannerConfig = PlannerConfig()
     timing: MotionTiming = MotionTiming()
     suction: SuctionConfig = SuctionConfig()
@@ -152,14 +169,16 @@ class CellConfig(BaseModel):
     transport_time_step_s: float = Field(1.0 / 120.0, gt=0, le=0.02)
     solver_iterations: int = Field(30, ge=1, le=500)
     drive_force_n: float = Field(300.0, gt=0)
-    approach_force_n: float = Field(15.0, gt=0)
-    stall_tolerance_m: float = Field(0.015, gt=0)
+    approach_force_n: float = Field(5.0, gt=0)
+    stall_tolerance_m: float = Field(0.01, gt=0)
     max_axis_tilt_deg: float = Field(60.0, gt=0, le=90)
     carry_clearance_m: float = Field(0.05, gt=0)
     settle_steps: int = Field(480, ge=10)
     max_attempts: int | None = Field(None, ge=1)
     max_consecutive_failures: int = Field(10, ge=1)
     max_no_grasp: int = Field(3, ge=1)
+    retry_exclusion_m: float = Field(0.02, ge=0)
+    retry_memory: int = Field(3, ge=0)
     frames: int = Field(2, ge=0)
 
     @model_validator(mode="after")
@@ -184,6 +203,12 @@ class CellConfig(BaseModel):
         """The gripper spec named by ``gripper``."""
         return load_gripper(self.gripper)
 
+    def mass_limit_kg(self, gripper: GripperSpec) -> float | None:
+        """The object mass limit in kilograms (``max_object_mass_kg`` resolved), or None."""
+        if self.max_object_mass_kg == "auto":
+            return cup_forces_n(gripper, self.suction) / (2.0 * 9.81)
+        return None if self.max_object_mass_kg is None else float(self.max_object_mass_kg)
+
 
 # -------------------------------------------------------------------------------------- object sets
 
@@ -206,13 +231,23 @@ def _vessel_spec(kind: str, rng: np.random.Generator):
     )
 
 
-def sample_set_object(objects: str, rng: np.random.Generator, catalog: Sequence = ()):
+def sample_set_object(objects: str, rng: np.random.Generator, catalog: Sequence = (), *,
+                      max_mass_kg: float | None = None, max_draws: int = 200):
     """Draw one object of an object set (an :class:`multicup.sim.objects.ObjectSpec`).
 
     Procedural by default: ``boxes`` = retail boxes; ``fruits`` = balls and ellipsoids (they roll);
     ``daily`` = cans and bottles (cylinders) 40 %, packages (boxes) 30 %, mugs 15 %, bowls 15 %.
     With a ``catalog`` (YCB models of the set, :func:`set_catalog`) one of its models, uniformly.
+    With ``max_mass_kg`` heavier draws are drawn again (from the same generator).
     """
+    for _ in range(max_draws):
+        spec = _draw_set_object(objects, rng, catalog)
+        if max_mass_kg is None or spec.mass_kg <= max_mass_kg:
+            return spec
+    raise InputError(f"no {objects!r} object of at most {max_mass_kg:.3f} kg in {max_draws} draws")
+
+
+def _draw_set_object(objects: str, rng: np.random.Generator, catalog: Sequence):
     from multicup.sim.objects import sample_object
 
     if catalog:
@@ -308,13 +343,16 @@ def oracle_affordance(
     cup_radius_m: float,
     *,
     max_tilt_deg: float = 30.0,
+    face_tilt_deg: float | None = None,
+    margin_m: float = 0.0,
 ) -> np.ndarray:
     """Simulator-side affordance from a clean render and its segmentation.
 
     A pixel is affordable when it shows an object (label >= 1, never the bin), its surface normal
     (estimated from ``depth``) is within ``max_tilt_deg`` of world +z, and it lies at least one cup
     radius (in pixels at its depth) inside the object's visible silhouette and inside the part of it
-    that faces up (so that a rim does not straddle a box's edge onto a side face). Affordable pixels get
+    whose normal is within ``face_tilt_deg`` (default ``max_tilt_deg + 30``) of +z, so that a rim does not
+    straddle a box's edge onto a side face while a ball's cap keeps its full width. Affordable pixels get
     ``0.6 + 0.4 x c`` with ``c`` in (0, 1] the distance to the silhouette's edge over the largest such
     distance on that object (centres first, like the stability term of the learned affordance); all
     others 0.
@@ -326,7 +364,10 @@ def oracle_affordance(
     intrinsics : Intrinsics
     T_world_camera : (4, 4) float
     cup_radius_m : float, metres
-    max_tilt_deg : float, keyword-only
+    max_tilt_deg, face_tilt_deg : float, keyword-only, degrees
+    margin_m : float, keyword-only, metres
+        Extra erosion beyond the cup radius (pixel rounding, normal smoothing and depth noise move the
+        planner's contact by a few millimetres).
 
     Returns
     -------
@@ -341,12 +382,15 @@ def oracle_affordance(
     lab = np.where(depth > 0, seg, -1).astype(np.int64)
     normals_cam = normals_from_depth(depth.astype(np.float32), intrinsics)
     nz_world = normals_cam @ np.asarray(T_world_camera, dtype=np.float64)[:3, :3].T
-    up = np.nan_to_num(nz_world[..., 2], nan=-1.0) >= math.cos(math.radians(max_tilt_deg))
+    nz = np.nan_to_num(nz_world[..., 2], nan=-1.0)
+    up = nz >= math.cos(math.radians(max_tilt_deg))
+    face_tilt = max_tilt_deg + 30.0 if face_tilt_deg is None else face_tilt_deg
+    face = nz >= math.cos(math.radians(min(face_tilt, 89.0)))
     with np.errstate(divide="ignore", invalid="ignore"):
-        r_px = np.where(depth > 0, cup_radius_m * intrinsics.fx / np.where(depth > 0, depth, 1.0), np.inf)
-    # erode the silhouettes, and also the up-facing part of each object (a cup next to a box's edge
+        r_px = np.where(depth > 0, (cup_radius_m + margin_m) * intrinsics.fx / np.where(depth > 0, depth, 1.0), np.inf)
+    # erode the silhouettes, and also the upper faces of each object (a cup next to a box's edge
     # would straddle it even when the side face belongs to the same silhouette)
-    dist = np.minimum(_edge_distance(lab), _edge_distance(np.where(up & (lab >= 1), lab, -1)))
+    dist = np.minimum(_edge_distance(lab), _edge_distance(np.where(face & (lab >= 1), lab, -1)))
     ok = (lab >= 1) & (dist >= r_px) & up
     out = np.zeros(depth.shape, np.float32)
     if not ok.any():
@@ -402,32 +446,18 @@ def analytic_affordance_fn(background: np.ndarray | None = None) -> AffordanceFn
 
 def plan_single(observation: Observation, affordance: np.ndarray, gripper: GripperSpec, config: PlannerConfig,
                 T_world_tcp_current: np.ndarray) -> list[Grasp]:
-    """The paper's single-object baseline (its ref. [39]): the planner's single-cup fallback, called
-    directly. Ranked grasps, best first (the highest-affordance points, each with the cup that reaches
-    it by the least motion)."""
-    from scipy.spatial import cKDTree
+    """The paper's single-object baseline (its ref. [39]): the planner's own single-cup fallback.
 
-    from multicup.datasets.files import validate_affordance
-    from multicup.geometry.normals import normals_from_depth
-    from multicup.geometry.transforms import apply_rotation, apply_transform
-    from multicup.planner.checks import SceneSurface
-    from multicup.planner.single_cup import plan_single_cup
+    Ranked grasps, best first: the highest-affordance points, each with the cup that reaches it by the
+    least motion, after the planner's refinement. Until the planner has a single-cup option this calls
+    :func:`multicup.plan` with a voxel threshold no voxel can reach, so the multi-cup search finds
+    nothing and the pipeline takes its single-cup path (same normals, checks and refinement).
+    """
+    from multicup.planner.pipeline import plan
 
-    aff = validate_affordance(affordance, observation.shape)
-    T = observation.T_world_camera
-    cloud_world = apply_transform(T, observation.intrinsics.unproject(observation.depth))
-    normals_world = apply_rotation(T, normals_from_depth(observation.depth, observation.intrinsics,
-                                                         config.normal_step_px, config.normal_window_px))
-    mask = (observation.depth > 0) & np.isfinite(normals_world[..., 0]) & (aff > config.affordance_threshold)
-    if not mask.any():
-        return []
-    points, normals = cloud_world[mask], normals_world[mask]
-    surface = SceneSurface(points, normals, cKDTree(points), cloud_world, observation.intrinsics, np.linalg.inv(T))
-    return plan_single_cup(
-        aff, mask, cloud_world, normals_world, gripper.cups, gripper.cup_radius_m,
-        surface if config.disabled_cup_check else None, T_world_tcp_current,
-        max_grasps=1 + config.max_alternatives, collision_tolerance=config.collision_tolerance_m,
-    )
+    single_only = config.model_copy(update={"voxel_point_threshold": 2**31})
+    result = plan(observation, affordance, gripper, single_only, T_world_tcp_current)
+    return ([result.best] if result.best is not None else []) + list(result.alternatives)
 
 
 # ------------------------------------------------------------------------------------------ the cell
@@ -566,6 +596,12 @@ class PickingCell:
             steps += settle(self.client, [o.body for o in self.objects], max_steps=self.config.settle_steps)[0]
         return steps
 
+    def add_object(self, spec, position, quaternion_xyzw=(0.0, 0.0, 0.0, 1.0), index: int | None = None) -> int:
+        """Put one object into the cell at a pose (for hand-built scenes); returns its body id."""
+        body = create_set_body(self.client, spec, position, quaternion_xyzw)
+        self.objects.append(_Obj(body, spec, len(self.objects) if index is None else int(index)))
+        return body
+
     # -- perception
     def capture(self) -> tuple[np.ndarray, np.ndarray]:
         """Clean depth (H, W) float32 metres and segmentation (H, W) int32 (-1 nothing, 0 bin/tote/ground,
@@ -624,14 +660,18 @@ class PickingCell:
         ix, iy, _ = self.bin.inner_size_m
         if abs(grasp.position[0]) > ix / 2 or abs(grasp.position[1]) > iy / 2:
             return "reach"
-        bodies = list(self.static_ids) + [o.body for o in self.objects]
+        objects = [o.body for o in self.objects]
         d = self.config.timing.approach_distance_m
-        for off in (d, 0.5 * d, 0.02, 0.008):
+        # the walls must stay clear all the way down to the pressed pose; other objects down to 8 mm
+        # above the contact (closer, the cups touch the target, whose surface the noisy depth places
+        # only to within a few millimetres)
+        for off in (d, 0.5 * d, 0.02, 0.008, 0.0, -self.config.timing.press_m):
             T = np.eye(4)
             T[:3, :3] = R
             T[:3, 3] = grasp.position + off * a
+            bodies = list(self.static_ids) + (objects if off >= 0.008 else [])
             depth, _ = self.probe.penetration(T, bodies)
-            if depth > 0.001:
+            if depth > 0.0005:
                 self.probe.park()
                 return "collision"
         self.probe.park()
@@ -680,7 +720,8 @@ class PickingCell:
         failure: str | None = None
         if not held:
             short = float(np.dot(pose[:3, 3] - T_press[:3, 3], a))
-            if short > cfg.stall_tolerance_m:
+            on_static = any(b in self.static_ids for b in self.body.touching())
+            if short > cfg.stall_tolerance_m or (on_static and short > tm.press_m / 2):
                 failure = "collision"
             elif all(s.reason == "no_surface" for s in seals):
                 failure = "missed"
@@ -830,19 +871,31 @@ def trial_rng(seed: int, trial: int, objects: str, *stream: int) -> np.random.Ge
     return np.random.default_rng([int(seed), int(trial), _SET_INDEX[objects], *stream])
 
 
-def _make_affordance(cell: PickingCell, source: str, holder: dict) -> AffordanceFn:
+def make_affordance_fns(cell: PickingCell, source: str, holder: dict) -> list[AffordanceFn]:
+    """The affordance functions of a source, in the order :func:`choose_grasp` tries them.
+
+    ``oracle``: one per tilt limit (``oracle_max_tilt_deg``, then ``oracle_relax_tilts_deg``), reading
+    the clean render and segmentation that :func:`choose_grasp` leaves in ``holder``. ``model`` and
+    ``analytic``: one each (the analytic one with the empty bin's depth as background, so call this
+    before the bin is filled).
+    """
     if source == "oracle":
         radius = cell.gripper.cup_radius_m
-        tilt = cell.config.oracle_max_tilt_deg
+        margin = cell.config.oracle_margin_m
 
-        def fn(depth, intrinsics, T_world_camera):
-            return oracle_affordance(holder["clean"], holder["seg"], intrinsics, T_world_camera, radius, max_tilt_deg=tilt)
+        def make(tilt: float) -> AffordanceFn:
+            def fn(depth, intrinsics, T_world_camera):
+                return oracle_affordance(holder["clean"], holder["seg"], intrinsics, T_world_camera, radius,
+                                         max_tilt_deg=tilt, margin_m=margin)
 
-        return fn
+            fn.tilt_deg = tilt  # type: ignore[attr-defined]
+            return fn
+
+        return [make(t) for t in (cell.config.oracle_max_tilt_deg, *cell.config.oracle_relax_tilts_deg)]
     if source == "model":
-        return learned_affordance_fn()
+        return [learned_affordance_fn()]
     background, _ = cell.capture()
-    return analytic_affordance_fn(background)
+    return [analytic_affordance_fn(background)]
 
 
 def run_trial(
@@ -869,7 +922,7 @@ def run_trial(
     TrialResult (deterministic in ``spec`` except the measured ``compute_time_s`` and ``wall_time_s``)
     """
     from multicup.sim.scene import SimClient
-    from multicup.sim.sensor import SensorNoiseConfig, apply_sensor_model, sample_sensor_params
+    from multicup.sim.sensor import SensorNoiseConfig, sample_sensor_params
 
     if spec.planner not in PLANNERS:
         raise InputError(f"planner must be one of {PLANNERS}, got {spec.planner!r}")
@@ -879,7 +932,8 @@ def run_trial(
     catalog = set_catalog(cfg.objects, cfg.objects_dir)
     n = cfg.n_objects
     rng_objects = trial_rng(spec.seed, spec.trial, cfg.objects, 0)
-    specs = [sample_set_object(cfg.objects, rng_objects, catalog) for _ in range(n)]
+    limit = cfg.mass_limit_kg(gripper)
+    specs = [sample_set_object(cfg.objects, rng_objects, catalog, max_mass_kg=limit) for _ in range(n)]
     sensor = sample_sensor_params(trial_rng(spec.seed, spec.trial, cfg.objects, 1), SensorNoiseConfig(), cfg.width)
     waves = [list(range(s, min(s + cfg.wave_size, n))) for s in range(0, n, cfg.wave_size)]
     frames = Path(frames_dir) if frames_dir is not None else None
@@ -893,7 +947,7 @@ def run_trial(
     with SimClient() as client:
         cell = PickingCell(client, cfg, gripper, visual=frames is not None)
         holder: dict = {}
-        aff_fn = affordance_fn or _make_affordance(cell, cfg.affordance, holder)
+        aff_fns = [affordance_fn] if affordance_fn is not None else make_affordance_fns(cell, cfg.affordance, holder)
         state = {"attempt": 0}
         if frames is not None:
             cell.frame_hook = lambda tag: (
@@ -901,6 +955,7 @@ def run_trial(
                 if state["attempt"] <= cfg.frames else None
             )
         consecutive = no_grasp_run = 0
+        memory: list[tuple[int, np.ndarray]] = []  # (attempt number it expires after, failed cup centres)
         for w, idx in enumerate(waves):
             cell.fill([specs[i] for i in idx], idx, trial_rng(spec.seed, spec.trial, cfg.objects, 2, w))
             if frames is not None and w == 0:
@@ -915,46 +970,15 @@ def run_trial(
                 if no_grasp_run >= cfg.max_no_grasp:
                     stop = "no_grasp"
                     break
-                sim0 = cell.sim_time_s
-                cell.dwell(cfg.timing.capture_s, cfg.time_step_s, "capture")
-                clean, seg = cell.capture()
-                depth = clean
-                if cfg.noise:
-                    rng_cap = trial_rng(spec.seed, spec.trial, cfg.objects, 3, attempts + no_grasp_total)
-                    depth = apply_sensor_model(clean, cell.intrinsics, sensor, rng_cap, segmentation=seg)
-                holder["clean"], holder["seg"] = clean, seg
-                obs = Observation(depth, cell.intrinsics, cell.T_world_camera)
-                c0 = time.perf_counter()
-                affordance = np.asarray(aff_fn(depth, cell.intrinsics, cell.T_world_camera), dtype=np.float32)
-                c1 = time.perf_counter()
-                candidates, plan_mode = _plan(spec.planner, obs, affordance, gripper, cfg.planner, cell.T_home)
-                chosen, tried, skipped = None, 0, {}
-                fallback_done = plan_mode != "multi"
-                k = 0
-                while chosen is None:
-                    if k >= len(candidates):
-                        if fallback_done:
-                            break
-                        candidates = candidates + plan_single(obs, affordance, gripper, cfg.planner, cell.T_home)
-                        fallback_done = True
-                        continue
-                    g = candidates[k]
-                    k += 1
-                    tried += 1
-                    why = cell.precheck(g)
-                    if why is None:
-                        chosen = g
-                    else:
-                        skipped[why] = skipped.get(why, 0) + 1
-                c2 = time.perf_counter()
-                compute = c2 - c0
-                compute_total += compute
-                base = {
-                    "objects": cfg.objects, "planner": spec.planner, "trial": spec.trial, "seed": spec.seed,
-                    "wave": w, "objects_in_bin": len(cell.objects),
-                    "affordance_time_s": c1 - c0, "planning_time_s": c2 - c1, "compute_time_s": compute,
-                    "candidates": len(candidates), "candidates_tried": tried, "skipped": skipped,
-                }
+                rng_cap = trial_rng(spec.seed, spec.trial, cfg.objects, 3, attempts + no_grasp_total)
+                memory = [m for m in memory if m[0] > attempts]
+                avoid = np.concatenate([m[1] for m in memory]) if memory else None
+                base, chosen = choose_grasp(cell, spec.planner, aff_fns, holder, sensor if cfg.noise else None, rng_cap,
+                                            avoid_world=avoid)
+                sim0 = base.pop("_sim0")
+                compute_total += base["compute_time_s"]
+                base = {"objects": cfg.objects, "planner": spec.planner, "trial": spec.trial, "seed": spec.seed,
+                        "wave": w} | base
                 if chosen is None:
                     no_grasp_total += 1
                     no_grasp_run += 1
@@ -972,6 +996,8 @@ def run_trial(
                     returned += out.returned
                     successes += int(out.success)
                     consecutive = 0 if out.success else consecutive + 1
+                    if not out.success and cfg.retry_memory > 0 and cfg.retry_exclusion_m > 0:
+                        memory.append((attempts + cfg.retry_memory, chosen.cup_centers[chosen.active_cups].copy()))
                     rec = base | {
                         "attempt": attempts, "executed": True, "success": out.success,
                         "objects_picked": len(out.delivered), "active_cups": [bool(x) for x in chosen.active_cups],
@@ -999,6 +1025,137 @@ def run_trial(
         sim_time_s=sim_total, compute_time_s=compute_total, wall_time_s=time.perf_counter() - wall0,
         waves=len(waves), returned=returned, records=records,
     )
+
+
+def choose_grasp(cell: PickingCell, planner: str, affordance_fns: AffordanceFn | Sequence[AffordanceFn], holder: dict,
+                 sensor=None, rng: np.random.Generator | None = None,
+                 avoid_world: np.ndarray | None = None) -> tuple[dict, Grasp | None]:
+    """Capture at home, compute the affordance, plan, and take the first ranked grasp that passes the
+    pre-checks (trying yaw variants of single-cup grasps, and for ``multi`` the single-cup fallback
+    once the multi-cup grasps are used up).
+
+    Parameters
+    ----------
+    cell : PickingCell, with the gripper at home
+    planner : "single" | "multi"
+    affordance_fns : callable ``(depth, intrinsics, T_world_camera) -> (H, W)``, or a list of them
+        tried in turn until one gives an executable grasp (:func:`make_affordance_fns`)
+    holder : dict
+        Receives the clean render (``clean``) and segmentation (``seg``) for the oracle.
+    sensor : SensorParams or None
+        Depth noise of the planner's image (None: the clean render).
+    rng : np.random.Generator, optional
+        Noise of this capture.
+    avoid_world : (P, 3) float, optional, metres
+        Points where recent attempts failed: the affordance is set to 0 within
+        ``config.retry_exclusion_m`` of them (so that the same failing grasp is not tried again and again).
+
+    Returns
+    -------
+    record : dict
+        Timing and candidate counts of this capture (``affordance_time_s``, ``planning_time_s``,
+        ``compute_time_s``, ``candidates``, ``candidates_tried``, ``skipped``, ``objects_in_bin``) and
+        ``_sim0``, the simulated time before the capture.
+    grasp : Grasp or None
+    """
+    from multicup.sim.sensor import apply_sensor_model
+
+    cfg = cell.config
+    gripper = cell.gripper
+    sim0 = cell.sim_time_s
+    cell.dwell(cfg.timing.capture_s, cfg.time_step_s, "capture")
+    clean, seg = cell.capture()
+    depth = clean
+    if sensor is not None:
+        depth = apply_sensor_model(clean, cell.intrinsics, sensor, rng or np.random.default_rng(0), segmentation=seg)
+    holder["clean"], holder["seg"] = clean, seg
+    obs = Observation(depth, cell.intrinsics, cell.T_world_camera)
+    fns = [affordance_fns] if callable(affordance_fns) else list(affordance_fns)
+    t_aff = t_plan = 0.0
+    chosen, tried, skipped, n_cand, level = None, 0, {}, 0, 0
+    for level, fn in enumerate(fns):
+        c0 = time.perf_counter()
+        affordance = np.asarray(fn(depth, cell.intrinsics, cell.T_world_camera), dtype=np.float32)
+        if avoid_world is not None and len(avoid_world):
+            affordance = _suppress_near(affordance, obs, np.asarray(avoid_world, np.float64), cfg.retry_exclusion_m)
+        c1 = time.perf_counter()
+        chosen, n, t, sk = _first_executable(cell, planner, obs, affordance)
+        t_aff += c1 - c0
+        t_plan += time.perf_counter() - c1
+        n_cand, tried = n_cand + n, tried + t
+        for key, v in sk.items():
+            skipped[key] = skipped.get(key, 0) + v
+        if chosen is not None:
+            break
+    record = {
+        "objects_in_bin": len(cell.objects), "affordance_time_s": t_aff, "planning_time_s": t_plan,
+        "compute_time_s": t_aff + t_plan, "candidates": n_cand, "candidates_tried": tried, "skipped": skipped,
+        "affordance_level": level, "_sim0": sim0,
+    }
+    return record, chosen
+
+
+def _suppress_near(affordance: np.ndarray, obs: Observation, points_world: np.ndarray, radius_m: float) -> np.ndarray:
+    """Zero the affordance of pixels within ``radius_m`` of any of ``points_world`` (P, 3)."""
+    from scipy.spatial import cKDTree
+
+    from multicup.geometry.transforms import apply_transform
+
+    cloud = apply_transform(obs.T_world_camera, obs.intrinsics.unproject(obs.depth))
+    live = (affordance > 0) & np.isfinite(cloud[..., 2])
+    if not live.any():
+        return affordance
+    d, _ = cKDTree(points_world).query(cloud[live], k=1)
+    out = affordance.copy()
+    vals = out[live]
+    vals[d < radius_m] = 0.0
+    out[live] = vals
+    return out
+
+
+def _first_executable(cell: PickingCell, planner: str, obs: Observation, affordance: np.ndarray):
+    """Plan and walk the ranking; returns (grasp or None, candidates, tried, skipped counts)."""
+    gripper, cfg = cell.gripper, cell.config
+    candidates, plan_mode = _plan(planner, obs, affordance, gripper, cfg.planner, cell.T_home)
+    chosen, tried, skipped = None, 0, {}
+    fallback_done = plan_mode != "multi"
+    k = 0
+    while chosen is None:
+        if k >= len(candidates):
+            if fallback_done:
+                break
+            candidates = candidates + plan_single(obs, affordance, gripper, cfg.planner, cell.T_home)
+            fallback_done = True
+            continue
+        g = candidates[k]
+        k += 1
+        tried += 1
+        why = cell.precheck(g)
+        if why is None:
+            chosen = g
+            break
+        skipped[why] = skipped.get(why, 0) + 1
+        if g.mode == "single" and why == "collision":
+            # a single cup may turn about its own axis: swing the rest of the gripper clear
+            chosen = next((v for v in yaw_variants(g, gripper.cups) if cell.precheck(v) is None), None)
+    return chosen, len(candidates), tried, skipped
+
+
+def yaw_variants(grasp: Grasp, cups: np.ndarray, step_deg: float = 30.0) -> list[Grasp]:
+    """A single-cup grasp turned about its active cup's axis (the cup stays on its point), in steps of
+    ``step_deg`` alternating sides (+30, -30, +60, ...); the rest of the gripper swings around it."""
+    k = int(np.flatnonzero(grasp.active_cups)[0])
+    c = grasp.cup_centers[k]
+    out = []
+    for i in range(1, int(round(180.0 / step_deg)) + 1):
+        for sign in ((1,) if i * step_deg >= 180.0 - 1e-9 else (1, -1)):
+            a = math.radians(sign * i * step_deg)
+            Rz = np.array([[math.cos(a), -math.sin(a), 0.0], [math.sin(a), math.cos(a), 0.0], [0.0, 0.0, 1.0]])
+            R = grasp.rotation @ Rz
+            # keep the active cup where it was: rotate about the axis through it
+            tcp = c - R @ cups[k]
+            out.append(dataclasses.replace(grasp, position=tcp, rotation=R, cup_centers=tcp + cups @ R.T))
+    return out
 
 
 def _plan(planner: str, obs: Observation, affordance: np.ndarray, gripper: GripperSpec, config: PlannerConfig,

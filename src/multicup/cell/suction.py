@@ -10,21 +10,22 @@ best-fit plane, that plane's normal is within ``tilt_tolerance_deg`` of the grip
 is at most ``reach_m`` (the lip's stroke) below the lip centre. The first test that fails names the
 reason (:data:`SEAL_REASONS`; a rim that is too far away is ``partial_rim``).
 
-**Hold.** The sealed cups on one object become one fixed constraint between the gripper body and the
-object, pivoting at the centroid of those cups' lip centres. After every physics step the constraint's
-wrench (what the object loads the gripper with) is split over its cups like a bolt group:
+**Hold.** Each sealed cup becomes a point-to-point constraint between its lip centre on the gripper
+and the touched point of the object (a bellows cup is a ball joint that pulls), with ``maxForce`` a
+multiple of the cup's force limit ``F`` (vacuum pressure x cup area by default). The lips of the cups
+on one object also resist bending and twisting together, up to ``bend_fraction x sum F_i x r``: one
+fixed constraint with that ``maxForce`` at the cups' centroid; a larger moment bends the bellows and the
+load swings (so an off-centre load tips until it hangs below the cups, as with real bellows cups).
 
-* the axial tension ``T`` equally, plus the bending moment that the cups can carry by differential
-  tension (least squares over the cup offsets ``d_i`` from the pivot);
-* the rest of the bending moment equally over the cups' own lips, as ``|m_i| / r`` of extra tension
-  (a lip peels about its edge);
-* the shear equally, plus the twist as tangential forces (``|M_t| |d_i| / sum |d_j|^2``; one cup: ``|M_t| / r``).
-
-A cup fails when, for ``failure_hold_s`` in a row, its equivalent tension ``t_i + |m_i| / r`` exceeds its
-force limit ``F`` (vacuum pressure x cup area by default) or its shear exceeds ``lip_friction x (F - t_i)``.
-A failed cup is taken out and the object re-attached to the remaining cups; with none left the object
-drops. Disabled and unsealed cups hold nothing. With ``shared_vacuum_line`` every leaking (activated,
-unsealed) cup lowers the pressure of all cups by the factor ``1 - leak_pressure_loss``.
+After every physics step the object's net wrench is read from its constraints and split over its cups
+(:func:`cup_loads`, a bolt group): tension ``t`` (the pull along ``n_g``, plus the differential pull
+that carries bending across the cups), shear, and each lip's share ``m`` of the lips' moment. A cup lets go when, for ``failure_hold_s`` in
+a row, ``t + m / r > F`` (a lip peels about its edge) or the shear exceeds ``lip_friction x (F - t)``,
+or at once when its lip and its anchor on the object have drifted more than ``max_drift_m`` apart (the
+solver could not hold it). The most loaded failing cup goes first; the rest are judged again after the
+next step (cascade). With no cup left the object drops. Disabled and unsealed cups hold nothing. With
+``shared_vacuum_line`` every leaking (activated, unsealed) cup lowers the pressure of all cups by the
+factor ``1 - leak_pressure_loss``.
 
 Collisions between the gripper and a held object are off while it is held (the constraint is the
 contact) and come back with :meth:`SuctionHold.restore_collisions` once it has fallen clear.
@@ -41,8 +42,8 @@ from pydantic import BaseModel, ConfigDict, Field
 from multicup.errors import InputError
 
 __all__ = [
-    "SuctionConfig", "SealResult", "SEAL_REASONS", "check_seals", "cup_forces_n", "cup_loads",
-    "HoldEvent", "SuctionHold",
+    "SuctionConfig", "SealResult", "SEAL_REASONS", "check_seals", "cup_forces_n", "cup_loads", "HoldEvent",
+    "SuctionHold",
 ]
 
 #: Why a cup did (not) seal, in the order the tests run.
@@ -74,8 +75,13 @@ class SuctionConfig(BaseModel):
     failure_hold_s : float, seconds
         How long a cup must be overloaded before it lets go (filters single-step solver spikes).
     constraint_force_factor : float
-        The fixed constraint's ``maxForce`` is this times the summed force limit of its cups (a cap
-        on what the solver may transmit; the failure test above decides when the cup lets go).
+        Each cup's point-to-point constraint has ``maxForce`` = this x its force limit (a cap on what
+        the solver may transmit; the failure tests decide when the cup lets go).
+    bend_fraction : float
+        The lips of ``n`` cups resist a bending (and twisting) moment of up to
+        ``bend_fraction x sum F_i x r``; beyond it the bellows bend and the load swings.
+    max_drift_m : float, metres
+        A cup whose lip and its anchor on the object drift apart by more than this has lost its seal.
     shared_vacuum_line : bool
         All cups on one line: each leaking cup multiplies the pressure by ``1 - leak_pressure_loss``.
     leak_pressure_loss : float
@@ -94,6 +100,8 @@ class SuctionConfig(BaseModel):
     lip_friction: float = Field(0.6, gt=0)
     failure_hold_s: float = Field(0.02, ge=0)
     constraint_force_factor: float = Field(2.0, ge=1.0)
+    bend_fraction: float = Field(0.3, ge=0, le=1)
+    max_drift_m: float = Field(0.005, gt=0)
     shared_vacuum_line: bool = False
     leak_pressure_loss: float = Field(0.5, ge=0, le=1)
 
@@ -249,30 +257,37 @@ def check_seals(
 
 def cup_loads(
     force_world: np.ndarray, moment_gripper: np.ndarray, R_world_gripper: np.ndarray, offsets_gripper: np.ndarray,
-    cup_radius_m: float,
+    lip_moment_gripper: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Split a held object's load over the cups that hold it.
+    """Split the load of one held object over the cups that hold it (a bolt group, least squares).
+
+    The axial tension is shared equally, plus the part of the bending moment that the cups can carry
+    by pulling differently (least squares over their offsets ``d_i`` from the pivot); the bending the
+    cup layout cannot carry that way (all of it for one cup, the part about the cup line for two) is
+    shared equally by the lips. The shear is shared equally; twist is not a lip load (the lips turn).
 
     Parameters
     ----------
     force_world : (3,) float, newtons
-        Force the object exerts on the gripper, world frame (``getConstraintState[:3]``).
+        Net force the object exerts on the gripper, world frame.
     moment_gripper : (3,) float, newton metres
-        Moment about the pivot, gripper frame (``getConstraintState[3:]``).
+        Net moment of that load about the pivot, gripper frame.
     R_world_gripper : (3, 3) float
     offsets_gripper : (n, 3) float, metres
-        Cup lip centres minus the pivot, gripper frame (z = 0; the pivot is their centroid).
-    cup_radius_m : float
+        Cup lip centres minus the pivot (their centroid), gripper frame.
+    lip_moment_gripper : (3,) float, optional
+        The part of ``moment_gripper`` that the lips carry as a moment (the bending constraint's);
+        default: whatever the cups cannot carry by differential tension.
 
     Returns
     -------
     tension : (n,) float64, newtons, axial pull on each cup (< 0: pressed)
-    bending : (n,) float64, newton metres, moment each lip carries itself
+    bending : (n,) float64, newton metres, moment each lip carries
     shear : (n,) float64, newtons, in-plane force on each lip
 
     Examples
     --------
-    >>> t, m, s = cup_loads(np.array([0, 0, -10.0]), np.zeros(3), np.eye(3), np.array([[0.025, 0, 0], [-0.025, 0, 0]]), 0.01)
+    >>> t, m, s = cup_loads(np.array([0, 0, -10.0]), np.zeros(3), np.eye(3), np.array([[0.025, 0, 0], [-0.025, 0, 0]]))
     >>> t.round(3).tolist(), m.round(3).tolist(), s.round(3).tolist()
     ([5.0, 5.0], [0.0, 0.0], [0.0, 0.0])
     """
@@ -281,19 +296,17 @@ def cup_loads(
     d = np.asarray(offsets_gripper, dtype=np.float64)[:, :2]
     n = len(d)
     T = -F[2]  # the object pulls the gripper along -n_g: tension
-    shear_total = float(math.hypot(F[0], F[1]))
     m_target = np.array([M[1], -M[0]])  # the moment of tensions t_i at d_i is (-sum t dy, sum t dx)
     S = d.T @ d
     g = np.linalg.pinv(S, rcond=1e-9) @ m_target if n > 1 else np.zeros(2)
     tension = T / n + d @ g
-    resid = m_target - S @ g
-    bending = np.full(n, float(np.hypot(resid[0], resid[1])) / n)
-    r2 = float(np.sum(d * d))
-    if n > 1 and r2 > 1e-12:
-        twist = abs(M[2]) * np.linalg.norm(d, axis=1) / r2
+    if lip_moment_gripper is None:
+        resid = m_target - S @ g
+        lip = float(np.hypot(resid[0], resid[1]))
     else:
-        twist = np.full(n, abs(M[2]) / cup_radius_m)
-    shear = shear_total / n + twist
+        lip = float(np.hypot(lip_moment_gripper[0], lip_moment_gripper[1]))
+    bending = np.full(n, lip / n)
+    shear = np.full(n, float(math.hypot(F[0], F[1])) / n)
     return tension, bending, shear
 
 
@@ -311,7 +324,9 @@ class HoldEvent:
 class _Group:
     body_id: int
     cups: list[int]
-    constraint: int = -1
+    p2p: dict[int, int] = field(default_factory=dict)  # cup -> point-to-point constraint
+    anchor: dict[int, np.ndarray] = field(default_factory=dict)  # cup -> lip centre in the body's frame
+    bend: int = -1
     overload_s: dict[int, float] = field(default_factory=dict)
 
 
@@ -320,7 +335,7 @@ def _quat_mul(client, qa, qb):
 
 
 class SuctionHold:
-    """The sealed cups of one gripper in a live client, as fixed constraints that can let go.
+    """The sealed cups of one gripper in a live client, as constraints that can let go.
 
     Parameters
     ----------
@@ -342,7 +357,7 @@ class SuctionHold:
         self.force_n = np.zeros(len(self.cups))
         self._groups: dict[int, _Group] = {}
         self._no_collide: set[int] = set()
-        self.peak_tension_ratio = 0.0
+        self.peak_load_ratio = 0.0
 
     # -- queries
     @property
@@ -360,6 +375,10 @@ class SuctionHold:
         pos, quat = p.getBasePositionAndOrientation(body, physicsClientId=self.client.id)
         R = np.asarray(p.getMatrixFromQuaternion(quat), dtype=np.float64).reshape(3, 3)
         return np.asarray(pos, dtype=np.float64), quat, R
+
+    def bend_limit_nm(self, cups) -> float:
+        """Moment (N m) the lips of ``cups`` resist before they bend: ``bend_fraction x sum F_i x r``."""
+        return float(self.config.bend_fraction * self.force_n[list(cups)].sum() * self.radius)
 
     # -- attach / detach
     def attach(self, seals: dict[int, SealResult], force_n: float) -> list[int]:
@@ -382,42 +401,52 @@ class SuctionHold:
                 by_body.setdefault(s.body_id, []).append(int(k))
                 self.force_n[k] = force_n
         p, cid = self.client.p, self.client.id
+        gp, gq, gR = self._pose(self.gripper_id)
         for body, cups in by_body.items():
             if body not in self._no_collide:
                 p.setCollisionFilterPair(self.gripper_id, body, -1, -1, 0, physicsClientId=cid)
                 self._no_collide.add(body)
-            self._groups[body] = _Group(body, cups)
-            self._rebuild(self._groups[body])
+            g = _Group(body, cups)
+            bp, bq, bR = self._pose(body)
+            cap = self.config.constraint_force_factor
+            for k in cups:
+                lip_w = gp + gR @ self.cups[k]
+                g.anchor[k] = bR.T @ (lip_w - bp)
+                g.p2p[k] = p.createConstraint(
+                    self.gripper_id, -1, body, -1, p.JOINT_POINT2POINT, [0, 0, 0], self.cups[k].tolist(),
+                    g.anchor[k].tolist(), physicsClientId=cid,
+                )
+                p.changeConstraint(g.p2p[k], maxForce=cap * float(self.force_n[k]), physicsClientId=cid)
+            pivot_g = self.cups[cups].mean(axis=0)
+            _, bq_inv = p.invertTransform([0, 0, 0], bq)
+            g.bend = p.createConstraint(
+                self.gripper_id, -1, body, -1, p.JOINT_FIXED, [0, 0, 0], pivot_g.tolist(),
+                (bR.T @ (gp + gR @ pivot_g - bp)).tolist(), [0, 0, 0, 1], _quat_mul(self.client, bq_inv, gq),
+                physicsClientId=cid,
+            )
+            p.changeConstraint(g.bend, maxForce=self.bend_limit_nm(cups), physicsClientId=cid)
+            self._groups[body] = g
         return list(by_body)
 
-    def _rebuild(self, g: _Group) -> None:
+    def _drop_cup(self, g: _Group, k: int) -> None:
         p, cid = self.client.p, self.client.id
-        if g.constraint >= 0:
-            p.removeConstraint(g.constraint, physicsClientId=cid)
-            g.constraint = -1
-        if not g.cups:
-            return
-        pivot_g = self.cups[g.cups].mean(axis=0)
-        gp, gq, gR = self._pose(self.gripper_id)
-        bp, bq, bR = self._pose(g.body_id)
-        pivot_w = gp + gR @ pivot_g
-        child_pos = bR.T @ (pivot_w - bp)
-        _, bq_inv = p.invertTransform([0, 0, 0], bq)
-        child_quat = _quat_mul(self.client, bq_inv, gq)
-        g.constraint = p.createConstraint(
-            self.gripper_id, -1, g.body_id, -1, p.JOINT_FIXED, [0, 0, 0], pivot_g.tolist(), child_pos.tolist(),
-            [0, 0, 0, 1], child_quat, physicsClientId=cid,
-        )
-        cap = self.config.constraint_force_factor * float(self.force_n[g.cups].sum())
-        p.changeConstraint(g.constraint, maxForce=cap, physicsClientId=cid)
+        p.removeConstraint(g.p2p.pop(k), physicsClientId=cid)
+        g.anchor.pop(k, None)
+        g.cups.remove(k)
+        g.overload_s.pop(k, None)
+        self.force_n[k] = 0.0
+        if g.cups:
+            p.changeConstraint(g.bend, maxForce=self.bend_limit_nm(g.cups), physicsClientId=cid)
+        elif g.bend >= 0:
+            p.removeConstraint(g.bend, physicsClientId=cid)
+            g.bend = -1
 
     def release(self) -> list[int]:
         """Vent all cups; returns the bodies that were held. Collisions stay off until restored."""
         bodies = self.held_bodies
-        p, cid = self.client.p, self.client.id
-        for g in self._groups.values():
-            if g.constraint >= 0:
-                p.removeConstraint(g.constraint, physicsClientId=cid)
+        for g in list(self._groups.values()):
+            for k in list(g.cups):
+                self._drop_cup(g, k)
         self._groups.clear()
         self.force_n[:] = 0.0
         return bodies
@@ -432,40 +461,60 @@ class SuctionHold:
         self._no_collide = {b for b in self._no_collide if b in self._groups}
 
     # -- per step
+    def loads(self, body_id: int) -> dict[int, tuple[float, float, float]]:
+        """Per cup holding ``body_id``: (tension N, shear N, lip moment N m) after the last step.
+
+        Computed from the net wrench of the object's constraints (:func:`cup_loads`), so that forces
+        the solver passes back and forth between redundant point constraints do not count.
+        """
+        g = self._groups[int(body_id)]
+        p, cid = self.client.p, self.client.id
+        gp, _, gR = self._pose(self.gripper_id)
+        pivot = self.cups[g.cups].mean(axis=0)
+        F_net = np.zeros(3)
+        M_net = np.zeros(3)  # gripper frame, about the pivot
+        for k in g.cups:
+            f_body = np.asarray(p.getConstraintState(g.p2p[k], physicsClientId=cid), dtype=np.float64)[:3]
+            f_grip = gR.T @ -f_body  # load on the gripper, gripper frame
+            F_net -= f_body
+            M_net += np.cross(self.cups[k] - pivot, f_grip)
+        M_lip = np.asarray(p.getConstraintState(g.bend, physicsClientId=cid), dtype=np.float64)[3:6]
+        t, m, sh = cup_loads(F_net, M_net + M_lip, gR, self.cups[g.cups] - pivot, lip_moment_gripper=M_lip)
+        return {k: (float(t[j]), float(sh[j]), float(m[j])) for j, k in enumerate(g.cups)}
+
     def check(self, dt: float) -> list[HoldEvent]:
         """Evaluate every held cup after a physics step of ``dt`` seconds; let overloaded ones go."""
         if not self._groups:
             return []
-        p, cid = self.client.p, self.client.id
         events: list[HoldEvent] = []
-        _, _, gR = self._pose(self.gripper_id)
+        gp, _, gR = self._pose(self.gripper_id)
         for g in list(self._groups.values()):
-            if not g.cups or g.constraint < 0:
-                continue
-            state = np.asarray(p.getConstraintState(g.constraint, physicsClientId=cid), dtype=np.float64)
-            pivot = self.cups[g.cups].mean(axis=0)
-            t, m, s = cup_loads(state[:3], state[3:6], gR, self.cups[g.cups] - pivot, self.radius)
-            F = self.force_n[g.cups]
-            t_eq = t + m / self.radius
-            self.peak_tension_ratio = max(self.peak_tension_ratio, float(np.max(t_eq / F)))
-            over_t = t_eq > F
-            over_s = s > self.config.lip_friction * np.maximum(F - t, 0.0)
+            loads = self.loads(g.body_id)
+            bp, _, bR = self._pose(g.body_id)
             failed = []
-            for j, k in enumerate(g.cups):
-                if over_t[j] or over_s[j]:
+            for k, (t, shear, m) in loads.items():
+                F = self.force_n[k]
+                t_eq = t + m / self.radius
+                self.peak_load_ratio = max(self.peak_load_ratio, t_eq / F)
+                drift = float(np.linalg.norm(gp + gR @ self.cups[k] - (bp + bR @ g.anchor[k])))
+                why = ""
+                if drift > self.config.max_drift_m:
+                    why = "drift"
+                elif t_eq > F:
+                    why = "tension"
+                elif shear > self.config.lip_friction * max(F - t, 0.0):
+                    why = "shear"
+                if why:
                     g.overload_s[k] = g.overload_s.get(k, 0.0) + dt
-                    if g.overload_s[k] >= self.config.failure_hold_s - 1e-12:
-                        failed.append((k, "tension" if over_t[j] else "shear"))
+                    if g.overload_s[k] >= self.config.failure_hold_s - 1e-12 or why == "drift":
+                        failed.append((t_eq / F, k, why))
                 else:
                     g.overload_s[k] = 0.0
             if not failed:
                 continue
-            # the most loaded cup goes first; the others are re-evaluated with the new load split
-            k, why = max(failed, key=lambda kr: float(t_eq[g.cups.index(kr[0])] / F[g.cups.index(kr[0])]))
-            g.cups.remove(k)
-            g.overload_s.pop(k, None)
-            self.force_n[k] = 0.0
-            self._rebuild(g)
+            # the most loaded cup goes first; the others are judged again after the next step
+            _, k, why = max(failed)
+            self._drop_cup(g, k)
             dropped = not g.cups
             if dropped:
                 del self._groups[g.body_id]

@@ -36,6 +36,9 @@ def register(sub) -> None:
                    help="affordance source (default: oracle, from the simulator's segmentation)")
     p.add_argument("--wave-size", type=int, default=17, help="most objects in the bin at once (default: 17)")
     p.add_argument("--max-attempts", type=int, default=None, help="attempt limit per trial (default: 3 x count)")
+    p.add_argument("--max-object-mass", default="auto",
+                   help="redraw objects heavier than this many kg; 'auto' (default): what one cup holds with "
+                        "a safety factor of 2; 'none': no limit")
     p.add_argument("--width", type=int, default=640, help="planner camera width (default: 640)")
     p.add_argument("--height", type=int, default=480, help="planner camera height (default: 480)")
     p.add_argument("--no-noise", action="store_true", help="give the planner the clean depth render")
@@ -57,7 +60,7 @@ def cell_configs(args: argparse.Namespace) -> dict:
                 objects=objects, count=args.count, gripper=args.gripper, wave_size=args.wave_size,
                 objects_dir=Path(args.objects_dir) if args.objects_dir else None, affordance=args.affordance,
                 max_attempts=args.max_attempts, width=args.width, height=args.height, noise=not args.no_noise,
-                frames=args.frames,
+                frames=args.frames, max_object_mass_kg=_mass_arg(args.max_object_mass),
             )
         except ValidationError as exc:
             err = exc.errors()[0]
@@ -65,9 +68,22 @@ def cell_configs(args: argparse.Namespace) -> dict:
     return out
 
 
+def _mass_arg(value: str):
+    v = str(value).strip().lower()
+    if v in ("auto", "none"):
+        return "auto" if v == "auto" else None
+    try:
+        mass = float(v)
+    except ValueError:
+        raise InputError(f"--max-object-mass must be a number of kg, 'auto' or 'none', got {value!r}") from None
+    if not mass > 0:
+        raise InputError(f"--max-object-mass must be > 0, got {value!r}")
+    return mass
+
+
 def _settings(configs: dict) -> dict:
     any_cfg = next(iter(configs.values()))
-    s = any_cfg.model_dump(mode="json", exclude={"objects", "count"})
+    s = any_cfg.model_dump(mode="json", exclude={"objects", "count", "frames"})
     s["counts"] = {k: c.n_objects for k, c in configs.items()}
     return s
 
