@@ -19,7 +19,8 @@ onto the floor are put back in (as an operator would) and counted as ``returned`
 
 Stop rules: all objects delivered (``cleared``), ``max_attempts`` executed attempts,
 ``max_consecutive_failures`` failed attempts in a row, or ``max_no_grasp`` captures in a row with no
-executable grasp.
+executable grasp. The last two end only the last wave: an earlier wave that gets stuck keeps what is
+left and the next wave is dropped on top (``stuck_waves`` counts it).
 """
 
 from __future__ import annotations
@@ -136,8 +137,9 @@ class CellConfig(BaseModel):
     max_attempts, max_consecutive_failures, max_no_grasp : int or None
         Stop rules (``max_attempts`` default: 3 x count).
     retry_exclusion_m, retry_memory : float, int
-        Cell policy after a failed attempt: for the next ``retry_memory`` attempts the affordance is 0
-        within ``retry_exclusion_m`` of where its active cups were (0 turns it off).
+        Cell policy after a failed attempt: for the next ``retry_memory`` attempts the affordable regions
+        (connected in the image) within ``retry_exclusion_m`` of where its active cups were are 0
+        (0 turns it off).
     frames : int
         Attempts of which rendered frames are saved (when a frames folder is given).
     """
@@ -161,7 +163,7 @@ class CellConfig(BaseModel):
     affordance: AffordanceSource = "oracle"
     oracle_max_tilt_deg: float = Field(30.0, gt=0, lt=90)
     oracle_relax_tilts_deg: tuple[float, ...] = (45.0, 60.0)
-    oracle_margin_m: float = Field(0.004, ge=0)
+    oracle_margin_m: float = Field(0.001, ge=0)
     planner: PlannerConfig = PlannerConfig()
     timing: MotionTiming = MotionTiming()
     suction: SuctionConfig = SuctionConfig()
@@ -343,15 +345,15 @@ def oracle_affordance(
     cup_radius_m: float,
     *,
     max_tilt_deg: float = 30.0,
-    face_tilt_deg: float | None = None,
+    crease_deg: float = 20.0,
     margin_m: float = 0.0,
 ) -> np.ndarray:
     """Simulator-side affordance from a clean render and its segmentation.
 
     A pixel is affordable when it shows an object (label >= 1, never the bin), its surface normal
     (estimated from ``depth``) is within ``max_tilt_deg`` of world +z, and it lies at least one cup
-    radius (in pixels at its depth) inside the object's visible silhouette and inside the part of it
-    whose normal is within ``face_tilt_deg`` (default ``max_tilt_deg + 30``) of +z, so that a rim does not
+    radius (in pixels at its depth) inside the object's visible silhouette and away from its creases
+    (pixels where the normal turns by more than ``crease_deg`` within 2 pixels), so that a rim does not
     straddle a box's edge onto a side face while a ball's cap keeps its full width. Affordable pixels get
     ``0.6 + 0.4 x c`` with ``c`` in (0, 1] the distance to the silhouette's edge over the largest such
     distance on that object (centres first, like the stability term of the learned affordance); all
@@ -364,7 +366,7 @@ def oracle_affordance(
     intrinsics : Intrinsics
     T_world_camera : (4, 4) float
     cup_radius_m : float, metres
-    max_tilt_deg, face_tilt_deg : float, keyword-only, degrees
+    max_tilt_deg, crease_deg : float, keyword-only, degrees
     margin_m : float, keyword-only, metres
         Extra erosion beyond the cup radius (pixel rounding, normal smoothing and depth noise move the
         planner's contact by a few millimetres).
@@ -384,13 +386,15 @@ def oracle_affordance(
     nz_world = normals_cam @ np.asarray(T_world_camera, dtype=np.float64)[:3, :3].T
     nz = np.nan_to_num(nz_world[..., 2], nan=-1.0)
     up = nz >= math.cos(math.radians(max_tilt_deg))
-    face_tilt = max_tilt_deg + 30.0 if face_tilt_deg is None else face_tilt_deg
-    face = nz >= math.cos(math.radians(min(face_tilt, 89.0)))
     with np.errstate(divide="ignore", invalid="ignore"):
         r_px = np.where(depth > 0, (cup_radius_m + margin_m) * intrinsics.fx / np.where(depth > 0, depth, 1.0), np.inf)
-    # erode the silhouettes, and also the upper faces of each object (a cup next to a box's edge
-    # would straddle it even when the side face belongs to the same silhouette)
-    dist = np.minimum(_edge_distance(lab), _edge_distance(np.where(face & (lab >= 1), lab, -1)))
+    # erode the silhouettes and the faces: a cup next to a box's edge would straddle it even though the
+    # side face belongs to the same silhouette
+    dist = _edge_distance(lab)
+    # creases away from the silhouette's rim (where the smoothed normals bend anyway) split the faces
+    fine = normals_from_depth(depth.astype(np.float32), intrinsics, 1, 3) @ np.asarray(T_world_camera, dtype=np.float64)[:3, :3].T
+    creases = _creases(fine, crease_deg, step=1) & (dist > 2.0)
+    dist = np.minimum(dist, _edge_distance(np.where(creases, -1, lab)))
     ok = (lab >= 1) & (dist >= r_px) & up
     out = np.zeros(depth.shape, np.float32)
     if not ok.any():
@@ -399,6 +403,21 @@ def oracle_affordance(
     maxd = np.zeros(int(ids.max()) + 1)
     maxd[ids] = ndimage.maximum(np.where(ok, dist, 0.0), labels=np.where(ok, lab, 0), index=ids)
     out[ok] = (0.6 + 0.4 * dist[ok] / np.maximum(maxd[lab[ok]], 1e-9)).astype(np.float32)
+    return out
+
+
+def _creases(normals: np.ndarray, crease_deg: float, step: int = 2) -> np.ndarray:
+    """(H, W) bool: pixels whose unit normal differs by more than ``crease_deg`` from the one ``step``
+    pixels to the right or below (NaN normals count as creases)."""
+    cos_t = math.cos(math.radians(crease_deg))
+    n = np.nan_to_num(normals, nan=0.0)
+    out = ~np.isfinite(normals[..., 0])
+    right = np.sum(n[:, :-step] * n[:, step:], axis=-1) < cos_t
+    down = np.sum(n[:-step] * n[step:], axis=-1) < cos_t
+    out[:, :-step] |= right
+    out[:, step:] |= right
+    out[:-step] |= down
+    out[step:] |= down
     return out
 
 
@@ -539,7 +558,9 @@ class PickingCell:
         ix, iy, h = self.config.tote_inner_m
         t = 0.01
         cx = float(self.tote_center[0])
-        boxes = [((ix / 2 + t, iy / 2 + t, t / 2), (cx, 0, -t / 2))]
+        # a 5 cm floor (top at z = 0): dropped objects reach ~2 m/s, 1.7 cm per step at 120 Hz, and
+        # would tunnel through a 1 cm one
+        boxes = [((ix / 2 + t, iy / 2 + t, 0.025), (cx, 0, -0.025))]
         for sx in (1, -1):
             boxes.append(((t / 2, iy / 2 + t, h / 2), (cx + sx * (ix / 2 + t / 2), 0, h / 2)))
         for sy in (1, -1):
@@ -561,7 +582,10 @@ class PickingCell:
         return abs(d[0]) <= ix / 2 and abs(d[1]) <= iy / 2 and -0.005 <= pos[2] <= h + 0.05
 
     def position(self, body: int) -> np.ndarray:
-        return np.asarray(self.client.p.getBasePositionAndOrientation(body, physicsClientId=self.client.id)[0])
+        """Centre of a body's bounding box, world (3,) metres (robust to mesh models whose origin is
+        at their base, unlike the base position)."""
+        lo, hi = self.client.p.getAABB(body, physicsClientId=self.client.id)
+        return (np.asarray(lo) + np.asarray(hi)) / 2.0
 
     def fill(self, specs: Sequence, indices: Sequence[int], rng: np.random.Generator, batch: int = 6) -> int:
         """Drop objects into the bin in batches, settling after each; re-drop any that land outside.
@@ -857,6 +881,7 @@ class TrialResult:
     wall_time_s: float
     waves: int
     returned: int
+    stuck_waves: int = 0
     records: list[dict] = field(default_factory=list, repr=False)
 
     def summary(self) -> dict:
@@ -954,21 +979,23 @@ def run_trial(
                 _save_frame(cell, frames / f"{cfg.objects}_{spec.planner}_t{spec.trial}_a{state['attempt']:03d}_{tag}.png")
                 if state["attempt"] <= cfg.frames else None
             )
-        consecutive = no_grasp_run = 0
+        stuck_waves = 0
         memory: list[tuple[int, np.ndarray]] = []  # (attempt number it expires after, failed cup centres)
         for w, idx in enumerate(waves):
             cell.fill([specs[i] for i in idx], idx, trial_rng(spec.seed, spec.trial, cfg.objects, 2, w))
             if frames is not None and w == 0:
                 _save_frame(cell, frames / f"{cfg.objects}_{spec.planner}_t{spec.trial}_start.png")
+            consecutive = no_grasp_run = 0
+            ended = None
             while cell.objects:
                 if attempts >= cfg.attempt_limit:
-                    stop = "max_attempts"
+                    ended = "max_attempts"
                     break
-                if consecutive >= cfg.max_consecutive_failures:
-                    stop = "consecutive_failures"
-                    break
-                if no_grasp_run >= cfg.max_no_grasp:
-                    stop = "no_grasp"
+                if consecutive >= cfg.max_consecutive_failures or no_grasp_run >= cfg.max_no_grasp:
+                    if w + 1 < len(waves):  # stuck: leave what is left and drop the next wave on top
+                        stuck_waves += 1
+                    else:
+                        ended = "consecutive_failures" if consecutive >= cfg.max_consecutive_failures else "no_grasp"
                     break
                 rng_cap = trial_rng(spec.seed, spec.trial, cfg.objects, 3, attempts + no_grasp_total)
                 memory = [m for m in memory if m[0] > attempts]
@@ -1010,9 +1037,9 @@ def run_trial(
                 records.append(rec)
                 if on_attempt is not None:
                     on_attempt(rec)
-            else:
-                continue
-            break
+            if ended is not None:
+                stop = ended
+                break
         cleared = picked >= n and not cell.objects
         if cleared:
             stop = "cleared"
@@ -1023,7 +1050,7 @@ def run_trial(
         objects=cfg.objects, planner=spec.planner, trial=spec.trial, seed=spec.seed, count=n, picked=picked,
         attempts=attempts, successes=successes, no_grasp=no_grasp_total, cleared=cleared, stop_reason=stop,
         sim_time_s=sim_total, compute_time_s=compute_total, wall_time_s=time.perf_counter() - wall0,
-        waves=len(waves), returned=returned, records=records,
+        waves=len(waves), returned=returned, stuck_waves=stuck_waves, records=records,
     )
 
 
@@ -1047,8 +1074,8 @@ def choose_grasp(cell: PickingCell, planner: str, affordance_fns: AffordanceFn |
     rng : np.random.Generator, optional
         Noise of this capture.
     avoid_world : (P, 3) float, optional, metres
-        Points where recent attempts failed: the affordance is set to 0 within
-        ``config.retry_exclusion_m`` of them (so that the same failing grasp is not tried again and again).
+        Points where recent attempts failed: every affordable region within ``config.retry_exclusion_m``
+        of them is set to 0 (so that the same failing grasp is not tried again and again).
 
     Returns
     -------
@@ -1096,7 +1123,8 @@ def choose_grasp(cell: PickingCell, planner: str, affordance_fns: AffordanceFn |
 
 
 def _suppress_near(affordance: np.ndarray, obs: Observation, points_world: np.ndarray, radius_m: float) -> np.ndarray:
-    """Zero the affordance of pixels within ``radius_m`` of any of ``points_world`` (P, 3)."""
+    """Zero the affordance of every connected affordable region that comes within ``radius_m`` of any
+    of ``points_world`` (P, 3): the surface where a recent attempt failed, not only the spot."""
     from scipy.spatial import cKDTree
 
     from multicup.geometry.transforms import apply_transform
@@ -1106,10 +1134,12 @@ def _suppress_near(affordance: np.ndarray, obs: Observation, points_world: np.nd
     if not live.any():
         return affordance
     d, _ = cKDTree(points_world).query(cloud[live], k=1)
+    near = np.zeros(affordance.shape, bool)
+    near[live] = d < radius_m
+    regions, _ = ndimage.label(live)
+    hit = np.unique(regions[near])
     out = affordance.copy()
-    vals = out[live]
-    vals[d < radius_m] = 0.0
-    out[live] = vals
+    out[np.isin(regions, hit[hit > 0])] = 0.0
     return out
 
 

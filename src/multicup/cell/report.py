@@ -165,8 +165,10 @@ def summarise(trials: list[dict], attempts: list[dict]) -> dict[tuple[str, str],
             "failures": dict(Counter(a["failure"] for a in recs if a["failure"])),
             "modes": dict(Counter(a["mode"] for a in executed)),
             "objects_per_pick": dict(Counter(int(a["objects_picked"]) for a in succ_recs)),
+            "planned_multi_object": sum(int(a.get("planned_objects", 1)) >= 2 for a in executed),
             "no_grasp": sum(t.get("no_grasp", 0) for t in ts),
             "returned": sum(t.get("returned", 0) for t in ts),
+            "stuck_waves": sum(t.get("stuck_waves", 0) for t in ts),
             "stop_reasons": dict(Counter(t["stop_reason"] for t in ts)),
         }
     return out
@@ -226,24 +228,25 @@ def write_report(out_dir: str | Path, title_note: str = "") -> Path:
         L.append(f"| {_SET_TITLE[objects]} | {a['pph']:.0f} | {b['pph']:.0f} | {b['pph'] / a['pph']:.2f} | "
                  f"{_fmt(_mean_sd(paired), 2)} | {pr:.2f} |")
     L += ["", "## Details per object set and method", "",
-          "| Object set | Method | Objects / delivered | Picked / attempt | Motion s / attempt | Compute s / attempt "
-          "| PPH motion only | Wall s / trial | No grasp | Returned to bin | Stop reasons |",
-          "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+          "| Object set | Method | Delivered / objects | Delivered / attempt | Motion s / attempt | Compute s / attempt "
+          "| PPH motion only | Wall s / trial | No grasp | Returned to bin | Stuck waves | Stop reasons |",
+          "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for (objects, planner), st in stats.items():
         stops = ", ".join(f"{k} {v}" for k, v in sorted(st["stop_reasons"].items()))
         L.append(
             f"| {_SET_TITLE[objects]} | {planner} | {st['picked']} / {st['count']} | {st['objects_per_attempt']:.2f} | "
             f"{st['sim_time_per_attempt_s']:.2f} | {st['compute_time_per_attempt_s']:.3f} | "
             f"{_fmt(st['pph_motion_trial'], 0)} | {_fmt(st['wall_time_trial_s'], 0)} | {st['no_grasp']} | "
-            f"{st['returned']} | {stops} |"
+            f"{st['returned']} | {st['stuck_waves']} | {stops} |"
         )
-    L += ["", "## Objects per successful attempt", "", "| Object set | Method | 1 | 2 | 3 | 4+ | mean |",
-          "| --- | --- | --- | --- | --- | --- | --- |"]
+    L += ["", "## Objects per successful attempt", "",
+          "| Object set | Method | 1 | 2 | 3 | 4+ | mean | attempts planned for >= 2 objects |",
+          "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for (objects, planner), st in stats.items():
         c = st["objects_per_pick"]
         four = sum(v for k, v in c.items() if k >= 4)
         L.append(f"| {_SET_TITLE[objects]} | {planner} | {c.get(1, 0)} | {c.get(2, 0)} | {c.get(3, 0)} | {four} | "
-                 f"{st['objects_per_success']:.2f} |")
+                 f"{st['objects_per_success']:.2f} | {st['planned_multi_object']} of {st['attempts']} |")
     reasons = ("no_seal", "missed", "collision", "slipped", "dropped_in_transit", "released_outside", "no_grasp")
     L += ["", "## Failures", "", "| Object set | Method | " + " | ".join(reasons) + " | grasp modes executed |",
           "| --- | --- | " + " | ".join("---" for _ in reasons) + " | --- |"]
@@ -254,7 +257,7 @@ def write_report(out_dir: str | Path, title_note: str = "") -> Path:
     frames = sorted((out / "frames").glob("*.png")) if (out / "frames").is_dir() else []
     if frames:
         L += ["", "## Frames of trial 0", ""]
-        for p in frames[:24]:
+        for p in frames[:40]:
             L.append(f"![{p.stem}](frames/{p.name})")
     L.append("")
     path = out / "report.md"
