@@ -45,6 +45,9 @@ class PlannerConfig(BaseModel):
         Ranked alternatives returned beside the best grasp.
     max_exact_checks : int
         Ranked candidates materialised and checked exactly (Eq. 3, Eq. 4, collisions) at most.
+    single_cup_only : bool
+        Skip the multi-cup search: the paper's single-object baseline (highest affordance, the cup that
+        reaches it with the least motion).
     refine : bool
         Beyond the paper: sub-voxel refinement of the returned grasps (axis from the footprint planes of
         the active cups, TCP onto the surface), kept only when it passes the checks again.
@@ -79,6 +82,7 @@ class PlannerConfig(BaseModel):
     collision_tolerance_m: float = Field(0.002, ge=0)
     max_alternatives: int = Field(20, ge=0)
     max_exact_checks: int = Field(8192, ge=1)
+    single_cup_only: bool = False
     refine: bool = True
     refine_max_angle_deg: float = Field(5.0, gt=0, le=90)
     exploit_symmetry: bool = True

@@ -123,3 +123,10 @@ def test_refinement_reduces_the_error_and_keeps_the_checks():
         assert np.all(np.degrees(np.arccos(np.clip(n @ grasp.axis, -1, 1))) < 11.5)
         assert np.all(np.abs(np.linalg.norm(cp - grasp.position, axis=1) - 0.025) < 0.01)
         assert np.all(np.abs((cp - c) @ grasp.axis) < 0.0021)  # the cups sit on the plate
+
+
+def test_single_cup_only_is_the_single_object_baseline():
+    s = P.two_boxes_scene()
+    p = plan(s.observation, s.affordance, load_gripper("two-cup"), PlannerConfig(single_cup_only=True))
+    assert p.mode == "single" and p.best.active_cups.sum() == 1
+    assert "decoded" not in p.counts

@@ -474,7 +474,7 @@ def plan_single(observation: Observation, affordance: np.ndarray, gripper: Gripp
     """
     from multicup.planner.pipeline import plan
 
-    single_only = config.model_copy(update={"voxel_point_threshold": 2**31})
+    single_only = config.model_copy(update={"single_cup_only": True})
     result = plan(observation, affordance, gripper, single_only, T_world_tcp_current)
     return ([result.best] if result.best is not None else []) + list(result.alternatives)
 

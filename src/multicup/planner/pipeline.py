@@ -146,7 +146,7 @@ def plan(
     with timer.stage("voxel_grid"):
         grid = voxelize(points, cfg.voxel_size_m, cfg.voxel_point_threshold)
     counts["occupied_voxels"] = int(grid.occupancy.sum())
-    if counts["occupied_voxels"] >= 2:
+    if counts["occupied_voxels"] >= 2 and not cfg.single_cup_only:
         grasps = _plan_multi(cfg, gripper, grid, points, normals, mask, cloud_world, normals_world, surface, timer, counts,
                              observation, depth_s)
     if grasps:

@@ -1,0 +1,244 @@
+"""The picking cell: oracle affordance, a hand-built two-box pick, a small trial end to end with its
+report, resume after an interruption, and the ``simulate`` command's parser."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+import numpy as np
+import pytest
+
+from multicup.config import PlannerConfig
+from multicup.errors import InputError
+from multicup.geometry.camera import Intrinsics
+from multicup.sim.objects import ObjectSpec
+
+pytest.importorskip("pybullet", reason="needs pybullet (pip install multicup[sim])")
+
+from multicup.cell.picking import (  # noqa: E402
+    CellConfig,
+    PickingCell,
+    TrialSpec,
+    choose_grasp,
+    make_affordance_fns,
+    oracle_affordance,
+    run_trial,
+    sample_set_object,
+    trial_rng,
+    yaw_variants,
+)
+from multicup.cell.report import PAPER_TABLE2, prepare_resume, read_jsonl, summarise, write_report  # noqa: E402
+from multicup.sim.scene import SimClient  # noqa: E402
+
+ATTEMPT_KEYS = {"objects", "planner", "trial", "seed", "attempt", "success", "objects_picked", "active_cups", "mode",
+                "failure", "sim_time_s", "compute_time_s"}
+#: Small and fast: a 320 x 240 camera (fewer points per voxel, so a lower voxel threshold), few objects.
+SMALL = dict(width=320, height=240, planner=PlannerConfig(voxel_point_threshold=2), frames=0)
+TIMING_KEYS = ("compute_time_s", "wall_time_s", "affordance_time_s", "planning_time_s")
+
+
+def _box_spec(size, mass=0.2) -> ObjectSpec:
+    return ObjectSpec("box", "box", "box", tuple(size), mass, float(np.linalg.norm(size) / 2), 0.6, (0.8, 0.3, 0.2, 1.0))
+
+
+# -------------------------------------------------------------------------------------------- oracle
+
+
+def test_oracle_marks_the_inside_of_an_upward_face_only():
+    K = Intrinsics(300.0, 300.0, 79.5, 59.5, 160, 120)
+    T = np.diag([1.0, -1.0, -1.0, 1.0])
+    T[2, 3] = 0.6  # camera 0.6 m above the floor, looking down
+    depth = np.full((120, 160), 0.6, np.float32)
+    seg = np.zeros((120, 160), np.int32)  # the bin floor
+    depth[30:90, 40:120] = 0.5  # a box top 10 cm high: 60 x 80 px = 10 x 13.3 cm
+    seg[30:90, 40:120] = 1
+    aff = oracle_affordance(depth, seg, K, T, 0.01)
+    r_px = 0.01 * 300 / 0.5  # 6 px
+    assert aff.dtype == np.float32 and aff.shape == depth.shape
+    assert np.all(aff[seg == 0] == 0)  # never the bin
+    assert aff[60, 80] == pytest.approx(1.0, abs=0.05)  # the centre is the best
+    assert aff[60, 40 + int(r_px) + 2] >= 0.6  # inside by more than a cup radius: affordable
+    assert aff[60, 41] == 0 and aff[31, 80] == 0  # within a cup radius of the edge: not
+    # a steep surface is not affordable
+    tilted = depth.copy()
+    tilted[30:90, 40:120] = 0.5 + np.linspace(0, 0.1, 80)[None, :]  # 50 deg slope
+    assert oracle_affordance(tilted, seg, K, T, 0.01).max() == 0
+    assert oracle_affordance(tilted, seg, K, T, 0.01, max_tilt_deg=60).max() > 0
+
+
+def test_object_sets_and_mass_limit():
+    rng = np.random.default_rng(0)
+    fruits = [sample_set_object("fruits", rng) for _ in range(20)]
+    assert {f.shape for f in fruits} <= {"sphere", "ellipsoid"}
+    daily = [sample_set_object("daily", rng) for _ in range(60)]
+    assert {"cylinder", "box", "mug", "bowl"} <= {d.shape for d in daily}
+    light = [sample_set_object("boxes", rng, max_mass_kg=0.3) for _ in range(30)]
+    assert max(b.mass_kg for b in light) <= 0.3
+    cfg = CellConfig()
+    assert cfg.n_objects == 50 and CellConfig(objects="daily").n_objects == 51
+    assert cfg.mass_limit_kg(cfg.load_gripper()) == pytest.approx(60_000 * math.pi * 1e-4 / (2 * 9.81))
+    with pytest.raises(Exception):
+        CellConfig(objectz="boxes")  # typo in a key
+
+
+# ------------------------------------------------------------------------------------- hand-built
+
+
+def test_two_boxes_are_picked_in_one_multi_cup_attempt():
+    cfg = CellConfig(objects="boxes", count=2, noise=False, frames=0)
+    with SimClient() as client:
+        cell = PickingCell(client, cfg, cfg.load_gripper())
+        spec = _box_spec((0.06, 0.06, 0.05))
+        cell.add_object(spec, (0.0, -0.031, 0.025), index=0)
+        cell.add_object(spec, (0.0, 0.031, 0.025), index=1)
+        for _ in range(60):
+            client.p.stepSimulation(physicsClientId=client.id)
+        holder: dict = {}
+        rec, grasp = choose_grasp(cell, "multi", make_affordance_fns(cell, "oracle", holder), holder)
+        assert grasp is not None and grasp.mode == "multi" and grasp.n_objects == 2
+        assert rec["compute_time_s"] > 0 and rec["candidates"] >= 1
+        t0 = cell.sim_time_s
+        out = cell.execute(grasp)
+        assert out.success and out.failure is None
+        assert sorted(out.delivered) == [0, 1]
+        assert out.sealed_cups == [True, True]
+        assert cell.objects == []
+        assert out.sim_time_s == pytest.approx(cell.sim_time_s - t0)
+        assert 3.0 < out.sim_time_s < 10.0
+
+
+def test_yaw_variants_keep_the_active_cup_in_place():
+    import multicup
+    from multicup.types import Grasp
+
+    g = multicup.load_gripper("two-cup")
+    R = np.eye(3)
+    tcp = np.array([0.1, 0.0, 0.05])
+    grasp = Grasp("single", tcp, R, tcp + g.cups @ R.T, np.array([True, False]), 1, (), 1.0, {})
+    variants = yaw_variants(grasp, g.cups)
+    assert len(variants) == 11  # +-30 ... +-150, 180
+    for v in variants:
+        np.testing.assert_allclose(v.cup_centers[0], grasp.cup_centers[0], atol=1e-12)
+        np.testing.assert_allclose(v.rotation[:, 2], R[:, 2], atol=1e-12)
+    assert max(np.linalg.norm(v.position - tcp) for v in variants) == pytest.approx(0.05)
+
+
+# ------------------------------------------------------------------------------------- end to end
+
+
+@pytest.mark.slow
+def test_small_trial_end_to_end_writes_a_valid_report(tmp_path):
+    from multicup.cell.report import append_jsonl
+
+    cfg = CellConfig(objects="boxes", count=3, **SMALL)
+    out = tmp_path / "run"
+    prepare_resume(out, {"format": "test", "seed": 0, "settings": {"gripper": cfg.gripper}})
+    for planner in ("single", "multi"):
+        res = run_trial(TrialSpec(planner, 0, 0, cfg), lambda r: append_jsonl(out / "attempts.jsonl", r),
+                        frames_dir=out / "frames")
+        append_jsonl(out / "trials.jsonl", res.summary())
+        assert res.attempts >= 1 and res.picked >= 1 and res.sim_time_s > 0
+    attempts = read_jsonl(out / "attempts.jsonl")
+    assert attempts and all(ATTEMPT_KEYS <= set(a) for a in attempts)
+    assert all(a["failure"] is None or isinstance(a["failure"], str) for a in attempts)
+    path = write_report(out)
+    text = path.read_text()
+    assert "| Boxes | Single-object grasping |" in text and "| Boxes | Multiple-object grasping |" in text
+    assert "| 59 | 50 | 85% | 468 |" in text  # the paper's numbers beside ours
+    assert "Multi / single PPH ratio" in text and "## Failures" in text
+    assert list((out / "frames").glob("*.png"))
+    stats = summarise(read_jsonl(out / "trials.jsonl"), attempts)
+    for planner in ("single", "multi"):
+        st = stats[("boxes", planner)]
+        assert st["attempts"] == sum(a["executed"] for a in attempts if a["planner"] == planner)
+        assert 0 <= st["success_rate"] <= 1 and st["pph"] > 0
+    assert set(PAPER_TABLE2) == {(o, p) for o in ("boxes", "fruits", "daily") for p in ("single", "multi")}
+
+
+def _parser():
+    from multicup.cli import simulate
+
+    p = argparse.ArgumentParser(prog="multicup")
+    simulate.register(p.add_subparsers(dest="command", required=True))
+    return p
+
+
+def _small_args(out, *extra):
+    return _parser().parse_args([
+        "simulate", "--objects", "fruits", "--planner", "single", "multi", "--count", "2", "--trials", "1",
+        "--width", "320", "--height", "240", "--frames", "0", "--out", str(out), *extra,
+    ])
+
+
+def test_simulate_parser_and_bad_input(tmp_path):
+    args = _small_args(tmp_path / "x")
+    assert args.objects == ["fruits"] and args.planner == ["single", "multi"] and callable(args.func)
+    assert args.gripper == "two-cup" and args.affordance == "oracle" and not args.ray
+    with pytest.raises(SystemExit):
+        _parser().parse_args(["simulate", "--objects", "cars", "--out", "x"])
+    bad = _small_args(tmp_path / "y", "--trials", "0")
+    with pytest.raises(InputError):
+        bad.func(bad)
+    bad = _small_args(tmp_path / "z", "--max-object-mass", "heavy")
+    with pytest.raises(InputError):
+        bad.func(bad)
+
+
+@pytest.mark.slow
+def test_resume_after_an_interrupted_run_gives_the_same_totals(tmp_path, monkeypatch):
+    import multicup.cli.simulate as sim
+
+    # the CLI's configs with a low voxel threshold for the small camera
+    orig = sim.cell_configs
+    monkeypatch.setattr(sim, "cell_configs", lambda a: {k: c.model_copy(update={"planner": SMALL["planner"]})
+                                                         for k, c in orig(a).items()})
+    full, cut = tmp_path / "full", tmp_path / "cut"
+    args = _small_args(full)
+    assert args.func(args) == 0
+    trials_full = read_jsonl(full / "trials.jsonl")
+    attempts_full = read_jsonl(full / "attempts.jsonl")
+    assert len(trials_full) == 2
+
+    # an interrupted run: the first trial finished, the second one stopped after its first attempt
+    cut.mkdir()
+    (cut / "run.json").write_text((full / "run.json").read_text())
+    first = trials_full[0]
+    key = lambda r: (r["objects"], r["planner"], r["trial"])  # noqa: E731
+    with open(cut / "trials.jsonl", "w") as f:
+        f.write(json.dumps(first) + "\n")
+    with open(cut / "attempts.jsonl", "w") as f:
+        for a in attempts_full:
+            if key(a) == key(first):
+                f.write(json.dumps(a) + "\n")
+        partial = [a for a in attempts_full if key(a) != key(first)][:1]
+        for a in partial:
+            f.write(json.dumps(a) + "\n")
+        f.write('{"objects": "fruits", "planner": "mul')  # a line cut off mid-write
+    args = _small_args(cut)
+    assert args.func(args) == 0
+
+    def strip(rows):
+        return sorted(({k: v for k, v in r.items() if k not in TIMING_KEYS} for r in rows), key=lambda r: json.dumps(r, sort_keys=True))
+
+    assert strip(read_jsonl(cut / "trials.jsonl")) == strip(trials_full)
+    assert strip(read_jsonl(cut / "attempts.jsonl")) == strip(attempts_full)
+    # and the report's totals agree
+    a = summarise(read_jsonl(full / "trials.jsonl"), read_jsonl(full / "attempts.jsonl"))
+    b = summarise(read_jsonl(cut / "trials.jsonl"), read_jsonl(cut / "attempts.jsonl"))
+    for k in a:
+        for field in ("attempts", "successes", "picked", "sim_time_s", "failures", "objects_per_pick"):
+            assert a[k][field] == b[k][field]
+    # a run folder with other settings is refused
+    other = _small_args(full, "--seed", "3")
+    with pytest.raises(InputError):
+        other.func(other)
+
+
+def test_trial_streams_do_not_depend_on_the_planner():
+    a = trial_rng(0, 1, "boxes", 0).random(3)
+    b = trial_rng(0, 1, "boxes", 0).random(3)
+    c = trial_rng(0, 2, "boxes", 0).random(3)
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
