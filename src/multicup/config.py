@@ -77,7 +77,7 @@ class PlannerConfig(BaseModel):
     backend: Literal["sparse", "dense"] = "sparse"
     encoding: Literal["bitmask", "decimal"] = "bitmask"
     device: str = "cpu"
-    dense_chunk_cells: int = Field(200_000_000, gt=0)
+    dense_chunk_cells: int = Field(50_000_000, gt=0)
     disabled_cup_check: bool = True
     collision_tolerance_m: float = Field(0.002, ge=0)
     max_alternatives: int = Field(20, ge=0)

@@ -108,3 +108,15 @@ def _write(p: Path, arr) -> Path:
 def _text(p: Path, s: str) -> Path:
     p.write_text(s)
     return p
+
+
+def test_paper_mode_keeps_an_explicit_encoding():
+    from multicup.cli import build_parser
+    from multicup.cli.plan import planner_config
+
+    base = ["plan", "--depth", "d", "--intrinsics", "k", "--out", "o"]
+    parse = build_parser().parse_args
+    assert planner_config(parse(base + ["--paper"])).encoding == "decimal"
+    assert planner_config(parse(base + ["--paper", "--encoding", "bitmask"])).encoding == "bitmask"
+    assert planner_config(parse(base)).encoding == "bitmask"
+    assert not planner_config(parse(base + ["--paper"])).refine

@@ -37,22 +37,18 @@ def _workloads(data: Path):
 
 
 def _dense_vs_sparse(obs, aff, gripper, cfg, n_orient: int) -> tuple[float, float, int, bool]:
-    """Time both backends on the same reduced orientation set; returns (dense_s, sparse_s, n, equal)."""
-    from multicup.geometry.normals import estimate_normals
-    from multicup.geometry.transforms import apply_rotation, apply_transform
+    """Time both backends on the planner's own orientation set (or an evenly spaced subset of it);
+    returns (dense_s, sparse_s, n, equal)."""
     from multicup.geometry.voxels import voxelize
     from multicup.planner.convolution import dense_convolution, sparse_convolution
     from multicup.planner.decode import kernel_level
     from multicup.planner.kernels import build_kernels
     from multicup.planner.orientations import sample_orientations
+    from multicup.planner.pipeline import affordable_cloud
 
-    pc = obs.intrinsics.unproject(obs.depth)
-    n = estimate_normals(pc)
-    m = (aff > cfg.affordance_threshold) & np.isfinite(n).all(-1)
-    pts = apply_transform(obs.T_world_camera, pc[m])
-    nrm = apply_rotation(obs.T_world_camera, n[m])
-    grid = voxelize(pts, cfg.voxel_size_m, cfg.voxel_point_threshold)
-    S = sample_orientations(nrm, cfg.angle_step_deg, cfg.eps1_deg, cfg.top_normal_fraction, gripper.symmetry_order(cfg.angle_step_deg))
+    front = affordable_cloud(obs, aff, cfg)
+    grid = voxelize(front.points, cfg.voxel_size_m, cfg.voxel_point_threshold)
+    S = sample_orientations(front.normals, cfg.angle_step_deg, cfg.eps1_deg, cfg.top_normal_fraction, gripper.symmetry_order(cfg.angle_step_deg))
     n = len(S) if n_orient <= 0 else min(n_orient, len(S))
     sel = np.linspace(0, len(S) - 1, n).astype(int)
     R = S.rotations[sel]

@@ -14,7 +14,7 @@ def add_planner_options(p: argparse.ArgumentParser) -> None:
     """Options shared by the commands that run the planner."""
     p.add_argument("--gripper", default="two-cup", help="bundled preset (two-cup, four-cup) or a gripper YAML file (default: two-cup)")
     p.add_argument("--backend", choices=("sparse", "dense"), default="sparse", help="convolution backend (default: sparse)")
-    p.add_argument("--encoding", choices=("bitmask", "decimal"), default="bitmask", help="cup-ID kernel encoding (default: bitmask)")
+    p.add_argument("--encoding", choices=("bitmask", "decimal"), default=None, help="cup-ID kernel encoding (default: bitmask; decimal with --paper)")
     p.add_argument("--device", default="cpu", help="torch device of the dense backend (default: cpu)")
     p.add_argument("--affordance-threshold", type=float, default=0.5, help="a pixel is affordable above this (default: 0.5)")
     p.add_argument("--paper", action="store_true", help="paper-faithful settings: decimal encoding, full gamma circle, paper ranking, no disabled-cup check")
@@ -24,12 +24,10 @@ def planner_config(args: argparse.Namespace):
     """PlannerConfig from the shared options."""
     from multicup.config import PlannerConfig, make_config
 
-    kw = dict(backend=args.backend, encoding=args.encoding, device=args.device, affordance_threshold=args.affordance_threshold)
-    if args.paper:
-        if args.encoding == "bitmask" and "--encoding" not in getattr(args, "_given", ()):
-            kw.pop("encoding")
-        return PlannerConfig.paper(**kw)
-    return make_config(**kw)
+    kw = dict(backend=args.backend, device=args.device, affordance_threshold=args.affordance_threshold)
+    if args.encoding is not None:
+        kw["encoding"] = args.encoding
+    return PlannerConfig.paper(**kw) if args.paper else make_config(**kw)
 
 
 def register(sub) -> None:
@@ -117,11 +115,9 @@ def run(args: argparse.Namespace) -> int:
     obs, aff, aff_desc = load_inputs(args)
     background = None
     if args.color:
-        from multicup.datasets.files import _existing, _read_image
+        from multicup.datasets.files import read_color
 
-        background = _read_image(_existing(args.color, "colour"), "colour")
-        if background.shape[:2] != obs.shape:
-            raise InputError(f"colour image is {background.shape[:2]}, the depth is {obs.shape}")
+        background = read_color(args.color, obs.shape)
     result = run_plan(obs, aff, gripper, cfg)
     out = Path(args.out)
     write_plan_outputs(out, result, aff, obs.intrinsics, background if background is not None else obs.depth,

@@ -256,6 +256,17 @@ def validate_affordance(aff: np.ndarray, shape: tuple[int, int] | None = None, n
     return np.clip(aff, 0.0, 1.0)
 
 
+def read_color(path: str | Path, shape: tuple[int, int] | None = None) -> np.ndarray:
+    """Read a colour image as (H, W, 3) uint8 (greyscale is expanded), checked against ``shape``."""
+    img = _read_image(_existing(path, "colour"), "colour")
+    if img.ndim == 2:
+        img = np.repeat(img[..., None], 3, axis=2)
+    img = img[..., :3]
+    if shape is not None and img.shape[:2] != tuple(shape):
+        raise InputError(f"colour image {path} is {img.shape[:2]}, the depth is {tuple(shape)}")
+    return img
+
+
 def read_mask(path: str | Path, shape: tuple[int, int]) -> np.ndarray:
     """Read a workspace mask of ``shape``: (H, W) bool, True = inside."""
     p = _existing(path, "mask")

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from multicup.datasets.files import _existing, _read_image, read_depth, read_mask, validate_affordance
+from multicup.datasets.files import _existing, read_color, read_depth, read_mask, validate_affordance
 from multicup.errors import InputError
 from multicup.geometry.camera import Intrinsics
 from multicup.types import Observation
@@ -82,7 +82,7 @@ def load_frame(folder: str | Path, index: str | None = None, score_map: str | Pa
     depth = read_depth(depth_p, 1.0 / factor)
     H, W = depth.shape
     intr = Intrinsics.from_matrix(K, W, H)
-    color = _read_image(rgb_p, "colour") if rgb_p.exists() else None
+    color = read_color(rgb_p, (H, W)) if rgb_p.exists() else None
     mask = read_mask(mask_p, (H, W)) if mask_p.exists() else None
     scores = None
     if score_map is not None:

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from multicup.datasets.files import _existing, _read_image, read_affordance, read_depth, read_intrinsics
+from multicup.datasets.files import _existing, _read_image, read_affordance, read_color, read_depth, read_intrinsics
 from multicup.errors import InputError
 from multicup.types import Observation
 
@@ -102,7 +102,7 @@ def load_frame(
             raise InputError(f"no affordance for {name} in {d} (label/{name}.png or a results .h5)")
     color = None
     if (d / f"{name}.color.png").exists():
-        color = _read_image(d / f"{name}.color.png", "colour")
+        color = read_color(d / f"{name}.color.png")
     bg = None
     for cand in ("background.depth.png", "test-background.depth.png"):
         if (d / cand).exists():

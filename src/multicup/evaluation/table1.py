@@ -9,14 +9,12 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Callable, Iterable
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from multicup.config import PlannerConfig
-from multicup.errors import InputError
 from multicup.evaluation.metrics import grasp_errors, mean_sd
 from multicup.geometry.transforms import apply_transform
 from multicup.gripper import GripperSpec
@@ -136,9 +134,3 @@ def summarise(res: EvalResult, gripper: str, mode: str) -> dict:
     out["refined_fraction"] = float(np.mean([g["refined"] for g in real])) if real else float("nan")
     out["plan_time_s"] = float(np.mean(list(times.values()))) if times else float("nan")
     return out
-
-
-def require_frames(frames: list[EvalFrame], dataset: str, path: Path) -> list[EvalFrame]:
-    if not frames:
-        raise InputError(f"no evaluable {dataset} frame found in {path}")
-    return frames

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -40,6 +41,15 @@ class VoxelGrid:
     def occupied_indices(self) -> np.ndarray:
         """(P_occ, 3) int64 indices of occupied cells, in C order."""
         return np.argwhere(self.occupancy)
+
+    @cached_property
+    def id_grid(self) -> np.ndarray:
+        """(X, Y, Z) int64: the index of each occupied cell in :meth:`occupied_indices`, -1 elsewhere
+        (computed once per grid)."""
+        occ = self.occupied_indices()
+        vid = np.full(self.shape, -1, dtype=np.int64)
+        vid[occ[:, 0], occ[:, 1], occ[:, 2]] = np.arange(len(occ))
+        return vid
 
     def cell_of(self, points: np.ndarray) -> np.ndarray:
         """Integer cell index of points: (..., 3) metres -> (..., 3) int64 (may lie outside the grid)."""
@@ -88,9 +98,7 @@ def voxelize(points: np.ndarray, voxel_size: float, point_threshold: int = 10) -
 def occupied_ids(grid: VoxelGrid, points: np.ndarray) -> np.ndarray:
     """Occupied-voxel id (index into :meth:`VoxelGrid.occupied_indices`) of each point, -1 if its cell
     is not occupied: (P, 3) metres -> (P,) int64."""
-    occ = grid.occupied_indices()
-    vid = np.full(grid.shape, -1, dtype=np.int64)
-    vid[occ[:, 0], occ[:, 1], occ[:, 2]] = np.arange(len(occ))
+    vid = grid.id_grid
     cell = np.clip(grid.cell_of(points), 0, np.array(grid.shape) - 1)
     return vid[cell[:, 0], cell[:, 1], cell[:, 2]]
 

@@ -118,9 +118,7 @@ class CandidateIndex:
 
 def contact_voxels(hits: ConvHits, kernels: KernelSet, grid: VoxelGrid) -> np.ndarray:
     """Occupied-voxel id under each cup of each kernel-level hit: (n_hits, K) int64, -1 if inactive."""
-    vid = np.full(grid.shape, -1, dtype=np.int64)
-    occ = grid.occupied_indices()
-    vid[occ[:, 0], occ[:, 1], occ[:, 2]] = np.arange(len(occ))
+    vid = grid.id_grid
     cup_cells = hits.cell[:, None, :] + kernels.offsets[hits.source]
     inside = np.all((cup_cells >= 0) & (cup_cells < np.array(grid.shape)), axis=-1)
     cc = np.where(inside[..., None], cup_cells, 0)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 import time
 from contextlib import contextmanager
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -55,6 +56,41 @@ class _Timer:
         out = dict(self.ms)
         out["total"] = (time.perf_counter() - self._t0) * 1e3
         return out
+
+
+@dataclass(frozen=True)
+class AffordableCloud:
+    """The planner's front end (Algorithm 1, lines 1-2): the scene cloud, its normals and the affordable
+    points, world frame.
+
+    Attributes
+    ----------
+    cloud_world : (H, W, 3) float64, metres, NaN = invalid
+    normals_world : (H, W, 3) float, unit, NaN = invalid
+    mask : (H, W) bool, affordable pixels with a valid point and normal
+    depth_smoothed : (H, W) float32, metres, the box-filtered depth the normals come from (NaN invalid)
+    points, normals : (P, 3), the affordable points and their normals
+    """
+
+    cloud_world: np.ndarray
+    normals_world: np.ndarray
+    mask: np.ndarray
+    depth_smoothed: np.ndarray
+    points: np.ndarray
+    normals: np.ndarray
+
+
+def affordable_cloud(observation: Observation, affordance: np.ndarray, cfg: PlannerConfig) -> AffordableCloud:
+    """Unproject the depth, estimate image-space normals, and select the affordable pixels."""
+    T = observation.T_world_camera
+    cloud_cam = observation.intrinsics.unproject(observation.depth)
+    depth_s = smooth_depth(observation.depth, cfg.normal_window_px)
+    normals_cam = normals_from_depth(observation.depth, observation.intrinsics, cfg.normal_step_px, cfg.normal_window_px, depth_s)
+    cloud_world = apply_transform(T, cloud_cam)
+    normals_world = apply_rotation(T, normals_cam)
+    valid = (observation.depth > 0) & np.isfinite(normals_world[..., 0])
+    mask = valid & (affordance > cfg.affordance_threshold)
+    return AffordableCloud(cloud_world, normals_world, mask, depth_s, cloud_world[mask], normals_world[mask])
 
 
 def default_current_pose(observation: Observation) -> np.ndarray:
@@ -108,15 +144,9 @@ def plan(
     current = default_current_pose(observation) if T_world_tcp_current is None else np.asarray(T_world_tcp_current, float)
 
     with timer.stage("point_cloud"):
-        cloud_cam = observation.intrinsics.unproject(observation.depth)
-        depth_s = smooth_depth(observation.depth, cfg.normal_window_px)
-        normals_cam = normals_from_depth(observation.depth, observation.intrinsics, cfg.normal_step_px, cfg.normal_window_px, depth_s)
-        cloud_world = apply_transform(T, cloud_cam)
-        normals_world = apply_rotation(T, normals_cam)
-        valid = (observation.depth > 0) & np.isfinite(normals_world[..., 0])
-        mask = valid & (aff > cfg.affordance_threshold)
-        points = cloud_world[mask]
-        normals = normals_world[mask]
+        front = affordable_cloud(observation, aff, cfg)
+        cloud_world, normals_world, mask, depth_s = front.cloud_world, front.normals_world, front.mask, front.depth_smoothed
+        points, normals = front.points, front.normals
     counts["affordable_points"] = int(mask.sum())
 
     want = 1 + cfg.max_alternatives

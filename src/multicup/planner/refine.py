@@ -23,7 +23,6 @@ import dataclasses
 
 import numpy as np
 
-from multicup.geometry.planes import footprint_planes
 from multicup.planner.checks import SceneSurface, disabled_cup_collisions, image_footprints
 from multicup.planner.single_cup import align_rotation
 from multicup.types import Candidates, Grasp
