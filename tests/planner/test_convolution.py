@@ -68,3 +68,50 @@ def test_known_answer_two_voxels():
     assert len(h) == 1
     assert h.cell.tolist() == [[7, 1, 1]] and h.active.tolist() == [[True, True]]
     assert _same(kernel_level(dense_convolution(_grid(occ), ks), ks, _grid(occ)), h.sorted())
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2**31 - 1), K=st.sampled_from([2, 3, 4]), density=st.floats(0.05, 0.5))
+def test_sparse_contacts_single_key_sort_and_normal_prefilter_are_exact(seed, K, density):
+    from multicup.planner.checks import normal_table, voxel_normal_check
+    from multicup.planner.decode import contact_voxels, expand_candidates, group_orientations, normal_prefilter
+    from multicup.planner.orientations import OrientationSamples
+
+    rng = np.random.default_rng(seed)
+    grid = _grid(rng.random((12, 12, 5)) < density)
+    R = _rotations(rng, 30)
+    ks = build_kernels(R, CUPS[K], 0.005, "bitmask")
+    hits = sparse_convolution(grid, ks)
+    # the contacts gathered by the backend are those of the grid lookup
+    from dataclasses import replace
+
+    assert np.array_equal(hits.contacts, contact_voxels(replace(hits, contacts=None), ks, grid))
+    # the one-key sort is the 4-key lexicographic order
+    order = np.lexsort((hits.cell[:, 2], hits.cell[:, 1], hits.cell[:, 0], hits.source))
+    assert np.array_equal(np.argsort(hits.sort_key(), kind="stable"), order)
+    hits = hits.sorted()
+    # random axes and voxel normals: the bitset prefilter drops only rows no group accepts
+    n_axes = 7
+    axis_index = rng.integers(0, n_axes, len(R))
+    z = np.zeros(len(R))
+    samples = OrientationSamples(R, axis_index, z, z, rng.uniform(-np.pi, np.pi, len(R)), np.zeros(0, np.int64), 0)
+    groups = group_orientations(samples, ks)
+    axes = rng.normal(size=(n_axes, 3)) + [0, 0, 3]
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    n_vox = int(grid.occupancy.sum())
+    vn = rng.normal(size=(n_vox, 3)) + [0, 0, 3]
+    vn /= np.linalg.norm(vn, axis=1, keepdims=True)
+    eps1 = np.deg2rad(25.0)
+    slot = groups.axis_index  # here the axis index is the slot
+    table = normal_table(vn, axes, eps1)
+    full, _ = expand_candidates(hits, ks, groups)
+    ok_full = voxel_normal_check(hits.contacts[full.row], slot[full.group], vn, axes, eps1)
+    keep = normal_prefilter(hits, hits.contacts, groups, slot, table)
+    sub = hits.take(keep)
+    part, _ = expand_candidates(sub, ks, groups)
+    ok_part = voxel_normal_check(sub.contacts[part.row], slot[part.group], vn, axes, eps1, table)
+    def rows(h, idx, ok):
+        return sorted((int(g), int(h.source[r]), *map(int, h.cell[r])) for g, r in zip(idx.group[ok], idx.row[ok]))
+
+    assert rows(hits, full, ok_full) == rows(sub, part, ok_part)
+    assert set(np.flatnonzero(keep)) == set(full.row[ok_full].tolist())

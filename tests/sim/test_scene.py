@@ -348,3 +348,44 @@ def test_egl_that_fails_to_load_falls_back_to_tiny_renderer(monkeypatch):
         depth, _ = render_depth(client, K, look_at_pose([0, 0, 0.8], [0, 0, 0]))
         assert np.all(depth > 0)
     assert client.id == -1  # disconnected
+
+
+# ------------------------------------------------------------------------------------ tapered totes
+
+
+@pytest.mark.parametrize("slant_deg", [0.0, 12.0, 25.0])
+def test_slanted_walls_inner_faces_run_from_the_floor_edge_out_to_the_rim(slant_deg):
+    spec = BinSpec((0.40, 0.30, 0.20), 0.01, slant_deg)
+    ix, iy, h = spec.inner_size_m
+    grow = h * math.tan(math.radians(slant_deg))
+    with SimClient() as client:
+        build_bin(client, spec, ground=False)
+        p, cid = client.p, client.id
+        for f in (0.25, 0.5, 0.75):  # a vertical ray just inside the inner face at height f * h
+            for start, end in (
+                ((ix / 2 + f * grow - 0.004, 0.0, 1.0), (ix / 2 + f * grow - 0.004, 0.0, -1.0)),
+                ((0.0, -(iy / 2 + f * grow - 0.004), 1.0), (0.0, -(iy / 2 + f * grow - 0.004), -1.0)),
+            ):
+                hit = p.rayTest(start, end, physicsClientId=cid)[0]
+                if slant_deg == 0.0:
+                    assert hit[3][2] == pytest.approx(0.0, abs=1e-4)  # straight down to the floor
+                else:  # hits the slanted face a little below f * h (the ray is 4 mm inside)
+                    expect = f * h - 0.004 / math.tan(math.radians(slant_deg))
+                    assert hit[3][2] == pytest.approx(max(expect, 0.0), abs=1e-3)
+        if slant_deg == 0.0:
+            return
+        # the corners are closed: a ray down the rim's diagonal corner lands on a wall, not outside
+        hit = p.rayTest((ix / 2 + grow - 0.002, iy / 2 + grow - 0.002, 1.0),
+                        (ix / 2 + grow - 0.002, iy / 2 + grow - 0.002, -1.0), physicsClientId=cid)[0]
+        assert hit[0] >= 0 and hit[3][2] > h - 0.02
+
+
+def test_slanted_bin_is_recorded_and_checked():
+    assert "wall_slant_deg" not in BinSpec().to_dict()  # vertical-wall scene files are unchanged
+    assert BinSpec(wall_slant_deg=10.0).to_dict()["wall_slant_deg"] == 10.0
+    with pytest.raises(ValueError, match="wall_slant_deg"):
+        BinSpec(wall_slant_deg=75.0)
+    with pytest.raises(ValidationError, match="bin_wall_slant_range_deg"):
+        SceneConfig(bin_wall_slant_range_deg=(10.0, 70.0))
+    scene = generate_scene(0, 0, SMALL.model_copy(update={"bin_wall_slant_range_deg": (10.0, 20.0)}))
+    assert 10.0 <= scene.metadata["bin"]["wall_slant_deg"] <= 20.0

@@ -34,7 +34,7 @@ import torch.nn.functional as F
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from multicup.affordance.analytic import AnalyticParams, analytic_affordance
-from multicup.affordance.network import CHECKPOINT_FORMAT, UNetPlusPlus, UNetPPConfig, normalise_depth, save_model
+from multicup.affordance.network import CHECKPOINT_FORMAT, UNetPlusPlus, UNetPPConfig, load_model, normalise_depth, save_model
 from multicup.datasets.synthetic import list_scenes, load_scene
 from multicup.errors import InputError, ModelError
 from multicup.outputs import atomic_write_json, atomic_write_with
@@ -442,6 +442,7 @@ def train(
     config: TrainConfig = TrainConfig(),
     *,
     resume: bool = False,
+    init: str | os.PathLike | None = None,
     progress: Callable[[TrainEvent], None] | None = None,
 ) -> TrainResult:
     """Train SG-U-Net++ on the synthetic scenes in ``data_dir``; write weights, checkpoint and record.
@@ -454,6 +455,10 @@ def train(
     resume : bool
         Continue from the checkpoint if it exists (its settings must match ``config``, except ``epochs``,
         ``max_steps``, ``device`` and the zoom augmentation).
+    init : path, optional
+        Fine-tune: start from these weights (a :func:`multicup.affordance.network.save_model` file of
+        the same architecture) instead of a fresh initialisation. A checkpoint found by ``resume``
+        takes precedence (it already holds the fine-tuned weights).
     progress : callable(TrainEvent), optional
 
     Returns
@@ -484,6 +489,14 @@ def train(
     SceneDataset(paths, params, config.model.depth_scale).prepare(label_progress)
 
     model = init_model(config.model, config.seed).to(device)
+    if init is not None:
+        start = load_model(init)
+        if start.config != config.model:
+            raise ModelError(
+                f"init weights {str(init)!r} have architecture {start.config.model_dump()}, "
+                f"the run asks for {config.model.model_dump()}"
+            )
+        model.load_state_dict(start.state_dict())
     optimiser = torch.optim.Adam(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
     history: list[dict[str, Any]] = []
     start_epoch, step = 0, 0
@@ -526,6 +539,7 @@ def train(
         "environment": _environment(device),
         "weights": weights_path.name,
         "checkpoint": ckpt_path.name,
+        "init_weights": None if init is None else str(Path(init).resolve()),
         "history": history,
         "note": "every number in history was measured by this run",
     }

@@ -50,6 +50,10 @@ def _register_train(sub) -> None:
     p.add_argument("--device", default="cpu", help="torch device (default: cpu)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint beside FILE if there is one")
+    p.add_argument("--init", default=None, metavar="WEIGHTS", help="fine-tune: start from these weights (same architecture) instead of a fresh model")
+    p.add_argument("--lr-schedule", choices=("constant", "cosine"), default="constant", help="learning-rate schedule (default: constant)")
+    p.add_argument("--zoom", type=float, default=0.0, metavar="P", help="zoom augmentation: share of images replaced by a random zoom (default: 0)")
+    p.add_argument("--zoom-max", type=float, default=2.0, metavar="S", help="largest zoom factor of the augmentation (default: 2)")
     p.set_defaults(func=run_train)
 
 
@@ -67,6 +71,9 @@ def _train_config(args: argparse.Namespace):
             val_fraction=args.val_fraction,
             learning_rate=args.lr,
             weight_decay=args.weight_decay,
+            lr_schedule=args.lr_schedule,
+            zoom_probability=args.zoom,
+            zoom_max=args.zoom_max,
             crop_size=args.crop,
             max_steps=args.max_steps,
             bf16=args.bf16,
@@ -123,7 +130,7 @@ def run_train(args: argparse.Namespace) -> int:
                     parts += [f"{k[4:]} {_fmt(v)}" for k, v in m.items() if k.startswith("val_") and k != "val_loss"]
                 console.print(f"epoch {ev.epoch + 1}: " + ", ".join(parts) + f" ({m['seconds']:.1f} s)")
 
-        result = train(args.data, args.out, config, resume=args.resume, progress=on_event)
+        result = train(args.data, args.out, config, resume=args.resume, init=args.init, progress=on_event)
 
     table = Table(title="training history (measured)")
     keys = sorted({k for h in result.history for k in h if k not in ("epoch",)}, key=lambda k: (k != "steps", k != "train_loss", k))

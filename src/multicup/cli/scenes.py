@@ -13,6 +13,7 @@ The format is described in :mod:`multicup.datasets.synthetic` and ``docs/scenes.
 from __future__ import annotations
 
 import argparse
+import math
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
@@ -65,6 +66,14 @@ def register(subparsers) -> None:
     )
     g.add_argument("--min-objects", type=int, default=5, help="fewest objects dropped per scene (default 5)")
     g.add_argument("--max-objects", type=int, default=15, help="most objects dropped per scene (default 15)")
+    g.add_argument("--wall-height", type=_range, default=None, metavar="LO,HI",
+                   help="bin wall height range in metres (default 0.12,0.15)")
+    g.add_argument("--wall-slant", type=_range, default=None, metavar="LO,HI",
+                   help="bin wall draft angle range in degrees, leaning outwards like a tapered tote (default 0,0)")
+    g.add_argument("--camera-tilt", type=_range, default=None, metavar="LO,HI",
+                   help="camera tilt from straight down, degrees (default 0,25)")
+    g.add_argument("--camera-height", type=_range, default=None, metavar="LO,HI",
+                   help="camera height above the bin floor, metres (default 0.5,0.9)")
     g.add_argument("--no-noise", action="store_true", help="store the clean render as depth too")
     g.add_argument(
         "--renderer", choices=("tiny", "egl"), default="tiny",
@@ -72,6 +81,18 @@ def register(subparsers) -> None:
     )
     g.add_argument("--workers", type=int, default=1, help="parallel processes (default 1)")
     g.set_defaults(func=run_generate)
+
+
+def _range(text: str) -> tuple[float, float]:
+    """``"0.1,0.2"`` -> ``(0.1, 0.2)`` for the range options (argparse turns the error into a usage line)."""
+    parts = [t.strip() for t in text.split(",")]
+    try:
+        lo, hi = (float(t) for t in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected LO,HI (two numbers), got {text!r}") from None
+    if not (math.isfinite(lo) and math.isfinite(hi)) or lo > hi:
+        raise argparse.ArgumentTypeError(f"expected finite LO,HI with LO <= HI, got {text!r}")
+    return lo, hi
 
 
 def parse_families(text: str | None, objects_dir: Path | None) -> tuple[str, ...]:
@@ -103,8 +124,15 @@ def config_from_args(args: argparse.Namespace):
             raise InputError(f"--objects-dir not found: {objects_dir}")
         objects_dir = objects_dir.resolve()
     families = parse_families(args.families, objects_dir)
+    ranges = {
+        "bin_wall_height_range_m": getattr(args, "wall_height", None),
+        "bin_wall_slant_range_deg": getattr(args, "wall_slant", None),
+        "camera_tilt_range_deg": getattr(args, "camera_tilt", None),
+        "camera_height_range_m": getattr(args, "camera_height", None),
+    }
     try:
         return SceneConfig(
+            **{k: v for k, v in ranges.items() if v is not None},
             width=args.width,
             height=args.height,
             families=families,

@@ -35,8 +35,17 @@ def voxel_mean_normals(ids: np.ndarray, normals: np.ndarray, n_voxels: int) -> n
     return acc / np.where(norm > 0, norm, 1.0)
 
 
+def normal_table(voxel_normals: np.ndarray, axes: np.ndarray, eps1: float) -> np.ndarray:
+    """(P_occ + 1, A) bool: voxel ``i``'s mean normal within ``eps1`` of axis ``a``; the last row stands
+    for an inactive cup and is all True."""
+    table = np.ones((len(voxel_normals) + 1, len(axes)), bool)
+    table[:-1] = (voxel_normals @ axes.T) > np.cos(eps1)
+    return table
+
+
 def voxel_normal_check(
-    contacts: np.ndarray, axis_slot: np.ndarray, voxel_normals: np.ndarray, axes: np.ndarray, eps1: float
+    contacts: np.ndarray, axis_slot: np.ndarray, voxel_normals: np.ndarray, axes: np.ndarray, eps1: float,
+    table: np.ndarray | None = None,
 ) -> np.ndarray:
     """Eq. 3 on the contact voxels of every candidate.
 
@@ -47,6 +56,7 @@ def voxel_normal_check(
     voxel_normals : (P_occ, 3) float, unit mean normal per occupied voxel
     axes : (A, 3) float, unit gripper axes
     eps1 : float, radians
+    table : optional, :func:`normal_table` of these normals and axes (computed when not given)
 
     Returns
     -------
@@ -54,8 +64,8 @@ def voxel_normal_check(
     """
     if len(contacts) == 0:
         return np.zeros(0, bool)
-    table = np.ones((len(voxel_normals) + 1, len(axes)), bool)  # last row: inactive cup, always passes
-    table[:-1] = (voxel_normals @ axes.T) > np.cos(eps1)
+    if table is None:
+        table = normal_table(voxel_normals, axes, eps1)
     ids = np.where(contacts >= 0, contacts, len(voxel_normals))
     ok = np.ones(len(contacts), bool)
     for k in range(contacts.shape[1]):

@@ -40,6 +40,9 @@ class ConvHits:
     active : (N, K) bool
         Decoded activation ``A``.
     per : "kernel" | "orientation"
+    contacts : (N, K) int64 or None
+        Occupied-voxel id (:attr:`VoxelGrid.id_grid`) under each active cup, -1 under inactive ones; the
+        sparse backend fills it in as it gathers the activation (the dense one leaves it ``None``).
     """
 
     source: np.ndarray
@@ -47,9 +50,15 @@ class ConvHits:
     res: np.ndarray
     active: np.ndarray
     per: str
+    contacts: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.source.shape[0])
+
+    def take(self, idx: np.ndarray) -> "ConvHits":
+        """The rows ``idx`` (an index array or a boolean mask), in that order."""
+        c = None if self.contacts is None else self.contacts[idx]
+        return ConvHits(self.source[idx], self.cell[idx], self.res[idx], self.active[idx], self.per, c)
 
     def per_orientation(self, kernels: KernelSet) -> "ConvHits":
         """Expand kernel-level hits to one row per orientation (the dense layout), sorted."""
@@ -65,12 +74,19 @@ class ConvHits:
         rows = np.concatenate([np.arange(starts[u], ends[u]) for u in ok]) if len(ok) else np.zeros(0, np.int64)
         rows = order[rows.astype(np.int64)]
         orient = np.repeat(np.arange(len(ok)), n_rows)
-        return ConvHits(orient, self.cell[rows], self.res[rows], self.active[rows], "orientation").sorted()
+        c = None if self.contacts is None else self.contacts[rows]
+        return ConvHits(orient, self.cell[rows], self.res[rows], self.active[rows], "orientation", c).sorted()
+
+    def sort_key(self) -> np.ndarray:
+        """(N,) int64 whose ascending order is the lexicographic order of (source, cell x, y, z)."""
+        if len(self) == 0:
+            return np.zeros(0, np.int64)
+        X, Y, Z = (int(v) + 1 for v in self.cell.max(axis=0))
+        return ((self.source * X + self.cell[:, 0]) * Y + self.cell[:, 1]) * Z + self.cell[:, 2]
 
     def sorted(self) -> "ConvHits":
-        """Rows sorted by (source, cell)."""
-        order = np.lexsort((self.cell[:, 2], self.cell[:, 1], self.cell[:, 0], self.source))
-        return ConvHits(self.source[order], self.cell[order], self.res[order], self.active[order], self.per)
+        """Rows sorted by (source, cell) (one int64 key: several times faster than a 4-key lexsort)."""
+        return self.take(np.argsort(self.sort_key(), kind="stable"))
 
 
 def _padded_occupancy(grid: VoxelGrid, pad: int) -> tuple[np.ndarray, tuple[int, int, int]]:
@@ -129,19 +145,23 @@ def sparse_convolution(grid: VoxelGrid, kernels: KernelSet) -> ConvHits:
     pair = owner % len(pa)
     a, b = pa[pair], pb[pair]
     m_lin = occ_lin[p_idx] - off_lin[u_idx, a]
-    act = Vp[m_lin[:, None] + off_lin[u_idx]]  # (E, K)
+    # occupied-voxel id under every cup (-1 = empty): the activation and the contacts in one gather
+    Ip = np.full(pshape, -1, dtype=np.int64)
+    Ip[pad : pad + grid.shape[0], pad : pad + grid.shape[1], pad : pad + grid.shape[2]] = grid.id_grid
+    ids = Ip.reshape(-1)[m_lin[:, None] + off_lin[u_idx]]  # (E, K)
+    act = ids >= 0
     # keep the cell only from its first two active cups
     ar = np.arange(K)
     before_a = ar[None, :] < a[:, None]
     between = (ar[None, :] > a[:, None]) & (ar[None, :] < b[:, None])
     keep = ~np.any(act & (before_a | between), axis=1)
-    u_idx, m_lin, act = u_idx[keep], m_lin[keep], act[keep]
+    u_idx, m_lin, act, ids = u_idx[keep], m_lin[keep], act[keep], ids[keep]
     cell = np.stack(np.unravel_index(m_lin, pshape), axis=-1).astype(np.int64) - pad
     inside = np.all((cell >= 0) & (cell < np.array(grid.shape)), axis=1)
-    u_idx, cell, act = u_idx[inside], cell[inside], act[inside]
+    u_idx, cell, act, ids = u_idx[inside], cell[inside], act[inside], ids[inside]
     res = act.astype(np.float64) @ kernels.codes  # the convolution sum, accumulated in cup order
     active = decode(res, K, kernels.encoding)
-    return ConvHits(u_idx.astype(np.int64), cell, res, active, "kernel")
+    return ConvHits(u_idx.astype(np.int64), cell, res, active, "kernel", np.where(active, ids, -1))
 
 
 def dense_convolution(

@@ -93,7 +93,8 @@ def kernel_level(hits: ConvHits, kernels: KernelSet, grid: VoxelGrid) -> ConvHit
     X, Y, Z = grid.shape
     key = ((kern * X + hits.cell[:, 0]) * Y + hits.cell[:, 1]) * Z + hits.cell[:, 2]
     _, first = np.unique(key, return_index=True)
-    return ConvHits(kern[first], hits.cell[first], hits.res[first], hits.active[first], "kernel").sorted()
+    c = None if hits.contacts is None else hits.contacts[first]
+    return ConvHits(kern[first], hits.cell[first], hits.res[first], hits.active[first], "kernel", c).sorted()
 
 
 @dataclass(frozen=True)
@@ -117,12 +118,68 @@ class CandidateIndex:
 
 
 def contact_voxels(hits: ConvHits, kernels: KernelSet, grid: VoxelGrid) -> np.ndarray:
-    """Occupied-voxel id under each cup of each kernel-level hit: (n_hits, K) int64, -1 if inactive."""
+    """Occupied-voxel id under each cup of each kernel-level hit: (n_hits, K) int64, -1 if inactive.
+
+    Read from ``hits.contacts`` when the backend filled it in (sparse), else gathered from the grid."""
+    if hits.contacts is not None:
+        return hits.contacts
     vid = grid.id_grid
     cup_cells = hits.cell[:, None, :] + kernels.offsets[hits.source]
     inside = np.all((cup_cells >= 0) & (cup_cells < np.array(grid.shape)), axis=-1)
     cc = np.where(inside[..., None], cup_cells, 0)
     return np.where(hits.active & inside, vid[cc[..., 0], cc[..., 1], cc[..., 2]], -1)
+
+
+def axis_bit_rows(table: np.ndarray) -> np.ndarray:
+    """Pack a boolean (R, A) table along A into (R, ceil(A / 64)) uint64 bitsets (bit a of word a // 64)."""
+    R, A = table.shape
+    W = max(1, -(-A // 64))
+    padded = np.zeros((R, W * 64), bool)
+    padded[:, :A] = table
+    return np.packbits(padded, axis=1, bitorder="little").view(np.uint64).reshape(R, W)
+
+
+def normal_prefilter(
+    hits: ConvHits, contacts: np.ndarray, groups: OrientationGroups, group_axis_slot: np.ndarray, table: np.ndarray
+) -> np.ndarray:
+    """Rows of kernel-level hits that pass the voxel normal check for at least one group of their kernel.
+
+    The voxel normal check (:func:`multicup.planner.checks.voxel_normal_check`) of candidate
+    (group ``g``, row ``r``) passes when ``table[contacts[r, k], slot[g]]`` holds for every active cup
+    ``k``. Here the check runs once per row on bitsets over all axis slots (the AND over cups of the
+    contact voxels' rows of ``table``), against the bitset of the slots the row's kernel is used with,
+    so that rows no group can accept are dropped before the expansion into candidates. The final check
+    per candidate is unchanged; this only skips work (tested for equality).
+
+    Parameters
+    ----------
+    contacts : (N, K) int, occupied-voxel id per cup, -1 inactive
+    group_axis_slot : (G,) int, column of ``table`` of each group's gripper axis
+    table : (P_occ + 1, A) bool, voxel normal within eps1 of axis slot; the last row (inactive) all True
+
+    Returns
+    -------
+    (N,) bool
+    """
+    if len(hits) == 0:
+        return np.zeros(0, bool)
+    n_vox = table.shape[0] - 1
+    bits = axis_bit_rows(table)
+    ids = np.where(contacts >= 0, contacts, n_vox)
+    rb = bits[ids[:, 0]].copy()
+    for k in range(1, ids.shape[1]):
+        rb &= bits[ids[:, k]]
+    used = np.zeros((int(hits.source.max()) + 1, table.shape[1]), bool)
+    sel = groups.kernel <= hits.source.max()
+    used[groups.kernel[sel], group_axis_slot[sel]] = True
+    km = axis_bit_rows(used)
+    return np.any(rb & km[hits.source], axis=1)
+
+
+def count_candidates(hits: ConvHits, kernels: KernelSet, groups: OrientationGroups) -> tuple[int, int]:
+    """(candidates, per-orientation candidates) that :func:`expand_candidates` would list for ``hits``."""
+    per_kernel = np.bincount(hits.source, minlength=kernels.n_kernels)
+    return int(per_kernel[groups.kernel].sum()), int(per_kernel[kernels.orientation_kernel].sum())
 
 
 def expand_candidates(hits: ConvHits, kernels: KernelSet, groups: OrientationGroups) -> tuple[CandidateIndex, int]:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import logging
 import time
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -16,11 +16,13 @@ from multicup.geometry.normals import normals_from_depth, smooth_depth
 from multicup.geometry.transforms import apply_rotation, apply_transform
 from multicup.geometry.voxels import voxelize
 from multicup.gripper import GripperSpec
-from multicup.planner.checks import SceneSurface, exact_checks, voxel_mean_normals, voxel_normal_check
+from multicup.planner.checks import SceneSurface, exact_checks, normal_table, voxel_mean_normals, voxel_normal_check
 from multicup.geometry.voxels import occupied_ids, voxel_means
 from multicup.planner.clustering import cluster_affordable, voxel_labels
 from multicup.planner.convolution import dense_convolution, sparse_convolution
-from multicup.planner.decode import contact_voxels, expand_candidates, group_orientations, kernel_level, materialize
+from multicup.planner.decode import (
+    contact_voxels, count_candidates, expand_candidates, group_orientations, kernel_level, materialize, normal_prefilter,
+)
 from multicup.planner.kernels import build_kernels
 from multicup.planner.orientations import sample_orientations
 from multicup.planner.refine import refine_grasps
@@ -207,18 +209,19 @@ def _plan_multi(cfg, gripper, grid, points, normals, mask, cloud_world, normals_
             hits = dense_convolution(grid, kernels, device=cfg.device, max_chunk_cells=cfg.dense_chunk_cells)
         else:
             hits = sparse_convolution(grid, kernels)
-    with timer.stage("decode"):
-        hits = kernel_level(hits, kernels, grid)
-        groups = group_orientations(samples, kernels)
-        index, n_raw = expand_candidates(hits, kernels, groups)
-        contacts = contact_voxels(hits, kernels, grid)
-    counts["orientation_groups"] = len(groups)
-    counts["decoded_raw"] = n_raw
-    counts["decoded"] = len(index)
-    if len(index) == 0:
-        return []
     eps1 = np.deg2rad(cfg.eps1_deg)
     n_vox = counts["occupied_voxels"]
+    with timer.stage("decode"):
+        groups = group_orientations(samples, kernels)
+        if hits.per == "orientation":  # dense: fold to one row per (kernel, cell)
+            hits = kernel_level(hits, kernels, grid)
+        n_cand, n_raw = count_candidates(hits, kernels, groups)
+    counts["orientation_groups"] = len(groups)
+    counts["decoded_raw"] = n_raw
+    counts["decoded"] = n_cand
+    counts["kernel_hits"] = len(hits)
+    if n_cand == 0:
+        return []
     with timer.stage("normal_check"):
         point_vid = occupied_ids(grid, points)
         vnorm = voxel_mean_normals(point_vid, normals, n_vox)
@@ -226,7 +229,17 @@ def _plan_multi(cfg, gripper, grid, points, normals, mask, cloud_world, normals_
         axis_slot = axis_slot.reshape(-1)
         axis_dirs = np.zeros((len(axis_ids), 3))
         axis_dirs[axis_slot] = samples.rotations[groups.representative, :, 2]
-        ok = voxel_normal_check(contacts[index.row], axis_slot[index.group], vnorm, axis_dirs, eps1)
+        table = normal_table(vnorm, axis_dirs, eps1)
+        # drop the hits that no orientation group of their kernel accepts before expanding them
+        hits = replace(hits, contacts=contact_voxels(hits, kernels, grid))
+        hits = hits.take(normal_prefilter(hits, hits.contacts, groups, axis_slot, table))
+    counts["kernel_hits_normal_ok"] = len(hits)
+    with timer.stage("decode"):
+        hits = hits.sorted()
+        index, _ = expand_candidates(hits, kernels, groups)
+        contacts = hits.contacts
+    with timer.stage("normal_check"):
+        ok = voxel_normal_check(contacts[index.row], axis_slot[index.group], vnorm, axis_dirs, eps1, table)
         index = index.take(ok)
     counts["normal_check"] = len(index)
     if len(index) == 0:

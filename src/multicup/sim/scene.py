@@ -196,14 +196,26 @@ class BinSpec:
         Inner length (x), width (y) and wall height (z, from the floor's top).
     wall_thickness_m : float, metres
         Also the floor's thickness; the floor's bottom (and the ground) is at ``z = -wall_thickness_m``.
+    wall_slant_deg : float, degrees
+        Draft angle of the walls from vertical, leaning outwards (a tapered tote like the one in the
+        Suction FCN frame). 0 = vertical walls. The inner length and width are the floor's; at the rim
+        the opening is ``2 h tan(slant)`` larger in both directions.
     """
 
     inner_size_m: tuple[float, float, float] = (0.40, 0.30, 0.13)
     wall_thickness_m: float = 0.01
+    wall_slant_deg: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.wall_slant_deg < 60.0:
+            raise ValueError(f"wall_slant_deg must lie in [0, 60), got {self.wall_slant_deg}")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (the scene file's ``bin``)."""
-        return {"inner_size_m": list(self.inner_size_m), "wall_thickness_m": self.wall_thickness_m}
+        d = {"inner_size_m": list(self.inner_size_m), "wall_thickness_m": self.wall_thickness_m}
+        if self.wall_slant_deg:
+            d["wall_slant_deg"] = self.wall_slant_deg
+        return d
 
 
 @dataclass(frozen=True)
@@ -286,19 +298,27 @@ class BinWorld:
         self.objects.remove(obj)
 
 
-def _static_box(client: SimClient, half_extents, position, rgba) -> int:
+def _static_box(client: SimClient, half_extents, position, rgba, quaternion_xyzw=(0.0, 0.0, 0.0, 1.0)) -> int:
     p, cid = client.p, client.id
     col = p.createCollisionShape(p.GEOM_BOX, halfExtents=list(half_extents), physicsClientId=cid)
     vis = p.createVisualShape(p.GEOM_BOX, halfExtents=list(half_extents), rgbaColor=list(rgba), physicsClientId=cid)
-    body = p.createMultiBody(0.0, col, vis, basePosition=list(position), physicsClientId=cid)
+    body = p.createMultiBody(0.0, col, vis, basePosition=list(position), baseOrientation=list(quaternion_xyzw),
+                             physicsClientId=cid)
     p.changeDynamics(body, -1, lateralFriction=0.6, physicsClientId=cid)
     return body
+
+
+def p_quat_axis(axis, angle_rad: float) -> tuple[float, float, float, float]:
+    """``quaternion_xyzw`` of a rotation by ``angle_rad`` about a unit ``axis``."""
+    h = angle_rad / 2
+    return (axis[0] * math.sin(h), axis[1] * math.sin(h), axis[2] * math.sin(h), math.cos(h))
 
 
 def build_bin(client: SimClient, spec: BinSpec, *, ground: bool = True) -> tuple[tuple[int, ...], int | None]:
     """Add the tote (floor + 4 walls, static boxes) and optionally a ground plane under it.
 
-    The floor's top is at z = 0; the walls stand on the floor's rim from z = 0 to the wall height.
+    The floor's top is at z = 0; the walls stand on the floor's rim from z = 0 to the wall height,
+    leaning outwards by ``spec.wall_slant_deg`` (their inner faces pass through the floor's inner edges).
 
     Returns
     -------
@@ -309,10 +329,28 @@ def build_bin(client: SimClient, spec: BinSpec, *, ground: bool = True) -> tuple
     t = spec.wall_thickness_m
     floor = _static_box(client, (ix / 2 + t, iy / 2 + t, t / 2), (0, 0, -t / 2), _BIN_RGBA)
     walls = []
-    for sx in (1, -1):
-        walls.append(_static_box(client, (t / 2, iy / 2 + t, h / 2), (sx * (ix / 2 + t / 2), 0, h / 2), _BIN_RGBA))
-    for sy in (1, -1):
-        walls.append(_static_box(client, (ix / 2, t / 2, h / 2), (0, sy * (iy / 2 + t / 2), h / 2), _BIN_RGBA))
+    a = math.radians(spec.wall_slant_deg)
+    if a == 0.0:
+        for sx in (1, -1):
+            walls.append(_static_box(client, (t / 2, iy / 2 + t, h / 2), (sx * (ix / 2 + t / 2), 0, h / 2), _BIN_RGBA))
+        for sy in (1, -1):
+            walls.append(_static_box(client, (ix / 2, t / 2, h / 2), (0, sy * (iy / 2 + t / 2), h / 2), _BIN_RGBA))
+    else:
+        # A slanted wall: a slab of slant length h / cos(a), tilted outwards about its long axis; the
+        # inner face runs from the floor's inner edge (z = 0) to the rim (z = h). Along its length it
+        # spans the rim's opening, so the corners are closed (the extra length lies outside the bin).
+        half_len = h / (2 * math.cos(a))
+        grow = h * math.tan(a)
+        off = h / 2 * math.tan(a) + t / 2 * math.cos(a)
+        zc = h / 2 - t / 2 * math.sin(a)
+        for sx in (1, -1):
+            q = p_quat_axis((0.0, 1.0, 0.0), sx * a)
+            walls.append(_static_box(client, (t / 2, iy / 2 + grow + t, half_len),
+                                     (sx * (ix / 2 + off), 0, zc), _BIN_RGBA, q))
+        for sy in (1, -1):
+            q = p_quat_axis((1.0, 0.0, 0.0), -sy * a)
+            walls.append(_static_box(client, (ix / 2 + grow + t, t / 2, half_len),
+                                     (0, sy * (iy / 2 + off), zc), _BIN_RGBA, q))
     ground_id = None
     if ground:
         ground_id = _static_box(client, (3.0, 3.0, 0.05), (0, 0, -t - 0.05), _GROUND_RGBA)
@@ -491,6 +529,7 @@ class SceneConfig(BaseModel):
     bin_inner_xy_m: tuple[float, float] = (0.40, 0.30)
     bin_wall_height_range_m: Range = (0.12, 0.15)
     bin_wall_thickness_m: float = Field(0.01, gt=0, le=0.05)
+    bin_wall_slant_range_deg: Range = (0.0, 0.0)
     ground: bool = True
     camera_height_range_m: Range = (0.5, 0.9)
     camera_tilt_range_deg: Range = (0.0, 25.0)
@@ -522,13 +561,15 @@ class SceneConfig(BaseModel):
         lo, hi = self.n_objects
         if not 1 <= lo <= hi <= 200:
             raise ValueError(f"n_objects must be (min, max) with 1 <= min <= max <= 200, got {self.n_objects}")
-        for name in ("bin_wall_height_range_m", "camera_height_range_m", "camera_tilt_range_deg",
+        for name in ("bin_wall_height_range_m", "bin_wall_slant_range_deg", "camera_height_range_m", "camera_tilt_range_deg",
                      "camera_yaw_range_deg", "focal_scale_range"):
             a, b = getattr(self, name)
             if not a <= b:
                 raise ValueError(f"{name} must be (low, high) with low <= high, got {(a, b)}")
         if min(self.bin_inner_xy_m) <= 0 or self.bin_wall_height_range_m[0] <= 0 or self.focal_scale_range[0] <= 0:
             raise ValueError("bin sizes, wall heights and focal scales must be > 0")
+        if not (0 <= self.bin_wall_slant_range_deg[0] and self.bin_wall_slant_range_deg[1] < 60):
+            raise ValueError(f"bin_wall_slant_range_deg must lie in [0, 60), got {self.bin_wall_slant_range_deg}")
         if not (0 <= self.camera_tilt_range_deg[0] and self.camera_tilt_range_deg[1] < 80):
             raise ValueError(f"camera_tilt_range_deg must lie in [0, 80), got {self.camera_tilt_range_deg}")
         if self.camera_height_range_m[0] < self.bin_wall_height_range_m[1] + self.near_m:
@@ -566,7 +607,9 @@ def build_world(
         deterministicOverlappingPairs=1, numSolverIterations=config.solver_iterations, physicsClientId=cid
     )
     wall_h = float(rng.uniform(*config.bin_wall_height_range_m))
-    bin_spec = BinSpec((*config.bin_inner_xy_m, wall_h), config.bin_wall_thickness_m)
+    # Drawn only when slanted walls are asked for, so the vertical-wall datasets keep their streams.
+    slant = float(rng.uniform(*config.bin_wall_slant_range_deg)) if config.bin_wall_slant_range_deg[1] > 0 else 0.0
+    bin_spec = BinSpec((*config.bin_inner_xy_m, wall_h), config.bin_wall_thickness_m, slant)
     bin_ids, ground_id = build_bin(client, bin_spec, ground=config.ground)
 
     n = int(rng.integers(config.n_objects[0], config.n_objects[1] + 1))
