@@ -74,25 +74,30 @@ class Intrinsics:
             self.fx * sx, self.fy * sy, (self.cx + 0.5) * sx - 0.5, (self.cy + 0.5) * sy - 0.5, width, height
         )
 
-    def unproject(self, depth: np.ndarray) -> np.ndarray:
+    def unproject(self, depth: np.ndarray, region: tuple[int, int, int, int] | None = None) -> np.ndarray:
         """Back-project a depth image to an organised point cloud in the camera frame.
 
         Parameters
         ----------
         depth : (H, W) float, metres, 0 or NaN = invalid
+        region : (r0, r1, c0, c1), optional
+            Back-project only the rows ``r0:r1`` and columns ``c0:c1`` (``depth`` is still the whole image).
 
         Returns
         -------
-        points_cam : (H, W, 3) float64, metres; invalid pixels hold NaN.
+        points_cam : (H, W, 3) float64 (or the region's (r1 - r0, c1 - c0, 3)), metres; invalid pixels hold NaN.
         """
         depth = np.asarray(depth, dtype=np.float64)
         if depth.shape != self.shape:
             raise InputError(f"depth must be {self.shape} to match the intrinsics, got {depth.shape}")
-        v, u = np.indices(depth.shape, dtype=np.float64)
-        z = np.where(depth > 0, depth, np.nan)
-        x = (u - self.cx) * z / self.fx
-        y = (v - self.cy) * z / self.fy
-        return np.stack([x, y, z], axis=-1)
+        r0, r1, c0, c1 = (0, depth.shape[0], 0, depth.shape[1]) if region is None else region
+        d = depth[r0:r1, c0:c1]
+        z = np.where(d > 0, d, np.nan)
+        out = np.empty(d.shape + (3,))
+        np.divide((np.arange(c0, c1, dtype=np.float64) - self.cx)[None, :] * z, self.fx, out=out[..., 0])
+        np.divide((np.arange(r0, r1, dtype=np.float64) - self.cy)[:, None] * z, self.fy, out=out[..., 1])
+        out[..., 2] = z
+        return out
 
     def project(self, points_cam: np.ndarray) -> np.ndarray:
         """Project camera-frame points to pixel coordinates.

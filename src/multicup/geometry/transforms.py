@@ -54,9 +54,18 @@ def apply_transform(T: np.ndarray, points: np.ndarray) -> np.ndarray:
     (..., 3) float64
     """
     points = np.asarray(points, dtype=np.float64)
+    if _is_identity(T):  # the camera frame is the world frame (no pose given): a copy is exact and cheaper
+        return points.copy()
     return points @ T[:3, :3].T + T[:3, 3]
+
+
+def _is_identity(T: np.ndarray) -> bool:
+    return bool(np.array_equal(np.asarray(T)[:3, :4], np.eye(4)[:3, :4]))
 
 
 def apply_rotation(T: np.ndarray, vectors: np.ndarray) -> np.ndarray:
     """Rotate direction vectors by the rotation part of ``T``: (..., 3) -> (..., 3)."""
-    return np.asarray(vectors, dtype=np.float64) @ T[:3, :3].T
+    vectors = np.asarray(vectors, dtype=np.float64)
+    if _is_identity(T):
+        return vectors.copy()
+    return vectors @ T[:3, :3].T

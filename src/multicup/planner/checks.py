@@ -143,8 +143,26 @@ def disabled_cup_collisions(
     r_px = int(np.ceil(cup_radius * max(surface.intrinsics.fx, surface.intrinsics.fy) / z.min())) + 1
     r_px = min(r_px, 64)
     stride = max(1, r_px // 5)  # about 11 x 11 samples over the cup's footprint
+    base = contact_heights[n_idx]
+    grid = np.arange(-r_px, r_px + 1, stride)
+    # Coarse pass on every third sample of the same pixel grid (centre included): a hit there is a hit
+    # of the full check, so only the cups that pass it need the full grid (same result, less work).
+    centre = len(grid) // 2
+    coarse = grid[np.arange(centre % 3, len(grid), 3)]
+    bad = _cup_hits(surface, vu, C, axis, base, cup_radius, tolerance, coarse)
+    rest = np.flatnonzero(~bad)
+    if len(rest):
+        bad[rest] = _cup_hits(surface, vu[rest], C[rest], axis[rest], base[rest], cup_radius, tolerance, grid)
+    ok[n_idx[bad]] = False
+    return ok
+
+
+def _cup_hits(surface: SceneSurface, vu: np.ndarray, C: np.ndarray, axis: np.ndarray, base: np.ndarray,
+              cup_radius: float, tolerance: float, offsets: np.ndarray) -> np.ndarray:
+    """(M,) bool: some scene point at pixel offsets ``offsets`` x ``offsets`` around each cup's projection
+    ``vu`` lies within the cup radius of its axis and more than ``tolerance`` above ``base``."""
     H, W, _ = surface.cloud_world.shape
-    dv, du = np.mgrid[-r_px : r_px + 1 : stride, -r_px : r_px + 1 : stride]
+    dv, du = np.meshgrid(offsets, offsets, indexing="ij")
     vv = np.rint(vu[:, 0])[:, None] + dv.ravel()[None]
     uu = np.rint(vu[:, 1])[:, None] + du.ravel()[None]
     inside = (vv >= 0) & (vv < H) & (uu >= 0) & (uu < W) & np.isfinite(vv) & np.isfinite(uu)
@@ -154,11 +172,8 @@ def disabled_cup_collisions(
     rel = P - C[:, None, :]
     h = np.einsum("msc,mc->ms", rel, axis)
     lateral = np.linalg.norm(rel - h[..., None] * axis[:, None, :], axis=-1)
-    base = contact_heights[n_idx][:, None]
-    hit = inside & np.isfinite(h) & (lateral < cup_radius) & (h > base + tolerance)
-    bad = hit.any(axis=1)
-    ok[n_idx[bad]] = False
-    return ok
+    hit = inside & np.isfinite(h) & (lateral < cup_radius) & (h > base[:, None] + tolerance)
+    return hit.any(axis=1)
 
 
 def exact_checks(

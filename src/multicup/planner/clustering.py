@@ -43,6 +43,17 @@ class Clusters:
         return out
 
 
+def mask_region(mask: np.ndarray, margin_px: int = 16) -> tuple[int, int, int, int] | None:
+    """``(r0, r1, c0, c1)``: the bounding box of ``mask`` grown by ``margin_px`` (clipped to the image),
+    or None for an empty mask. Only this region is looked at by :func:`cluster_affordable`."""
+    H, W = mask.shape
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if len(rows) == 0:
+        return None
+    return (max(rows[0] - margin_px, 0), min(rows[-1] + margin_px + 1, H),
+            max(cols[0] - margin_px, 0), min(cols[-1] + margin_px + 1, W))
+
+
 def cluster_affordable(
     mask: np.ndarray,
     cloud_world: np.ndarray,
@@ -69,16 +80,22 @@ def cluster_affordable(
     crease_deg : float, degrees
         Neighbouring pixels whose normals differ by more than this are not connected.
     margin_px : int, pixels around the mask's bounding box that regions may grow through
+
+    ``cloud_world`` may instead be just the :func:`mask_region` crop of the cloud, (r1 - r0, c1 - c0, 3)
+    (pixels outside it are never read), so that a caller builds the cloud only there.
     """
     H, W = mask.shape
-    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
-    if len(rows) == 0:
+    region = mask_region(mask, margin_px)
+    if region is None:
         return Clusters(np.full((H, W), -1, np.int32), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64))
-    r0, r1 = max(rows[0] - margin_px, 0), min(rows[-1] + margin_px + 1, H)
-    c0, c1 = max(cols[0] - margin_px, 0), min(cols[-1] + margin_px + 1, W)
+    r0, r1, c0, c1 = region
+    if cloud_world.shape[:2] == (r1 - r0, c1 - c0) and (r1 - r0, c1 - c0) != (H, W):
+        cloud_crop = cloud_world
+    else:
+        cloud_crop = cloud_world[r0:r1, c0:c1]
     m = mask[r0:r1, c0:c1]
     surf = m if surface is None else (surface[r0:r1, c0:c1] | m)
-    cloud_f = cloud_world[r0:r1, c0:c1].astype(np.float32)
+    cloud_f = cloud_crop.astype(np.float32)
     normals_f = normals_world[r0:r1, c0:c1].astype(np.float32)
     h, w = m.shape
     cos_t = np.cos(np.deg2rad(crease_deg))
@@ -116,7 +133,7 @@ def cluster_affordable(
     crop = label_map[r0:r1, c0:c1]
     sel = crop >= 0
     lab = crop[sel]
-    pts = cloud_world[r0:r1, c0:c1][sel]
+    pts = cloud_crop[sel]
     nrm = normals_world[r0:r1, c0:c1][sel]
     sizes = np.bincount(lab, minlength=L)
     centres = np.stack([np.bincount(lab, weights=pts[:, c], minlength=L) for c in range(3)], axis=1) / np.maximum(sizes, 1)[:, None]

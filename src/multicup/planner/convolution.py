@@ -146,19 +146,28 @@ def sparse_convolution(grid: VoxelGrid, kernels: KernelSet) -> ConvHits:
     a, b = pa[pair], pb[pair]
     m_lin = occ_lin[p_idx] - off_lin[u_idx, a]
     # occupied-voxel id under every cup (-1 = empty): the activation and the contacts in one gather
-    Ip = np.full(pshape, -1, dtype=np.int64)
-    Ip[pad : pad + grid.shape[0], pad : pad + grid.shape[1], pad : pad + grid.shape[2]] = grid.id_grid
-    ids = Ip.reshape(-1)[m_lin[:, None] + off_lin[u_idx]]  # (E, K)
+    X, Y, Z = grid.shape
+    Ip = np.full(pshape, -1, dtype=np.int32)
+    Ip[pad : pad + X, pad : pad + Y, pad : pad + Z] = grid.id_grid
+    Ip = Ip.reshape(-1)
+    # keep the cell only from its first two active cups (a, b): no other active cup below b
+    bits = np.zeros(len(m_lin), np.int64)
+    ids = np.empty((len(m_lin), K), np.int32)
+    for k in range(K):
+        ids[:, k] = Ip[m_lin + off_lin[u_idx, k]]
+        bits |= (ids[:, k] >= 0).astype(np.int64) << k
+    before_b = ((np.int64(1) << pb) - 1) & ~(np.int64(1) << pa)  # per pair: cups < b other than a
+    keep = (bits & before_b[pair]) == 0
+    # and only TCP cells inside the grid (the padded border holds none)
+    inner = np.zeros(pshape, bool)
+    inner[pad : pad + X, pad : pad + Y, pad : pad + Z] = True
+    keep &= inner.reshape(-1)[m_lin]
+    u_idx, m_lin, ids = u_idx[keep], m_lin[keep], ids[keep].astype(np.int64)
     act = ids >= 0
-    # keep the cell only from its first two active cups
-    ar = np.arange(K)
-    before_a = ar[None, :] < a[:, None]
-    between = (ar[None, :] > a[:, None]) & (ar[None, :] < b[:, None])
-    keep = ~np.any(act & (before_a | between), axis=1)
-    u_idx, m_lin, act, ids = u_idx[keep], m_lin[keep], act[keep], ids[keep]
-    cell = np.stack(np.unravel_index(m_lin, pshape), axis=-1).astype(np.int64) - pad
-    inside = np.all((cell >= 0) & (cell < np.array(grid.shape)), axis=1)
-    u_idx, cell, act, ids = u_idx[inside], cell[inside], act[inside], ids[inside]
+    cx = m_lin // strides[0]
+    rem = m_lin - cx * strides[0]
+    cy = rem // strides[1]
+    cell = np.stack([cx, cy, rem - cy * strides[1]], axis=-1) - pad
     res = act.astype(np.float64) @ kernels.codes  # the convolution sum, accumulated in cup order
     active = decode(res, K, kernels.encoding)
     return ConvHits(u_idx.astype(np.int64), cell, res, active, "kernel", np.where(active, ids, -1))

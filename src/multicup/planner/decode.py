@@ -166,14 +166,20 @@ def normal_prefilter(
     n_vox = table.shape[0] - 1
     bits = axis_bit_rows(table)
     ids = np.where(contacts >= 0, contacts, n_vox)
-    rb = bits[ids[:, 0]].copy()
-    for k in range(1, ids.shape[1]):
-        rb &= bits[ids[:, k]]
     used = np.zeros((int(hits.source.max()) + 1, table.shape[1]), bool)
     sel = groups.kernel <= hits.source.max()
     used[groups.kernel[sel], group_axis_slot[sel]] = True
-    km = axis_bit_rows(used)
-    return np.any(rb & km[hits.source], axis=1)
+    # start from the slots each row's kernel is used with, AND in one cup at a time, and keep
+    # working only on the rows that still have a slot left (most rows drop out at the first cups)
+    alive = np.arange(len(hits))
+    rb = np.take(axis_bit_rows(used), hits.source, axis=0)
+    for k in range(ids.shape[1]):
+        rb &= np.take(bits, np.take(ids[:, k], alive), axis=0)
+        still = rb.any(axis=1)
+        alive, rb = alive[still], rb[still]
+    keep = np.zeros(len(hits), bool)
+    keep[alive] = True
+    return keep
 
 
 def count_candidates(hits: ConvHits, kernels: KernelSet, groups: OrientationGroups) -> tuple[int, int]:

@@ -18,15 +18,18 @@ from multicup.geometry.voxels import voxelize
 from multicup.gripper import GripperSpec
 from multicup.planner.checks import SceneSurface, exact_checks, normal_table, voxel_mean_normals, voxel_normal_check
 from multicup.geometry.voxels import occupied_ids, voxel_means
-from multicup.planner.clustering import cluster_affordable, voxel_labels
+from multicup.planner.clustering import cluster_affordable, mask_region, voxel_labels
 from multicup.planner.convolution import dense_convolution, sparse_convolution
 from multicup.planner.decode import (
-    contact_voxels, count_candidates, expand_candidates, group_orientations, kernel_level, materialize, normal_prefilter,
+    CandidateIndex, contact_voxels, count_candidates, expand_candidates, group_orientations, kernel_level, materialize, normal_prefilter,
 )
 from multicup.planner.kernels import build_kernels
 from multicup.planner.orientations import sample_orientations
 from multicup.planner.refine import refine_grasps
-from multicup.planner.ranking import lattice_scores, normal_alignment, rank_order, score, top_candidates
+from multicup.planner.ranking import (
+    lattice_primary, lattice_scores, normal_alignment, normal_alignment_sums, primary_threshold, rank_order, score,
+    top_candidates,
+)
 from multicup.planner.single_cup import plan_single_cup
 from multicup.types import Grasp, Observation, Plan
 
@@ -234,26 +237,53 @@ def _plan_multi(cfg, gripper, grid, points, normals, mask, cloud_world, normals_
         hits = replace(hits, contacts=contact_voxels(hits, kernels, grid))
         hits = hits.take(normal_prefilter(hits, hits.contacts, groups, axis_slot, table))
     counts["kernel_hits_normal_ok"] = len(hits)
-    with timer.stage("decode"):
-        hits = hits.sorted()
-        index, _ = expand_candidates(hits, kernels, groups)
-        contacts = hits.contacts
-    with timer.stage("normal_check"):
-        ok = voxel_normal_check(contacts[index.row], axis_slot[index.group], vnorm, axis_dirs, eps1, table)
-        index = index.take(ok)
-    counts["normal_check"] = len(index)
-    if len(index) == 0:
+    if len(hits) == 0:
+        counts["normal_check"] = 0
         return []
     with timer.stage("clustering"):
         # regions of affordable pixels (the paper's clustering), cut at jumps of the smoothed surface so
-        # that sensor noise does not read as depth jumps
-        cloud_s = apply_transform(observation.T_world_camera, observation.intrinsics.unproject(np.nan_to_num(depth_s)))
+        # that sensor noise does not read as depth jumps (the cloud is built only where it looks)
+        region = mask_region(mask)
+        cloud_s = apply_transform(observation.T_world_camera,
+                                  observation.intrinsics.unproject(np.nan_to_num(depth_s), region))
         clusters = cluster_affordable(mask, cloud_s, normals_world)
         vlab = voxel_labels(clusters.label_map[mask], point_vid, n_vox)
         vcent = voxel_means(point_vid, points, n_vox)
     counts["clusters"] = clusters.n_clusters
+    with timer.stage("decode"):
+        hits = hits.sorted()
+        contacts = hits.contacts
+        prim_all = lattice_primary(contacts, vlab, cfg.prefer_more_cups)
+    # Expand and check the hits tier by tier of their primary key (maxObj, then active cups), best
+    # first, until max_exact_checks candidates passed: the ranking takes its top max_exact_checks by
+    # primary key first, so candidates of lower tiers could never be ranked (same result, less work).
+    parts = []
+    n_ok = 0
+    for tier in np.unique(prim_all)[::-1]:
+        tier_rows = np.flatnonzero(prim_all == tier)
+        with timer.stage("decode"):
+            idx, _ = expand_candidates(hits.take(tier_rows), kernels, groups)
+            idx = CandidateIndex(idx.group, tier_rows[idx.row])
+        with timer.stage("normal_check"):
+            ok = voxel_normal_check(contacts[idx.row], axis_slot[idx.group], vnorm, axis_dirs, eps1, table)
+        parts.append(idx.take(ok))
+        n_ok += int(ok.sum())
+        if n_ok >= cfg.max_exact_checks:
+            break
+    with timer.stage("decode"):
+        group = np.concatenate([p.group for p in parts])
+        row = np.concatenate([p.row for p in parts])
+        order = np.argsort(group * len(hits) + row, kind="stable")  # the order of the full expansion
+        index = CandidateIndex(group[order], row[order])
+    counts["normal_check"] = len(index)
+    if len(index) == 0:
+        return []
     scale = float(gripper.cup_distances.max())
     with timer.stage("ranking"):
+        # J is needed only for the candidates whose primary key can reach the top max_exact_checks
+        cut = primary_threshold(prim_all[index.row], cfg.max_exact_checks)
+        if cut is not None:
+            index = index.take(prim_all[index.row] >= cut)
         used = np.zeros(len(hits), bool)
         used[index.row] = True
         rows = np.flatnonzero(used)
@@ -264,9 +294,11 @@ def _plan_multi(cfg, gripper, grid, points, normals, mask, cloud_world, normals_
         )
         J_cand = J_rows[index.row]
         if cfg.rank_normal_alignment:
-            c_rows = contacts[index.row]
-            J_cand = J_cand + normal_alignment(vnorm[np.maximum(c_rows, 0)], hits.active[index.row],
-                                               axis_dirs[axis_slot[index.group]], eps1)
+            act_rows = hits.active[rows]
+            nsum = np.zeros((len(hits), 3))
+            nsum[rows] = np.einsum("nk,nkc->nc", act_rows.astype(np.float64), vnorm[np.maximum(contacts[rows], 0)])
+            n_act = hits.active.sum(axis=1)
+            J_cand = J_cand + normal_alignment_sums(nsum[index.row], n_act[index.row], axis_dirs[axis_slot[index.group]], eps1)
         top = top_candidates(prim_rows[index.row], J_cand, cfg.max_exact_checks)
         cands = materialize(index.take(top), hits, contacts, samples, groups, grid, cups)
         align = None
@@ -313,11 +345,18 @@ def _validate_in_rank_order(cfg, gripper, cands, rank, order, surface, counts) -
     checked = passed = 0
     min_sep = _MIN_SEP_VOXELS * cfg.voxel_size_m
 
-    def admissible(i: int) -> bool:
-        prev = kept.get(int(rank.key[i]), [])
+    keys = rank.key.tolist()
+    positions = cands.positions.tolist()
+    min_sep2 = min_sep * min_sep
+
+    def admissible(i: int) -> bool:  # plain Python: it runs for every candidate walked, most of them refused
+        prev = kept.get(keys[i])
+        if prev is None:
+            return True
         if len(prev) >= _PER_KEY:
             return False
-        return not prev or bool(np.min(np.linalg.norm(np.asarray(prev) - cands.positions[i], axis=1)) >= min_sep)
+        x, y, z = positions[i]
+        return all((x - a) ** 2 + (y - b) ** 2 + (z - c) ** 2 >= min_sep2 for a, b, c in prev)
 
     pos = 0
     while pos < len(order) and len(out) < want:
@@ -340,7 +379,7 @@ def _validate_in_rank_order(cfg, gripper, cands, rank, order, surface, counts) -
             i = int(idx[j])
             if not admissible(i):
                 continue
-            kept.setdefault(int(rank.key[i]), []).append(cands.positions[i])
+            kept.setdefault(keys[i], []).append(positions[i])
             act = cands.active[i]
             out.append(
                 Grasp(

@@ -78,6 +78,21 @@ def normal_alignment(contact_normals: np.ndarray, active: np.ndarray, axis: np.n
     return -dev.sum(axis=1) / np.maximum(active.sum(axis=1), 1)
 
 
+def normal_alignment_sums(normal_sum: np.ndarray, n_active: np.ndarray, axis: np.ndarray, eps1: float) -> np.ndarray:
+    """:func:`normal_alignment` from the sum of the active cups' contact normals: the mean of
+    ``1 - cos a_i`` is ``1 - (sum_i n_i) . axis / n_active``, so candidates that share their contacts
+    (the orientation groups of one kernel hit) need one (3,) sum instead of K normals each.
+
+    Parameters
+    ----------
+    normal_sum : (N, 3) float, sum of the active cups' unit contact normals ; n_active : (N,) int
+    axis : (N, 3) float, unit
+    """
+    n = np.maximum(n_active, 1)
+    mean_cos = np.einsum("nc,nc->n", normal_sum, axis) / n
+    return -np.where(n_active > 0, 1.0 - mean_cos, 0.0) / (1.0 - np.cos(eps1))
+
+
 def score(labels: np.ndarray, active: np.ndarray, cup_points: np.ndarray, centres: np.ndarray, axes: np.ndarray, scale: float,
           J_align: np.ndarray | None = None) -> Scores:
     """``maxObj`` and ``J`` of candidates.
@@ -138,6 +153,7 @@ def lattice_scores(
     scale: float,
     prefer_more_cups: bool = True,
     chunk: int = 262_144,
+    _dedupe: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Lattice-level primary key and ``J`` of kernel hits (the contact voxels' centroids stand in for the
     cup centres). Hits are shared by every orientation group of their kernel, so this runs once per hit.
@@ -152,8 +168,24 @@ def lattice_scores(
     Returns
     -------
     primary : (M,) int64 ; J : (M,) float64
+
+    The score is a function of the ordered tuple of contact voxels (with ``active`` = contact >= 0),
+    so rows with the same tuple (other kernels and cells touching the same voxels) are scored once.
     """
     M = len(contacts)
+    if _dedupe and M and np.array_equal(active, contacts >= 0):
+        base = int(contacts.max()) + 2
+        K = contacts.shape[1]
+        if base ** K < 2**62:
+            key = np.zeros(M, np.int64)
+            for k in range(K):
+                key = key * base + (contacts[:, k] + 1)
+            _, first, inv = np.unique(key, return_index=True, return_inverse=True)
+            if len(first) < M:
+                p, j = lattice_scores(contacts[first], active[first], voxel_label, voxel_centroid, centres, axes, scale,
+                                      prefer_more_cups, chunk, _dedupe=False)
+                inv = inv.reshape(-1)
+                return p[inv], j[inv]
     prim = np.empty(M, np.int64)
     J = np.empty(M)
     for c0 in range(0, M, chunk):
@@ -162,6 +194,26 @@ def lattice_scores(
         prim[c0 : c0 + chunk] = s.primary(prefer_more_cups)
         J[c0 : c0 + chunk] = s.J
     return prim, J
+
+
+def lattice_primary(contacts: np.ndarray, voxel_label: np.ndarray, prefer_more_cups: bool = True) -> np.ndarray:
+    """The primary key of :func:`lattice_scores` alone, cheaply: (M,) int64 (``maxObj`` = distinct
+    contact labels, then active cups with a label)."""
+    M, K = contacts.shape
+    lab = np.where(contacts >= 0, voxel_label[np.maximum(contacts, 0)], -1)
+    srt = np.sort(lab, axis=1)
+    new = srt >= 0
+    new[:, 1:] &= srt[:, 1:] != srt[:, :-1]
+    max_obj = new.sum(axis=1).astype(np.int64)
+    return max_obj * (K + 1) + ((lab >= 0).sum(axis=1) if prefer_more_cups else 0)
+
+
+def primary_threshold(primary: np.ndarray, n_top: int) -> int | None:
+    """The lowest primary key among the best ``n_top`` (by primary key) of ``primary``, or None when
+    they are all kept: candidates below it cannot enter the top ``n_top`` whatever their ``J``."""
+    if len(primary) <= n_top:
+        return None
+    return int(np.partition(primary, len(primary) - n_top)[len(primary) - n_top])
 
 
 def top_candidates(primary: np.ndarray, J: np.ndarray, n_top: int) -> np.ndarray:
@@ -173,7 +225,10 @@ def top_candidates(primary: np.ndarray, J: np.ndarray, n_top: int) -> np.ndarray
     if N > n_top:
         # composite: the primary key dominates (|J| is far below 1e4 for any real scene)
         comp = primary * 1e4 + np.clip(J, -5e3, 5e3)
-        sel = np.argpartition(-comp, n_top - 1)[:n_top]
+        v = np.partition(-comp, n_top - 1)[n_top - 1]  # the n_top-th best composite
+        better = np.flatnonzero(-comp < v)
+        tied = np.flatnonzero(-comp == v)  # ties at the boundary: the lowest indices, so that the
+        sel = np.concatenate([better, tied[: n_top - len(better)]])  # choice never depends on the rest
     else:
         sel = np.arange(N)
     order = np.lexsort((sel, -J[sel], -primary[sel]))
