@@ -37,6 +37,10 @@ class PlannerConfig(BaseModel):
         Torch device of the dense backend ("cpu" or "cuda").
     dense_chunk_cells : int
         Bound on orientations x grid cells per dense convolution chunk (memory).
+    workers : int
+        Threads for the planner's independent stages: with 2 (default) the clustering and the k-d tree
+        run beside the convolution and decoding (numpy releases the GIL); 1 runs everything in order.
+        The result does not depend on it.
     disabled_cup_check : bool
         Beyond the paper: reject grasps where the surface under a disabled cup rises into it.
     collision_tolerance_m : float, metres
@@ -78,6 +82,7 @@ class PlannerConfig(BaseModel):
     encoding: Literal["bitmask", "decimal"] = "bitmask"
     device: str = "cpu"
     dense_chunk_cells: int = Field(50_000_000, gt=0)
+    workers: int = Field(2, ge=1, le=2)
     disabled_cup_check: bool = True
     collision_tolerance_m: float = Field(0.002, ge=0)
     max_alternatives: int = Field(20, ge=0)

@@ -82,17 +82,37 @@ class SceneSurface:
     points : (P, 3) float64, metres, world: affordable points
     normals : (P, 3) float64, unit, world: their normals
     tree : cKDTree over ``points``
-    cloud_world : (H, W, 3) float64, metres: the whole organised cloud in the world frame (NaN invalid)
+    cloud_cam : (H, W, 3) float64, metres: the whole organised cloud in the camera frame (NaN invalid)
     intrinsics : Intrinsics
-    T_camera_world : (4, 4) float64
+    T_world_camera : (4, 4) float64
     """
 
     points: np.ndarray
     normals: np.ndarray
     tree: cKDTree
-    cloud_world: np.ndarray
+    cloud_cam: np.ndarray
     intrinsics: Intrinsics
-    T_camera_world: np.ndarray
+    T_world_camera: np.ndarray
+
+    @property
+    def T_camera_world(self) -> np.ndarray:
+        """(4, 4) float64, the inverse of ``T_world_camera``."""
+        R, t = self.T_world_camera[:3, :3], self.T_world_camera[:3, 3]
+        T = np.eye(4)
+        T[:3, :3] = R.T
+        T[:3, 3] = -R.T @ t
+        return T
+
+    @property
+    def image_shape(self) -> tuple[int, int]:
+        """``(H, W)`` of the organised cloud."""
+        return self.cloud_cam.shape[:2]
+
+    def world_points(self, vv: np.ndarray, uu: np.ndarray) -> np.ndarray:
+        """The cloud at integer pixels ``(vv, uu)`` (any equal shapes), world frame, metres (NaN invalid)."""
+        P = self.cloud_cam[vv, uu]
+        T = self.T_world_camera
+        return P @ T[:3, :3].T + T[:3, 3]
 
 
 @dataclass(frozen=True)
@@ -149,30 +169,33 @@ def disabled_cup_collisions(
     # of the full check, so only the cups that pass it need the full grid (same result, less work).
     centre = len(grid) // 2
     coarse = grid[np.arange(centre % 3, len(grid), 3)]
-    bad = _cup_hits(surface, vu, C, axis, base, cup_radius, tolerance, coarse)
+    # (the test runs in the camera frame: heights and distances do not depend on the frame)
+    axis_cam = axis @ T[:3, :3].T
+    bad = _cup_hits(surface.cloud_cam, vu, C_cam, axis_cam, base, cup_radius, tolerance, coarse)
     rest = np.flatnonzero(~bad)
     if len(rest):
-        bad[rest] = _cup_hits(surface, vu[rest], C[rest], axis[rest], base[rest], cup_radius, tolerance, grid)
+        bad[rest] = _cup_hits(surface.cloud_cam, vu[rest], C_cam[rest], axis_cam[rest], base[rest], cup_radius, tolerance, grid)
     ok[n_idx[bad]] = False
     return ok
 
 
-def _cup_hits(surface: SceneSurface, vu: np.ndarray, C: np.ndarray, axis: np.ndarray, base: np.ndarray,
+def _cup_hits(cloud: np.ndarray, vu: np.ndarray, C: np.ndarray, axis: np.ndarray, base: np.ndarray,
               cup_radius: float, tolerance: float, offsets: np.ndarray) -> np.ndarray:
-    """(M,) bool: some scene point at pixel offsets ``offsets`` x ``offsets`` around each cup's projection
-    ``vu`` lies within the cup radius of its axis and more than ``tolerance`` above ``base``."""
-    H, W, _ = surface.cloud_world.shape
+    """(M,) bool: some point of the organised ``cloud`` (H, W, 3) at pixel offsets ``offsets`` x ``offsets``
+    around each cup's projection ``vu`` lies within the cup radius of its axis and more than
+    ``tolerance`` above ``base`` (cup centres ``C`` and ``axis`` in the cloud's frame)."""
+    H, W, _ = cloud.shape
     dv, du = np.meshgrid(offsets, offsets, indexing="ij")
     vv = np.rint(vu[:, 0])[:, None] + dv.ravel()[None]
     uu = np.rint(vu[:, 1])[:, None] + du.ravel()[None]
     inside = (vv >= 0) & (vv < H) & (uu >= 0) & (uu < W) & np.isfinite(vv) & np.isfinite(uu)
     vv = np.where(inside, vv, 0).astype(np.int64)
     uu = np.where(inside, uu, 0).astype(np.int64)
-    P = surface.cloud_world[vv, uu]  # (M, S, 3)
-    rel = P - C[:, None, :]
+    rel = cloud[vv, uu] - C[:, None, :]  # (M, S, 3)
     h = np.einsum("msc,mc->ms", rel, axis)
-    lateral = np.linalg.norm(rel - h[..., None] * axis[:, None, :], axis=-1)
-    hit = inside & np.isfinite(h) & (lateral < cup_radius) & (h > base[:, None] + tolerance)
+    lateral2 = np.einsum("msc,msc->ms", rel, rel) - h * h  # squared distance from the cup axis
+    with np.errstate(invalid="ignore"):
+        hit = inside & (lateral2 < cup_radius * cup_radius) & (h > base[:, None] + tolerance)
     return hit.any(axis=1)
 
 
@@ -236,12 +259,12 @@ def image_footprints(surface: SceneSurface, centres: np.ndarray, radius: float, 
     f = max(surface.intrinsics.fx, surface.intrinsics.fy)
     r_px = window_px or min(64, int(np.ceil(1.3 * radius * f / z.min())) + 1)
     step = stride or max(1, r_px // 8)  # about 16 x 16 samples over the window
-    H, W, _ = surface.cloud_world.shape
+    H, W = surface.image_shape
     dv, du = np.mgrid[-r_px : r_px + 1 : step, -r_px : r_px + 1 : step]
     vv = np.rint(np.nan_to_num(vu[:, 0], nan=-1e6))[:, None] + dv.ravel()[None]
     uu = np.rint(np.nan_to_num(vu[:, 1], nan=-1e6))[:, None] + du.ravel()[None]
     inside = (vv >= 0) & (vv < H) & (uu >= 0) & (uu < W)
-    P = surface.cloud_world[np.where(inside, vv, 0).astype(np.int64), np.where(inside, uu, 0).astype(np.int64)]
+    P = surface.world_points(np.where(inside, vv, 0).astype(np.int64), np.where(inside, uu, 0).astype(np.int64))
     ok = inside & np.isfinite(P[..., 2])
     d = np.where(ok, np.linalg.norm(P - centres[:, None, :], axis=-1), np.inf)
     nearest = np.argmin(d, axis=1)

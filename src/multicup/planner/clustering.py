@@ -62,6 +62,7 @@ def cluster_affordable(
     jump_m: float = 0.004,
     crease_deg: float = 25.0,
     margin_px: int = 16,
+    T_world_frame: np.ndarray | None = None,
 ) -> Clusters:
     """Label the affordable pixels by the surface region they lie on.
 
@@ -80,6 +81,10 @@ def cluster_affordable(
     crease_deg : float, degrees
         Neighbouring pixels whose normals differ by more than this are not connected.
     margin_px : int, pixels around the mask's bounding box that regions may grow through
+    T_world_frame : (4, 4) float, optional
+        When the cloud and normals are given in another frame (e.g. the camera's), the transform from
+        that frame to the world: the regions do not depend on the frame (distances and angles), and the
+        centres and axes are mapped to the world frame at the end.
 
     ``cloud_world`` may instead be just the :func:`mask_region` crop of the cloud, (r1 - r0, c1 - c0, 3)
     (pixels outside it are never read), so that a caller builds the cloud only there.
@@ -149,6 +154,10 @@ def cluster_affordable(
     cov_t = Pn @ cov @ Pn
     _, vecs = np.linalg.eigh(cov_t) if L else (None, np.zeros((0, 3, 3)))
     axes = vecs[:, :, -1] if L else np.zeros((0, 3))
+    if T_world_frame is not None:
+        R, t = np.asarray(T_world_frame, np.float64)[:3, :3], np.asarray(T_world_frame, np.float64)[:3, 3]
+        centres = centres @ R.T + t
+        axes = axes @ R.T
     return Clusters(label_map, centres, axes, sizes.astype(np.int64))
 
 

@@ -97,7 +97,7 @@ def _padded_occupancy(grid: VoxelGrid, pad: int) -> tuple[np.ndarray, tuple[int,
     return Vp.reshape(-1), shape
 
 
-def sparse_convolution(grid: VoxelGrid, kernels: KernelSet) -> ConvHits:
+def sparse_convolution(grid: VoxelGrid, kernels: KernelSet, voxel_ok: np.ndarray | None = None) -> ConvHits:
     """Eq. 8 evaluated only at cells where at least two cups touch occupied voxels.
 
     A TCP cell ``m`` of kernel ``u`` is a hit when its first two active cups ``a < b`` both touch
@@ -107,6 +107,12 @@ def sparse_convolution(grid: VoxelGrid, kernels: KernelSet) -> ConvHits:
     gathered from the K cup offsets; a cell is kept only from the pair that is its first two active
     cups, so each hit appears exactly once. The work grows with the number of hits, not with the
     number of (kernel, cell) pairs.
+
+    ``voxel_ok`` (U, P_occ) bool, optional (the planner's :func:`multicup.planner.decode.kernel_voxel_ok`),
+    drops, before their activation is gathered, the cells whose first two active cups touch a voxel
+    that is False for the kernel: those cells can never pass the normal check, so the planner's
+    result is unchanged, but the hits are then no longer the full Eq. 8 output (the literal-equality
+    tests call it without).
 
     Returns
     -------
@@ -144,12 +150,21 @@ def sparse_convolution(grid: VoxelGrid, kernels: KernelSet) -> ConvHits:
     u_idx = owner // len(pa)
     pair = owner % len(pa)
     a, b = pa[pair], pb[pair]
-    m_lin = occ_lin[p_idx] - off_lin[u_idx, a]
-    # occupied-voxel id under every cup (-1 = empty): the activation and the contacts in one gather
+    # occupied-voxel id of every padded cell (-1 = empty)
     X, Y, Z = grid.shape
     Ip = np.full(pshape, -1, dtype=np.int32)
     Ip[pad : pad + X, pad : pad + Y, pad : pad + Z] = grid.id_grid
     Ip = Ip.reshape(-1)
+    if voxel_ok is not None:
+        # the partner voxel of every listed p, once per difference, then the kernel's verdict on both
+        q_of = Ip[occ_lin[p_of] + d_uniq[d_of]].astype(np.int64)
+        q_idx = q_of[starts[d_inv.ravel()][owner] + within]
+        n_vox = voxel_ok.shape[1]
+        flat = voxel_ok.reshape(-1)
+        good = flat[u_idx * n_vox + p_idx] & flat[u_idx * n_vox + q_idx]
+        p_idx, u_idx, pair, a, b = p_idx[good], u_idx[good], pair[good], a[good], b[good]
+    m_lin = occ_lin[p_idx] - off_lin[u_idx, a]
+    # occupied-voxel id under every cup: the activation and the contacts in one gather
     # keep the cell only from its first two active cups (a, b): no other active cup below b
     bits = np.zeros(len(m_lin), np.int64)
     ids = np.empty((len(m_lin), K), np.int32)

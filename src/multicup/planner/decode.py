@@ -182,6 +182,24 @@ def normal_prefilter(
     return keep
 
 
+def kernel_voxel_ok(n_kernels: int, groups: OrientationGroups, group_axis_slot: np.ndarray, table: np.ndarray) -> np.ndarray:
+    """(n_kernels, P_occ) bool: occupied voxel ``v`` faces at least one gripper axis kernel ``u`` is used
+    with (``table[v, slot]`` for some group of ``u``). A cup on a voxel that is False here fails the
+    voxel normal check of every candidate of that kernel."""
+    n_vox = table.shape[0] - 1
+    out = np.zeros((n_kernels, n_vox), bool)
+    if len(groups) == 0 or n_vox == 0:
+        return out
+    order = np.argsort(groups.kernel, kind="stable")
+    kern = groups.kernel[order]
+    packed = np.packbits(np.ascontiguousarray(table[:n_vox].T), axis=1)  # (A, ceil(P_occ / 8)) uint8
+    cols = packed[group_axis_slot[order]]  # (G, .) grouped by kernel
+    starts = np.flatnonzero(np.r_[True, kern[1:] != kern[:-1]])
+    merged = np.bitwise_or.reduceat(cols, starts, axis=0)  # (bitwise on packed bytes: far faster than bool)
+    out[kern[starts]] = np.unpackbits(merged, axis=1, count=n_vox).view(bool)
+    return out
+
+
 def count_candidates(hits: ConvHits, kernels: KernelSet, groups: OrientationGroups) -> tuple[int, int]:
     """(candidates, per-orientation candidates) that :func:`expand_candidates` would list for ``hits``."""
     per_kernel = np.bincount(hits.source, minlength=kernels.n_kernels)

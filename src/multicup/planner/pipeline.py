@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import logging
 import time
-from contextlib import contextmanager
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, replace
+from functools import cached_property
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -21,7 +23,7 @@ from multicup.geometry.voxels import occupied_ids, voxel_means
 from multicup.planner.clustering import cluster_affordable, mask_region, voxel_labels
 from multicup.planner.convolution import dense_convolution, sparse_convolution
 from multicup.planner.decode import (
-    CandidateIndex, contact_voxels, count_candidates, expand_candidates, group_orientations, kernel_level, materialize, normal_prefilter,
+    CandidateIndex, contact_voxels, expand_candidates, kernel_voxel_ok, group_orientations, kernel_level, materialize, normal_prefilter,
 )
 from multicup.planner.kernels import build_kernels
 from multicup.planner.orientations import sample_orientations
@@ -66,23 +68,36 @@ class _Timer:
 @dataclass(frozen=True)
 class AffordableCloud:
     """The planner's front end (Algorithm 1, lines 1-2): the scene cloud, its normals and the affordable
-    points, world frame.
+    points. The organised cloud stays in the camera frame (the planner only ever reads it at some
+    pixels); the affordable points and normals are in the world frame.
 
     Attributes
     ----------
-    cloud_world : (H, W, 3) float64, metres, NaN = invalid
-    normals_world : (H, W, 3) float, unit, NaN = invalid
+    cloud_cam : (H, W, 3) float64, metres, camera frame, NaN = invalid
+    normals_cam : (H, W, 3) float, unit, camera frame, NaN = invalid
+    T_world_camera : (4, 4) float64
     mask : (H, W) bool, affordable pixels with a valid point and normal
     depth_smoothed : (H, W) float32, metres, the box-filtered depth the normals come from (NaN invalid)
-    points, normals : (P, 3), the affordable points and their normals
+    points, normals : (P, 3) float64, world frame, the affordable points and their normals
     """
 
-    cloud_world: np.ndarray
-    normals_world: np.ndarray
+    cloud_cam: np.ndarray
+    normals_cam: np.ndarray
+    T_world_camera: np.ndarray
     mask: np.ndarray
     depth_smoothed: np.ndarray
     points: np.ndarray
     normals: np.ndarray
+
+    @cached_property
+    def cloud_world(self) -> np.ndarray:
+        """(H, W, 3) float64, metres, world frame, NaN = invalid (computed on first use)."""
+        return apply_transform(self.T_world_camera, self.cloud_cam)
+
+    @cached_property
+    def normals_world(self) -> np.ndarray:
+        """(H, W, 3) float64, unit, world frame, NaN = invalid (computed on first use)."""
+        return apply_rotation(self.T_world_camera, self.normals_cam)
 
 
 def affordable_cloud(observation: Observation, affordance: np.ndarray, cfg: PlannerConfig) -> AffordableCloud:
@@ -91,11 +106,10 @@ def affordable_cloud(observation: Observation, affordance: np.ndarray, cfg: Plan
     cloud_cam = observation.intrinsics.unproject(observation.depth)
     depth_s = smooth_depth(observation.depth, cfg.normal_window_px)
     normals_cam = normals_from_depth(observation.depth, observation.intrinsics, cfg.normal_step_px, cfg.normal_window_px, depth_s)
-    cloud_world = apply_transform(T, cloud_cam)
-    normals_world = apply_rotation(T, normals_cam)
-    valid = (observation.depth > 0) & np.isfinite(normals_world[..., 0])
+    valid = (observation.depth > 0) & np.isfinite(normals_cam[..., 0])
     mask = valid & (affordance > cfg.affordance_threshold)
-    return AffordableCloud(cloud_world, normals_world, mask, depth_s, cloud_world[mask], normals_world[mask])
+    return AffordableCloud(cloud_cam, normals_cam, np.asarray(T, np.float64), mask, depth_s,
+                           apply_transform(T, cloud_cam[mask]), apply_rotation(T, normals_cam[mask]))
 
 
 def default_current_pose(observation: Observation) -> np.ndarray:
@@ -150,7 +164,7 @@ def plan(
 
     with timer.stage("point_cloud"):
         front = affordable_cloud(observation, aff, cfg)
-        cloud_world, normals_world, mask, depth_s = front.cloud_world, front.normals_world, front.mask, front.depth_smoothed
+        mask, depth_s = front.mask, front.depth_smoothed
         points, normals = front.points, front.normals
     counts["affordable_points"] = int(mask.sum())
 
@@ -174,29 +188,71 @@ def plan(
     if counts["affordable_points"] == 0:
         return finish("none", [])
 
-    tree = cKDTree(points)
-    surface = SceneSurface(points, normals, tree, cloud_world, observation.intrinsics, np.linalg.inv(T))
-
-    grasps: list[Grasp] = []
-    with timer.stage("voxel_grid"):
-        grid = voxelize(points, cfg.voxel_size_m, cfg.voxel_point_threshold)
-    counts["occupied_voxels"] = int(grid.occupancy.sum())
-    if counts["occupied_voxels"] >= 2 and not cfg.single_cup_only:
-        grasps = _plan_multi(cfg, gripper, grid, points, normals, mask, cloud_world, normals_world, surface, timer, counts,
-                             observation, depth_s)
+    with ExitStack() as stack:
+        # Jobs that only need the front end run on a second thread while the main thread convolves.
+        pool = stack.enter_context(ThreadPoolExecutor(1)) if cfg.workers > 1 else None
+        multi = not cfg.single_cup_only
+        clusters_job = _Job(pool, timer, "clustering", _clusters, mask, depth_s, front.normals_cam, observation) if multi else None
+        tree_job = _Job(pool, timer, "kd_tree", cKDTree, points)
+        with timer.stage("voxel_grid"):
+            grid = voxelize(points, cfg.voxel_size_m, cfg.voxel_point_threshold)
+        counts["occupied_voxels"] = int(grid.occupancy.sum())
+        surface_job = _Lazy(lambda: SceneSurface(points, normals, tree_job.result(), front.cloud_cam,
+                                                 observation.intrinsics, np.asarray(T, np.float64)))
+        grasps: list[Grasp] = []
+        if counts["occupied_voxels"] >= 2 and multi:
+            grasps = _plan_multi(cfg, gripper, grid, points, normals, clusters_job, surface_job, timer, counts, mask)
+        surface = surface_job.result()
     if grasps:
         return finish("multi", grasps)
     with timer.stage("single_cup"):
         single = plan_single_cup(
-            aff, mask, cloud_world, normals_world, cups, gripper.cup_radius_m,
+            aff, mask, front.cloud_world, front.normals_world, cups, gripper.cup_radius_m,
             surface if cfg.disabled_cup_check else None, current, max_grasps=1 + cfg.max_alternatives,
             collision_tolerance=cfg.collision_tolerance_m,
         )
     return finish("single", single)
 
 
-def _plan_multi(cfg, gripper, grid, points, normals, mask, cloud_world, normals_world, surface, timer, counts,
-                observation, depth_s) -> list[Grasp]:
+class _Job:
+    """A function run on ``pool`` (or at once without one); its run time is recorded under ``stage``."""
+
+    def __init__(self, pool, timer: _Timer, stage: str, fn, *args) -> None:
+        def run():
+            t = time.perf_counter()
+            try:
+                return fn(*args)
+            finally:
+                timer.ms[stage] = timer.ms.get(stage, 0.0) + (time.perf_counter() - t) * 1e3
+
+        self._future = pool.submit(run) if pool is not None else None
+        self._value = run() if pool is None else None
+
+    def result(self):
+        return self._future.result() if self._future is not None else self._value
+
+
+class _Lazy:
+    """A value built on first use."""
+
+    def __init__(self, fn) -> None:
+        self._fn, self._done, self._value = fn, False, None
+
+    def result(self):
+        if not self._done:
+            self._value, self._done = self._fn(), True
+        return self._value
+
+
+def _clusters(mask: np.ndarray, depth_s: np.ndarray, normals_cam: np.ndarray, observation: Observation):
+    """Regions of affordable pixels (the paper's clustering), cut at jumps of the smoothed surface so that
+    sensor noise does not read as depth jumps; the cloud is built only where the clustering looks."""
+    region = mask_region(mask)
+    cloud_s = observation.intrinsics.unproject(np.nan_to_num(depth_s), region)
+    return cluster_affordable(mask, cloud_s, normals_cam, T_world_frame=observation.T_world_camera)
+
+
+def _plan_multi(cfg, gripper, grid, points, normals, clusters_job, surface_job, timer, counts, mask) -> list[Grasp]:
     cups = gripper.cups
     with timer.stage("orientations"):
         sym = gripper.symmetry_order(cfg.angle_step_deg) if cfg.exploit_symmetry else 1
@@ -207,24 +263,11 @@ def _plan_multi(cfg, gripper, grid, points, normals, mask, cloud_world, normals_
     with timer.stage("kernels"):
         kernels = build_kernels(samples.rotations, cups, cfg.voxel_size_m, cfg.encoding)
     counts["unique_kernels"] = kernels.n_kernels
-    with timer.stage("convolution"):
-        if cfg.backend == "dense":
-            hits = dense_convolution(grid, kernels, device=cfg.device, max_chunk_cells=cfg.dense_chunk_cells)
-        else:
-            hits = sparse_convolution(grid, kernels)
     eps1 = np.deg2rad(cfg.eps1_deg)
     n_vox = counts["occupied_voxels"]
     with timer.stage("decode"):
         groups = group_orientations(samples, kernels)
-        if hits.per == "orientation":  # dense: fold to one row per (kernel, cell)
-            hits = kernel_level(hits, kernels, grid)
-        n_cand, n_raw = count_candidates(hits, kernels, groups)
     counts["orientation_groups"] = len(groups)
-    counts["decoded_raw"] = n_raw
-    counts["decoded"] = n_cand
-    counts["kernel_hits"] = len(hits)
-    if n_cand == 0:
-        return []
     with timer.stage("normal_check"):
         point_vid = occupied_ids(grid, points)
         vnorm = voxel_mean_normals(point_vid, normals, n_vox)
@@ -233,6 +276,18 @@ def _plan_multi(cfg, gripper, grid, points, normals, mask, cloud_world, normals_
         axis_dirs = np.zeros((len(axis_ids), 3))
         axis_dirs[axis_slot] = samples.rotations[groups.representative, :, 2]
         table = normal_table(vnorm, axis_dirs, eps1)
+    with timer.stage("convolution"):
+        if cfg.backend == "dense":
+            hits = dense_convolution(grid, kernels, device=cfg.device, max_chunk_cells=cfg.dense_chunk_cells)
+        else:
+            # the sparse backend skips cells whose first two cups sit on voxels that face none of the
+            # kernel's axes (they would fail the normal check below anyway)
+            hits = sparse_convolution(grid, kernels, kernel_voxel_ok(kernels.n_kernels, groups, axis_slot, table))
+    with timer.stage("decode"):
+        if hits.per == "orientation":  # dense: fold to one row per (kernel, cell)
+            hits = kernel_level(hits, kernels, grid)
+    counts["kernel_hits"] = len(hits)
+    with timer.stage("normal_check"):
         # drop the hits that no orientation group of their kernel accepts before expanding them
         hits = replace(hits, contacts=contact_voxels(hits, kernels, grid))
         hits = hits.take(normal_prefilter(hits, hits.contacts, groups, axis_slot, table))
@@ -240,13 +295,9 @@ def _plan_multi(cfg, gripper, grid, points, normals, mask, cloud_world, normals_
     if len(hits) == 0:
         counts["normal_check"] = 0
         return []
-    with timer.stage("clustering"):
-        # regions of affordable pixels (the paper's clustering), cut at jumps of the smoothed surface so
-        # that sensor noise does not read as depth jumps (the cloud is built only where it looks)
-        region = mask_region(mask)
-        cloud_s = apply_transform(observation.T_world_camera,
-                                  observation.intrinsics.unproject(np.nan_to_num(depth_s), region))
-        clusters = cluster_affordable(mask, cloud_s, normals_world)
+    with timer.stage("clustering_wait"):
+        clusters = clusters_job.result()
+    with timer.stage("ranking"):
         vlab = voxel_labels(clusters.label_map[mask], point_vid, n_vox)
         vcent = voxel_means(point_vid, points, n_vox)
     counts["clusters"] = clusters.n_clusters
@@ -309,7 +360,7 @@ def _plan_multi(cfg, gripper, grid, points, normals, mask, cloud_world, normals_
         order = rank_order(scores, cfg.prefer_more_cups)
     counts["ranked"] = len(order)
     with timer.stage("exact_check"):
-        grasps = _validate_in_rank_order(cfg, gripper, cands, scores, order, surface, counts)
+        grasps = _validate_in_rank_order(cfg, gripper, cands, scores, order, surface_job.result(), counts)
     return grasps
 
 
