@@ -82,7 +82,8 @@ class SceneSurface:
     points : (P, 3) float64, metres, world: affordable points
     normals : (P, 3) float64, unit, world: their normals
     tree : cKDTree over ``points``
-    cloud_cam : (H, W, 3) float64, metres: the whole organised cloud in the camera frame (NaN invalid)
+    depth : (H, W) float64, metres: the whole depth image (0 or NaN invalid); the planner reads the scene
+        at some pixels only, so the cloud is unprojected on demand (:meth:`camera_points`)
     intrinsics : Intrinsics
     T_world_camera : (4, 4) float64
     """
@@ -90,7 +91,7 @@ class SceneSurface:
     points: np.ndarray
     normals: np.ndarray
     tree: cKDTree
-    cloud_cam: np.ndarray
+    depth: np.ndarray
     intrinsics: Intrinsics
     T_world_camera: np.ndarray
 
@@ -105,14 +106,26 @@ class SceneSurface:
 
     @property
     def image_shape(self) -> tuple[int, int]:
-        """``(H, W)`` of the organised cloud."""
-        return self.cloud_cam.shape[:2]
+        """``(H, W)`` of the depth image."""
+        return self.depth.shape[:2]
+
+    def camera_points(self, vv: np.ndarray, uu: np.ndarray) -> np.ndarray:
+        """The organised cloud at integer pixels ``(vv, uu)`` (equal shapes S), camera frame: (*S, 3)
+        float64 metres, NaN where the depth is invalid (the same numbers as
+        :meth:`multicup.geometry.camera.Intrinsics.unproject` of the whole image)."""
+        d = self.depth[vv, uu]
+        z = np.where(d > 0, d, np.nan)
+        K = self.intrinsics
+        out = np.empty(z.shape + (3,))
+        np.divide((uu - K.cx) * z, K.fx, out=out[..., 0])
+        np.divide((vv - K.cy) * z, K.fy, out=out[..., 1])
+        out[..., 2] = z
+        return out
 
     def world_points(self, vv: np.ndarray, uu: np.ndarray) -> np.ndarray:
-        """The cloud at integer pixels ``(vv, uu)`` (any equal shapes), world frame, metres (NaN invalid)."""
-        P = self.cloud_cam[vv, uu]
+        """The cloud at integer pixels ``(vv, uu)``, world frame, metres (NaN invalid)."""
         T = self.T_world_camera
-        return P @ T[:3, :3].T + T[:3, 3]
+        return self.camera_points(vv, uu) @ T[:3, :3].T + T[:3, 3]
 
 
 @dataclass(frozen=True)
@@ -171,27 +184,27 @@ def disabled_cup_collisions(
     coarse = grid[np.arange(centre % 3, len(grid), 3)]
     # (the test runs in the camera frame: heights and distances do not depend on the frame)
     axis_cam = axis @ T[:3, :3].T
-    bad = _cup_hits(surface.cloud_cam, vu, C_cam, axis_cam, base, cup_radius, tolerance, coarse)
+    bad = _cup_hits(surface, vu, C_cam, axis_cam, base, cup_radius, tolerance, coarse)
     rest = np.flatnonzero(~bad)
     if len(rest):
-        bad[rest] = _cup_hits(surface.cloud_cam, vu[rest], C_cam[rest], axis_cam[rest], base[rest], cup_radius, tolerance, grid)
+        bad[rest] = _cup_hits(surface, vu[rest], C_cam[rest], axis_cam[rest], base[rest], cup_radius, tolerance, grid)
     ok[n_idx[bad]] = False
     return ok
 
 
-def _cup_hits(cloud: np.ndarray, vu: np.ndarray, C: np.ndarray, axis: np.ndarray, base: np.ndarray,
+def _cup_hits(surface: SceneSurface, vu: np.ndarray, C: np.ndarray, axis: np.ndarray, base: np.ndarray,
               cup_radius: float, tolerance: float, offsets: np.ndarray) -> np.ndarray:
-    """(M,) bool: some point of the organised ``cloud`` (H, W, 3) at pixel offsets ``offsets`` x ``offsets``
-    around each cup's projection ``vu`` lies within the cup radius of its axis and more than
-    ``tolerance`` above ``base`` (cup centres ``C`` and ``axis`` in the cloud's frame)."""
-    H, W, _ = cloud.shape
+    """(M,) bool: some scene point at pixel offsets ``offsets`` x ``offsets`` around each cup's projection
+    ``vu`` lies within the cup radius of its axis and more than ``tolerance`` above ``base`` (cup
+    centres ``C`` and ``axis`` in the camera frame)."""
+    H, W = surface.image_shape
     dv, du = np.meshgrid(offsets, offsets, indexing="ij")
     vv = np.rint(vu[:, 0])[:, None] + dv.ravel()[None]
     uu = np.rint(vu[:, 1])[:, None] + du.ravel()[None]
     inside = (vv >= 0) & (vv < H) & (uu >= 0) & (uu < W) & np.isfinite(vv) & np.isfinite(uu)
     vv = np.where(inside, vv, 0).astype(np.int64)
     uu = np.where(inside, uu, 0).astype(np.int64)
-    rel = cloud[vv, uu] - C[:, None, :]  # (M, S, 3)
+    rel = surface.camera_points(vv, uu) - C[:, None, :]  # (M, S, 3)
     h = np.einsum("msc,mc->ms", rel, axis)
     lateral2 = np.einsum("msc,msc->ms", rel, rel) - h * h  # squared distance from the cup axis
     with np.errstate(invalid="ignore"):

@@ -33,6 +33,7 @@ from multicup.planner.ranking import (
     top_candidates,
 )
 from multicup.planner.single_cup import plan_single_cup
+from multicup.geometry.camera import Intrinsics
 from multicup.types import Grasp, Observation, Plan
 
 log = logging.getLogger(__name__)
@@ -67,27 +68,41 @@ class _Timer:
 
 @dataclass(frozen=True)
 class AffordableCloud:
-    """The planner's front end (Algorithm 1, lines 1-2): the scene cloud, its normals and the affordable
-    points. The organised cloud stays in the camera frame (the planner only ever reads it at some
-    pixels); the affordable points and normals are in the world frame.
+    """The planner's front end (Algorithm 1, lines 1-2): the scene's normals and the affordable points.
+
+    Normals and the smoothed depth are computed only in ``region``, the bounding box of the affordable
+    pixels grown by a margin that covers everything the planner reads (the clustering's margin plus the
+    reach of the smoothing window and the normal's differences), so inside it they equal the
+    whole-image computation. The organised cloud is built on first use (the planner itself reads the
+    scene at some pixels only, see :class:`multicup.planner.checks.SceneSurface`).
 
     Attributes
     ----------
-    cloud_cam : (H, W, 3) float64, metres, camera frame, NaN = invalid
-    normals_cam : (H, W, 3) float, unit, camera frame, NaN = invalid
+    depth : (H, W) float64, metres, 0 or NaN = invalid
+    intrinsics : Intrinsics
     T_world_camera : (4, 4) float64
+    region : (r0, r1, c0, c1) or None (no affordable pixel)
+    normals_cam : (H, W, 3) float32, unit, camera frame, NaN = invalid or outside ``region``
     mask : (H, W) bool, affordable pixels with a valid point and normal
-    depth_smoothed : (H, W) float32, metres, the box-filtered depth the normals come from (NaN invalid)
+    depth_smoothed : (H, W) float32, metres, the box-filtered depth the normals come from (NaN invalid
+        or outside ``region``)
     points, normals : (P, 3) float64, world frame, the affordable points and their normals
     """
 
-    cloud_cam: np.ndarray
-    normals_cam: np.ndarray
+    depth: np.ndarray
+    intrinsics: Intrinsics
     T_world_camera: np.ndarray
+    region: tuple[int, int, int, int] | None
+    normals_cam: np.ndarray
     mask: np.ndarray
     depth_smoothed: np.ndarray
     points: np.ndarray
     normals: np.ndarray
+
+    @cached_property
+    def cloud_cam(self) -> np.ndarray:
+        """(H, W, 3) float64, metres, camera frame, NaN = invalid (computed on first use)."""
+        return self.intrinsics.unproject(self.depth)
 
     @cached_property
     def cloud_world(self) -> np.ndarray:
@@ -96,20 +111,48 @@ class AffordableCloud:
 
     @cached_property
     def normals_world(self) -> np.ndarray:
-        """(H, W, 3) float64, unit, world frame, NaN = invalid (computed on first use)."""
+        """(H, W, 3) float64, unit, world frame, NaN = invalid or outside ``region`` (on first use)."""
         return apply_rotation(self.T_world_camera, self.normals_cam)
 
 
+#: Pixels around the affordable pixels' bounding box where the front end computes normals, beyond the
+#: smoothing window and the normal's differences: the clustering's margin (``mask_region``'s default).
+_CLUSTER_MARGIN_PX = 16
+
+
 def affordable_cloud(observation: Observation, affordance: np.ndarray, cfg: PlannerConfig) -> AffordableCloud:
-    """Unproject the depth, estimate image-space normals, and select the affordable pixels."""
-    T = observation.T_world_camera
-    cloud_cam = observation.intrinsics.unproject(observation.depth)
-    depth_s = smooth_depth(observation.depth, cfg.normal_window_px)
-    normals_cam = normals_from_depth(observation.depth, observation.intrinsics, cfg.normal_step_px, cfg.normal_window_px, depth_s)
-    valid = (observation.depth > 0) & np.isfinite(normals_cam[..., 0])
-    mask = valid & (affordance > cfg.affordance_threshold)
-    return AffordableCloud(cloud_cam, normals_cam, np.asarray(T, np.float64), mask, depth_s,
-                           apply_transform(T, cloud_cam[mask]), apply_rotation(T, normals_cam[mask]))
+    """Estimate image-space normals around the affordable pixels and select those with valid normals."""
+    T = np.asarray(observation.T_world_camera, np.float64)
+    depth = np.asarray(observation.depth, np.float64)
+    K = observation.intrinsics
+    H, W = depth.shape
+    reach = cfg.normal_window_px // 2 + cfg.normal_step_px + 1
+    region = mask_region((affordance > cfg.affordance_threshold) & (depth > 0), _CLUSTER_MARGIN_PX + reach)
+    depth_s = np.full((H, W), np.nan, np.float32)
+    normals_cam = np.full((H, W, 3), np.nan, np.float32)
+    mask = np.zeros((H, W), bool)
+    if region is not None:
+        r0, r1, c0, c1 = region
+        crop = (slice(r0, r1), slice(c0, c1))
+        K_crop = Intrinsics(K.fx, K.fy, K.cx - c0, K.cy - r0, c1 - c0, r1 - r0)
+        depth_s[crop] = smooth_depth(depth[crop], cfg.normal_window_px)
+        normals_cam[crop] = normals_from_depth(depth[crop], K_crop, cfg.normal_step_px, cfg.normal_window_px, depth_s[crop])
+        mask[crop] = (depth[crop] > 0) & np.isfinite(normals_cam[crop][..., 0]) & (affordance[crop] > cfg.affordance_threshold)
+    vv, uu = np.nonzero(mask)
+    surface_pts = _unproject_pixels(depth, K, vv, uu)
+    return AffordableCloud(depth, K, T, region, normals_cam, mask, depth_s,
+                           apply_transform(T, surface_pts), apply_rotation(T, normals_cam[vv, uu]))
+
+
+def _unproject_pixels(depth: np.ndarray, K: Intrinsics, vv: np.ndarray, uu: np.ndarray) -> np.ndarray:
+    """Camera-frame points (N, 3) at pixels ``(vv, uu)``, the same numbers as ``K.unproject(depth)[vv, uu]``."""
+    z = depth[vv, uu]
+    z = np.where(z > 0, z, np.nan)
+    out = np.empty((len(z), 3))
+    np.divide((uu - K.cx) * z, K.fx, out=out[:, 0])
+    np.divide((vv - K.cy) * z, K.fy, out=out[:, 1])
+    out[:, 2] = z
+    return out
 
 
 def default_current_pose(observation: Observation) -> np.ndarray:
@@ -197,7 +240,7 @@ def plan(
         with timer.stage("voxel_grid"):
             grid = voxelize(points, cfg.voxel_size_m, cfg.voxel_point_threshold)
         counts["occupied_voxels"] = int(grid.occupancy.sum())
-        surface_job = _Lazy(lambda: SceneSurface(points, normals, tree_job.result(), front.cloud_cam,
+        surface_job = _Lazy(lambda: SceneSurface(points, normals, tree_job.result(), front.depth,
                                                  observation.intrinsics, np.asarray(T, np.float64)))
         grasps: list[Grasp] = []
         if counts["occupied_voxels"] >= 2 and multi:

@@ -108,24 +108,42 @@ def score(labels: np.ndarray, active: np.ndarray, cup_points: np.ndarray, centre
     N, K = active.shape
     act = active & (labels >= 0)
     lab = np.where(act, labels, -1)
-    same = (lab[:, :, None] == lab[:, None, :]) & act[:, :, None] & act[:, None, :]
-    cnt = same.sum(axis=2)
-    tri = np.tril(np.ones((K, K), bool), k=-1)
-    first = act & ~np.any(same & tri[None], axis=2)
+    C = np.asarray(cup_points, dtype=np.float64)
+    # Per cup i (loops over the K cups, vectorised over candidates): same[i, j] = both active with one
+    # label; cup i is the first of its label when no earlier cup shares it; cnt, the sum of the label's
+    # cup points and its last cup give the label's mean point and cup polygon.
+    actT = np.ascontiguousarray(act.T)  # (K, N): one contiguous row per cup
+    labT = np.ascontiguousarray(lab.T)
+    CT = np.ascontiguousarray(C.transpose(1, 2, 0))  # (K, 3, N)
+    firstT = np.empty((K, N), bool)
+    cntT = np.zeros((K, N), np.int64)
+    sumT = np.zeros((K, 3, N))
+    lastT = np.zeros((K, N), np.int64)
+    for i in range(K):
+        earlier = np.zeros(N, bool)
+        for j in range(K):
+            same = actT[i] & actT[j] & (labT[i] == labT[j])
+            if j < i:
+                earlier |= same
+            cntT[i] += same
+            sumT[i] += CT[j] * same
+            lastT[i][same] = j
+        firstT[i] = actT[i] & ~earlier
+    first, cnt, last = firstT.T, cntT.T, lastT.T
+    sum_c = sumT.transpose(2, 0, 1)
     max_obj = first.sum(axis=1)
-    C = cup_points
-    mean_c = np.einsum("nkj,njc->nkc", same.astype(np.float64), C) / np.maximum(cnt, 1)[..., None]
+    mean_c = sum_c / np.maximum(cnt, 1)[..., None]
     safe = np.maximum(lab, 0)
-    d = np.linalg.norm(mean_c - centres[safe], axis=-1) / scale
+    diff = mean_c - centres[safe]
+    d = np.sqrt(np.einsum("nkc,nkc->nk", diff, diff)) / scale
     n_lab = np.maximum(max_obj, 1)
     d_mean = np.where(first, d, 0.0).sum(axis=1) / n_lab
     J_dist = -d_mean
     J_var = -np.where(first, (d - d_mean[:, None]) ** 2, 0.0).sum(axis=1) / n_lab
-    last_idx = np.where(same, np.arange(K)[None, None, :], -1).max(axis=2)
-    poly = np.take_along_axis(C, np.maximum(last_idx, 0)[..., None], axis=1) - C
-    plen = np.linalg.norm(poly, axis=-1)
+    poly = np.take_along_axis(C, last[..., None], axis=1) - C
+    plen = np.sqrt(np.einsum("nkc,nkc->nk", poly, poly))
     multi = first & (cnt >= 2) & (plen > 0)
-    align = np.abs(np.einsum("nkc,nkc->nk", poly / np.maximum(plen, 1e-12)[..., None], axes[safe]))
+    align = np.abs(np.einsum("nkc,nkc->nk", poly, axes[safe])) / np.maximum(plen, 1e-12)
     n_multi = multi.sum(axis=1)
     J_orient = np.where(n_multi > 0, np.where(multi, align, 0.0).sum(axis=1) / np.maximum(n_multi, 1), 0.0)
     # a hash of the sorted set of first-cup labels: the key of the paper's rankingRes dictionary
