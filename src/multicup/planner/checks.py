@@ -136,7 +136,7 @@ class CheckResult:
     ----------
     ok : (N,) bool, every check passed
     normal_ok, distance_ok, collision_ok : (N,) bool
-    contact_points : (N, K, 3) float64, nearest affordable point of each cup (all cups)
+    contact_points : (N, K, 3) float64, nearest affordable point of each active cup (NaN for the others)
     angle_error : (N, K) float64, radians, ``arccos(n_cp . n_g)`` (active cups; NaN otherwise)
     distance_error : (N, K) float64, metres, ``|d_cp - d_c0|`` (active cups; NaN otherwise)
     """
@@ -224,16 +224,18 @@ def exact_checks(
 ) -> CheckResult:
     """Eq. 3, Eq. 4 and the disabled-cup check at the nearest affordable cloud point of each cup."""
     N, K, _ = cands.cup_centers.shape
-    _, nn = surface.tree.query(cands.cup_centers.reshape(-1, 3))
-    nn = nn.reshape(N, K)
-    cp = surface.points[nn]
-    n_cp = surface.normals[nn]
+    act = cands.active
+    n_i, k_i = np.nonzero(act)  # only the active cups make contact
+    _, nn = surface.tree.query(cands.cup_centers[n_i, k_i])
+    cp = np.full((N, K, 3), np.nan)
+    n_cp = np.full((N, K, 3), np.nan)
+    cp[n_i, k_i] = surface.points[nn]
+    n_cp[n_i, k_i] = surface.normals[nn]
     axis = cands.rotations[:, :, 2]
     cos = np.einsum("nkc,nc->nk", n_cp, axis)
     angle = np.arccos(np.clip(cos, -1, 1))
     d_cp = np.linalg.norm(cp - cands.positions[:, None, :], axis=-1)
     dist_err = np.abs(d_cp - cup_distances[None, :])
-    act = cands.active
     normal_ok = np.all((angle < eps1) | ~act, axis=1)
     distance_ok = np.all((dist_err < eps2) | ~act, axis=1)
     collision_ok = np.ones(N, bool)
@@ -267,6 +269,7 @@ def image_footprints(surface: SceneSurface, centres: np.ndarray, radius: float, 
     M = len(centres)
     T = surface.T_camera_world
     C_cam = centres @ T[:3, :3].T + T[:3, 3]
+    up_cam = np.asarray(up, np.float64) @ T[:3, :3].T
     vu = surface.intrinsics.project(C_cam)
     z = np.maximum(np.nan_to_num(C_cam[:, 2], nan=1.0), 1e-3)
     f = max(surface.intrinsics.fx, surface.intrinsics.fy)
@@ -277,20 +280,27 @@ def image_footprints(surface: SceneSurface, centres: np.ndarray, radius: float, 
     vv = np.rint(np.nan_to_num(vu[:, 0], nan=-1e6))[:, None] + dv.ravel()[None]
     uu = np.rint(np.nan_to_num(vu[:, 1], nan=-1e6))[:, None] + du.ravel()[None]
     inside = (vv >= 0) & (vv < H) & (uu >= 0) & (uu < W)
-    P = surface.world_points(np.where(inside, vv, 0).astype(np.int64), np.where(inside, uu, 0).astype(np.int64))
+    # in the camera frame (distances and planes do not depend on it); results mapped back to the world
+    P = surface.camera_points(np.where(inside, vv, 0).astype(np.int64), np.where(inside, uu, 0).astype(np.int64))
     ok = inside & np.isfinite(P[..., 2])
-    d = np.where(ok, np.linalg.norm(P - centres[:, None, :], axis=-1), np.inf)
+    rel0 = P - C_cam[:, None, :]
+    d = np.where(ok, np.einsum("msc,msc->ms", rel0, rel0), np.inf)
     nearest = np.argmin(d, axis=1)
     contact = P[np.arange(M), nearest]
     has = np.isfinite(d[np.arange(M), nearest])
     contact[~has] = np.nan
-    inr = ok & (np.linalg.norm(P - contact[:, None, :], axis=-1) < radius)
+    rel1 = P - contact[:, None, :]
+    with np.errstate(invalid="ignore"):
+        inr = ok & (np.einsum("msc,msc->ms", rel1, rel1) < radius * radius)
     cnt = inr.sum(axis=1)
     mean = (np.where(inr[..., None], P, 0.0)).sum(axis=1) / np.maximum(cnt, 1)[:, None]
     rel = np.where(inr[..., None], P - mean[:, None, :], 0.0)
     cov = np.einsum("msi,msj->mij", rel, rel) / np.maximum(cnt, 1)[:, None, None]
     _, vecs = np.linalg.eigh(cov)
     n = vecs[:, :, 0]
-    n = np.where((np.einsum("mc,mc->m", n, up) < 0)[:, None], -n, n)
+    n = np.where((np.einsum("mc,mc->m", n, up_cam) < 0)[:, None], -n, n)
     n[cnt < 3] = np.nan
+    Tw = surface.T_world_camera
+    contact = contact @ Tw[:3, :3].T + Tw[:3, 3]
+    n = n @ Tw[:3, :3].T
     return contact, n, cnt.astype(np.int64)

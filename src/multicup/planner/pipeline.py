@@ -325,15 +325,19 @@ def _plan_multi(cfg, gripper, grid, points, normals, clusters_job, surface_job, 
         else:
             # the sparse backend skips cells whose first two cups sit on voxels that face none of the
             # kernel's axes (they would fail the normal check below anyway)
-            hits = sparse_convolution(grid, kernels, kernel_voxel_ok(kernels.n_kernels, groups, axis_slot, table))
+            voxel_ok = kernel_voxel_ok(kernels.n_kernels, groups, axis_slot, table)
+            hits = sparse_convolution(grid, kernels, voxel_ok)
     with timer.stage("decode"):
         if hits.per == "orientation":  # dense: fold to one row per (kernel, cell)
             hits = kernel_level(hits, kernels, grid)
     counts["kernel_hits"] = len(hits)
     with timer.stage("normal_check"):
-        # drop the hits that no orientation group of their kernel accepts before expanding them
         hits = replace(hits, contacts=contact_voxels(hits, kernels, grid))
-        hits = hits.take(normal_prefilter(hits, hits.contacts, groups, axis_slot, table))
+        # drop the hits that no orientation group of their kernel accepts before expanding them; an
+        # optimisation only (the check per candidate below decides), skipped where nearly every voxel
+        # faces every kernel's axes (a scene of level tops), as it would then drop next to nothing
+        if cfg.backend == "dense" or voxel_ok.mean() < 0.75:
+            hits = hits.take(normal_prefilter(hits, hits.contacts, groups, axis_slot, table))
     counts["kernel_hits_normal_ok"] = len(hits)
     if len(hits) == 0:
         counts["normal_check"] = 0
@@ -440,7 +444,7 @@ def _validate_in_rank_order(cfg, gripper, cands, rank, order, surface, counts) -
     min_sep = _MIN_SEP_VOXELS * cfg.voxel_size_m
 
     keys = rank.key.tolist()
-    positions = cands.positions.tolist()
+    P = cands.positions
     min_sep2 = min_sep * min_sep
 
     def admissible(i: int) -> bool:  # plain Python: it runs for every candidate walked, most of them refused
@@ -449,14 +453,16 @@ def _validate_in_rank_order(cfg, gripper, cands, rank, order, surface, counts) -
             return True
         if len(prev) >= _PER_KEY:
             return False
-        x, y, z = positions[i]
+        x, y, z = P[i].tolist()
         return all((x - a) ** 2 + (y - b) ** 2 + (z - c) ** 2 >= min_sep2 for a, b, c in prev)
 
+    order_l = order.tolist()
+    n_order = len(order_l)
     pos = 0
-    while pos < len(order) and len(out) < want:
+    while pos < n_order and len(out) < want:
         batch = []
-        while pos < len(order) and len(batch) < _CHECK_BATCH:
-            i = int(order[pos])
+        while pos < n_order and len(batch) < _CHECK_BATCH:
+            i = order_l[pos]
             pos += 1
             if admissible(i):
                 batch.append(i)
@@ -473,7 +479,7 @@ def _validate_in_rank_order(cfg, gripper, cands, rank, order, surface, counts) -
             i = int(idx[j])
             if not admissible(i):
                 continue
-            kept.setdefault(keys[i], []).append(positions[i])
+            kept.setdefault(keys[i], []).append(P[i].tolist())
             act = cands.active[i]
             out.append(
                 Grasp(
