@@ -8,7 +8,9 @@ Orientations that share the gripper-axis bin *and* the integer kernel give the s
 result at every cell and the same normal-check outcome (the check compares the contact voxels with the
 shared axis), differing only in a sub-voxel rotation about the axis. They are merged into one
 *orientation group*, represented by its member whose gamma is closest to the group's circular mean.
-The raw per-orientation count of the paper is still reported (``counts["decoded_raw"]``).
+The raw per-orientation count of the paper is still reported (``counts["decoded_raw"]``, over the
+hits the planner decodes: those left by its normal filters and primary-key tiers, see
+``docs/algorithm.md``).
 """
 
 from __future__ import annotations

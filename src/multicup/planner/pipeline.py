@@ -356,12 +356,14 @@ def _plan_multi(cfg, gripper, grid, points, normals, clusters_job, surface_job, 
     # first, until max_exact_checks candidates passed: the ranking takes its top max_exact_checks by
     # primary key first, so candidates of lower tiers could never be ranked (same result, less work).
     parts = []
-    n_ok = 0
+    n_ok = n_decoded = n_raw = 0
     for tier in np.unique(prim_all)[::-1]:
         tier_rows = np.flatnonzero(prim_all == tier)
         with timer.stage("decode"):
-            idx, _ = expand_candidates(hits.take(tier_rows), kernels, groups)
+            idx, raw = expand_candidates(hits.take(tier_rows), kernels, groups)
             idx = CandidateIndex(idx.group, tier_rows[idx.row])
+        n_decoded += len(idx)
+        n_raw += raw
         with timer.stage("normal_check"):
             ok = voxel_normal_check(contacts[idx.row], axis_slot[idx.group], vnorm, axis_dirs, eps1, table)
         parts.append(idx.take(ok))
@@ -373,6 +375,8 @@ def _plan_multi(cfg, gripper, grid, points, normals, clusters_job, surface_job, 
         row = np.concatenate([p.row for p in parts])
         order = np.argsort(group * len(hits) + row, kind="stable")  # the order of the full expansion
         index = CandidateIndex(group[order], row[order])
+    counts["decoded"] = n_decoded
+    counts["decoded_raw"] = n_raw
     counts["normal_check"] = len(index)
     if len(index) == 0:
         return []
