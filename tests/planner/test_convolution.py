@@ -115,3 +115,17 @@ def test_sparse_contacts_single_key_sort_and_normal_prefilter_are_exact(seed, K,
 
     assert rows(hits, full, ok_full) == rows(sub, part, ok_part)
     assert set(np.flatnonzero(keep)) == set(full.row[ok_full].tolist())
+
+
+def test_empty_results_carry_empty_contacts():
+    grid = _grid(np.zeros((6, 6, 3), bool))
+    ks = build_kernels(_rotations(np.random.default_rng(0), 4), CUPS[2], 0.005)
+    h = sparse_convolution(grid, ks)
+    assert len(h) == 0 and h.contacts.shape == (0, 2)
+    occ = np.zeros((15, 3, 3), bool)
+    occ[2, 1, 1] = occ[12, 1, 1] = True
+    ks = build_kernels(rotation_zyz(np.zeros(1), np.zeros(1), np.zeros(1)), CUPS[2], 0.005)
+    none_ok = np.zeros((ks.n_kernels, 2), bool)  # no voxel faces the kernel's axes: nothing survives
+    h = sparse_convolution(_grid(occ), ks, none_ok)
+    assert len(h) == 0 and h.contacts.shape == (0, 2)
+    assert len(sparse_convolution(_grid(occ), ks, ~none_ok)) == 1

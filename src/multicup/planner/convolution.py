@@ -120,7 +120,8 @@ def sparse_convolution(grid: VoxelGrid, kernels: KernelSet, voxel_ok: np.ndarray
     """
     K = kernels.offsets.shape[1]
     occ = grid.occupied_indices()
-    empty = ConvHits(np.zeros(0, np.int64), np.zeros((0, 3), np.int64), np.zeros(0), np.zeros((0, K), bool), "kernel")
+    empty = ConvHits(np.zeros(0, np.int64), np.zeros((0, 3), np.int64), np.zeros(0), np.zeros((0, K), bool), "kernel",
+                     np.zeros((0, K), np.int64))
     if kernels.n_kernels == 0 or len(occ) < 2:
         return empty
     pad = 2 * kernels.half + 1  # p + off_k - off_a stays inside the padded grid
