@@ -231,6 +231,23 @@ def test_resume_continues_from_the_checkpoint(scenes, tmp_path):
         train(data, out, _tiny_config(epochs=4, crop_size=48, learning_rate=1e-4), resume=True)
 
 
+def test_init_fine_tunes_from_given_weights(scenes, tmp_path):
+    data, _ = scenes
+    first = train(data, tmp_path / "a.pt", _tiny_config(epochs=4, max_steps=8))
+    # fine-tuning starts where the given weights are: its first validation loss is that of those weights,
+    # which a fresh start with the same seed does not reproduce
+    tuned = train(data, tmp_path / "b.pt", _tiny_config(epochs=1, max_steps=1, learning_rate=1e-12), init=first.weights)
+    fresh = train(data, tmp_path / "c.pt", _tiny_config(epochs=1, max_steps=1, learning_rate=1e-12))
+    # (one step at a negligible learning rate still moves the BatchNorm running statistics a little)
+    best = first.history[first.best_epoch]["val_loss"]
+    assert tuned.history[0]["val_loss"] == pytest.approx(best, rel=1e-2)
+    assert abs(fresh.history[0]["val_loss"] - best) > 5 * abs(tuned.history[0]["val_loss"] - best)
+    assert json.loads(artifact_paths(tmp_path / "b.pt")[2].read_text())["init_weights"] == str(first.weights.resolve())
+    other = TINY_MODEL.model_copy(update={"base_width": TINY_MODEL.base_width * 2})
+    with pytest.raises(ModelError, match="architecture"):
+        train(data, tmp_path / "d.pt", _tiny_config(epochs=1, max_steps=1, model=other), init=first.weights)
+
+
 def test_no_validation_keeps_the_last_epoch(scenes, tmp_path):
     data, _ = scenes
     result = train(data, tmp_path / "nv.pt", _tiny_config(epochs=2, val_fraction=0.0, max_steps=4))
