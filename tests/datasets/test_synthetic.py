@@ -212,6 +212,9 @@ def test_cli_generate_writes_the_scenes(tmp_path, capsys):
         (["--n", "2", "--min-objects", "9", "--max-objects", "3"], "n_objects"),
         (["--n", "2", "--width", "4"], "width"),
         (["--n", "2", "--families", " , "], "at least one family"),
+        (["--n", "2", "--wall-slant", "10,70"], "bin_wall_slant_range_deg"),
+        (["--n", "2", "--camera-tilt", "0,85"], "camera_tilt_range_deg"),
+        (["--n", "2", "--wall-height", "0.1,0.5", "--camera-height", "0.4,0.6"], "camera_height_range_m"),
     ],
 )
 def test_cli_bad_input_is_a_clear_input_error(tmp_path, argv, match):
@@ -219,6 +222,26 @@ def test_cli_bad_input_is_a_clear_input_error(tmp_path, argv, match):
     with pytest.raises(InputError, match=match):
         args.func(args)
     assert not (tmp_path / "out").exists()  # nothing written before the settings are checked
+
+
+def test_cli_range_options_reach_the_scene(tmp_path):
+    pytest.importorskip("pybullet")
+    out = tmp_path / "slant"
+    args = _parser().parse_args(
+        ["scenes", "generate", "--n", "1", "--out", str(out), "--width", "80", "--height", "60", "--families", "box",
+         "--max-objects", "5", "--wall-slant", "12,20", "--wall-height", "0.2,0.25", "--camera-tilt", "30,35"]
+    )
+    assert args.func(args) == 0
+    meta = load_scene(out / "scene_00000.json").metadata
+    assert 12 <= meta["bin"]["wall_slant_deg"] <= 20 and 0.2 <= meta["bin"]["inner_size_m"][2] <= 0.25
+    assert 30 <= meta["camera"]["tilt_deg"] <= 35
+
+
+@pytest.mark.parametrize("text", ["10", "a,b", "20,10", "1,2,3", "nan,1"])
+def test_cli_range_option_needs_two_ordered_numbers(text, capsys):
+    with pytest.raises(SystemExit):
+        _parser().parse_args(["scenes", "generate", "--n", "1", "--out", "x", "--wall-slant", text])
+    assert "expected" in capsys.readouterr().err
 
 
 def test_cli_refuses_an_output_file(tmp_path):
