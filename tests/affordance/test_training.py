@@ -231,6 +231,26 @@ def test_resume_continues_from_the_checkpoint(scenes, tmp_path):
         train(data, out, _tiny_config(epochs=4, crop_size=48, learning_rate=1e-4), resume=True)
 
 
+def test_soft_dice_loss_known_answers_and_a_run_with_it(scenes, tmp_path):
+    from multicup.affordance.training import soft_dice_loss
+
+    t = torch.zeros(2, 2, 8, 8)
+    t[:, :, 2:6, 2:6] = 1
+    v = torch.ones(2, 8, 8, dtype=torch.bool)
+    good = (t * 2 - 1) * 30
+    assert float(soft_dice_loss(good, t, v)) == pytest.approx(0.0, abs=1e-6)
+    assert float(soft_dice_loss(-good, t, v)) > 0.95
+    half = good.clone()
+    half[:, :, 2:4] = -30  # half of the mask missed: Dice 2/3
+    assert float(soft_dice_loss(half, t, v)) == pytest.approx(1 - (2 * 8 + 1) / (8 + 16 + 1), abs=1e-4)
+    v2 = v.clone()
+    v2[:, 2:4] = False  # the missed half is not valid: it does not count
+    assert float(soft_dice_loss(half, t, v2)) == pytest.approx(0.0, abs=1e-4)
+    data, _ = scenes
+    r = train(data, tmp_path / "dice.pt", _tiny_config(epochs=2, max_steps=4, dice_weight=1.0))
+    assert r.history[-1]["steps"] == 4 and np.isfinite(r.history[-1]["train_loss"])
+
+
 def test_init_fine_tunes_from_given_weights(scenes, tmp_path):
     data, _ = scenes
     first = train(data, tmp_path / "a.pt", _tiny_config(epochs=4, max_steps=8))

@@ -49,6 +49,7 @@ __all__ = [
     "split_scenes",
     "SceneDataset",
     "masked_bce",
+    "soft_dice_loss",
     "top_percent_precision",
     "mask_iou",
     "init_model",
@@ -82,6 +83,9 @@ class TrainConfig(BaseModel):
     )
     zoom_max: float = Field(
         2.0, ge=1.0, le=8.0, description="augmentation: largest zoom factor; a zoom by s in U[1, zoom_max] crops H/s x W/s and resamples it to H x W (a camera with s x the focal length)"
+    )
+    dice_weight: float = Field(
+        0.0, ge=0.0, le=10.0, description="weight of a soft Dice loss on the affordance (quality x approachability) against the affordable mask, added to the BCE of the two maps (sharper mask borders; 0 = BCE only)"
     )
     seed: int = Field(0, ge=0)
     val_fraction: float = Field(0.2, ge=0.0, lt=1.0)
@@ -306,6 +310,22 @@ def masked_bce(logits: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) 
     w = valid[:, None].to(loss.dtype)
     per_map = (loss * w).sum(dim=(0, 2, 3)) / w.sum(dim=(0, 2, 3)).clamp_min(1.0)
     return per_map.sum()
+
+
+def soft_dice_loss(logits: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """``1 - soft Dice`` of the predicted affordance ``sigmoid(q) sigmoid(a)`` against the affordable mask
+    ``target_q target_a > 0``, over the valid pixels of each image, averaged over the batch.
+
+    Parameters
+    ----------
+    logits, target : (B, 2, H, W) float (quality, approachability); valid : (B, H, W) bool
+    """
+    p = torch.sigmoid(logits[:, 0].float()) * torch.sigmoid(logits[:, 1].float())
+    t = ((target[:, 0] * target[:, 1]) > 0).float()
+    w = valid.float()
+    inter = (p * t * w).sum(dim=(1, 2))
+    denom = (p * w).sum(dim=(1, 2)) + (t * w).sum(dim=(1, 2))
+    return (1.0 - (2.0 * inter + 1.0) / (denom + 1.0)).mean()
 
 
 def top_percent_precision(
@@ -560,6 +580,8 @@ def train(
             with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=config.bf16):
                 logits = model(x)
             loss = masked_bce(logits, y, v)
+            if config.dice_weight > 0:
+                loss = loss + config.dice_weight * soft_dice_loss(logits, y, v)
             set_lr(step)
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
