@@ -47,17 +47,19 @@ def run(args: argparse.Namespace) -> int:
     # the workspace a cell would configure: the bin's footprint (the analytic backend cannot tell the
     # floor around the bin from an object top; the network is trained to)
     bin_mask = scene.segmentation >= 0
-    source = args.affordance
+
+    def analytic():
+        aff, desc = compute_affordance("analytic", obs.depth, intr, obs.T_world_camera, mask=bin_mask)
+        return aff, desc + " (bin workspace mask)"
+
     try:
-        if source == "analytic":
-            aff, desc = compute_affordance("analytic", obs.depth, intr, obs.T_world_camera, mask=bin_mask)
-            desc += " (bin workspace mask)"
+        if args.affordance == "analytic":
+            aff, desc = analytic()
         else:
-            aff, desc = compute_affordance(source, obs.depth, intr, obs.T_world_camera)
+            aff, desc = compute_affordance(args.affordance, obs.depth, intr, obs.T_world_camera)
     except ModelError as exc:
         console.print(f"[yellow]note:[/] {exc}; using the analytic backend with the bin workspace mask instead")
-        aff, desc = compute_affordance("analytic", obs.depth, intr, obs.T_world_camera, mask=bin_mask)
-        desc += " (bin workspace mask)"
+        aff, desc = analytic()
     result = plan(obs, aff, gripper)
     out = Path(args.out)
     atomic_write_with(out / "scene.npz", lambda f: np.savez_compressed(

@@ -99,6 +99,22 @@ class Intrinsics:
         out[..., 2] = z
         return out
 
+    def unproject_pixels(self, depth: np.ndarray, vv: np.ndarray, uu: np.ndarray) -> np.ndarray:
+        """Back-project only the integer pixels ``(vv, uu)`` (equal shapes S) of a depth image.
+
+        Returns
+        -------
+        (*S, 3) float64, metres, camera frame: the same numbers as ``unproject(depth)[vv, uu]`` (NaN
+        where the depth is invalid).
+        """
+        d = np.asarray(depth, dtype=np.float64)[vv, uu]
+        z = np.where(d > 0, d, np.nan)
+        out = np.empty(z.shape + (3,))
+        np.divide((uu - self.cx) * z, self.fx, out=out[..., 0])
+        np.divide((vv - self.cy) * z, self.fy, out=out[..., 1])
+        out[..., 2] = z
+        return out
+
     def project(self, points_cam: np.ndarray) -> np.ndarray:
         """Project camera-frame points to pixel coordinates.
 

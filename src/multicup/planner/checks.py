@@ -16,6 +16,7 @@ Two levels:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -95,7 +96,7 @@ class SceneSurface:
     intrinsics: Intrinsics
     T_world_camera: np.ndarray
 
-    @property
+    @cached_property
     def T_camera_world(self) -> np.ndarray:
         """(4, 4) float64, the inverse of ``T_world_camera``."""
         R, t = self.T_world_camera[:3, :3], self.T_world_camera[:3, 3]
@@ -111,16 +112,8 @@ class SceneSurface:
 
     def camera_points(self, vv: np.ndarray, uu: np.ndarray) -> np.ndarray:
         """The organised cloud at integer pixels ``(vv, uu)`` (equal shapes S), camera frame: (*S, 3)
-        float64 metres, NaN where the depth is invalid (the same numbers as
-        :meth:`multicup.geometry.camera.Intrinsics.unproject` of the whole image)."""
-        d = self.depth[vv, uu]
-        z = np.where(d > 0, d, np.nan)
-        K = self.intrinsics
-        out = np.empty(z.shape + (3,))
-        np.divide((uu - K.cx) * z, K.fx, out=out[..., 0])
-        np.divide((vv - K.cy) * z, K.fy, out=out[..., 1])
-        out[..., 2] = z
-        return out
+        float64 metres, NaN where the depth is invalid (:meth:`Intrinsics.unproject_pixels`)."""
+        return self.intrinsics.unproject_pixels(self.depth, vv, uu)
 
     def world_points(self, vv: np.ndarray, uu: np.ndarray) -> np.ndarray:
         """The cloud at integer pixels ``(vv, uu)``, world frame, metres (NaN invalid)."""

@@ -13,6 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
+from multicup.geometry.transforms import apply_rotation, apply_transform
+
 
 @dataclass(frozen=True)
 class Clusters:
@@ -43,7 +45,11 @@ class Clusters:
         return out
 
 
-def mask_region(mask: np.ndarray, margin_px: int = 16) -> tuple[int, int, int, int] | None:
+#: Pixels around the affordable pixels' bounding box that the regions may grow through.
+CLUSTER_MARGIN_PX = 16
+
+
+def mask_region(mask: np.ndarray, margin_px: int = CLUSTER_MARGIN_PX) -> tuple[int, int, int, int] | None:
     """``(r0, r1, c0, c1)``: the bounding box of ``mask`` grown by ``margin_px`` (clipped to the image),
     or None for an empty mask. Only this region is looked at by :func:`cluster_affordable`."""
     H, W = mask.shape
@@ -61,7 +67,7 @@ def cluster_affordable(
     surface: np.ndarray | None = None,
     jump_m: float = 0.004,
     crease_deg: float = 25.0,
-    margin_px: int = 16,
+    margin_px: int = CLUSTER_MARGIN_PX,
     T_world_frame: np.ndarray | None = None,
 ) -> Clusters:
     """Label the affordable pixels by the surface region they lie on.
@@ -155,9 +161,8 @@ def cluster_affordable(
     _, vecs = np.linalg.eigh(cov_t) if L else (None, np.zeros((0, 3, 3)))
     axes = vecs[:, :, -1] if L else np.zeros((0, 3))
     if T_world_frame is not None:
-        R, t = np.asarray(T_world_frame, np.float64)[:3, :3], np.asarray(T_world_frame, np.float64)[:3, 3]
-        centres = centres @ R.T + t
-        axes = axes @ R.T
+        centres = apply_transform(T_world_frame, centres)
+        axes = apply_rotation(T_world_frame, axes)
     return Clusters(label_map, centres, axes, sizes.astype(np.int64))
 
 

@@ -15,7 +15,7 @@ a zero-padded convolution).
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -74,8 +74,7 @@ class ConvHits:
         rows = np.concatenate([np.arange(starts[u], ends[u]) for u in ok]) if len(ok) else np.zeros(0, np.int64)
         rows = order[rows.astype(np.int64)]
         orient = np.repeat(np.arange(len(ok)), n_rows)
-        c = None if self.contacts is None else self.contacts[rows]
-        return ConvHits(orient, self.cell[rows], self.res[rows], self.active[rows], "orientation", c).sorted()
+        return replace(self.take(rows), source=orient, per="orientation").sorted()
 
     def sort_key(self) -> np.ndarray:
         """(N,) int64 whose ascending order is the lexicographic order of (source, cell x, y, z)."""
@@ -89,12 +88,14 @@ class ConvHits:
         return self.take(np.argsort(self.sort_key(), kind="stable"))
 
 
-def _padded_occupancy(grid: VoxelGrid, pad: int) -> tuple[np.ndarray, tuple[int, int, int]]:
+def _padded_ids(grid: VoxelGrid, pad: int) -> tuple[np.ndarray, tuple[int, int, int]]:
+    """The grid's occupied-voxel ids (:attr:`VoxelGrid.id_grid`, -1 = empty) inside an empty border of
+    ``pad`` cells, flattened; and the padded shape."""
     X, Y, Z = grid.shape
     shape = (X + 2 * pad, Y + 2 * pad, Z + 2 * pad)
-    Vp = np.zeros(shape, dtype=bool)
-    Vp[pad : pad + X, pad : pad + Y, pad : pad + Z] = grid.occupancy
-    return Vp.reshape(-1), shape
+    Ip = np.full(shape, -1, dtype=np.int32)
+    Ip[pad : pad + X, pad : pad + Y, pad : pad + Z] = grid.id_grid
+    return Ip.reshape(-1), shape
 
 
 def sparse_convolution(grid: VoxelGrid, kernels: KernelSet, voxel_ok: np.ndarray | None = None) -> ConvHits:
@@ -125,7 +126,8 @@ def sparse_convolution(grid: VoxelGrid, kernels: KernelSet, voxel_ok: np.ndarray
     if kernels.n_kernels == 0 or len(occ) < 2:
         return empty
     pad = 2 * kernels.half + 1  # p + off_k - off_a stays inside the padded grid
-    Vp, pshape = _padded_occupancy(grid, pad)
+    Ip, pshape = _padded_ids(grid, pad)
+    Vp = Ip >= 0
     strides = np.array([pshape[1] * pshape[2], pshape[2], 1], dtype=np.int64)
     occ_lin = (occ + pad) @ strides  # (P,)
     off_lin = kernels.offsets @ strides  # (U, K)
@@ -151,11 +153,6 @@ def sparse_convolution(grid: VoxelGrid, kernels: KernelSet, voxel_ok: np.ndarray
     u_idx = owner // len(pa)
     pair = owner % len(pa)
     a, b = pa[pair], pb[pair]
-    # occupied-voxel id of every padded cell (-1 = empty)
-    X, Y, Z = grid.shape
-    Ip = np.full(pshape, -1, dtype=np.int32)
-    Ip[pad : pad + X, pad : pad + Y, pad : pad + Z] = grid.id_grid
-    Ip = Ip.reshape(-1)
     if voxel_ok is not None:
         # the partner voxel of every listed p, once per difference, then the kernel's verdict on both
         q_of = Ip[occ_lin[p_of] + d_uniq[d_of]].astype(np.int64)
@@ -175,6 +172,7 @@ def sparse_convolution(grid: VoxelGrid, kernels: KernelSet, voxel_ok: np.ndarray
     before_b = ((np.int64(1) << pb) - 1) & ~(np.int64(1) << pa)  # per pair: cups < b other than a
     keep = (bits & before_b[pair]) == 0
     # and only TCP cells inside the grid (the padded border holds none)
+    X, Y, Z = grid.shape
     inner = np.zeros(pshape, bool)
     inner[pad : pad + X, pad : pad + Y, pad : pad + Z] = True
     keep &= inner.reshape(-1)[m_lin]

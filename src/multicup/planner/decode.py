@@ -15,7 +15,7 @@ hits the planner decodes: those left by its normal filters and primary-key tiers
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -95,8 +95,7 @@ def kernel_level(hits: ConvHits, kernels: KernelSet, grid: VoxelGrid) -> ConvHit
     X, Y, Z = grid.shape
     key = ((kern * X + hits.cell[:, 0]) * Y + hits.cell[:, 1]) * Z + hits.cell[:, 2]
     _, first = np.unique(key, return_index=True)
-    c = None if hits.contacts is None else hits.contacts[first]
-    return ConvHits(kern[first], hits.cell[first], hits.res[first], hits.active[first], "kernel", c).sorted()
+    return replace(hits.take(first), source=kern[first], per="kernel").sorted()
 
 
 @dataclass(frozen=True)
@@ -200,12 +199,6 @@ def kernel_voxel_ok(n_kernels: int, groups: OrientationGroups, group_axis_slot: 
     merged = np.bitwise_or.reduceat(cols, starts, axis=0)  # (bitwise on packed bytes: far faster than bool)
     out[kern[starts]] = np.unpackbits(merged, axis=1, count=n_vox).view(bool)
     return out
-
-
-def count_candidates(hits: ConvHits, kernels: KernelSet, groups: OrientationGroups) -> tuple[int, int]:
-    """(candidates, per-orientation candidates) that :func:`expand_candidates` would list for ``hits``."""
-    per_kernel = np.bincount(hits.source, minlength=kernels.n_kernels)
-    return int(per_kernel[groups.kernel].sum()), int(per_kernel[kernels.orientation_kernel].sum())
 
 
 def expand_candidates(hits: ConvHits, kernels: KernelSet, groups: OrientationGroups) -> tuple[CandidateIndex, int]:

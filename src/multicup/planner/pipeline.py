@@ -20,7 +20,7 @@ from multicup.geometry.voxels import voxelize
 from multicup.gripper import GripperSpec
 from multicup.planner.checks import SceneSurface, exact_checks, normal_table, voxel_mean_normals, voxel_normal_check
 from multicup.geometry.voxels import occupied_ids, voxel_means
-from multicup.planner.clustering import cluster_affordable, mask_region, voxel_labels
+from multicup.planner.clustering import CLUSTER_MARGIN_PX, cluster_affordable, mask_region, voxel_labels
 from multicup.planner.convolution import dense_convolution, sparse_convolution
 from multicup.planner.decode import (
     CandidateIndex, contact_voxels, expand_candidates, kernel_voxel_ok, group_orientations, kernel_level, materialize, normal_prefilter,
@@ -29,8 +29,8 @@ from multicup.planner.kernels import build_kernels
 from multicup.planner.orientations import sample_orientations
 from multicup.planner.refine import refine_grasps
 from multicup.planner.ranking import (
-    lattice_primary, lattice_scores, normal_alignment, normal_alignment_sums, primary_threshold, rank_order, score,
-    top_candidates,
+    lattice_primary, lattice_scores, normal_alignment, normal_alignment_sums, primary_key, primary_threshold, rank_order,
+    score, top_candidates,
 )
 from multicup.planner.single_cup import plan_single_cup
 from multicup.geometry.camera import Intrinsics
@@ -115,19 +115,16 @@ class AffordableCloud:
         return apply_rotation(self.T_world_camera, self.normals_cam)
 
 
-#: Pixels around the affordable pixels' bounding box where the front end computes normals, beyond the
-#: smoothing window and the normal's differences: the clustering's margin (``mask_region``'s default).
-_CLUSTER_MARGIN_PX = 16
-
-
 def affordable_cloud(observation: Observation, affordance: np.ndarray, cfg: PlannerConfig) -> AffordableCloud:
     """Estimate image-space normals around the affordable pixels and select those with valid normals."""
     T = np.asarray(observation.T_world_camera, np.float64)
     depth = np.asarray(observation.depth, np.float64)
     K = observation.intrinsics
     H, W = depth.shape
+    # normals are needed wherever the clustering looks (its margin around the affordable pixels), and
+    # they are exact there when the box also holds the smoothing window and the difference step
     reach = cfg.normal_window_px // 2 + cfg.normal_step_px + 1
-    region = mask_region((affordance > cfg.affordance_threshold) & (depth > 0), _CLUSTER_MARGIN_PX + reach)
+    region = mask_region((affordance > cfg.affordance_threshold) & (depth > 0), CLUSTER_MARGIN_PX + reach)
     depth_s = np.full((H, W), np.nan, np.float32)
     normals_cam = np.full((H, W, 3), np.nan, np.float32)
     mask = np.zeros((H, W), bool)
@@ -139,20 +136,9 @@ def affordable_cloud(observation: Observation, affordance: np.ndarray, cfg: Plan
         normals_cam[crop] = normals_from_depth(depth[crop], K_crop, cfg.normal_step_px, cfg.normal_window_px, depth_s[crop])
         mask[crop] = (depth[crop] > 0) & np.isfinite(normals_cam[crop][..., 0]) & (affordance[crop] > cfg.affordance_threshold)
     vv, uu = np.nonzero(mask)
-    surface_pts = _unproject_pixels(depth, K, vv, uu)
+    surface_pts = K.unproject_pixels(depth, vv, uu)
     return AffordableCloud(depth, K, T, region, normals_cam, mask, depth_s,
                            apply_transform(T, surface_pts), apply_rotation(T, normals_cam[vv, uu]))
-
-
-def _unproject_pixels(depth: np.ndarray, K: Intrinsics, vv: np.ndarray, uu: np.ndarray) -> np.ndarray:
-    """Camera-frame points (N, 3) at pixels ``(vv, uu)``, the same numbers as ``K.unproject(depth)[vv, uu]``."""
-    z = depth[vv, uu]
-    z = np.where(z > 0, z, np.nan)
-    out = np.empty((len(z), 3))
-    np.divide((uu - K.cx) * z, K.fx, out=out[:, 0])
-    np.divide((vv - K.cy) * z, K.fy, out=out[:, 1])
-    out[:, 2] = z
-    return out
 
 
 def default_current_pose(observation: Observation) -> np.ndarray:
@@ -320,12 +306,12 @@ def _plan_multi(cfg, gripper, grid, points, normals, clusters_job, surface_job, 
         axis_dirs[axis_slot] = samples.rotations[groups.representative, :, 2]
         table = normal_table(vnorm, axis_dirs, eps1)
     with timer.stage("convolution"):
+        voxel_ok = kernel_voxel_ok(kernels.n_kernels, groups, axis_slot, table)
         if cfg.backend == "dense":
             hits = dense_convolution(grid, kernels, device=cfg.device, max_chunk_cells=cfg.dense_chunk_cells)
         else:
             # the sparse backend skips cells whose first two cups sit on voxels that face none of the
             # kernel's axes (they would fail the normal check below anyway)
-            voxel_ok = kernel_voxel_ok(kernels.n_kernels, groups, axis_slot, table)
             hits = sparse_convolution(grid, kernels, voxel_ok)
     with timer.stage("decode"):
         if hits.per == "orientation":  # dense: fold to one row per (kernel, cell)
@@ -336,7 +322,7 @@ def _plan_multi(cfg, gripper, grid, points, normals, clusters_job, surface_job, 
         # drop the hits that no orientation group of their kernel accepts before expanding them; an
         # optimisation only (the check per candidate below decides), skipped where nearly every voxel
         # faces every kernel's axes (a scene of level tops), as it would then drop next to nothing
-        if cfg.backend == "dense" or voxel_ok.mean() < 0.75:
+        if voxel_ok.mean() < 0.75:
             hits = hits.take(normal_prefilter(hits, hits.contacts, groups, axis_slot, table))
     counts["kernel_hits_normal_ok"] = len(hits)
     if len(hits) == 0:
@@ -430,7 +416,7 @@ def _rerank_by_footprint(refined: list, cfg: PlannerConfig) -> list[Grasp]:
     for i, (g, ok, mean_angle) in enumerate(refined):
         base = g.score - g.scores.get("J_align", 0.0)
         align = -(1.0 - np.cos(mean_angle)) / (1.0 - np.cos(eps1)) if cfg.rank_normal_alignment else 0.0
-        prim = g.n_objects * (len(g.active_cups) + 1) + (int(g.active_cups.sum()) if cfg.prefer_more_cups else 0)
+        prim = primary_key(g.n_objects, int(g.active_cups.sum()), len(g.active_cups), cfg.prefer_more_cups)
         keys.append((-prim, -int(ok), -(base + align), i))
     return [refined[k[-1]][0] for k in sorted(keys)]
 

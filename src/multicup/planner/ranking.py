@@ -60,8 +60,14 @@ class Scores:
 
     def primary(self, prefer_more_cups: bool = True) -> np.ndarray:
         """Integer rank key before ``J``: ``maxObj`` (then active cups): (N,) int64, higher is better."""
-        K1 = self.labels.shape[1] + 1 if self.labels.ndim == 2 else 1
-        return self.max_obj * K1 + (self.n_active if prefer_more_cups else 0)
+        K = self.labels.shape[1] if self.labels.ndim == 2 else 0
+        return primary_key(self.max_obj, self.n_active, K, prefer_more_cups)
+
+
+def primary_key(max_obj, n_active, n_cups: int, prefer_more_cups: bool = True):
+    """The rank key before ``J``: ``maxObj`` first, then (``prefer_more_cups``) the active cups with a
+    contact label; integer(s), higher is better. Shared by every stage that orders candidates."""
+    return max_obj * (n_cups + 1) + (n_active if prefer_more_cups else 0)
 
 
 def normal_alignment(contact_normals: np.ndarray, active: np.ndarray, axis: np.ndarray, eps1: float) -> np.ndarray:
@@ -171,7 +177,6 @@ def lattice_scores(
     scale: float,
     prefer_more_cups: bool = True,
     chunk: int = 262_144,
-    _dedupe: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Lattice-level primary key and ``J`` of kernel hits (the contact voxels' centroids stand in for the
     cup centres). Hits are shared by every orientation group of their kernel, so this runs once per hit.
@@ -191,7 +196,7 @@ def lattice_scores(
     so rows with the same tuple (other kernels and cells touching the same voxels) are scored once.
     """
     M = len(contacts)
-    if _dedupe and M and np.array_equal(active, contacts >= 0):
+    if M and np.array_equal(active, contacts >= 0):
         base = int(contacts.max()) + 2
         K = contacts.shape[1]
         if base ** K < 2**62:
@@ -199,11 +204,16 @@ def lattice_scores(
             for k in range(K):
                 key = key * base + (contacts[:, k] + 1)
             _, first, inv = np.unique(key, return_index=True, return_inverse=True)
-            if len(first) < M:
-                p, j = lattice_scores(contacts[first], active[first], voxel_label, voxel_centroid, centres, axes, scale,
-                                      prefer_more_cups, chunk, _dedupe=False)
-                inv = inv.reshape(-1)
-                return p[inv], j[inv]
+            p, j = _score_rows(contacts[first], active[first], voxel_label, voxel_centroid, centres, axes, scale,
+                               prefer_more_cups, chunk)
+            inv = inv.reshape(-1)
+            return p[inv], j[inv]
+    return _score_rows(contacts, active, voxel_label, voxel_centroid, centres, axes, scale, prefer_more_cups, chunk)
+
+
+def _score_rows(contacts, active, voxel_label, voxel_centroid, centres, axes, scale, prefer_more_cups, chunk):
+    """:func:`lattice_scores` of every row, in chunks."""
+    M = len(contacts)
     prim = np.empty(M, np.int64)
     J = np.empty(M)
     for c0 in range(0, M, chunk):
@@ -223,7 +233,7 @@ def lattice_primary(contacts: np.ndarray, voxel_label: np.ndarray, prefer_more_c
     new = srt >= 0
     new[:, 1:] &= srt[:, 1:] != srt[:, :-1]
     max_obj = new.sum(axis=1).astype(np.int64)
-    return max_obj * (K + 1) + ((lab >= 0).sum(axis=1) if prefer_more_cups else 0)
+    return primary_key(max_obj, (lab >= 0).sum(axis=1), K, prefer_more_cups)
 
 
 def primary_threshold(primary: np.ndarray, n_top: int) -> int | None:

@@ -308,12 +308,6 @@ def _static_box(client: SimClient, half_extents, position, rgba, quaternion_xyzw
     return body
 
 
-def p_quat_axis(axis, angle_rad: float) -> tuple[float, float, float, float]:
-    """``quaternion_xyzw`` of a rotation by ``angle_rad`` about a unit ``axis``."""
-    h = angle_rad / 2
-    return (axis[0] * math.sin(h), axis[1] * math.sin(h), axis[2] * math.sin(h), math.cos(h))
-
-
 def build_bin(client: SimClient, spec: BinSpec, *, ground: bool = True) -> tuple[tuple[int, ...], int | None]:
     """Add the tote (floor + 4 walls, static boxes) and optionally a ground plane under it.
 
@@ -330,7 +324,7 @@ def build_bin(client: SimClient, spec: BinSpec, *, ground: bool = True) -> tuple
     floor = _static_box(client, (ix / 2 + t, iy / 2 + t, t / 2), (0, 0, -t / 2), _BIN_RGBA)
     walls = []
     a = math.radians(spec.wall_slant_deg)
-    if a == 0.0:
+    if a == 0.0:  # the original layout, kept so that the vertical-wall datasets render byte for byte as before
         for sx in (1, -1):
             walls.append(_static_box(client, (t / 2, iy / 2 + t, h / 2), (sx * (ix / 2 + t / 2), 0, h / 2), _BIN_RGBA))
         for sy in (1, -1):
@@ -344,11 +338,11 @@ def build_bin(client: SimClient, spec: BinSpec, *, ground: bool = True) -> tuple
         off = h / 2 * math.tan(a) + t / 2 * math.cos(a)
         zc = h / 2 - t / 2 * math.sin(a)
         for sx in (1, -1):
-            q = p_quat_axis((0.0, 1.0, 0.0), sx * a)
+            q = client.p.getQuaternionFromAxisAngle((0.0, 1.0, 0.0), sx * a)
             walls.append(_static_box(client, (t / 2, iy / 2 + grow + t, half_len),
                                      (sx * (ix / 2 + off), 0, zc), _BIN_RGBA, q))
         for sy in (1, -1):
-            q = p_quat_axis((1.0, 0.0, 0.0), -sy * a)
+            q = client.p.getQuaternionFromAxisAngle((1.0, 0.0, 0.0), -sy * a)
             walls.append(_static_box(client, (ix / 2 + grow + t, t / 2, half_len),
                                      (0, sy * (iy / 2 + off), zc), _BIN_RGBA, q))
     ground_id = None
