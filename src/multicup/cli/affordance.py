@@ -53,8 +53,8 @@ def _register_train(sub) -> None:
     p.add_argument("--init", default=None, metavar="WEIGHTS", help="fine-tune: start from these weights (same architecture) instead of a fresh model")
     p.add_argument("--lr-schedule", choices=("constant", "cosine"), default="constant", help="learning-rate schedule (default: constant)")
     p.add_argument("--zoom", type=float, default=0.0, metavar="P", help="zoom augmentation: share of images replaced by a random zoom (default: 0)")
-    p.add_argument("--dice-weight", type=float, default=0.0, metavar="W", help="add W x a soft Dice loss on the affordance mask to the BCE (default: 0)")
     p.add_argument("--zoom-max", type=float, default=2.0, metavar="S", help="largest zoom factor of the augmentation (default: 2)")
+    p.add_argument("--dice-weight", type=float, default=0.0, metavar="W", help="add W x a soft Dice loss on the affordance mask to the BCE (default: 0)")
     p.set_defaults(func=run_train)
 
 
