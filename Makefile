@@ -1,10 +1,11 @@
 # Two commands set everything up on a fresh machine:
 #   make demo   - create .venv if missing, install multicup (torch pinned by constraints.txt), run the demo
-#   make test   - same install, then the test suite
+#   make test   - same install plus the ray extra (one test runs trials on a local Ray instance), then the test suite
 PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.multicup-installed
+TEST_STAMP := $(VENV)/.multicup-test-extras
 PYTEST_ARGS ?=
 
 .PHONY: install demo test test-slow bench clean
@@ -19,13 +20,18 @@ $(STAMP): pyproject.toml constraints.txt | $(PY)
 
 install: $(STAMP)
 
+# the tests also run the picking cell on a local Ray instance (the optional ray extra)
+$(TEST_STAMP): $(STAMP)
+	$(PY) -m pip install -q -c constraints.txt -e '.[dev,sim,ray]'
+	@touch $(TEST_STAMP)
+
 demo: install
 	$(VENV)/bin/multicup demo --out out/demo
 
-test: install
+test: $(TEST_STAMP)
 	$(PY) -m pytest $(PYTEST_ARGS)
 
-test-slow: install
+test-slow: $(TEST_STAMP)
 	$(PY) -m pytest -m slow $(PYTEST_ARGS)
 
 bench: install

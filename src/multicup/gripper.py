@@ -4,8 +4,9 @@ A gripper is data, not a class: one YAML file per hardware model. Cup centres ar
 gripper frame: origin at the tool centre point (TCP), cups in the gripper's x-y plane (coplanar with
 the TCP, the paper's assumption), gripper axis z (``n_g``) pointing out of the grasped surface.
 
-Bundled presets (``multicup/data/grippers``): ``two-cup`` (cups at x = +-25 mm) and ``four-cup``
-(a 2x2 square of 50 mm pitch), both with 10 mm cup radius. The paper gives no dimensions; these are
+Bundled presets (``multicup/data/grippers``): ``two-cup`` (cups at x = +-25 mm), ``four-cup``
+(a 2x2 square of 50 mm pitch) and ``two-cup-wide`` (cups at x = +-35 mm, for fruit-sized objects in
+the picking cell), all with 10 mm cup radius. The paper gives no dimensions; these are
 typical of compact multi-cup end effectors (see docs/algorithm.md).
 """
 

@@ -76,6 +76,26 @@ def test_object_sets_and_mass_limit():
     assert {"cylinder", "box", "mug", "bowl"} <= {d.shape for d in daily}
     light = [sample_set_object("boxes", rng, max_mass_kg=0.3) for _ in range(30)]
     assert max(b.mass_kg for b in light) <= 0.3
+    # boxes and fruits come from the product catalogues, each edge within +-3 % (fruits +-8 %)
+    from multicup.cell.object_sets import FRUITS, RETAIL_BOXES
+
+    items = {b.name: b for b in RETAIL_BOXES}
+    for b in light:
+        ratio = np.asarray(b.size_m) / np.asarray(items[b.name].size_m)
+        assert np.all((ratio >= 0.97 - 1e-9) & (ratio <= 1.03 + 1e-9))
+    kinds = {k.name: k for k in FRUITS}
+    for f in fruits:
+        k = kinds[f.name]
+        if k.shape == "sphere":
+            assert k.diameter_m[0] <= f.size_m[0] <= k.diameter_m[1] and len(set(f.size_m)) == 1
+        else:
+            assert np.allclose(np.asarray(f.size_m) / np.asarray(k.axes_m), f.size_m[0] / k.axes_m[0])
+        assert f.mass_kg == pytest.approx(math.pi / 6 * np.prod(f.size_m) * k.density)
+    # 50 boxes or fruits fit in the bin at once (as in the paper): well under half its volume
+    boxes = [sample_set_object("boxes", rng) for _ in range(50)]
+    assert sum(np.prod(b.size_m) for b in boxes) < 0.5 * 0.6 * 0.4 * 0.2
+    with pytest.raises(InputError):
+        sample_set_object("cars", rng)
     cfg = CellConfig()
     assert cfg.n_objects == 50 and CellConfig(objects="daily").n_objects == 51
     assert cfg.mass_limit_kg(cfg.load_gripper()) == pytest.approx(60_000 * math.pi * 1e-4 / (2 * 9.81))
@@ -242,3 +262,35 @@ def test_trial_streams_do_not_depend_on_the_planner():
     c = trial_rng(0, 2, "boxes", 0).random(3)
     np.testing.assert_array_equal(a, b)
     assert not np.array_equal(a, c)
+
+
+@pytest.mark.slow
+def test_ray_runs_the_same_trial_function_with_the_same_outcome(tmp_path, monkeypatch):
+    """``--ray`` on a local Ray instance: the same trials, the same records as the process pool."""
+    pytest.importorskip("ray", reason="needs Ray (pip install multicup[ray])")
+    import ray
+
+    import multicup.cli.simulate as sim
+
+    orig = sim.cell_configs
+    monkeypatch.setattr(sim, "cell_configs", lambda a: {k: c.model_copy(update={"planner": SMALL["planner"]})
+                                                         for k, c in orig(a).items()})
+    pool, on_ray = tmp_path / "pool", tmp_path / "ray"
+    args = _small_args(pool, "--workers", "2")
+    assert args.func(args) == 0
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        args = _small_args(on_ray, "--ray", "--workers", "2")
+        assert args.func(args) == 0
+    finally:
+        ray.shutdown()
+
+    def strip(rows):
+        return sorted(({k: v for k, v in r.items() if k not in TIMING_KEYS} for r in rows),
+                      key=lambda r: json.dumps(r, sort_keys=True))
+
+    trials = read_jsonl(on_ray / "trials.jsonl")
+    assert len(trials) == 2 and {t["planner"] for t in trials} == {"single", "multi"}
+    assert strip(trials) == strip(read_jsonl(pool / "trials.jsonl"))
+    assert strip(read_jsonl(on_ray / "attempts.jsonl")) == strip(read_jsonl(pool / "attempts.jsonl"))
+    assert (on_ray / "report.md").is_file()

@@ -13,8 +13,9 @@ test each cup's seal -> retreat along ``n_g`` -> lift to the carry height -> car
 return home while what was released falls. An attempt succeeds when something reaches the tote and
 nothing dropped on the way. Failure reasons: :data:`FAILURES`.
 
-Objects come in waves of at most ``wave_size`` (the bin cannot hold 50 boxes of 3-20 cm): when the bin
-is clear the next wave is dropped in; refilling costs no simulated time. Objects knocked out of the bin
+All objects of a trial are dropped into the bin at the start, as in the paper (which cleared 50 boxes,
+50 fruits and 51 daily necessities from one bin); with ``wave_size`` they come in waves of at most that
+many instead: when the bin is clear the next wave is dropped in; refilling costs no simulated time. Objects knocked out of the bin
 onto the floor are put back in (as an operator would) and counted as ``returned``.
 
 Stop rules: all objects delivered (``cleared``), ``max_attempts`` executed attempts,
@@ -43,6 +44,7 @@ from multicup.geometry.camera import Intrinsics
 from multicup.gripper import GripperSpec, load_gripper
 from multicup.types import Grasp, Observation
 
+from multicup.cell.object_sets import create_set_body, sample_set_object, set_catalog
 from multicup.cell.gripper_body import RAY_MASK, ApproachProbe, GripperBody, GripperGeometry
 from multicup.cell.suction import SuctionConfig, SuctionHold, check_seals, cup_forces_n
 from multicup.cell.timing import MotionTiming, PoseSegment
@@ -61,17 +63,6 @@ DEFAULT_COUNTS = {"boxes": 50, "fruits": 50, "daily": 51}
 FAILURES = ("no_seal", "missed", "collision", "slipped", "dropped_in_transit", "released_outside", "no_grasp")
 _SET_INDEX = {name: i for i, name in enumerate(OBJECT_SETS)}
 
-# Procedural mixes of each object set: (kind, weight).
-_PROCEDURAL_MIX = {
-    "boxes": (("box", 1.0),),
-    "fruits": (("sphere", 0.5), ("ellipsoid", 0.5)),
-    "daily": (("cylinder", 0.4), ("box", 0.3), ("mug", 0.15), ("bowl", 0.15)),
-}
-# YCB/OCRTOC models of the shared ycb folder by set (daily: every model that is not a fruit).
-_YCB_BOXES = ("cracker_box", "sugar_box", "pudding_box", "gelatin_box", "lipton_tea", "orion_pie", "soap", "toothpaste_1")
-_YCB_FRUIT_WORDS = ("apple", "banana", "lemon", "orange", "peach", "pear", "plum", "strawberry")
-
-
 # ------------------------------------------------------------------------------------------- config
 
 
@@ -88,8 +79,8 @@ class CellConfig(BaseModel):
     objects_dir : path or None
         A folder of ``*/model.urdf`` (e.g. the shared ``ycb`` folder): use its models instead of the
         procedural shapes. Read at run time, never copied.
-    wave_size : int
-        Most objects in the bin at once (see the module docstring).
+    wave_size : int or None
+        Most objects in the bin at once; None (default): all of them (see the module docstring).
     max_object_mass_kg : float, "auto" or None
         Objects heavier than this are drawn again (None: no limit). ``auto`` = what one cup holds with
         a safety factor of 2 (``F / (2 g)``, 0.96 kg for the bundled grippers): the paper's
@@ -149,7 +140,7 @@ class CellConfig(BaseModel):
     objects: ObjectSet = "boxes"
     count: int | None = Field(None, ge=1, le=500)
     objects_dir: Path | None = None
-    wave_size: int = Field(17, ge=1, le=60)
+    wave_size: int | None = Field(None, ge=1, le=500)
     max_object_mass_kg: float | Literal["auto"] | None = "auto"
     gripper: str = "two-cup"
     bin_inner_m: tuple[float, float, float] = (0.60, 0.40, 0.20)
@@ -210,128 +201,6 @@ class CellConfig(BaseModel):
         if self.max_object_mass_kg == "auto":
             return cup_forces_n(gripper, self.suction) / (2.0 * 9.81)
         return None if self.max_object_mass_kg is None else float(self.max_object_mass_kg)
-
-
-# -------------------------------------------------------------------------------------- object sets
-
-
-def _vessel_spec(kind: str, rng: np.random.Generator):
-    """A procedural mug (with handle) or bowl: an open shell of boxes on a disc."""
-    from multicup.sim.objects import FRICTION_RANGE, ObjectSpec
-
-    if kind == "mug":
-        d, h, mass = rng.uniform(0.075, 0.09), rng.uniform(0.08, 0.105), rng.uniform(0.25, 0.38)
-        size = (d + 0.025, d, h)
-    else:
-        d, h, mass = rng.uniform(0.12, 0.17), rng.uniform(0.05, 0.075), rng.uniform(0.15, 0.35)
-        size = (d, d, h)
-    rgba = tuple(float(c) for c in rng.uniform(0.2, 0.95, 3)) + (1.0,)
-    return ObjectSpec(
-        family=kind, name=kind, shape=kind, size_m=tuple(float(s) for s in size), mass_kg=float(mass),
-        bounding_radius_m=float(math.hypot(max(size[:2]) / 2, h / 2)), friction=float(rng.uniform(*FRICTION_RANGE)),
-        rgba=rgba, mass_source="estimate",
-    )
-
-
-def sample_set_object(objects: str, rng: np.random.Generator, catalog: Sequence = (), *,
-                      max_mass_kg: float | None = None, max_draws: int = 200):
-    """Draw one object of an object set (an :class:`multicup.sim.objects.ObjectSpec`).
-
-    Procedural by default: ``boxes`` = retail boxes; ``fruits`` = balls and ellipsoids (they roll);
-    ``daily`` = cans and bottles (cylinders) 40 %, packages (boxes) 30 %, mugs 15 %, bowls 15 %.
-    With a ``catalog`` (YCB models of the set, :func:`set_catalog`) one of its models, uniformly.
-    With ``max_mass_kg`` heavier draws are drawn again (from the same generator).
-    """
-    for _ in range(max_draws):
-        spec = _draw_set_object(objects, rng, catalog)
-        if max_mass_kg is None or spec.mass_kg <= max_mass_kg:
-            return spec
-    raise InputError(f"no {objects!r} object of at most {max_mass_kg:.3f} kg in {max_draws} draws")
-
-
-def _draw_set_object(objects: str, rng: np.random.Generator, catalog: Sequence):
-    from multicup.sim.objects import sample_object
-
-    if catalog:
-        return sample_object("ycb", rng, catalog=catalog)
-    kinds, weights = zip(*_PROCEDURAL_MIX[objects])
-    kind = kinds[int(rng.choice(len(kinds), p=np.asarray(weights) / sum(weights)))]
-    if kind in ("mug", "bowl"):
-        return _vessel_spec(kind, rng)
-    return sample_object(kind, rng)
-
-
-def set_catalog(objects: str, objects_dir: Path | None) -> tuple:
-    """The models of ``objects_dir`` that belong to an object set (empty without a folder)."""
-    if objects_dir is None:
-        return ()
-    from multicup.sim.objects import load_ycb_catalog
-
-    models = load_ycb_catalog(objects_dir)
-    is_fruit = lambda n: any(w in n for w in _YCB_FRUIT_WORDS)  # noqa: E731
-    if objects == "boxes":
-        chosen = [m for m in models if m.name in _YCB_BOXES or "box" in m.name]
-    elif objects == "fruits":
-        chosen = [m for m in models if is_fruit(m.name)]
-    else:
-        chosen = [m for m in models if not is_fruit(m.name)]
-    if not chosen:
-        raise InputError(f"objects folder {objects_dir} has no models for the {objects!r} set")
-    return tuple(chosen)
-
-
-def _vessel_parts(spec) -> list[tuple[int, list[float], list[float], list[float]]]:
-    """(geom, half extents or (radius, length, 0), position, quaternion_xyzw) of a mug or bowl."""
-    from multicup.geometry.rotations import rotation_to_quaternion_xyzw
-
-    t, n = 0.005, 14
-    sx, sy, h = spec.size_m
-    if spec.shape == "mug":
-        r_bot = r_top = sy / 2
-    else:
-        r_top, r_bot = sx / 2, 0.35 * sx / 2
-    parts = [("cyl", [r_bot, t, 0.0], [0.0, 0.0, t / 2], [0, 0, 0, 1])]
-    beta = math.atan2(r_top - r_bot, h)
-    length = math.hypot(r_top - r_bot, h)
-    r_mid = (r_top + r_bot) / 2
-    half_w = math.pi * max(r_top, r_bot) / n * 1.05
-    for i in range(n):
-        th = 2 * math.pi * i / n
-        Rz = np.array([[math.cos(th), -math.sin(th), 0], [math.sin(th), math.cos(th), 0], [0, 0, 1]])
-        Ry = np.array([[math.cos(beta), 0, math.sin(beta)], [0, 1, 0], [-math.sin(beta), 0, math.cos(beta)]])
-        pos = [(r_mid - t / 2 * math.cos(beta)) * math.cos(th), (r_mid - t / 2 * math.cos(beta)) * math.sin(th), h / 2]
-        parts.append(("box", [t / 2, half_w, length / 2], pos, rotation_to_quaternion_xyzw(Rz @ Ry).tolist()))
-    if spec.shape == "mug":
-        parts.append(("box", [0.006, 0.006, 0.3 * h], [r_top + 0.012, 0.0, 0.5 * h], [0, 0, 0, 1]))
-        parts.append(("box", [0.008, 0.006, 0.005], [r_top + 0.005, 0.0, 0.8 * h], [0, 0, 0, 1]))
-        parts.append(("box", [0.008, 0.006, 0.005], [r_top + 0.005, 0.0, 0.2 * h], [0, 0, 0, 1]))
-    # centre the parts on their (area-weighted, roughly) centroid so that the body origin is near the COM
-    com_z = 0.35 * h if spec.shape == "mug" else 0.3 * h
-    return [(g, e, [x, y, z - com_z], q) for g, e, (x, y, z), q in parts]
-
-
-def create_set_body(client, spec, position, quaternion_xyzw) -> int:
-    """A body for ``spec``: mugs and bowls here, everything else through ``sim.scene.create_object_body``."""
-    from multicup.sim.scene import create_object_body
-
-    if spec.shape not in ("mug", "bowl"):
-        return create_object_body(client, spec, position, quaternion_xyzw)
-    p, cid = client.p, client.id
-    parts = _vessel_parts(spec)
-    types = [p.GEOM_CYLINDER if g == "cyl" else p.GEOM_BOX for g, *_ in parts]
-    radii = [e[0] if g == "cyl" else 0.0 for g, e, *_ in parts]
-    lengths = [e[1] if g == "cyl" else 0.0 for g, e, *_ in parts]
-    halves = [[0, 0, 0] if g == "cyl" else e for g, e, *_ in parts]
-    pos = [q for _, _, q, _ in parts]
-    orn = [q for *_, q in parts]
-    col = p.createCollisionShapeArray(types, radii=radii, lengths=lengths, halfExtents=halves,
-                                      collisionFramePositions=pos, collisionFrameOrientations=orn, physicsClientId=cid)
-    vis = p.createVisualShapeArray(types, radii=radii, lengths=lengths, halfExtents=halves, visualFramePositions=pos,
-                                   visualFrameOrientations=orn, physicsClientId=cid)
-    body = p.createMultiBody(spec.mass_kg, col, vis, list(position), list(quaternion_xyzw), physicsClientId=cid)
-    p.changeVisualShape(body, -1, rgbaColor=list(spec.rgba), physicsClientId=cid)
-    p.changeDynamics(body, -1, lateralFriction=spec.friction, rollingFriction=0.002, spinningFriction=0.002, physicsClientId=cid)
-    return body
 
 
 # ------------------------------------------------------------------------------------ affordance
@@ -960,7 +829,8 @@ def run_trial(
     limit = cfg.mass_limit_kg(gripper)
     specs = [sample_set_object(cfg.objects, rng_objects, catalog, max_mass_kg=limit) for _ in range(n)]
     sensor = sample_sensor_params(trial_rng(spec.seed, spec.trial, cfg.objects, 1), SensorNoiseConfig(), cfg.width)
-    waves = [list(range(s, min(s + cfg.wave_size, n))) for s in range(0, n, cfg.wave_size)]
+    wave = cfg.wave_size or n
+    waves = [list(range(s, min(s + wave, n))) for s in range(0, n, wave)]
     frames = Path(frames_dir) if frames_dir is not None else None
     if frames is not None:
         frames.mkdir(parents=True, exist_ok=True)

@@ -34,7 +34,7 @@ def register(sub) -> None:
     p.add_argument("--objects-dir", default=None, help="folder of */model.urdf (e.g. the YCB folder) instead of procedural shapes")
     p.add_argument("--affordance", default="oracle", choices=["oracle", "model", "analytic"],
                    help="affordance source (default: oracle, from the simulator's segmentation)")
-    p.add_argument("--wave-size", type=int, default=17, help="most objects in the bin at once (default: 17)")
+    p.add_argument("--wave-size", type=int, default=None, help="most objects in the bin at once (default: all of them)")
     p.add_argument("--max-attempts", type=int, default=None, help="attempt limit per trial (default: 3 x count)")
     p.add_argument("--max-object-mass", default="auto",
                    help="redraw objects heavier than this many kg; 'auto' (default): what one cup holds with "

@@ -1,0 +1,10 @@
+# Two-cup vacuum gripper for fruit-sized objects: cups 70 mm apart (x = +-35 mm from the TCP), the
+# diameter of a typical fruit of the picking cell's fruit set (50-85 mm, docs/simulation.md), so that
+# two touching fruits of that size can be held each at its top; 10 mm cup radius as the two-cup preset.
+name: two-cup-wide
+description: two 20 mm suction cups, 70 mm apart, TCP midway
+cup_radius_m: 0.010
+vacuum_pressure_pa: 60000.0
+cups_m:
+  - [0.035, 0.0, 0.0]
+  - [-0.035, 0.0, 0.0]
