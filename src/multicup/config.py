@@ -57,9 +57,9 @@ class PlannerConfig(BaseModel):
         the active cups, TCP onto the surface), kept only when it passes the checks again.
     refine_max_angle_deg : float, degrees
         With refinement on, returned grasps must have their active cups' footprint normals within this
-        mean angle of the final axis (a quality gate on top of Eq. 3's ``eps1``), unless no grasp of
-        the same primary tier (``maxObj``, active cups) does: the gate never lets a tighter fit
-        outrank a grasp that holds more objects.
+        mean angle of the final axis (a quality gate on top of Eq. 3's ``eps1``), unless no grasp with
+        as many objects (``maxObj``) does: the gate never lets a tighter fit outrank a grasp that
+        holds more objects.
     exploit_symmetry : bool
         Beyond the paper: sample gamma over one symmetry period of the gripper (half a turn for the
         two-cup gripper, a quarter for the four-cup one); the rest repeats the same cup positions.

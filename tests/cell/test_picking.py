@@ -27,6 +27,8 @@ from multicup.cell.picking import (  # noqa: E402
     run_trial,
     sample_set_object,
     trial_rng,
+    single_cup_variants,
+    tilt_variants,
     yaw_variants,
 )
 from multicup.cell.report import PAPER_TABLE2, prepare_resume, read_jsonl, summarise, write_report  # noqa: E402
@@ -143,6 +145,28 @@ def test_yaw_variants_keep_the_active_cup_in_place():
         np.testing.assert_allclose(v.cup_centers[0], grasp.cup_centers[0], atol=1e-12)
         np.testing.assert_allclose(v.rotation[:, 2], R[:, 2], atol=1e-12)
     assert max(np.linalg.norm(v.position - tcp) for v in variants) == pytest.approx(0.05)
+
+
+def test_tilt_variants_keep_the_active_cup_and_tilt_the_axis_by_the_angle():
+    import multicup
+    from multicup.types import Grasp
+
+    g = multicup.load_gripper("two-cup")
+    R = np.eye(3)
+    tcp = np.array([0.1, 0.0, 0.05])
+    grasp = Grasp("single", tcp, R, tcp + g.cups @ R.T, np.array([False, True]), 1, (), 1.0, {})
+    tilted = tilt_variants(grasp, g.cups, 10.0)
+    assert len(tilted) == 8
+    for v in tilted:
+        np.testing.assert_allclose(v.cup_centers[1], grasp.cup_centers[1], atol=1e-12)
+        np.testing.assert_allclose(v.rotation.T @ v.rotation, np.eye(3), atol=1e-12)
+        assert math.degrees(math.acos(v.rotation[2, 2])) == pytest.approx(10.0)
+        np.testing.assert_allclose(v.cup_centers, v.position + g.cups @ v.rotation.T, atol=1e-12)
+    # the tilts point all round: their axes' horizontal parts span 8 directions
+    az = sorted(round(math.degrees(math.atan2(v.rotation[1, 2], v.rotation[0, 2]))) % 360 for v in tilted)
+    assert az == [0, 45, 90, 135, 180, 225, 270, 315]
+    assert len(single_cup_variants(grasp, g.cups, 10.0)) == 11 + 8 * 12
+    assert len(single_cup_variants(grasp, g.cups, 0.0)) == 11
 
 
 # ------------------------------------------------------------------------------------- end to end

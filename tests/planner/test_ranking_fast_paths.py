@@ -62,22 +62,25 @@ def test_normal_alignment_from_sums_equals_the_per_cup_form():
                                normal_alignment(n, act, axis, eps1), atol=1e-12)
 
 
-def test_refined_quality_gate_works_within_a_primary_tier():
-    """The gate drops a loose fit only where a tighter grasp of the same tier exists; it never lets a
-    one-object grasp outrank a two-object one (the paper's maxObj-first order)."""
+def test_refined_quality_gate_works_within_each_object_count():
+    """The gate drops a loose fit only where a tighter grasp with as many objects exists; it never lets
+    a one-object grasp outrank a two-object one (the paper's maxObj-first order), but a tight one-object
+    grasp with fewer cups still beats a loose one with more."""
     from multicup.config import PlannerConfig
     from multicup.planner.pipeline import _rerank_by_footprint
     from multicup.types import Grasp
 
-    def g(n_obj, score, tag):
-        return Grasp("multi", np.zeros(3), np.eye(3), np.zeros((2, 3)), np.array([True, True]), n_obj,
-                     (1, 2)[:n_obj] * (2 // n_obj), score, {"tag": tag})
+    def g(n_obj, score, tag, active=(True, True, False)):
+        act = np.array(active)
+        return Grasp("multi", np.zeros(3), np.eye(3), np.zeros((3, 3)), act, n_obj,
+                     tuple(range(1, n_obj + 1)) + (n_obj,) * (int(act.sum()) - n_obj), score, {"tag": tag})
 
     cfg = PlannerConfig()  # gate 5 deg
     deg = np.deg2rad
     pool = [
         (g(1, 0.9, "one-tight"), True, deg(1.0)),
-        (g(1, 0.99, "one-loose"), True, deg(8.0)),  # better J, but its tier has a grasp within the gate
+        (g(1, 0.99, "one-loose"), True, deg(8.0)),  # better J, but a one-object grasp is within the gate
+        (g(1, 0.99, "one-loose-3", (True, True, True)), True, deg(8.0)),  # more cups, still dropped
         (g(2, 0.1, "two-loose"), True, deg(8.0)),  # no two-object grasp is within the gate: kept, first
     ]
     tags = [x.scores["tag"] for x in _rerank_by_footprint(pool, cfg)]

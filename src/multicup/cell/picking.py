@@ -120,6 +120,11 @@ class CellConfig(BaseModel):
         that stops short against the bin or the tote).
     max_axis_tilt_deg : float
         Reach limit: largest angle of the gripper axis from vertical.
+    approach_tilt_deg : float
+        Cell policy, off by default: a single-cup grasp whose gripper collides (next to a wall, say) is
+        tried turned about its cup's axis and then tilted by this much about its contact point (the seal
+        test judges the tilted cup against the surface). Measured with 10 deg (docs/simulation.md): no
+        more objects cleared, and the single-cup baseline's success on boxes fell from 93 to 86 %.
     carry_clearance_m : float
         Gap kept under a carried load: it is lifted until its lowest point is this far above the
         higher of the bin rim and the pile, and dropped from this far above the tote's rim.
@@ -165,6 +170,7 @@ class CellConfig(BaseModel):
     approach_force_n: float = Field(5.0, gt=0)
     stall_tolerance_m: float = Field(0.01, gt=0)
     max_axis_tilt_deg: float = Field(60.0, gt=0, le=90)
+    approach_tilt_deg: float = Field(0.0, ge=0, le=30)
     carry_clearance_m: float = Field(0.05, gt=0)
     settle_steps: int = Field(480, ge=10)
     max_attempts: int | None = Field(None, ge=1)
@@ -1036,9 +1042,43 @@ def _first_executable(cell: PickingCell, planner: str, obs: Observation, afforda
             break
         skipped[why] = skipped.get(why, 0) + 1
         if g.mode == "single" and why == "collision":
-            # a single cup may turn about its own axis: swing the rest of the gripper clear
-            chosen = next((v for v in yaw_variants(g, gripper.cups) if cell.precheck(v) is None), None)
+            # a single cup may turn about its own axis, then also tilt about its contact point: swing
+            # the rest of the gripper clear (of a wall, say)
+            chosen = next((v for v in single_cup_variants(g, gripper.cups, cfg.approach_tilt_deg)
+                           if cell.precheck(v) is None), None)
     return chosen, len(candidates), tried, skipped
+
+
+def single_cup_variants(grasp: Grasp, cups: np.ndarray, tilt_deg: float) -> list[Grasp]:
+    """The poses tried for a single-cup grasp whose gripper collides, in order: turned about the cup's
+    axis (:func:`yaw_variants`), then tilted by ``tilt_deg`` about the cup's contact point in 8
+    directions (:func:`tilt_variants`), each of those also turned. The active cup stays on its point."""
+    out = yaw_variants(grasp, cups)
+    if tilt_deg > 0:
+        for t in tilt_variants(grasp, cups, tilt_deg):
+            out.append(t)
+            out.extend(yaw_variants(t, cups))
+    return out
+
+
+def tilt_variants(grasp: Grasp, cups: np.ndarray, tilt_deg: float, directions: int = 8) -> list[Grasp]:
+    """A single-cup grasp with its axis tilted by ``tilt_deg`` about its active cup's centre, towards
+    ``directions`` azimuths in the gripper's x-y plane; the cup stays on its point and its axis stays
+    within ``tilt_deg`` of the planned one (the seal test then judges the tilt against the surface)."""
+    k = int(np.flatnonzero(grasp.active_cups)[0])
+    c = grasp.cup_centers[k]
+    R0 = grasp.rotation
+    a = math.radians(tilt_deg)
+    out = []
+    for j in range(directions):
+        phi = 2.0 * math.pi * j / directions
+        u = R0[:, 0] * math.cos(phi) + R0[:, 1] * math.sin(phi)  # unit, perpendicular to the axis
+        K = np.array([[0.0, -u[2], u[1]], [u[2], 0.0, -u[0]], [-u[1], u[0], 0.0]])
+        Rt = np.eye(3) + math.sin(a) * K + (1.0 - math.cos(a)) * (K @ K)  # Rodrigues
+        R = Rt @ R0
+        tcp = c - R @ cups[k]
+        out.append(dataclasses.replace(grasp, position=tcp, rotation=R, cup_centers=tcp + cups @ R.T))
+    return out
 
 
 def yaw_variants(grasp: Grasp, cups: np.ndarray, step_deg: float = 30.0) -> list[Grasp]:

@@ -406,20 +406,21 @@ def _rerank_by_footprint(refined: list, cfg: PlannerConfig) -> list[Grasp]:
     grasps whose refinement passed before those kept unrefined, then ``J`` with the lattice alignment term
     replaced by the footprint-plane alignment of the final pose.
 
-    The quality gate works within each primary tier (same ``maxObj`` and active cups): a grasp whose
-    active cups' footprint normals deviate from the final axis by more than ``refine_max_angle_deg`` on
-    average is dropped when another grasp of its tier passes the gate, and kept (ranked after them by
-    ``J``) when none does. A tighter fit therefore never outranks a grasp that holds more objects: the
-    paper's ``maxObj``-first order stands, and Eq. 3's ``eps1`` stays the feasibility limit."""
+    The quality gate works within each ``maxObj``: a grasp whose active cups' footprint normals deviate
+    from the final axis by more than ``refine_max_angle_deg`` on average is dropped when another grasp
+    with as many objects passes the gate, and kept when none does. A tighter fit therefore never
+    outranks a grasp that holds more objects (the paper's ``maxObj``-first order stands, and Eq. 3's
+    ``eps1`` stays the feasibility limit), while among grasps of one object count it still beats a
+    looser one with more cups."""
     eps1 = np.deg2rad(cfg.eps1_deg)
     tight = np.deg2rad(cfg.refine_max_angle_deg)
     prims = [primary_key(g.n_objects, int(g.active_cups.sum()), len(g.active_cups), cfg.prefer_more_cups)
              for g, _, _ in refined]
-    tier_passes = {p for p, (_, _, mean_angle) in zip(prims, refined) if mean_angle <= tight}
+    passing = {g.n_objects for g, _, mean_angle in refined if mean_angle <= tight}
     keys = []
     for i, ((g, ok, mean_angle), prim) in enumerate(zip(refined, prims)):
-        if prim in tier_passes and mean_angle > tight:
-            continue  # its tier has grasps within the gate
+        if g.n_objects in passing and mean_angle > tight:
+            continue  # a grasp with as many objects is within the gate
         base = g.score - g.scores.get("J_align", 0.0)
         align = -(1.0 - np.cos(mean_angle)) / (1.0 - np.cos(eps1)) if cfg.rank_normal_alignment else 0.0
         keys.append((-prim, -int(ok), -(base + align), i))
