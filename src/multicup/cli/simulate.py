@@ -25,7 +25,7 @@ def register(sub) -> None:
                    help="object sets (default: boxes)")
     p.add_argument("--planner", nargs="+", default=["single", "multi"], choices=["single", "multi"],
                    help="planners (default: single multi)")
-    p.add_argument("--gripper", default="two-cup", help="bundled gripper or YAML file (default: two-cup)")
+    p.add_argument("--gripper", default="two-cup", help="bundled gripper (two-cup, two-cup-wide, four-cup) or YAML file (default: two-cup)")
     p.add_argument("--count", type=int, default=None, help="objects per trial (default: 50 / 50 / 51)")
     p.add_argument("--trials", type=int, default=1, help="trials per object set and planner (default: 1)")
     p.add_argument("--seed", type=int, default=0, help="run seed (default: 0); trial t uses (seed, t, set)")
