@@ -93,7 +93,7 @@ def test_object_sets_and_mass_limit():
         else:
             assert np.allclose(np.asarray(f.size_m) / np.asarray(k.axes_m), f.size_m[0] / k.axes_m[0])
         assert f.mass_kg == pytest.approx(math.pi / 6 * np.prod(f.size_m) * k.density)
-    # 50 boxes or fruits fit in the bin at once (as in the paper): well under half its volume
+    # 50 cartons fit in the bin at once (as in the paper): their volumes sum to under half the bin's
     boxes = [sample_set_object("boxes", rng) for _ in range(50)]
     assert sum(np.prod(b.size_m) for b in boxes) < 0.5 * 0.6 * 0.4 * 0.2
     with pytest.raises(InputError):

@@ -3,7 +3,8 @@
 The paper names the sets but not their objects; what it does say fixes their scale: the robot cleared
 50 boxes, 50 fruits and 51 daily necessities from one bin, "in a cluttered scene", so the objects of a
 set fit in a bin together. The procedural sets therefore come from catalogues of real products of
-picking-cell size (our choice, typical dimensions; each draw is jittered by +-3 % per edge):
+picking-cell size (our choice of typical dimensions, each draw jittered: cartons +-3 % per edge,
+ellipsoidal fruits +-8 %, balls uniform in their diameter range):
 
 ``boxes``
     :data:`RETAIL_BOXES`, ten small retail cartons (tea, gelatin, pudding, soap, toothpaste, medicine,
@@ -20,7 +21,7 @@ picking-cell size (our choice, typical dimensions; each draw is jittered by +-3 
 
 An earlier version drew boxes with every edge uniform in 3-20 cm and fruits as balls of 5-10 cm and
 ellipsoids of 6-12 cm (the families of :mod:`multicup.sim.objects`, which the affordance network is
-trained on): 50 such boxes (about 75 l) do not fit in a 48 l bin, so they came in waves of 17 and lay
+trained on): 50 such boxes (about 77 l, the mean of 2000 draws) do not fit in a 48 l bin, so they came in waves of 17 and lay
 apart, and random sizes rarely put two tops at one height. Those families are still used by the scene
 generator. With ``objects_dir`` (e.g. the shared YCB/OCRTOC folder) the set's models are used instead.
 """
@@ -95,27 +96,23 @@ _YCB_BOXES = ("cracker_box", "sugar_box", "pudding_box", "gelatin_box", "lipton_
 _YCB_FRUIT_WORDS = ("apple", "banana", "lemon", "orange", "peach", "pear", "plum", "strawberry")
 
 
-def _colour(rng: np.random.Generator) -> tuple[float, float, float, float]:
-    return tuple(float(c) for c in rng.uniform(0.15, 0.95, 3)) + (1.0,)
-
-
 def retail_box_spec(rng: np.random.Generator):
     """One carton of :data:`RETAIL_BOXES` (uniform), each edge jittered by +-3 % (mass with the volume)."""
-    from multicup.sim.objects import FRICTION_RANGE, ObjectSpec
+    from multicup.sim.objects import ObjectSpec, random_colour, random_friction
 
     item = RETAIL_BOXES[int(rng.integers(len(RETAIL_BOXES)))]
     jitter = rng.uniform(0.97, 1.03, 3)
     size = tuple(float(s * f) for s, f in zip(item.size_m, jitter))
     return ObjectSpec(
         family="box", name=item.name, shape="box", size_m=size, mass_kg=float(item.mass_kg * np.prod(jitter)),
-        bounding_radius_m=float(np.linalg.norm(size) / 2), friction=float(rng.uniform(*FRICTION_RANGE)),
-        rgba=_colour(rng), mass_source="estimate",
+        bounding_radius_m=float(np.linalg.norm(size) / 2), friction=random_friction(rng),
+        rgba=random_colour(rng), mass_source="estimate",
     )
 
 
 def fruit_spec(rng: np.random.Generator):
     """One fruit of :data:`FRUITS` (uniform kind); mass = ellipsoid volume x the kind's density."""
-    from multicup.sim.objects import FRICTION_RANGE, ObjectSpec
+    from multicup.sim.objects import ObjectSpec, random_colour, random_friction
 
     kind = FRUITS[int(rng.integers(len(FRUITS)))]
     if kind.shape == "sphere":
@@ -127,14 +124,14 @@ def fruit_spec(rng: np.random.Generator):
     mass = math.pi / 6.0 * float(np.prod(size)) * kind.density
     return ObjectSpec(
         family=kind.shape, name=kind.name, shape=kind.shape, size_m=size, mass_kg=float(mass),
-        bounding_radius_m=float(max(size) / 2), friction=float(rng.uniform(*FRICTION_RANGE)), rgba=_colour(rng),
+        bounding_radius_m=float(max(size) / 2), friction=random_friction(rng), rgba=random_colour(rng),
         mass_source="estimate",
     )
 
 
 def vessel_spec(kind: str, rng: np.random.Generator):
     """A procedural mug (with handle) or bowl: an open shell of boxes on a disc."""
-    from multicup.sim.objects import FRICTION_RANGE, ObjectSpec
+    from multicup.sim.objects import ObjectSpec, random_friction
 
     if kind == "mug":
         d, h, mass = rng.uniform(0.075, 0.09), rng.uniform(0.08, 0.105), rng.uniform(0.25, 0.38)
@@ -145,7 +142,7 @@ def vessel_spec(kind: str, rng: np.random.Generator):
     rgba = tuple(float(c) for c in rng.uniform(0.2, 0.95, 3)) + (1.0,)
     return ObjectSpec(
         family=kind, name=kind, shape=kind, size_m=tuple(float(s) for s in size), mass_kg=float(mass),
-        bounding_radius_m=float(math.hypot(max(size[:2]) / 2, h / 2)), friction=float(rng.uniform(*FRICTION_RANGE)),
+        bounding_radius_m=float(math.hypot(max(size[:2]) / 2, h / 2)), friction=random_friction(rng),
         rgba=rgba, mass_source="estimate",
     )
 

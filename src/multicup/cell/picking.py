@@ -15,8 +15,9 @@ nothing dropped on the way. Failure reasons: :data:`FAILURES`.
 
 All objects of a trial are dropped into the bin at the start, as in the paper (which cleared 50 boxes,
 50 fruits and 51 daily necessities from one bin); with ``wave_size`` they come in waves of at most that
-many instead: when the bin is clear the next wave is dropped in; refilling costs no simulated time. Objects knocked out of the bin
-onto the floor are put back in (as an operator would) and counted as ``returned``.
+many instead: when the bin is clear the next wave is dropped in; refilling costs no simulated time.
+Objects knocked out of the bin onto the floor are put back in (as an operator would) and counted as
+``returned``.
 
 Stop rules: all objects delivered (``cleared``), ``max_attempts`` executed attempts,
 ``max_consecutive_failures`` failed attempts in a row, or ``max_no_grasp`` captures in a row with no
@@ -1065,6 +1066,8 @@ def tilt_variants(grasp: Grasp, cups: np.ndarray, tilt_deg: float, directions: i
     """A single-cup grasp with its axis tilted by ``tilt_deg`` about its active cup's centre, towards
     ``directions`` azimuths in the gripper's x-y plane; the cup stays on its point and its axis stays
     within ``tilt_deg`` of the planned one (the seal test then judges the tilt against the surface)."""
+    from multicup.planner.single_cup import align_rotation
+
     k = int(np.flatnonzero(grasp.active_cups)[0])
     c = grasp.cup_centers[k]
     R0 = grasp.rotation
@@ -1072,10 +1075,9 @@ def tilt_variants(grasp: Grasp, cups: np.ndarray, tilt_deg: float, directions: i
     out = []
     for j in range(directions):
         phi = 2.0 * math.pi * j / directions
-        u = R0[:, 0] * math.cos(phi) + R0[:, 1] * math.sin(phi)  # unit, perpendicular to the axis
-        K = np.array([[0.0, -u[2], u[1]], [u[2], 0.0, -u[0]], [-u[1], u[0], 0.0]])
-        Rt = np.eye(3) + math.sin(a) * K + (1.0 - math.cos(a)) * (K @ K)  # Rodrigues
-        R = Rt @ R0
+        # tipped towards x sin(phi) - y cos(phi): the rotation by tilt_deg about x cos(phi) + y sin(phi)
+        towards = R0[:, 0] * math.sin(phi) - R0[:, 1] * math.cos(phi)
+        R = align_rotation(R0, R0[:, 2] * math.cos(a) + towards * math.sin(a))
         tcp = c - R @ cups[k]
         out.append(dataclasses.replace(grasp, position=tcp, rotation=R, cup_centers=tcp + cups @ R.T))
     return out

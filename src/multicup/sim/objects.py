@@ -153,12 +153,14 @@ class YcbModel:
     mass_source: str
 
 
-def _colour(rng: np.random.Generator) -> tuple[float, float, float, float]:
+def random_colour(rng: np.random.Generator) -> tuple[float, float, float, float]:
+    """An opaque RGBA colour, each channel uniform in 0.15-0.95 (three draws from ``rng``)."""
     r, g, b = (float(c) for c in rng.uniform(0.15, 0.95, size=3))
     return (r, g, b, 1.0)
 
 
-def _friction(rng: np.random.Generator) -> float:
+def random_friction(rng: np.random.Generator) -> float:
+    """A lateral friction coefficient uniform in :data:`FRICTION_RANGE` (one draw from ``rng``)."""
     return float(rng.uniform(*FRICTION_RANGE))
 
 
@@ -169,7 +171,7 @@ def sample_box(rng: np.random.Generator) -> ObjectSpec:
     mass = max(float(np.prod(size) * density), 0.01)
     return ObjectSpec(
         family="box", name="box", shape="box", size_m=tuple(float(s) for s in size), mass_kg=mass,
-        bounding_radius_m=float(np.linalg.norm(size) / 2), friction=_friction(rng), rgba=_colour(rng),
+        bounding_radius_m=float(np.linalg.norm(size) / 2), friction=random_friction(rng), rgba=random_colour(rng),
     )
 
 
@@ -180,7 +182,7 @@ def sample_sphere(rng: np.random.Generator) -> ObjectSpec:
     mass = float(math.pi / 6 * d**3 * density)
     return ObjectSpec(
         family="sphere", name="sphere", shape="sphere", size_m=(d, d, d), mass_kg=mass,
-        bounding_radius_m=d / 2, friction=_friction(rng), rgba=_colour(rng),
+        bounding_radius_m=d / 2, friction=random_friction(rng), rgba=random_colour(rng),
     )
 
 
@@ -192,7 +194,7 @@ def sample_ellipsoid(rng: np.random.Generator) -> ObjectSpec:
     mass = float(math.pi / 6 * a * b * c * density)
     return ObjectSpec(
         family="ellipsoid", name="ellipsoid", shape="ellipsoid", size_m=(a, b, c), mass_kg=mass,
-        bounding_radius_m=a / 2, friction=_friction(rng), rgba=_colour(rng),
+        bounding_radius_m=a / 2, friction=random_friction(rng), rgba=random_colour(rng),
     )
 
 
@@ -204,7 +206,7 @@ def sample_cylinder(rng: np.random.Generator) -> ObjectSpec:
     mass = float(math.pi / 4 * d**2 * h * density)
     return ObjectSpec(
         family="cylinder", name="cylinder", shape="cylinder", size_m=(d, d, h), mass_kg=mass,
-        bounding_radius_m=float(math.hypot(d, h) / 2), friction=_friction(rng), rgba=_colour(rng),
+        bounding_radius_m=float(math.hypot(d, h) / 2), friction=random_friction(rng), rgba=random_colour(rng),
     )
 
 
@@ -215,7 +217,7 @@ def sample_ycb(rng: np.random.Generator, catalog: Sequence[YcbModel]) -> ObjectS
     model = catalog[int(rng.integers(len(catalog)))]
     return ObjectSpec(
         family="ycb", name=model.name, shape="urdf", size_m=model.size_m, mass_kg=model.mass_kg,
-        bounding_radius_m=model.bounding_radius_m, friction=_friction(rng), rgba=(1.0, 1.0, 1.0, 1.0),
+        bounding_radius_m=model.bounding_radius_m, friction=random_friction(rng), rgba=(1.0, 1.0, 1.0, 1.0),
         urdf_path=str(model.urdf_path), mass_source=model.mass_source,
     )
 
