@@ -60,6 +60,14 @@ class PlannerConfig(BaseModel):
         mean angle of the final axis (a quality gate on top of Eq. 3's ``eps1``), unless no grasp with
         as many objects (``maxObj``) does: the gate never lets a tighter fit outrank a grasp that
         holds more objects.
+    refine_search_m : float, metres
+        With refinement on, also refine from TCPs shifted by up to ``refine_search_steps`` steps of this
+        along the gripper's x and y axes, keeping the best footprint fit (0, the default: off). It fits
+        the sensed surface better but, on synthetic scenes, not the true one (``docs/evaluation/report.md``).
+    refine_search_steps : int
+        Steps of the lateral search each way (1: a 3 x 3 grid of TCPs).
+    refine_search_yaw_deg : float, degrees
+        With the lateral search, also turn each start pose by +- this about the gripper axis (0: no turn).
     exploit_symmetry : bool
         Beyond the paper: sample gamma over one symmetry period of the gripper (half a turn for the
         two-cup gripper, a quarter for the four-cup one); the rest repeats the same cup positions.
@@ -92,6 +100,9 @@ class PlannerConfig(BaseModel):
     single_cup_only: bool = False
     refine: bool = True
     refine_max_angle_deg: float = Field(5.0, gt=0, le=90)
+    refine_search_m: float = Field(0.0, ge=0, le=0.02)
+    refine_search_steps: int = Field(1, ge=1, le=4)
+    refine_search_yaw_deg: float = Field(0.0, ge=0, le=15)
     exploit_symmetry: bool = True
     prefer_more_cups: bool = True
     rank_normal_alignment: bool = True

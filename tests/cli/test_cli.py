@@ -120,3 +120,9 @@ def test_paper_mode_keeps_an_explicit_encoding():
     assert planner_config(parse(base + ["--paper", "--encoding", "bitmask"])).encoding == "bitmask"
     assert planner_config(parse(base)).encoding == "bitmask"
     assert not planner_config(parse(base + ["--paper"])).refine
+
+
+def test_evaluate_refuses_search_without_refinement(tmp_path):
+    r = _run("evaluate", "--dataset", "synthetic", "--path", tmp_path, "--no-refine", "--refine-search", "--out", tmp_path / "o")
+    assert r.returncode == 2 and "--refine-search needs the refinement" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "o").exists()

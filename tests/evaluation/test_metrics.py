@@ -3,6 +3,7 @@
 import dataclasses
 
 import numpy as np
+import pytest
 
 from multicup.evaluation.metrics import grasp_errors, mean_sd
 from multicup.geometry.rotations import rotation_zyz
@@ -57,3 +58,34 @@ def test_mean_sd_ignores_nan():
     assert mean_sd(np.array([1.0, 3.0, np.nan])) == (2.0, 1.0)
     m, s = mean_sd(np.array([]))
     assert np.isnan(m) and np.isnan(s)
+
+
+def test_errors_against_the_true_surface(tmp_path):
+    """A frame with a noise-free depth is also scored against it: with the sensed depth itself as the
+    truth the two sets of figures coincide; with real noise the sensed-cloud figures differ from the true ones."""
+    import multicup.datasets.procedural as P
+    from multicup.evaluation.report import write_report
+    from multicup.evaluation.table1 import EvalFrame, evaluate, summarise
+    from multicup.gripper import load_gripper
+    from multicup.sim.sensor import smooth_noise
+
+    s = P.two_boxes_scene()
+    clean = s.observation.depth
+    rng = np.random.default_rng(1)
+    noisy = np.where(clean > 0, clean + 0.0015 * smooth_noise(rng, clean.shape, 12.0), 0).astype(np.float32)
+    obs = dataclasses.replace(s.observation, depth=noisy)
+    g = load_gripper("two-cup")
+    same = evaluate("synthetic", [EvalFrame("f", obs, s.affordance, noisy, noisy > 0, truth_depth=noisy)], [g], ["refined"])
+    for c in same.cups:
+        for k in ("position_error_m", "orientation_error_deg", "plane_offset_m"):
+            assert c[f"{k}_true"] == pytest.approx(c[k], abs=1e-9)
+    res = evaluate("synthetic", [EvalFrame("f", obs, s.affordance, noisy, noisy > 0, truth_depth=clean)], [g], ["refined"])
+    assert res.cups and all("orientation_error_deg_true" in c for c in res.cups)
+    diff = [abs(c["orientation_error_deg_true"] - c["orientation_error_deg"]) for c in res.cups]
+    assert max(diff) > 0.05
+    s_ = summarise(res, "two-cup", "refined")
+    assert np.isfinite(s_["orientation_error_deg_true"][0])
+    without = evaluate("synthetic", [EvalFrame("f", obs, s.affordance, noisy, noisy > 0)], [g], ["refined"])
+    assert not np.isfinite(summarise(without, "two-cup", "refined")["orientation_error_deg_true"][0])
+    write_report(tmp_path, [res], ["two-cup"], ["refined"], "test", {})
+    assert "noise-free surface" in (tmp_path / "report.md").read_text()

@@ -130,3 +130,62 @@ def test_single_cup_only_is_the_single_object_baseline():
     p = plan(s.observation, s.affordance, load_gripper("two-cup"), PlannerConfig(single_cup_only=True))
     assert p.mode == "single" and p.best.active_cups.sum() == 1
     assert "decoded" not in p.counts
+
+
+def _noisy(scene, seed=0, sigma=0.0015, length_px=12.0):
+    """The scene with smooth (correlated) depth noise, as the sensor model adds."""
+    import dataclasses
+
+    from multicup.sim.sensor import smooth_noise
+
+    rng = np.random.default_rng(seed)
+    d = scene.observation.depth
+    noisy = np.where(d > 0, d + sigma * smooth_noise(rng, d.shape, length_px), 0).astype(np.float32)
+    return dataclasses.replace(scene.observation, depth=noisy)
+
+
+def test_lateral_search_never_fits_worse_and_keeps_the_checks():
+    from scipy.spatial import cKDTree
+
+    from multicup.planner.checks import SceneSurface
+    from multicup.planner.pipeline import affordable_cloud
+    from multicup.planner.refine import refine_grasps, search_variants
+
+    s = P.bin_scene(seed=2)
+    obs = _noisy(s)
+    g = load_gripper("two-cup")
+    cfg = PlannerConfig(refine=False)
+    raw = plan(obs, s.affordance, g, cfg)
+    grasps = [raw.best, *raw.alternatives]
+    assert len(grasps) >= 5
+    front = affordable_cloud(obs, s.affordance, cfg)
+    surface = SceneSurface(front.points, front.normals, cKDTree(front.points), front.depth, obs.intrinsics,
+                           np.asarray(obs.T_world_camera, np.float64))
+    args = (surface, g.cups, g.cup_radius_m, np.deg2rad(11.5), 0.01, True, 0.002)
+    plain = refine_grasps(grasps, *args)
+    searched = refine_grasps(grasps, *args, search_m=0.0025, search_yaw_deg=2.5)
+    assert len(searched) == len(grasps)
+    assert sum(ok for _, ok, _ in searched) >= sum(ok for _, ok, _ in plain)
+    for (gp, okp, ap), (gs, oks, as_), g0 in zip(plain, searched, grasps):
+        if okp:
+            assert oks and as_ <= ap + 1e-9  # the unshifted start is among the variants
+        if not oks:
+            assert gs is g0  # nothing passed: the lattice grasp comes back untouched
+        else:
+            assert gs.scores["max_normal_error_deg"] < 11.5 and gs.scores["max_distance_error_m"] < 0.01
+            lateral = (gs.position - g0.position) - ((gs.position - g0.position) @ gs.axis) * gs.axis
+            assert np.linalg.norm(lateral) < 0.0025 * np.sqrt(2) + 0.003  # a search step, plus the re-tilt
+    assert any(as_ < ap - 1e-6 for (_, okp, ap), (_, _, as_) in zip(plain, searched) if okp)  # it did search
+    variants, owner = search_variants(grasps[:2], g.cups, 0.0025, 1, 2.5)
+    assert len(variants) == 2 * 9 * 3 and owner.tolist() == [0] * 27 + [1] * 27
+    assert np.allclose(variants[0].position, grasps[0].position) and np.allclose(variants[0].rotation, grasps[0].rotation)
+    for v in variants:
+        assert np.allclose(v.cup_centers, v.position + g.cups @ v.rotation.T)
+
+
+def test_lateral_search_off_is_the_default_refinement():
+    s = P.bin_scene(seed=2)
+    g = load_gripper("two-cup")
+    a = plan(s.observation, s.affordance, g)
+    b = plan(s.observation, s.affordance, g, PlannerConfig(refine_search_m=0.0, refine_search_yaw_deg=0.0))
+    assert [x.to_dict() for x in [a.best, *a.alternatives]] == [x.to_dict() for x in [b.best, *b.alternatives]]

@@ -16,6 +16,8 @@ def register(sub) -> None:
     p.add_argument("--path", nargs="+", required=True, help="one folder per --dataset")
     p.add_argument("--gripper", nargs="+", default=["two-cup", "four-cup"], help="grippers (default: two-cup four-cup)")
     p.add_argument("--no-refine", action="store_true", help="only the paper-faithful planner (no refinement)")
+    p.add_argument("--refine-search", action="store_true",
+                   help="also evaluate the refinement with the lateral search (PlannerConfig.refine_search_m, off by default)")
     p.add_argument("--synthetic-affordance", default="model", choices=("model", "analytic"),
                    help="affordance of synthetic scenes (default: the shipped network)")
     p.add_argument("--limit", type=int, default=None, help="at most this many synthetic scenes")
@@ -37,7 +39,9 @@ def run(args: argparse.Namespace) -> int:
     if len(args.dataset) != len(args.path):
         raise InputError(f"give one --path per --dataset: {len(args.dataset)} datasets, {len(args.path)} paths")
     grippers = [load_gripper(g) for g in args.gripper]
-    modes = ["paper"] if args.no_refine else ["paper", "refined"]
+    if args.no_refine and args.refine_search:
+        raise InputError("--refine-search needs the refinement: drop --no-refine")
+    modes = ["paper"] if args.no_refine else ["paper", "refined"] + (["search"] if args.refine_search else [])
     out = Path(args.out)
     loaded = []
     for ds, path in zip(args.dataset, args.path):
@@ -61,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
     total = sum(len(f) for _, f, _ in loaded) * len(grippers) * len(modes)
 
     def keep_overlay(ds, fr, g, mode, p):
-        if len(overlays) >= 12 or (mode != modes[-1]):
+        if len(overlays) >= 12 or mode != ("paper" if args.no_refine else "refined"):
             return
         name = f"overlays/{ds}_{fr.name}_{g.name}.png"
         atomic_write_bytes(out / name, plan_figure_png(p, fr.affordance, fr.observation.intrinsics, fr.background,

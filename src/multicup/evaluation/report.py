@@ -10,7 +10,8 @@ import numpy as np
 from multicup.evaluation.table1 import PAPER_TABLE1, TARGETS, EvalResult, summarise
 from multicup.outputs import atomic_write_bytes, atomic_write_json, atomic_write_text
 
-MODE_TITLES = {"paper": "paper-faithful (`--no-refine`: PlannerConfig.paper())", "refined": "ours (default planner, refined)"}
+MODE_TITLES = {"paper": "paper-faithful (`--no-refine`: PlannerConfig.paper())", "refined": "ours (default planner, refined)",
+               "search": "refined with the lateral search (`--refine-search`, off by default)"}
 
 
 def _fmt_m(ms: tuple[float, float]) -> str:
@@ -94,6 +95,23 @@ def write_report(out: Path, results: list[EvalResult], grippers: list[str], mode
                 lines.append(f"| {res.dataset} | {g} | {t[0]:.1e} m ({s['position_error_m'][0]:.2e}) | {t[1]} deg "
                              f"({s['orientation_error_deg'][0]:.2f}) | {t[2]:.0e} m ({s['plane_offset_m'][0]:.2e}) | {verdict} |")
         lines.append("")
+    truth_rows = []
+    for res in results:
+        for g in grippers:
+            for mode in modes:
+                t = summarise(res, g, mode)
+                if np.isfinite(t["orientation_error_deg_true"][0]):
+                    truth_rows.append(
+                        f"| {res.dataset} | {g} | {mode} | {_fmt_deg(t['orientation_error_deg'])} | "
+                        f"{_fmt_deg(t['orientation_error_deg_true'])} | {_fmt_m(t['position_error_m_true'])} | "
+                        f"{_fmt_m(t['plane_offset_m_true'])} |")
+    if truth_rows:
+        lines += ["## Against the noise-free surface (frames that have one)", "",
+                  "The same grasps scored on the scene's noise-free depth (`depth_clean` of a synthetic scene) "
+                  "instead of the sensed one: what the gripper meets, not what the sensor saw.", "",
+                  "| Dataset | gripper | mode | orientation vs sensed cloud [deg] | orientation vs true surface [deg] | "
+                  "position vs true surface [m] | plane offset vs true surface [m] |", "|---|---|---|---|---|---|---|"]
+        lines += truth_rows + [""]
     notes = [n for res in results for n in res.notes]
     skipped = [sk for res in results for sk in res.skipped]
     if notes or skipped:

@@ -108,5 +108,5 @@ def synthetic_frames(path: str | Path, affordance_fn: Callable, note: str, limit
         intr = Intrinsics.from_matrix(sc.intrinsics, W, H)
         obs = Observation(sc.depth, intr, sc.T_world_camera)
         aff = affordance_fn(obs.depth, intr, obs.T_world_camera)
-        frames.append(EvalFrame(Path(p).stem, obs, aff, obs.depth, obs.depth > 0, note))
+        frames.append(EvalFrame(Path(p).stem, obs, aff, obs.depth, obs.depth > 0, note, truth_depth=sc.depth_clean))
     return frames

@@ -32,8 +32,13 @@ PAPER_TABLE1 = {
 }
 #: The figures the refined planner must reach (position m, orientation deg, plane offset m), issue 4.
 TARGETS = {"suction-fcn": (3.1e-3, 2.3, 2e-3), "suctionnet": (3.8e-3, 2.3, 2e-3), "synthetic": (1.0e-3, 2.0, 2e-3)}
-MODES = {"paper": PlannerConfig.paper, "refined": PlannerConfig}
+#: The lateral search of ``multicup.planner.refine`` as evaluated (``--refine-search``): half a voxel each
+#: way on a 3 x 3 grid, and +- 2.5 deg (half the angle step) about the axis.
+SEARCH = {"refine_search_m": 0.0025, "refine_search_steps": 1, "refine_search_yaw_deg": 2.5}
+MODES = {"paper": PlannerConfig.paper, "refined": PlannerConfig, "search": lambda: PlannerConfig(**SEARCH)}
 N_EVALUATED = 20
+#: Per-cup errors also measured against the noise-free surface where a frame has one.
+TRUE_KEYS = ("position_error_m", "orientation_error_deg", "plane_offset_m")
 
 
 @dataclass(frozen=True)
@@ -48,6 +53,8 @@ class EvalFrame:
     background : (H, W, 3) uint8 or (H, W) depth, for the overlay
     region : (H, W) bool, the pixels whose points form the metric cloud (valid depth inside the workspace)
     note : str, how the affordance was obtained
+    truth_depth : (H, W) float32, metres, or None: the noise-free depth (synthetic scenes); when given,
+        every cup is also scored against the true surface (the ``*_true`` keys of the cup rows)
     """
 
     name: str
@@ -56,6 +63,7 @@ class EvalFrame:
     background: np.ndarray
     region: np.ndarray
     note: str = ""
+    truth_depth: np.ndarray | None = None
 
 
 @dataclass
@@ -91,6 +99,11 @@ def evaluate(
         cloud = fr.observation.intrinsics.unproject(fr.observation.depth)
         pts = apply_transform(fr.observation.T_world_camera, cloud[fr.region & (fr.observation.depth > 0)])
         tree = cKDTree(pts)
+        truth = None
+        if fr.truth_depth is not None:
+            td = fr.truth_depth
+            tpts = apply_transform(fr.observation.T_world_camera, fr.observation.intrinsics.unproject(td)[td > 0])
+            truth = (tpts, cKDTree(tpts))
         for g in grippers:
             for mode in modes:
                 t0 = time.perf_counter()
@@ -98,6 +111,7 @@ def evaluate(
                 t_plan = time.perf_counter() - t0
                 grasps = ([p.best] if p.best else []) + p.alternatives[: N_EVALUATED - 1]
                 err = grasp_errors(grasps, pts, g.cups, g.cup_radius_m, tree)
+                true_rows = grasp_errors(grasps, truth[0], g.cups, g.cup_radius_m, truth[1]).rows() if truth else None
                 for i, gr in enumerate(grasps):
                     res.grasps.append({
                         "frame": fr.name, "gripper": g.name, "mode": mode, "rank": i, "plan_mode": p.mode,
@@ -107,8 +121,10 @@ def evaluate(
                 if not grasps:
                     res.grasps.append({"frame": fr.name, "gripper": g.name, "mode": mode, "rank": -1,
                                        "plan_mode": p.mode, "plan_time_s": t_plan})
-                for row in err.rows():
+                for j, row in enumerate(err.rows()):
                     row.update({"frame": fr.name, "gripper": g.name, "mode": mode})
+                    if true_rows is not None:
+                        row.update({f"{k}_true": true_rows[j][k] for k in TRUE_KEYS})
                     res.cups.append(row)
                 if on_plan is not None:
                     on_plan(fr, g, mode, p)
@@ -126,8 +142,9 @@ def summarise(res: EvalResult, gripper: str, mode: str) -> dict:
     multi_frames = {g["frame"] for g in grasps if g["plan_mode"] == "multi"}
     times = {(g["frame"]): g["plan_time_s"] for g in grasps}
     out = {"frames": len(frames), "grasps": len(real), "cups": len(cups)}
-    for key in ("position_error_m", "orientation_error_deg", "plane_offset_m"):
+    for key in TRUE_KEYS:
         out[key] = mean_sd([c[key] for c in cups])
+        out[f"{key}_true"] = mean_sd([c[f"{key}_true"] for c in cups if f"{key}_true" in c])
     out["multi_rate"] = len(multi_frames) / max(len(frames), 1)
     out["objects_per_grasp"] = float(np.mean([g["n_objects"] for g in real])) if real else float("nan")
     out["active_cups_per_grasp"] = float(np.mean([g["n_active"] for g in real])) if real else float("nan")

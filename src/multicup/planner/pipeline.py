@@ -203,7 +203,9 @@ def plan(
         if cfg.refine and grasps:
             with timer.stage("refine"):
                 refined = refine_grasps(grasps, surface, cups, gripper.cup_radius_m, np.deg2rad(cfg.eps1_deg), cfg.eps2_m,
-                                        cfg.disabled_cup_check, cfg.collision_tolerance_m)
+                                        cfg.disabled_cup_check, cfg.collision_tolerance_m,
+                                        search_m=cfg.refine_search_m, search_steps=cfg.refine_search_steps,
+                                        search_yaw_deg=cfg.refine_search_yaw_deg)
                 counts["refined"] = sum(int(r) for _, r, _ in refined[:want])
                 if mode == "multi":
                     grasps = _rerank_by_footprint(refined, cfg)

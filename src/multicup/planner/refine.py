@@ -15,6 +15,14 @@ millimetre offsets and degree-level tilts. For each returned multi-cup grasp:
    lies within ``max_offset`` (2 mm) of its footprint plane (contacts that no single plane can reach,
    such as two boxes of different heights, keep the lattice grasp), and its mean normal error is not
    worse.
+
+Optional lateral search (``search_m > 0``, off by default): each grasp is also refined from TCPs shifted
+by up to ``search_steps`` steps of ``search_m`` along the gripper's x and y axes and turned by
+``+-search_yaw_deg`` about its axis, and the passing variant with the smallest mean footprint angle is
+kept (the unshifted one is always among them, so the search never returns a worse fit). Measured on
+our synthetic scenes (``docs/evaluation/report.md``), it lowers the angle to the *sensed* footprint
+planes but not the angle to the noise-free surface: it selects poses where the sensor noise happens to
+agree, which is why it is off.
 """
 
 from __future__ import annotations
@@ -39,15 +47,71 @@ def refine_grasps(
     collision_tolerance: float = 0.003,
     iterations: int = 2,
     max_offset: float = 0.004,
+    search_m: float = 0.0,
+    search_steps: int = 1,
+    search_yaw_deg: float = 0.0,
 ) -> list[tuple[Grasp, bool, float]]:
-    """Refine grasps together (one KD-tree query per step for all their cups).
+    """Refine grasps together (one KD-tree query per step for all their cups), optionally with the
+    lateral search of the module docstring.
 
     Returns
     -------
-    list of ``(grasp, refined, mean_angle)``: the refined grasp where it passed, else the original and
-    False; ``mean_angle`` (radians) is the mean angle between the active cups' footprint normals and the
-    returned grasp's axis.
+    list of ``(grasp, refined, mean_angle)``, one per input grasp: the refined grasp where it passed,
+    else the original and False; ``mean_angle`` (radians) is the mean angle between the active cups'
+    footprint normals and the returned grasp's axis.
     """
+    args = (surface, cups, cup_radius, eps1, eps2, disabled_cup_check, collision_tolerance, iterations, max_offset)
+    if not grasps or search_m <= 0 and search_yaw_deg <= 0:
+        return _refine(grasps, *args)
+    variants, owner = search_variants(grasps, cups, search_m, search_steps, search_yaw_deg)
+    res = _refine(variants, *args)
+    out = []
+    for g in range(len(grasps)):
+        idx = np.flatnonzero(owner == g)  # idx[0] is the unshifted grasp
+        ok = [int(i) for i in idx if res[i][1]]
+        out.append(res[min(ok, key=lambda i: res[i][2])] if ok else (grasps[g], False, res[idx[0]][2]))
+    return out
+
+
+def search_variants(grasps: list[Grasp], cups: np.ndarray, step_m: float, steps: int,
+                    yaw_deg: float) -> tuple[list[Grasp], np.ndarray]:
+    """The lateral-search start poses of every grasp, the unshifted one first.
+
+    Returns
+    -------
+    variants : list of Grasp, ``(2 steps + 1)^2 x (3 if yaw_deg > 0 else 1)`` per grasp
+    owner : (V,) int, index of the grasp each variant comes from
+    """
+    shifts = [(0.0, 0.0)] + [(i * step_m, j * step_m) for i in range(-steps, steps + 1)
+                             for j in range(-steps, steps + 1) if (i, j) != (0, 0)] if step_m > 0 else [(0.0, 0.0)]
+    yaws = [0.0] + ([-np.deg2rad(yaw_deg), np.deg2rad(yaw_deg)] if yaw_deg > 0 else [])
+    variants, owner = [], []
+    for g, grasp in enumerate(grasps):
+        R = np.asarray(grasp.rotation, float)
+        P = np.asarray(grasp.position, float)
+        for dx, dy in shifts:
+            for a in yaws:
+                c, s = np.cos(a), np.sin(a)
+                R2 = R @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+                P2 = P + R[:, 0] * dx + R[:, 1] * dy
+                variants.append(dataclasses.replace(grasp, position=P2, rotation=R2, cup_centers=P2 + cups @ R2.T))
+                owner.append(g)
+    return variants, np.asarray(owner)
+
+
+def _refine(
+    grasps: list[Grasp],
+    surface: SceneSurface,
+    cups: np.ndarray,
+    cup_radius: float,
+    eps1: float,
+    eps2: float,
+    disabled_cup_check: bool = True,
+    collision_tolerance: float = 0.003,
+    iterations: int = 2,
+    max_offset: float = 0.004,
+) -> list[tuple[Grasp, bool, float]]:
+    """The refinement proper (steps 1-4 of the module docstring), without the search."""
     if not grasps:
         return []
     G = len(grasps)
