@@ -47,6 +47,7 @@ def figure1(model, scene_dir: Path, top_percent: float, pred_threshold: float, l
     from multicup.affordance.network import predict
     from multicup.affordance.training import mask_iou, scene_labels, top_percent_precision
     from multicup.datasets.synthetic import list_scenes, load_scene
+    from multicup.geometry.camera import Intrinsics
 
     paths = list_scenes(scene_dir)
     if limit:
@@ -58,7 +59,8 @@ def figure1(model, scene_dir: Path, top_percent: float, pred_threshold: float, l
     for p in paths:
         scene = load_scene(p)
         q, a = scene_labels(p, params, scene=scene)
-        maps = predict(model, scene.depth)
+        H, W = scene.depth.shape
+        maps = predict(model, scene.depth, Intrinsics.from_matrix(scene.intrinsics, W, H))
         valid = np.isfinite(scene.depth) & (scene.depth > 0)
         label_aff = q * a
         pr = top_percent_precision(maps.affordance, label_aff, percent=top_percent, valid=valid)
@@ -80,16 +82,18 @@ def figure2(model, threads: int, runs: int) -> dict:
     import torch
 
     from multicup.affordance.network import predict
+    from multicup.geometry.camera import Intrinsics
 
     torch.set_num_threads(threads)
     out = {}
     for h, w in [(240, 320), (480, 640)]:
         d = np.random.default_rng(0).uniform(0.4, 0.6, (h, w)).astype(np.float32)
-        predict(model, d)
+        K = Intrinsics(615.0 * w / 640, 615.0 * w / 640, w / 2, h / 2, w, h)
+        predict(model, d, K)
         ts = []
         for _ in range(runs):
             t0 = time.perf_counter()
-            predict(model, d)
+            predict(model, d, K)
             ts.append(time.perf_counter() - t0)
         out[f"{w}x{h}"] = {"median_ms": float(np.median(ts) * 1e3), "min_ms": float(np.min(ts) * 1e3)}
     return out
@@ -106,6 +110,7 @@ def figure3(model, demo: Path, top_percent: float) -> dict:
     from PIL import Image
 
     from multicup.affordance.network import predict
+    from multicup.geometry.camera import Intrinsics
 
     depth = np.asarray(Image.open(demo / "test-image.depth.png"), dtype=np.float32) / 10000.0
     bg = np.asarray(Image.open(demo / "test-background.depth.png"), dtype=np.float32) / 10000.0
@@ -136,10 +141,14 @@ def figure3(model, demo: Path, top_percent: float) -> dict:
             "min_top_affordance": float(aff.ravel()[top].min()),
         }
 
-    native = predict(model, depth).affordance
+    from multicup.datasets.files import read_intrinsics
+
+    K = read_intrinsics(demo / "test-camera-intrinsics.txt", depth.shape[1], depth.shape[0])
+    native = predict(model, depth, K).affordance
     res["native_640x480"] = score(native)
     half_depth = depth[::2, ::2].copy()
-    half = _upsample(predict(model, half_depth).affordance, depth.shape) * valid
+    K_half = Intrinsics(K.fx / 2, K.fy / 2, K.cx / 2, K.cy / 2, half_depth.shape[1], half_depth.shape[0])
+    half = _upsample(predict(model, half_depth, K_half).affordance, depth.shape) * valid
     res["subsampled_320x240"] = score(half)
     res["suction_fcn_itself"] = score(fcn * valid)
     return res

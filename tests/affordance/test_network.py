@@ -213,3 +213,27 @@ def test_config_is_validated():
         UNetPPConfig(level=4)  # typo
     with pytest.raises(ValidationError):
         UNetPPConfig(stem_stride=3)
+
+
+def test_scale_channel_input_and_intrinsics():
+    depth = np.array([[0.5, 0.6], [0.0, np.nan]], np.float32)
+    x = normalise_depth(depth, depth_scale=0.1, fx=600.0)
+    assert x.shape == (3, 2, 2)
+    np.testing.assert_allclose(x[2], [[1.2, 1.0], [0.0, 0.0]], rtol=1e-6)  # 600 px / (1000 x 0.5 m)
+    np.testing.assert_array_equal(x[:2], normalise_depth(depth, depth_scale=0.1))
+    with pytest.raises(InputError, match="fx"):
+        normalise_depth(depth, fx=-1.0)
+    cfg = SMALL.model_copy(update={"scale_channel": True})
+    assert cfg.in_channels == 3 and SMALL.in_channels == 2
+    model = _model(cfg)
+    from multicup.geometry.camera import Intrinsics
+
+    K = Intrinsics(600.0, 600.0, 50.0, 38.0, 101, 77)
+    maps = predict(model, _depth(), K)
+    assert maps.quality.shape == (77, 101)
+    with pytest.raises(InputError, match="intrinsics"):
+        predict(model, _depth())
+    # the channel is read: another focal length gives another map
+    K2 = Intrinsics(300.0, 300.0, 50.0, 38.0, 101, 77)
+    assert not np.allclose(predict(model, _depth(), K2).quality, maps.quality)
+    assert np.array_equal(predict(_model(), _depth(), K).quality, predict(_model(), _depth()).quality)  # ignored without

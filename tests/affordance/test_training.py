@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from multicup.affordance.analytic import AnalyticParams
-from multicup.affordance.network import UNetPPConfig, load_model
+from multicup.affordance.network import UNetPlusPlus, UNetPPConfig, load_model
 from multicup.affordance.training import (
     TrainConfig,
     artifact_paths,
@@ -357,3 +357,39 @@ def test_bf16_autocast_and_device_validation(scenes, tmp_path):
     assert np.isfinite(result.history[0]["train_loss"]) and np.isfinite(result.history[0]["val_loss"])
     with pytest.raises(ValidationError):
         TrainConfig(device="gpu0")
+
+
+def test_scale_channel_model_starts_from_one_without_it(scenes, tmp_path):
+    from multicup.affordance.network import predict
+    from multicup.affordance.training import widened_state
+    from multicup.datasets.synthetic import load_scene
+    from multicup.geometry.camera import Intrinsics
+
+    data, paths = scenes
+    first = train(data, tmp_path / "a.pt", _tiny_config(epochs=1, max_steps=2))
+    old = load_model(first.weights)
+    wide_cfg = TINY_MODEL.model_copy(update={"scale_channel": True})
+    wide = UNetPlusPlus(wide_cfg)
+    wide.load_state_dict(widened_state(old.state_dict(), wide.state_dict()))
+    sc = load_scene(paths[0])
+    K = Intrinsics.from_matrix(sc.intrinsics, sc.depth.shape[1], sc.depth.shape[0])
+    # zero weights on the new input: the widened model computes what the old one did
+    np.testing.assert_allclose(predict(wide, sc.depth, K).quality, predict(old, sc.depth).quality, atol=1e-6)
+    r = train(data, tmp_path / "b.pt", _tiny_config(epochs=1, max_steps=2, model=wide_cfg), init=first.weights)
+    assert load_model(r.weights).config.scale_channel and np.isfinite(r.history[-1]["train_loss"])
+    with pytest.raises(ModelError, match="cannot widen"):
+        widened_state({k: v[:1] if v.ndim == 4 else v for k, v in old.state_dict().items()}, wide.state_dict())
+
+
+def test_zoom_scales_the_pixel_scale_channel():
+    from multicup.affordance.training import _zoom
+
+    rng = np.random.default_rng(0)
+    x = np.zeros((3, 40, 40), np.float32)
+    x[1] = 1.0
+    x[2] = 0.5
+    y = np.zeros((2, 40, 40), np.float32)
+    xz, yz, valid = _zoom((x, y, x[1] > 0), 1.0, 2.0, rng)
+    # a zoom by s is a camera with s x the focal length: 0.5 px/mm becomes 0.5 s, s in [1, 2]
+    assert valid.all() and np.allclose(xz[2], xz[2][0, 0]) and 0.5 < xz[2][0, 0] <= 1.0
+    assert yz.shape == y.shape

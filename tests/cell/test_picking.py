@@ -219,7 +219,7 @@ def _small_args(out, *extra):
 def test_simulate_parser_and_bad_input(tmp_path):
     args = _small_args(tmp_path / "x")
     assert args.objects == ["fruits"] and args.planner == ["single", "multi"] and callable(args.func)
-    assert args.gripper == "two-cup" and args.affordance == "oracle" and not args.ray
+    assert args.gripper == "two-cup" and args.affordance == "model" and not args.ray
     with pytest.raises(SystemExit):
         _parser().parse_args(["simulate", "--objects", "cars", "--out", "x"])
     bad = _small_args(tmp_path / "y", "--trials", "0")

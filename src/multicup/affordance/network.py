@@ -44,7 +44,7 @@ __all__ = [
 WEIGHTS_FORMAT = "multicup.sgunetpp"
 CHECKPOINT_FORMAT = "multicup.sgunetpp.checkpoint"  # training checkpoints (weights + optimiser state)
 WEIGHTS_VERSION = 1
-IN_CHANNELS = 2  # normalised depth, validity
+IN_CHANNELS = 2  # normalised depth, validity (a third, the pixel scale, with ``UNetPPConfig.scale_channel``)
 OUT_CHANNELS = 2  # quality, approachability (logits)
 
 
@@ -64,6 +64,11 @@ class UNetPPConfig(BaseModel):
         a quarter of the pixels (chosen to meet the CPU latency targets, see ``docs/model.md``).
     depth_scale : float, metres
         Input normalisation: ``(depth - median of the valid depth) / depth_scale``.
+    scale_channel : bool
+        A third input channel, the image size of 1 mm at each pixel's depth (``fx / (1000 depth)``,
+        pixels per millimetre, 0 where invalid). The centred depth alone does not tell the network how
+        many pixels a cup radius spans (camera height and focal length vary); with it, the border a cup
+        radius inside each face is a fixed distance in the input. Needs the intrinsics at inference.
 
     Input sizes are padded to a multiple of ``stem_stride * 2 ** (levels - 1)``.
     """
@@ -74,6 +79,12 @@ class UNetPPConfig(BaseModel):
     base_width: int = Field(16, ge=4, le=128)
     stem_stride: Literal[1, 2] = 2
     depth_scale: float = Field(0.1, gt=0.0, le=10.0)
+    scale_channel: bool = False
+
+    @property
+    def in_channels(self) -> int:
+        """Input channels: normalised depth, validity (and the pixel scale with ``scale_channel``)."""
+        return IN_CHANNELS + int(self.scale_channel)
 
     @property
     def multiple(self) -> int:
@@ -113,13 +124,13 @@ class UNetPlusPlus(nn.Module):
         self.widths = widths
         if config.stem_stride == 2:
             w_full = max(4, config.base_width // 2)
-            self.stem = nn.Sequential(*_conv_bn_relu(IN_CHANNELS, widths[0], stride=2))
-            self.full = nn.Sequential(*_conv_bn_relu(IN_CHANNELS, w_full))
+            self.stem = nn.Sequential(*_conv_bn_relu(config.in_channels, widths[0], stride=2))
+            self.full = nn.Sequential(*_conv_bn_relu(config.in_channels, w_full))
             self.refine = nn.Sequential(*_conv_bn_relu(widths[0] + w_full, w_full))
             c_top, c_head = widths[0], w_full
         else:
             self.stem = nn.Identity()
-            c_top, c_head = IN_CHANNELS, widths[0]
+            c_top, c_head = config.in_channels, widths[0]
         nodes = {}
         for i in range(L):
             nodes[f"x{i}_0"] = _ConvBlock(c_top if i == 0 else widths[i - 1], widths[i])
@@ -130,9 +141,10 @@ class UNetPlusPlus(nn.Module):
         self.head = nn.Conv2d(c_head, OUT_CHANNELS, 1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """(B, 2, H, W) float -> (B, 2, H, W) logits (quality, approachability)."""
-        if x.ndim != 4 or x.shape[1] != IN_CHANNELS:
-            raise InputError(f"network input must be (B, {IN_CHANNELS}, H, W), got {tuple(x.shape)}")
+        """(B, C, H, W) float (C = ``config.in_channels``) -> (B, 2, H, W) logits (quality, approachability)."""
+        C = self.config.in_channels
+        if x.ndim != 4 or x.shape[1] != C:
+            raise InputError(f"network input must be (B, {C}, H, W), got {tuple(x.shape)}")
         H, W = x.shape[-2:]
         m = self.config.multiple
         pad_h, pad_w = (-H) % m, (-W) % m
@@ -153,32 +165,39 @@ class UNetPlusPlus(nn.Module):
         return self.head(top)[..., :H, :W]
 
 
-def normalise_depth(depth: np.ndarray, depth_scale: float = 0.1) -> np.ndarray:
+def normalise_depth(depth: np.ndarray, depth_scale: float = 0.1, fx: float | None = None) -> np.ndarray:
     """Network input of one depth image.
 
     Parameters
     ----------
     depth : (H, W) float, metres, 0 or NaN = invalid
     depth_scale : float, metres
+    fx : float, pixels, optional
+        Focal length of the image; given, a third channel holds the pixel scale.
 
     Returns
     -------
-    (2, H, W) float32
+    (2, H, W) or, with ``fx``, (3, H, W) float32
         Channel 0: ``(depth - median of the valid depth) / depth_scale``, 0 where invalid. Channel 1: 1
         where the depth is valid, else 0. (Per-image centring makes the input independent of the camera
-        height; the fixed scale keeps heights comparable between images.)
+        height; the fixed scale keeps heights comparable between images.) Channel 2 (with ``fx``):
+        ``fx / (1000 depth)``, the pixels per millimetre at that depth, 0 where invalid.
     """
     depth = validate_depth(depth)
+    if fx is not None and not (np.isfinite(fx) and fx > 0):
+        raise InputError(f"fx must be a positive focal length in pixels, got {fx!r}")
     valid = np.isfinite(depth) & (depth > 0)
-    out = np.zeros((2,) + depth.shape, dtype=np.float32)
+    out = np.zeros((2 if fx is None else 3,) + depth.shape, dtype=np.float32)
     if valid.any():
         median = np.median(depth[valid])
         out[0][valid] = (depth[valid] - median) / np.float32(depth_scale)
+        if fx is not None:
+            out[2][valid] = np.float32(fx) / (np.float32(1000.0) * depth[valid])
     out[1] = valid
     return out
 
 
-def predict(model: UNetPlusPlus, depth: np.ndarray) -> AffordanceMaps:
+def predict(model: UNetPlusPlus, depth: np.ndarray, intrinsics=None) -> AffordanceMaps:
     """Infer quality and approachability of one depth image.
 
     Parameters
@@ -186,6 +205,8 @@ def predict(model: UNetPlusPlus, depth: np.ndarray) -> AffordanceMaps:
     model : UNetPlusPlus
         Put in eval mode (and channels-last memory format) by this call.
     depth : (H, W) float32 or float64, metres, 0 or NaN = invalid
+    intrinsics : Intrinsics (or anything with ``fx``), optional
+        The camera's; needed by models with ``config.scale_channel``, ignored by the others.
 
     Returns
     -------
@@ -195,9 +216,14 @@ def predict(model: UNetPlusPlus, depth: np.ndarray) -> AffordanceMaps:
     Raises
     ------
     InputError
-        If ``depth`` is not a 2-D floating-point array.
+        If ``depth`` is not a 2-D floating-point array, or the model needs intrinsics and none came.
     """
-    x = normalise_depth(depth, model.config.depth_scale)
+    fx = None
+    if model.config.scale_channel:
+        if intrinsics is None:
+            raise InputError("this SG-U-Net++ model reads the pixel scale: pass the camera intrinsics")
+        fx = float(intrinsics.fx)
+    x = normalise_depth(depth, model.config.depth_scale, fx)
     model.eval()
     cl = torch.channels_last
     if not model.head.weight.is_contiguous(memory_format=cl):

@@ -46,7 +46,7 @@ def compute_affordance(
         from multicup.affordance.network import load_default_model, load_model, predict
 
         model = load_model(weights) if weights else load_default_model()
-        aff = predict(model, depth).affordance
+        aff = predict(model, depth, intrinsics).affordance
         desc = f"network {Path(weights).name}" if weights else "shipped SG-U-Net++ network"
     else:
         from multicup.datasets.files import read_affordance

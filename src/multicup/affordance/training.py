@@ -53,6 +53,7 @@ __all__ = [
     "top_percent_precision",
     "mask_iou",
     "init_model",
+    "widened_state",
     "train",
     "artifact_paths",
 ]
@@ -212,14 +213,16 @@ def split_scenes(paths: list[Path], val_fraction: float, seed: int) -> tuple[lis
 class SceneDataset:
     """Synthetic scenes as network inputs and analytic targets.
 
-    ``item(i)`` returns ``x`` (2, H, W) float32 (normalised noisy depth, validity), ``target`` (2, H, W)
-    float32 (quality, approachability labels) and ``valid`` (H, W) bool (valid input depth).
+    ``item(i)`` returns ``x`` (2, H, W) float32 (normalised noisy depth, validity; with ``scale_channel``
+    (3, H, W), the pixel scale from the scene's focal length third), ``target`` (2, H, W) float32
+    (quality, approachability labels) and ``valid`` (H, W) bool (valid input depth).
     """
 
-    def __init__(self, paths: list[Path], params: AnalyticParams, depth_scale: float) -> None:
+    def __init__(self, paths: list[Path], params: AnalyticParams, depth_scale: float, scale_channel: bool = False) -> None:
         self.paths = [Path(p) for p in paths]
         self.params = params
         self.depth_scale = depth_scale
+        self.scale_channel = scale_channel
 
     def __len__(self) -> int:
         return len(self.paths)
@@ -234,7 +237,7 @@ class SceneDataset:
     def item(self, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         scene = load_scene(self.paths[i])
         q, a = scene_labels(self.paths[i], self.params, scene=scene)
-        x = normalise_depth(scene.depth, self.depth_scale)
+        x = normalise_depth(scene.depth, self.depth_scale, float(scene.intrinsics[0, 0]) if self.scale_channel else None)
         return x, np.stack([q, a]), x[1] > 0
 
 
@@ -255,8 +258,9 @@ def _zoom(item: tuple[np.ndarray, np.ndarray, np.ndarray], probability: float, m
     This is the view of a camera with ``s`` x the focal length (the same scene at a smaller pixel
     footprint): the depth channel is interpolated bilinearly and kept only where all its neighbours were
     valid (no blending across holes), then re-centred on the window's median (as ``normalise_depth``
-    would); the labels are resampled nearest-neighbour (they are per-point properties of the surface).
-    No random number is drawn when ``probability`` is 0.
+    would); a pixel-scale channel (the third, if any) is multiplied by ``s``; the labels are resampled
+    nearest-neighbour (they are per-point properties of the surface). No random number is drawn when
+    ``probability`` is 0.
     """
     if probability <= 0.0 or rng.random() >= probability:
         return item
@@ -274,6 +278,8 @@ def _zoom(item: tuple[np.ndarray, np.ndarray, np.ndarray], probability: float, m
     out = np.zeros_like(xz)
     if valid.any():
         out[0][valid] = xz[0][valid] - np.median(xz[0][valid])
+        if len(out) > 2:
+            out[2][valid] = xz[2][valid] * np.float32(s)
     out[1] = valid
     return out, yz.astype(np.float32), valid
 
@@ -282,7 +288,7 @@ def _collate(items: list[tuple[np.ndarray, np.ndarray, np.ndarray]], device: tor
     """Stack items, zero-padding to the largest size (padding is invalid input, so it has no loss)."""
     H = max(it[0].shape[-2] for it in items)
     W = max(it[0].shape[-1] for it in items)
-    x = np.zeros((len(items), 2, H, W), np.float32)
+    x = np.zeros((len(items), items[0][0].shape[0], H, W), np.float32)
     y = np.zeros((len(items), 2, H, W), np.float32)
     v = np.zeros((len(items), H, W), bool)
     for b, (xi, yi, vi) in enumerate(items):
@@ -411,6 +417,31 @@ def init_model(config: UNetPPConfig, seed: int) -> UNetPlusPlus:
         return UNetPlusPlus(config)
 
 
+def widened_state(old: dict[str, torch.Tensor], new: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """``old`` weights in the shapes of ``new`` where ``new`` has more input channels: the extra input
+    channels of a convolution get zero weights, so the widened model computes what the old one did
+    until training moves them (used to start a ``scale_channel`` model from one without it).
+
+    Raises
+    ------
+    ModelError
+        If a tensor differs other than by extra input channels (dimension 1 of a 4-D weight).
+    """
+    out = {}
+    for k, w_new in new.items():
+        w = old.get(k)
+        if w is None:
+            raise ModelError(f"init weights lack {k!r}")
+        if w.shape != w_new.shape:
+            if w.ndim != 4 or w.shape[0] != w_new.shape[0] or w.shape[2:] != w_new.shape[2:] or w.shape[1] > w_new.shape[1]:
+                raise ModelError(f"cannot widen {k!r} from {tuple(w.shape)} to {tuple(w_new.shape)}")
+            z = torch.zeros_like(w_new)
+            z[:, : w.shape[1]] = w
+            w = z
+        out[k] = w
+    return out
+
+
 def artifact_paths(out: str | os.PathLike) -> tuple[Path, Path, Path]:
     """``(weights, checkpoint, record)`` for an output ``OUT``: ``OUT``, ``OUT.ckpt.pt`` (stem-based), ``OUT.json``."""
     out = Path(out)
@@ -499,8 +530,9 @@ def train(
         raise InputError(f"no complete scenes (scene_XXXXX.npz + .json) in {str(data_dir)!r}")
     train_paths, val_paths = split_scenes(paths, config.val_fraction, config.seed)
     params = config.analytic
-    train_data = SceneDataset(train_paths, params, config.model.depth_scale)
-    val_data = SceneDataset(val_paths, params, config.model.depth_scale)
+    sc = config.model.scale_channel
+    train_data = SceneDataset(train_paths, params, config.model.depth_scale, sc)
+    val_data = SceneDataset(val_paths, params, config.model.depth_scale, sc)
 
     def label_progress(done: int, total: int) -> None:
         if progress:
@@ -511,12 +543,15 @@ def train(
     model = init_model(config.model, config.seed).to(device)
     if init is not None:
         start = load_model(init)
-        if start.config != config.model:
+        if start.config == config.model:
+            model.load_state_dict(start.state_dict())
+        elif start.config.model_copy(update={"scale_channel": True}) == config.model:
+            model.load_state_dict(widened_state(start.state_dict(), model.state_dict()))
+        else:
             raise ModelError(
                 f"init weights {str(init)!r} have architecture {start.config.model_dump()}, "
                 f"the run asks for {config.model.model_dump()}"
             )
-        model.load_state_dict(start.state_dict())
     optimiser = torch.optim.Adam(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
     history: list[dict[str, Any]] = []
     start_epoch, step = 0, 0

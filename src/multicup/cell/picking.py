@@ -100,7 +100,7 @@ class CellConfig(BaseModel):
         ``fx = focal_ref x width`` (about 58 deg horizontal field of view).
     noise : bool
         Apply the depth sensor model of :mod:`multicup.sim.sensor` to the planner's image.
-    affordance : "oracle" | "model" | "analytic"
+    affordance : "model" (default: the shipped SG-U-Net++) | "oracle" | "analytic"
     oracle_max_tilt_deg : float
         Steepest surface (degrees from horizontal) the oracle affordance marks.
     oracle_relax_tilts_deg : tuple of float
@@ -157,7 +157,7 @@ class CellConfig(BaseModel):
     height: int = Field(480, ge=32, le=2048)
     focal_ref: float = Field(0.96, gt=0)
     noise: bool = True
-    affordance: AffordanceSource = "oracle"
+    affordance: AffordanceSource = "model"
     oracle_max_tilt_deg: float = Field(30.0, gt=0, lt=90)
     oracle_relax_tilts_deg: tuple[float, ...] = (45.0, 60.0)
     oracle_margin_m: float = Field(0.001, ge=0)
@@ -317,7 +317,7 @@ def learned_affordance_fn() -> AffordanceFn:
     model = load_default_model()
 
     def fn(depth, intrinsics, T_world_camera):
-        return predict(model, depth).affordance
+        return predict(model, depth, intrinsics).affordance
 
     return fn
 

@@ -46,11 +46,13 @@ def _register_train(sub) -> None:
     p.add_argument("--max-steps", type=int, default=None, help="stop after this many optimiser steps in all")
     p.add_argument("--levels", type=int, default=4, help="resolution levels of the nested U-Net (default: 4)")
     p.add_argument("--base-width", type=int, default=16, help="channels of the top level (default: 16)")
+    p.add_argument("--scale-channel", action="store_true",
+                   help="give the network the pixel scale (fx / depth) as a third input; --init may then be a model without it")
     p.add_argument("--bf16", action="store_true", help="bfloat16 autocast in the forward pass")
     p.add_argument("--device", default="cpu", help="torch device (default: cpu)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint beside FILE if there is one")
-    p.add_argument("--init", default=None, metavar="WEIGHTS", help="fine-tune: start from these weights (same architecture) instead of a fresh model")
+    p.add_argument("--init", default=None, metavar="WEIGHTS", help="fine-tune: start from these weights (same architecture, or the same without --scale-channel) instead of a fresh model")
     p.add_argument("--lr-schedule", choices=("constant", "cosine"), default="constant", help="learning-rate schedule (default: constant)")
     p.add_argument("--zoom", type=float, default=0.0, metavar="P", help="zoom augmentation: share of images replaced by a random zoom (default: 0)")
     p.add_argument("--zoom-max", type=float, default=2.0, metavar="S", help="largest zoom factor of the augmentation (default: 2)")
@@ -80,7 +82,7 @@ def _train_config(args: argparse.Namespace):
             max_steps=args.max_steps,
             bf16=args.bf16,
             device=args.device,
-            model=UNetPPConfig(levels=args.levels, base_width=args.base_width),
+            model=UNetPPConfig(levels=args.levels, base_width=args.base_width, scale_channel=args.scale_channel),
         )
     except ValidationError as exc:
         err = exc.errors()[0]
@@ -211,7 +213,7 @@ def run_affordance(args: argparse.Namespace) -> int:
         from multicup.affordance.network import load_default_model, load_model, predict
 
         model = load_model(args.weights) if args.weights else load_default_model()
-        maps = predict(model, depth)
+        maps = predict(model, depth, intrinsics)
         if mask is not None or background is not None:
             keep = workspace_keep(depth, mask=mask, background=background)
             maps = AffordanceMaps(quality=maps.quality * keep, approachability=maps.approachability)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import time
 from pathlib import Path
 
@@ -32,8 +33,9 @@ def register(sub) -> None:
     p.add_argument("--workers", type=int, default=1, help="parallel trial processes (default: 1)")
     p.add_argument("--ray", action="store_true", help="run trials as Ray tasks (needs the ray extra)")
     p.add_argument("--objects-dir", default=None, help="folder of */model.urdf (e.g. the YCB folder) instead of procedural shapes")
-    p.add_argument("--affordance", default="oracle", choices=["oracle", "model", "analytic"],
-                   help="affordance source (default: oracle, from the simulator's segmentation)")
+    p.add_argument("--affordance", default="model", choices=["model", "oracle", "analytic"],
+                   help="affordance source (default: model, the shipped SG-U-Net++ on the captured depth; "
+                        "oracle: from the simulator's clean render and segmentation)")
     p.add_argument("--wave-size", type=int, default=None, help="most objects in the bin at once (default: all of them)")
     p.add_argument("--max-attempts", type=int, default=None, help="attempt limit per trial (default: 3 x count)")
     p.add_argument("--max-object-mass", default="auto",
@@ -107,6 +109,17 @@ def _run_collect(spec, frames_dir):
 
     res = run_trial(spec, frames_dir=frames_dir if spec.trial == 0 else None)
     return res.summary(), res.records
+
+
+def _limit_threads(n: int) -> None:
+    """Pool worker initialiser: at most ``n`` torch threads per trial process, so that parallel trials
+    do not oversubscribe the cores with the network's (``--affordance model``) intra-op threads."""
+    os.environ["OMP_NUM_THREADS"] = str(n)
+    try:
+        import torch
+    except ImportError:
+        return
+    torch.set_num_threads(n)
 
 
 def _run_streaming(spec, frames_dir, queue):
@@ -189,7 +202,8 @@ def _run_pool(jobs, frames_dir, workers, on_attempt, on_trial) -> None:
     ctx = mp.get_context("spawn")
     with ctx.Manager() as manager:
         q = manager.Queue()
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        threads = max(1, (os.cpu_count() or 1) // workers)
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_limit_threads, initargs=(threads,)) as pool:
             pending = {pool.submit(_run_streaming, spec, frames_dir, q) for spec in jobs}
             while pending:
                 finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
