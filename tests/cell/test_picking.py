@@ -318,3 +318,23 @@ def test_ray_runs_the_same_trial_function_with_the_same_outcome(tmp_path, monkey
     assert strip(trials) == strip(read_jsonl(pool / "trials.jsonl"))
     assert strip(read_jsonl(on_ray / "attempts.jsonl")) == strip(read_jsonl(pool / "attempts.jsonl"))
     assert (on_ray / "report.md").is_file()
+
+
+def test_retry_suppression_blanks_only_the_failed_region_of_a_smooth_map():
+    """A network's map is small but positive everywhere: the region blanked after a failure is the
+    affordable (> threshold) region near the failed cups, not everything above 0."""
+    import multicup.datasets.procedural as P
+    from multicup.cell.picking import _suppress_near
+
+    s = P.two_boxes_scene()
+    obs = s.observation
+    aff = np.where(s.affordance > 0.5, 0.9, 0.01).astype(np.float32)  # a network-like floor of 0.01
+    cloud = obs.intrinsics.unproject(obs.depth)
+    world = cloud @ obs.T_world_camera[:3, :3].T + obs.T_world_camera[:3, 3]
+    boxes = [m for m in (s.segmentation == k for k in np.unique(s.segmentation)) if (aff[m] > 0.5).any()]
+    assert len(boxes) == 2
+    failed = world[boxes[0] & (aff > 0.5)].mean(axis=0)[None]
+    out = _suppress_near(aff, obs, failed, 0.02, threshold=0.5)
+    assert out[boxes[0] & (aff > 0.5)].max() == 0.0  # the failed box's region is blanked
+    assert np.array_equal(out[boxes[1]], aff[boxes[1]])  # the other box keeps its affordance
+    assert (_suppress_near(aff, obs, failed, 0.02) > 0.5).sum() == 0  # (the old > 0 rule blanked it all)

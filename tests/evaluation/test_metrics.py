@@ -89,3 +89,21 @@ def test_errors_against_the_true_surface(tmp_path):
     assert not np.isfinite(summarise(without, "two-cup", "refined")["orientation_error_deg_true"][0])
     write_report(tmp_path, [res], ["two-cup"], ["refined"], "test", {})
     assert "noise-free surface" in (tmp_path / "report.md").read_text()
+
+
+def test_synthetic_frames_keep_the_bin_as_the_workspace(tmp_path):
+    """Pixels outside the bin and its contents (segmentation -1) are neither planned on nor scored."""
+    from multicup.evaluation.sources import synthetic_frames
+    from tests.affordance.test_training import write_scenes
+
+    paths = write_scenes(tmp_path / "s", n=1)
+    seg = np.load(paths[0])["segmentation"].copy()
+    seg[:, :10] = -1  # a strip of ground beside the bin
+    d = dict(np.load(paths[0]))
+    d["segmentation"] = seg
+    np.savez_compressed(paths[0], **d)
+    (fr,) = synthetic_frames(tmp_path / "s", lambda depth, K, T: np.ones(depth.shape, np.float32), "test")
+    outside = seg < 0
+    assert outside.any() and (fr.affordance[outside] == 0).all() and (fr.affordance[~outside] == 1).all()
+    assert not fr.region[outside].any() and (fr.truth_depth[outside] == 0).all()
+    assert fr.region[~outside].any()

@@ -981,7 +981,8 @@ def choose_grasp(cell: PickingCell, planner: str, affordance_fns: AffordanceFn |
         c0 = time.perf_counter()
         affordance = np.asarray(fn(depth, cell.intrinsics, cell.T_world_camera), dtype=np.float32)
         if avoid_world is not None and len(avoid_world):
-            affordance = _suppress_near(affordance, obs, np.asarray(avoid_world, np.float64), cfg.retry_exclusion_m)
+            affordance = _suppress_near(affordance, obs, np.asarray(avoid_world, np.float64), cfg.retry_exclusion_m,
+                                        cfg.planner.affordance_threshold)
         c1 = time.perf_counter()
         chosen, n, t, sk = _first_executable(cell, planner, obs, affordance)
         t_aff += c1 - c0
@@ -999,15 +1000,20 @@ def choose_grasp(cell: PickingCell, planner: str, affordance_fns: AffordanceFn |
     return record, chosen
 
 
-def _suppress_near(affordance: np.ndarray, obs: Observation, points_world: np.ndarray, radius_m: float) -> np.ndarray:
-    """Zero the affordance of every connected affordable region that comes within ``radius_m`` of any
-    of ``points_world`` (P, 3): the surface where a recent attempt failed, not only the spot."""
+def _suppress_near(affordance: np.ndarray, obs: Observation, points_world: np.ndarray, radius_m: float,
+                   threshold: float = 0.0) -> np.ndarray:
+    """Zero the affordance of every connected affordable region (affordance > ``threshold``, the
+    planner's ``affordance_threshold``) that comes within ``radius_m`` of any of ``points_world`` (P, 3):
+    the surface where a recent attempt failed, not only the spot.
+
+    The regions are those the planner sees as affordable: a network's map is small but positive almost
+    everywhere, and its ``> 0`` region is the whole image (with ``> 0`` one failure would blank the map)."""
     from scipy.spatial import cKDTree
 
     from multicup.geometry.transforms import apply_transform
 
     cloud = apply_transform(obs.T_world_camera, obs.intrinsics.unproject(obs.depth))
-    live = (affordance > 0) & np.isfinite(cloud[..., 2])
+    live = (affordance > threshold) & np.isfinite(cloud[..., 2])
     if not live.any():
         return affordance
     d, _ = cKDTree(points_world).query(cloud[live], k=1)

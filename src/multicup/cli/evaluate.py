@@ -55,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
 
             src = args.synthetic_affordance
             frames = sources.synthetic_frames(path, lambda d, K, T: compute_affordance(src, d, K, T)[0],
-                                              note=f"synthetic: our generator's scenes, affordance from the {src} backend",
+                                              note=f"synthetic: our generator's scenes, affordance from the {src} backend, workspace = the bin and its contents (segmentation >= 0)",
                                               limit=args.limit)
         if not frames:
             raise InputError(f"no evaluable {ds} frame in {path}")

@@ -95,7 +95,8 @@ def suctionnet_frames(path: str | Path, skipped: list[dict]) -> list[EvalFrame]:
 
 def synthetic_frames(path: str | Path, affordance_fn: Callable, note: str, limit: int | None = None) -> list[EvalFrame]:
     """Scenes of our generator (``multicup scenes generate``) with an affordance from ``affordance_fn``
-    ``(depth, intrinsics, T_world_camera) -> (H, W)``."""
+    ``(depth, intrinsics, T_world_camera) -> (H, W)``, restricted to the bin and its contents (the
+    scene's segmentation >= 0; the ground around the bin is outside the workspace)."""
     from multicup.datasets.synthetic import list_scenes, load_scene
     from multicup.geometry.camera import Intrinsics
     from multicup.types import Observation
@@ -107,6 +108,10 @@ def synthetic_frames(path: str | Path, affordance_fn: Callable, note: str, limit
         H, W = sc.depth.shape
         intr = Intrinsics.from_matrix(sc.intrinsics, W, H)
         obs = Observation(sc.depth, intr, sc.T_world_camera)
-        aff = affordance_fn(obs.depth, intr, obs.T_world_camera)
-        frames.append(EvalFrame(Path(p).stem, obs, aff, obs.depth, obs.depth > 0, note, truth_depth=sc.depth_clean))
+        # the workspace: the bin and what is in it (segmentation >= 0), not the ground around it, as a
+        # cell's --mask would be (the real frames get the same from background subtraction / the table plane)
+        workspace = sc.segmentation >= 0
+        aff = np.where(workspace, affordance_fn(obs.depth, intr, obs.T_world_camera), 0.0).astype(np.float32)
+        frames.append(EvalFrame(Path(p).stem, obs, aff, obs.depth, (obs.depth > 0) & workspace, note,
+                                truth_depth=np.where(workspace, sc.depth_clean, 0.0).astype(np.float32)))
     return frames
