@@ -64,6 +64,7 @@ class PlannerConfig(BaseModel):
         With refinement on, also refine from TCPs shifted by up to ``refine_search_steps`` steps of this
         along the gripper's x and y axes, keeping the best footprint fit (0, the default: off). It fits
         the sensed surface better but, on synthetic scenes, not the true one (``docs/evaluation/report.md``).
+        Planning refuses settings that would move a cup by more than one cup radius.
     refine_search_steps : int
         Steps of the lateral search each way (1: a 3 x 3 grid of TCPs).
     refine_search_yaw_deg : float, degrees

@@ -233,6 +233,8 @@ def test_scale_channel_input_and_intrinsics():
     assert maps.quality.shape == (77, 101)
     with pytest.raises(InputError, match="intrinsics"):
         predict(model, _depth())
+    with pytest.raises(InputError, match="scale them"):
+        predict(model, _depth(), Intrinsics(600.0, 600.0, 50.0, 38.0, 202, 154))
     # the channel is read: another focal length gives another map
     K2 = Intrinsics(300.0, 300.0, 50.0, 38.0, 101, 77)
     assert not np.allclose(predict(model, _depth(), K2).quality, maps.quality)

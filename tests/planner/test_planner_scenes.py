@@ -183,9 +183,30 @@ def test_lateral_search_never_fits_worse_and_keeps_the_checks():
         assert np.allclose(v.cup_centers, v.position + g.cups @ v.rotation.T)
 
 
-def test_lateral_search_off_is_the_default_refinement():
+def test_lateral_search_is_off_by_default_and_bounded():
+    from multicup.errors import ConfigError
+
+    cfg = PlannerConfig()
+    assert cfg.refine_search_m == 0 and cfg.refine_search_yaw_deg == 0
     s = P.bin_scene(seed=2)
-    g = load_gripper("two-cup")
-    a = plan(s.observation, s.affordance, g)
-    b = plan(s.observation, s.affordance, g, PlannerConfig(refine_search_m=0.0, refine_search_yaw_deg=0.0))
-    assert [x.to_dict() for x in [a.best, *a.alternatives]] == [x.to_dict() for x in [b.best, *b.alternatives]]
+    g = load_gripper("four-cup")
+    # 2 cm steps would carry cups 3 cm and more off their planned footprints: refused, naming the settings
+    with pytest.raises(ConfigError, match="refine_search_m"):
+        plan(s.observation, s.affordance, g, PlannerConfig(refine_search_m=0.02, refine_search_steps=1))
+    # within the bound, every searched grasp keeps its active cups on affordable points and moves them
+    # by at most one cup radius
+    base = plan(s.observation, s.affordance, g, PlannerConfig(refine=False))
+    p = plan(s.observation, s.affordance, g, PlannerConfig(refine_search_m=0.0025, refine_search_yaw_deg=2.5))
+    pc = s.observation.intrinsics.unproject(s.observation.depth)
+    T = s.observation.T_world_camera
+    aff_pts = pc[s.affordance > 0.5] @ T[:3, :3].T + T[:3, 3]
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(aff_pts)
+    for grasp in [p.best, *p.alternatives]:
+        d, _ = tree.query(grasp.cup_centers[grasp.active_cups])
+        assert np.all(d < 0.005 + 0.004)
+    starts = [b.cup_centers for b in [base.best, *base.alternatives]]
+    for grasp in [p.best, *p.alternatives]:
+        moved = min(np.abs(np.linalg.norm(grasp.cup_centers - c, axis=1)).max() for c in starts)
+        assert moved < 0.010 + 0.004  # the search's bound plus the re-tilt and the move onto the surface

@@ -218,10 +218,15 @@ def predict(model: UNetPlusPlus, depth: np.ndarray, intrinsics=None) -> Affordan
     InputError
         If ``depth`` is not a 2-D floating-point array, or the model needs intrinsics and none came.
     """
+    depth = validate_depth(depth)
     fx = None
     if model.config.scale_channel:
         if intrinsics is None:
             raise InputError("this SG-U-Net++ model reads the pixel scale: pass the camera intrinsics")
+        size = (getattr(intrinsics, "width", None), getattr(intrinsics, "height", None))
+        if None not in size and tuple(size) != (depth.shape[1], depth.shape[0]):
+            raise InputError(f"intrinsics are for a {size[0]}x{size[1]} image, the depth is "
+                             f"{depth.shape[1]}x{depth.shape[0]}: scale them to the depth image")
         fx = float(intrinsics.fx)
     x = normalise_depth(depth, model.config.depth_scale, fx)
     model.eval()

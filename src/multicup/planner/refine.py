@@ -19,7 +19,10 @@ millimetre offsets and degree-level tilts. For each returned multi-cup grasp:
 Optional lateral search (``search_m > 0``, off by default): each grasp is also refined from TCPs shifted
 by up to ``search_steps`` steps of ``search_m`` along the gripper's x and y axes and turned by
 ``+-search_yaw_deg`` about its axis, and the passing variant with the smallest mean footprint angle is
-kept (the unshifted one is always among them, so the search never returns a worse fit). Measured on
+kept, if it is no worse than the unshifted start (the refined one, or the lattice grasp where that
+failed) and each of its active cups lies within half a cup radius (plus ``max_offset``) of an affordable
+point. The search may move a cup centre by at most one cup radius (shift plus the turn at the
+farthest cup), so each cup's footprint still overlaps the one it was planned with. Measured on
 our synthetic scenes (``docs/evaluation/report.md``), it lowers the angle to the *sensed* footprint
 planes but not the angle to the noise-free surface: it selects poses where the sensor noise happens to
 agree, which is why it is off.
@@ -31,6 +34,7 @@ import dataclasses
 
 import numpy as np
 
+from multicup.errors import ConfigError
 from multicup.planner.checks import SceneSurface, disabled_cup_collisions, image_footprints
 from multicup.planner.single_cup import align_rotation
 from multicup.types import Candidates, Grasp
@@ -63,14 +67,32 @@ def refine_grasps(
     args = (surface, cups, cup_radius, eps1, eps2, disabled_cup_check, collision_tolerance, iterations, max_offset)
     if not grasps or search_m <= 0 and search_yaw_deg <= 0:
         return _refine(grasps, *args)
+    reach = search_reach(cups, search_m, search_steps, search_yaw_deg)
+    if reach > cup_radius + 1e-12:
+        raise ConfigError(
+            f"the lateral search reaches {reach * 1e3:.1f} mm (refine_search_m x refine_search_steps x sqrt 2 plus "
+            f"refine_search_yaw_deg at the farthest cup), more than the cup radius ({cup_radius * 1e3:.1f} mm)")
     variants, owner = search_variants(grasps, cups, search_m, search_steps, search_yaw_deg)
     res = _refine(variants, *args)
+    # a variant counts only if its active cups still sit on affordable points
+    centres = np.concatenate([v.cup_centers[v.active_cups] for v in variants])
+    dist, _ = surface.tree.query(centres, k=1)
+    per = np.cumsum([0] + [int(v.active_cups.sum()) for v in variants])
+    near = [bool(np.all(dist[per[i]:per[i + 1]] <= cup_radius / 2 + max_offset)) for i in range(len(variants))]
     out = []
     for g in range(len(grasps)):
         idx = np.flatnonzero(owner == g)  # idx[0] is the unshifted grasp
-        ok = [int(i) for i in idx if res[i][1]]
-        out.append(res[min(ok, key=lambda i: res[i][2])] if ok else (grasps[g], False, res[idx[0]][2]))
+        start = res[idx[0]][2]  # its refined angle, or the lattice grasp's where that failed
+        ok = [int(i) for i in idx if res[i][1] and (i == idx[0] or near[i] and res[i][2] <= start + 1e-9)]
+        out.append(res[min(ok, key=lambda i: res[i][2])] if ok else (grasps[g], False, start))
     return out
+
+
+def search_reach(cups: np.ndarray, step_m: float, steps: int, yaw_deg: float) -> float:
+    """How far (metres) the lateral search can move a cup centre: the diagonal shift plus the arc of the
+    turn at the cup farthest from the TCP."""
+    r = float(np.max(np.linalg.norm(np.asarray(cups, float)[:, :2], axis=1))) if len(cups) else 0.0
+    return float(np.sqrt(2.0) * step_m * steps + r * np.deg2rad(yaw_deg))
 
 
 def search_variants(grasps: list[Grasp], cups: np.ndarray, step_m: float, steps: int,
@@ -81,7 +103,14 @@ def search_variants(grasps: list[Grasp], cups: np.ndarray, step_m: float, steps:
     -------
     variants : list of Grasp, ``(2 steps + 1)^2 x (3 if yaw_deg > 0 else 1)`` per grasp
     owner : (V,) int, index of the grasp each variant comes from
+
+    Raises
+    ------
+    ConfigError
+        If ``step_m`` or ``yaw_deg`` is negative or ``steps`` is below 1.
     """
+    if not (step_m >= 0 and yaw_deg >= 0 and int(steps) == steps and steps >= 1):
+        raise ConfigError(f"lateral search needs step_m >= 0, yaw_deg >= 0 and steps >= 1, got {step_m}, {yaw_deg}, {steps}")
     shifts = [(0.0, 0.0)] + [(i * step_m, j * step_m) for i in range(-steps, steps + 1)
                              for j in range(-steps, steps + 1) if (i, j) != (0, 0)] if step_m > 0 else [(0.0, 0.0)]
     yaws = [0.0] + ([-np.deg2rad(yaw_deg), np.deg2rad(yaw_deg)] if yaw_deg > 0 else [])
