@@ -179,8 +179,18 @@ def test_lateral_search_never_fits_worse_and_keeps_the_checks():
     variants, owner = search_variants(grasps[:2], g.cups, 0.0025, 1, 2.5)
     assert len(variants) == 2 * 9 * 3 and owner.tolist() == [0] * 27 + [1] * 27
     assert np.allclose(variants[0].position, grasps[0].position) and np.allclose(variants[0].rotation, grasps[0].rotation)
-    for v in variants:
-        assert np.allclose(v.cup_centers, v.position + g.cups @ v.rotation.T)
+    R0 = grasps[0].rotation
+    shifts, turns = set(), set()
+    for v in variants[:27]:
+        assert np.allclose(v.rotation.T @ v.rotation, np.eye(3)) and np.allclose(v.axis, grasps[0].axis)  # same axis
+        d = v.position - grasps[0].position
+        assert abs(d @ grasps[0].axis) < 1e-12  # shifted across the axis only
+        shifts.add(tuple(np.rint(d @ R0[:, :2] / 0.0025).astype(int)))
+        turns.add(round(float(np.degrees(np.arctan2(*(R0.T @ v.rotation)[[1, 0], 0]))), 6))
+        # the cups keep their distance from the TCP and from each other
+        assert np.allclose(np.linalg.norm(v.cup_centers - v.position, axis=1), 0.025)
+        assert np.isclose(np.linalg.norm(v.cup_centers[0] - v.cup_centers[1]), 0.05)
+    assert shifts == {(i, j) for i in (-1, 0, 1) for j in (-1, 0, 1)} and turns == {-2.5, 0.0, 2.5}
 
 
 def test_lateral_search_is_off_by_default_and_bounded():
@@ -208,5 +218,5 @@ def test_lateral_search_is_off_by_default_and_bounded():
         assert np.all(d < 0.005 + 0.004)
     starts = [b.cup_centers for b in [base.best, *base.alternatives]]
     for grasp in [p.best, *p.alternatives]:
-        moved = min(np.abs(np.linalg.norm(grasp.cup_centers - c, axis=1)).max() for c in starts)
+        moved = min(np.linalg.norm(grasp.cup_centers - c, axis=1).max() for c in starts)
         assert moved < 0.010 + 0.004  # the search's bound plus the re-tilt and the move onto the surface

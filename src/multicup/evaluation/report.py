@@ -63,15 +63,21 @@ def write_report(out: Path, results: list[EvalResult], grippers: list[str], mode
              "(`|(cp - C) . n_g|`). The contact point `cp` is the scene point nearest to the cup centre; its "
              "normal is the plane fitted to the scene within one cup radius of it (the cup's footprint), not a "
              "normal from a handful of neighbours, which would measure sensor noise rather than the grasp.", ""]
-    for mode in modes:
+    truth_rows: dict[tuple[int, int, int], str] = {}  # (dataset, gripper, mode) -> row, against the true surface
+    for mi, mode in enumerate(modes):
         lines += [f"## {MODE_TITLES.get(mode, mode)}", "",
                   "| Dataset | gripper | position error, mean (SD) [m] | orientation error, mean (SD) [deg] | "
                   "plane offset, mean (SD) [m] | paper: position | paper: orientation | frames | multi-cup rate | "
                   "objects / grasp | active cups / grasp | refined | plan time [s] |",
                   "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-        for res in results:
-            for g in grippers:
+        for ri, res in enumerate(results):
+            for gi, g in enumerate(grippers):
                 s = summarise(res, g, mode)
+                if np.isfinite(s["orientation_error_deg_true"][0]):
+                    truth_rows[ri, gi, mi] = (
+                        f"| {res.dataset} | {g} | {mode} | {_fmt_deg(s['orientation_error_deg'])} | "
+                        f"{_fmt_deg(s['orientation_error_deg_true'])} | {_fmt_m(s['position_error_m_true'])} | "
+                        f"{_fmt_m(s['plane_offset_m_true'])} |")
                 paper = PAPER_TABLE1.get((res.dataset, g))
                 pp = f"{paper[0]:.2e} ({paper[1]:.2e})" if paper else "-"
                 po = f"{paper[2]:.2f} ({paper[3]:.2f})" if paper else "-"
@@ -95,23 +101,13 @@ def write_report(out: Path, results: list[EvalResult], grippers: list[str], mode
                 lines.append(f"| {res.dataset} | {g} | {t[0]:.1e} m ({s['position_error_m'][0]:.2e}) | {t[1]} deg "
                              f"({s['orientation_error_deg'][0]:.2f}) | {t[2]:.0e} m ({s['plane_offset_m'][0]:.2e}) | {verdict} |")
         lines.append("")
-    truth_rows = []
-    for res in results:
-        for g in grippers:
-            for mode in modes:
-                t = summarise(res, g, mode)
-                if np.isfinite(t["orientation_error_deg_true"][0]):
-                    truth_rows.append(
-                        f"| {res.dataset} | {g} | {mode} | {_fmt_deg(t['orientation_error_deg'])} | "
-                        f"{_fmt_deg(t['orientation_error_deg_true'])} | {_fmt_m(t['position_error_m_true'])} | "
-                        f"{_fmt_m(t['plane_offset_m_true'])} |")
     if truth_rows:
         lines += ["## Against the noise-free surface (frames that have one)", "",
                   "The same grasps scored on the scene's noise-free depth (`depth_clean` of a synthetic scene) "
                   "instead of the sensed one: what the gripper meets, not what the sensor saw.", "",
                   "| Dataset | gripper | mode | orientation vs sensed cloud [deg] | orientation vs true surface [deg] | "
                   "position vs true surface [m] | plane offset vs true surface [m] |", "|---|---|---|---|---|---|---|"]
-        lines += truth_rows + [""]
+        lines += [truth_rows[k] for k in sorted(truth_rows)] + [""]
     notes = [n for res in results for n in res.notes]
     skipped = [sk for res in results for sk in res.skipped]
     if notes or skipped:

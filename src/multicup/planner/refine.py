@@ -35,6 +35,7 @@ import dataclasses
 import numpy as np
 
 from multicup.errors import ConfigError
+from multicup.geometry.rotations import rotation_zyz
 from multicup.planner.checks import SceneSurface, disabled_cup_collisions, image_footprints
 from multicup.planner.single_cup import align_rotation
 from multicup.types import Candidates, Grasp
@@ -64,85 +65,12 @@ def refine_grasps(
     else the original and False; ``mean_angle`` (radians) is the mean angle between the active cups'
     footprint normals and the returned grasp's axis.
     """
-    args = (surface, cups, cup_radius, eps1, eps2, disabled_cup_check, collision_tolerance, iterations, max_offset)
-    if not grasps or search_m <= 0 and search_yaw_deg <= 0:
-        return _refine(grasps, *args)
-    reach = search_reach(cups, search_m, search_steps, search_yaw_deg)
-    if reach > cup_radius + 1e-12:
-        raise ConfigError(
-            f"the lateral search reaches {reach * 1e3:.1f} mm (refine_search_m x refine_search_steps x sqrt 2 plus "
-            f"refine_search_yaw_deg at the farthest cup), more than the cup radius ({cup_radius * 1e3:.1f} mm)")
-    variants, owner = search_variants(grasps, cups, search_m, search_steps, search_yaw_deg)
-    res = _refine(variants, *args)
-    # a variant counts only if its active cups still sit on affordable points
-    centres = np.concatenate([v.cup_centers[v.active_cups] for v in variants])
-    dist, _ = surface.tree.query(centres, k=1)
-    per = np.cumsum([0] + [int(v.active_cups.sum()) for v in variants])
-    near = [bool(np.all(dist[per[i]:per[i + 1]] <= cup_radius / 2 + max_offset)) for i in range(len(variants))]
-    out = []
-    for g in range(len(grasps)):
-        idx = np.flatnonzero(owner == g)  # idx[0] is the unshifted grasp
-        start = res[idx[0]][2]  # its refined angle, or the lattice grasp's where that failed
-        ok = [int(i) for i in idx if res[i][1] and (i == idx[0] or near[i] and res[i][2] <= start + 1e-9)]
-        out.append(res[min(ok, key=lambda i: res[i][2])] if ok else (grasps[g], False, start))
-    return out
-
-
-def search_reach(cups: np.ndarray, step_m: float, steps: int, yaw_deg: float) -> float:
-    """How far (metres) the lateral search can move a cup centre: the diagonal shift plus the arc of the
-    turn at the cup farthest from the TCP."""
-    r = float(np.max(np.linalg.norm(np.asarray(cups, float)[:, :2], axis=1))) if len(cups) else 0.0
-    return float(np.sqrt(2.0) * step_m * steps + r * np.deg2rad(yaw_deg))
-
-
-def search_variants(grasps: list[Grasp], cups: np.ndarray, step_m: float, steps: int,
-                    yaw_deg: float) -> tuple[list[Grasp], np.ndarray]:
-    """The lateral-search start poses of every grasp, the unshifted one first.
-
-    Returns
-    -------
-    variants : list of Grasp, ``(2 steps + 1)^2 x (3 if yaw_deg > 0 else 1)`` per grasp
-    owner : (V,) int, index of the grasp each variant comes from
-
-    Raises
-    ------
-    ConfigError
-        If ``step_m`` or ``yaw_deg`` is negative or ``steps`` is below 1.
-    """
-    if not (step_m >= 0 and yaw_deg >= 0 and int(steps) == steps and steps >= 1):
-        raise ConfigError(f"lateral search needs step_m >= 0, yaw_deg >= 0 and steps >= 1, got {step_m}, {yaw_deg}, {steps}")
-    shifts = [(0.0, 0.0)] + [(i * step_m, j * step_m) for i in range(-steps, steps + 1)
-                             for j in range(-steps, steps + 1) if (i, j) != (0, 0)] if step_m > 0 else [(0.0, 0.0)]
-    yaws = [0.0] + ([-np.deg2rad(yaw_deg), np.deg2rad(yaw_deg)] if yaw_deg > 0 else [])
-    variants, owner = [], []
-    for g, grasp in enumerate(grasps):
-        R = np.asarray(grasp.rotation, float)
-        P = np.asarray(grasp.position, float)
-        for dx, dy in shifts:
-            for a in yaws:
-                c, s = np.cos(a), np.sin(a)
-                R2 = R @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-                P2 = P + R[:, 0] * dx + R[:, 1] * dy
-                variants.append(dataclasses.replace(grasp, position=P2, rotation=R2, cup_centers=P2 + cups @ R2.T))
-                owner.append(g)
-    return variants, np.asarray(owner)
-
-
-def _refine(
-    grasps: list[Grasp],
-    surface: SceneSurface,
-    cups: np.ndarray,
-    cup_radius: float,
-    eps1: float,
-    eps2: float,
-    disabled_cup_check: bool = True,
-    collision_tolerance: float = 0.003,
-    iterations: int = 2,
-    max_offset: float = 0.004,
-) -> list[tuple[Grasp, bool, float]]:
-    """The refinement proper (steps 1-4 of the module docstring), without the search."""
     if not grasps:
         return []
+    if search_m > 0 or search_yaw_deg > 0:
+        return _search(grasps, surface, cups, cup_radius, search_m, search_steps, search_yaw_deg, max_offset,
+                       lambda variants: refine_grasps(variants, surface, cups, cup_radius, eps1, eps2, disabled_cup_check,
+                                                      collision_tolerance, iterations, max_offset))
     G = len(grasps)
     act = np.stack([np.asarray(g.active_cups, bool) for g in grasps])  # (G, K)
     P = np.stack([np.asarray(g.position, float) for g in grasps])
@@ -199,3 +127,65 @@ def _refine(
         out.append((dataclasses.replace(grasp, position=P1[g], rotation=R1[g], cup_centers=centres[g], scores=scores), True,
                     float(mean_new[g])))
     return out
+
+
+def _search(grasps, surface, cups, cup_radius, step_m, steps, yaw_deg, max_offset, refine) -> list[tuple[Grasp, bool, float]]:
+    """The lateral search of the module docstring; ``refine`` refines a list of grasps without it."""
+    reach = search_reach(cups, step_m, steps, yaw_deg)
+    if reach > cup_radius + 1e-12:
+        raise ConfigError(
+            f"the lateral search reaches {reach * 1e3:.1f} mm (refine_search_m x refine_search_steps x sqrt 2 plus "
+            f"refine_search_yaw_deg at the farthest cup), more than the cup radius ({cup_radius * 1e3:.1f} mm)")
+    variants, owner = search_variants(grasps, cups, step_m, steps, yaw_deg)
+    res = refine(variants)
+    # a variant counts only if its active cups still sit on affordable points
+    n_act = np.array([int(v.active_cups.sum()) for v in variants])
+    dist, _ = surface.tree.query(np.concatenate([v.cup_centers[v.active_cups] for v in variants]), k=1)
+    off = np.bincount(np.repeat(np.arange(len(variants)), n_act), weights=dist > cup_radius / 2 + max_offset,
+                      minlength=len(variants))
+    out = []
+    for g in range(len(grasps)):
+        idx = np.flatnonzero(owner == g)  # idx[0] is the unshifted grasp
+        start = res[idx[0]][2]  # its refined angle, or the lattice grasp's where that failed
+        ok = [int(i) for i in idx if res[i][1] and (i == idx[0] or off[i] == 0 and res[i][2] <= start + 1e-9)]
+        out.append(res[min(ok, key=lambda i: res[i][2])] if ok else (grasps[g], False, start))
+    return out
+
+
+def search_reach(cups: np.ndarray, step_m: float, steps: int, yaw_deg: float) -> float:
+    """How far (metres) the lateral search can move a cup centre: the diagonal shift plus the arc of the
+    turn at the cup farthest from the TCP."""
+    r = float(np.max(np.linalg.norm(np.asarray(cups, float)[:, :2], axis=1))) if len(cups) else 0.0
+    return float(np.sqrt(2.0) * step_m * steps + r * np.deg2rad(yaw_deg))
+
+
+def search_variants(grasps: list[Grasp], cups: np.ndarray, step_m: float, steps: int,
+                    yaw_deg: float) -> tuple[list[Grasp], np.ndarray]:
+    """The lateral-search start poses of every grasp, the unshifted one first.
+
+    Returns
+    -------
+    variants : list of Grasp, ``(2 steps + 1)^2 x (3 if yaw_deg > 0 else 1)`` per grasp (one shift,
+        the unshifted one, when ``step_m`` is 0)
+    owner : (V,) int, index of the grasp each variant comes from
+
+    Raises
+    ------
+    ConfigError
+        If ``step_m`` or ``yaw_deg`` is negative or ``steps`` is below 1.
+    """
+    if not (step_m >= 0 and yaw_deg >= 0 and int(steps) == steps and steps >= 1):
+        raise ConfigError(f"lateral search needs step_m >= 0, yaw_deg >= 0 and steps >= 1, got {step_m}, {yaw_deg}, {steps}")
+    n = steps if step_m > 0 else 0
+    shifts = [(0, 0)] + [(i, j) for i in range(-n, n + 1) for j in range(-n, n + 1) if (i, j) != (0, 0)]
+    turns = [rotation_zyz(0.0, 0.0, np.deg2rad(a)) for a in ([0.0, -yaw_deg, yaw_deg] if yaw_deg > 0 else [0.0])]
+    variants, owner = [], []
+    for g, grasp in enumerate(grasps):
+        R = np.asarray(grasp.rotation, float)
+        for i, j in shifts:
+            P = np.asarray(grasp.position, float) + R[:, 0] * (i * step_m) + R[:, 1] * (j * step_m)
+            for Rz in turns:
+                R2 = R @ Rz  # turned about the gripper's own axis
+                variants.append(dataclasses.replace(grasp, position=P, rotation=R2, cup_centers=P + cups @ R2.T))
+                owner.append(g)
+    return variants, np.asarray(owner)
