@@ -393,3 +393,39 @@ def test_zoom_scales_the_pixel_scale_channel():
     # a zoom by s is a camera with s x the focal length: 0.5 px/mm becomes 0.5 s, s in [1, 2]
     assert valid.all() and np.allclose(xz[2], xz[2][0, 0]) and 0.5 < xz[2][0, 0] <= 1.0
     assert yz.shape == y.shape
+
+
+def test_flip_mirrors_a_scene_as_the_analytic_labels_would():
+    """The mirror augmentation is label-consistent: the analytic labels of the mirrored scene, seen by the
+    camera whose turn about its axis is reversed, are the mirrored labels (a tilted, turned camera)."""
+    from multicup.affordance.analytic import analytic_affordance
+    from multicup.affordance.training import _flip
+    from multicup.geometry.rotations import rotation_zyz
+
+    h, w = 72, 96
+    K, T = camera(h, w, f=150.0, height=0.5)
+    T = T.copy()
+    T[:3, :3] = T[:3, :3] @ rotation_zyz(np.radians(8.0), np.radians(20.0), 0.0)  # turned 8 deg, tilted 20 deg
+    boxes = [((-0.09, -0.02, 0.0), (-0.02, 0.05, 0.06), 1), ((0.0, -0.06, 0.0), (0.06, 0.0, 0.12), 2),
+             ((0.03, 0.02, 0.0), (0.08, 0.07, 0.03), 3)]
+    depth, seg = render(K, T, boxes)
+    maps = analytic_affordance(depth, K, segmentation=seg, T_world_camera=T)
+    # the mirrored scene: world mirrored in x (gravity kept), the camera frame mirrored in x
+    Mw, Mc = np.diag([-1.0, 1.0, 1.0]), np.diag([-1.0, 1.0, 1.0])
+    Tm = np.eye(4)
+    Tm[:3, :3], Tm[:3, 3] = Mw @ T[:3, :3] @ Mc, Mw @ T[:3, 3]
+    mboxes = [((-hi[0], lo[1], lo[2]), (-lo[0], hi[1], hi[2]), k) for lo, hi, k in boxes]
+    mdepth, mseg = render(K, Tm, mboxes)
+    np.testing.assert_allclose(mdepth, depth[:, ::-1], atol=1e-9)  # cx = (W - 1) / 2: the same pixels
+    mirrored = analytic_affordance(mdepth, K, segmentation=mseg, T_world_camera=Tm)
+    x = np.stack([depth, depth > 0])
+    y = np.stack([maps.quality, maps.approachability])
+    fx, fy, fv = _flip((x, y, depth > 0), 1.0, np.random.default_rng(0))
+    assert maps.affordance.max() > 0.5 and np.count_nonzero(maps.affordance) > 100  # something to compare
+    np.testing.assert_array_equal(fx[0], mdepth)
+    np.testing.assert_array_equal(fv, mdepth > 0)
+    np.testing.assert_allclose(fy[0], mirrored.quality, atol=1e-4)
+    np.testing.assert_allclose(fy[1], mirrored.approachability, atol=1e-4)
+    # and probability 0 returns the item untouched, drawing nothing
+    rng = np.random.default_rng(1)
+    assert _flip((x, y, depth > 0), 0.0, rng)[0] is x and rng.random() == np.random.default_rng(1).random()

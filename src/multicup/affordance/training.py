@@ -85,6 +85,9 @@ class TrainConfig(BaseModel):
     zoom_max: float = Field(
         2.0, ge=1.0, le=8.0, description="augmentation: largest zoom factor; a zoom by s in U[1, zoom_max] crops H/s x W/s and resamples it to H x W (a camera with s x the focal length)"
     )
+    flip_probability: float = Field(
+        0.0, ge=0.0, le=1.0, description="augmentation: share of training images mirrored left-right (the mirrored scene seen by a camera turned the other way about its axis; see _flip)"
+    )
     dice_weight: float = Field(
         0.0, ge=0.0, le=10.0, description="weight of a soft Dice loss on the affordance (quality x approachability) against the affordable mask, added to the BCE of the two maps (sharper mask borders; 0 = BCE only)"
     )
@@ -282,6 +285,21 @@ def _zoom(item: tuple[np.ndarray, np.ndarray, np.ndarray], probability: float, m
             out[2][valid] = xz[2][valid] * np.float32(s)
     out[1] = valid
     return out, yz.astype(np.float32), valid
+
+
+def _flip(item: tuple[np.ndarray, np.ndarray, np.ndarray], probability: float, rng: np.random.Generator):
+    """With ``probability``: the item mirrored left-right (input, labels and validity alike).
+
+    A left-right mirror is the mirror image of the scene (about the vertical plane through the optical
+    axis and the image's vertical axis) seen by the camera with its turn about the optical axis
+    reversed, a camera pose the scene generator draws too (yaw is drawn symmetric about 0). Gravity stays
+    in that plane's mirror, so the normal cone and the clearance of the analytic labels are mirrored with
+    it. An up-down mirror is not used: it turns the camera's tilt towards the bin upside down, which no
+    camera of the scenes (or a real cell) has. No random number is drawn when ``probability`` is 0.
+    """
+    if probability <= 0.0 or rng.random() >= probability:
+        return item
+    return tuple(np.ascontiguousarray(a[..., ::-1]) for a in item)
 
 
 def _collate(items: list[tuple[np.ndarray, np.ndarray, np.ndarray]], device: torch.device):
@@ -608,7 +626,11 @@ def train(
         losses = []
         for b in range(n_batches):
             items = [
-                _crop(_zoom(train_data.item(int(i)), config.zoom_probability, config.zoom_max, rng), config.crop_size, rng)
+                _crop(
+                    _flip(_zoom(train_data.item(int(i)), config.zoom_probability, config.zoom_max, rng), config.flip_probability, rng),
+                    config.crop_size,
+                    rng,
+                )
                 for i in order[b * config.batch_size : (b + 1) * config.batch_size]
             ]
             x, y, v = _collate(items, device)

@@ -56,6 +56,7 @@ def _register_train(sub) -> None:
     p.add_argument("--lr-schedule", choices=("constant", "cosine"), default="constant", help="learning-rate schedule (default: constant)")
     p.add_argument("--zoom", type=float, default=0.0, metavar="P", help="zoom augmentation: share of images replaced by a random zoom (default: 0)")
     p.add_argument("--zoom-max", type=float, default=2.0, metavar="S", help="largest zoom factor of the augmentation (default: 2)")
+    p.add_argument("--flip", type=float, default=0.0, metavar="P", help="mirror augmentation: share of images mirrored left-right (default: 0)")
     p.add_argument("--dice-weight", type=float, default=0.0, metavar="W", help="add W x a soft Dice loss on the affordance mask to the BCE (default: 0)")
     p.set_defaults(func=run_train)
 
@@ -77,6 +78,7 @@ def _train_config(args: argparse.Namespace):
             lr_schedule=args.lr_schedule,
             zoom_probability=args.zoom,
             zoom_max=args.zoom_max,
+            flip_probability=args.flip,
             dice_weight=args.dice_weight,
             crop_size=args.crop,
             max_steps=args.max_steps,
