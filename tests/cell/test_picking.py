@@ -338,3 +338,19 @@ def test_retry_suppression_blanks_only_the_failed_region_of_a_smooth_map():
     assert out[boxes[0] & (aff > 0.5)].max() == 0.0  # the failed box's region is blanked
     assert np.array_equal(out[boxes[1]], aff[boxes[1]])  # the other box keeps its affordance
     assert (_suppress_near(aff, obs, failed, 0.02) > 0.5).sum() == 0  # (the old > 0 rule blanked it all)
+
+
+def test_ratio_decomposition_is_exact_and_reads_the_paper_table():
+    from multicup.cell.report import paper_decomposition, ratio_decomposition
+
+    single = {"picked": 50, "attempts": 60, "sim_time_s": 330.0, "compute_time_s": 30.0}
+    multi = {"picked": 50, "attempts": 40, "sim_time_s": 260.0, "compute_time_s": 20.0}
+    d = ratio_decomposition(single, multi)
+    pph = lambda st: 3600.0 * st["picked"] / (st["sim_time_s"] + st["compute_time_s"])  # noqa: E731
+    assert d["ratio"] == pytest.approx(pph(multi) / pph(single))
+    assert d["objects_factor"] == pytest.approx(60 / 40) and d["time_factor"] == pytest.approx(6.0 / 7.0)
+    # the paper's fruits: 50 fruits in 64 / 33 attempts at 472 / 779 PPH
+    pf = paper_decomposition("fruits")
+    assert pf["per_attempt"] == pytest.approx((50 / 64, 50 / 33))
+    assert pf["ratio"] == pytest.approx(779 / 472)
+    assert pf["seconds"][0] == pytest.approx(3600 * 50 / (472 * 64))

@@ -30,7 +30,7 @@ import numpy as np
 from multicup.errors import InputError
 
 __all__ = [
-    "PAPER_TABLE2", "append_jsonl", "read_jsonl", "prepare_resume", "summarise", "write_report", "RUN_FORMAT",
+    "PAPER_TABLE2", "PAPER_COUNTS", "append_jsonl", "paper_decomposition", "ratio_decomposition", "read_jsonl", "prepare_resume", "summarise", "write_report", "RUN_FORMAT",
 ]
 
 RUN_FORMAT = "multicup-simulate/1"
@@ -227,6 +227,25 @@ def write_report(out_dir: str | Path, title_note: str = "") -> Path:
         pr = PAPER_TABLE2[(objects, "multi")][3] / PAPER_TABLE2[(objects, "single")][3]
         L.append(f"| {_SET_TITLE[objects]} | {a['pph']:.0f} | {b['pph']:.0f} | {b['pph'] / a['pph']:.2f} | "
                  f"{_fmt(_mean_sd(paired), 2)} | {pr:.2f} |")
+    L += ["", "## Where the ratio comes from", "",
+          "PPH = 3600 x (objects delivered / attempt) / (seconds / attempt), so the ratio is the product of "
+          "the two columns marked x; the paper's values follow from its Table 2 (it cleared every set: "
+          "objects = 50 / 50 / 51, seconds / attempt = 3600 x objects / (PPH x attempts)).", "",
+          "| Object set | Delivered / attempt: single, multi | x multi / single | s / attempt: single, multi "
+          "| x single / multi | = ratio | Paper: delivered / attempt | Paper: x | Paper: s / attempt | Paper: x | Paper: ratio |",
+          "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for objects in ("boxes", "fruits", "daily"):
+        a, b = stats.get((objects, "single")), stats.get((objects, "multi"))
+        if not a or not b:
+            continue
+        d = ratio_decomposition(a, b)
+        pd = paper_decomposition(objects)
+        L.append(
+            f"| {_SET_TITLE[objects]} | {d['per_attempt'][0]:.2f}, {d['per_attempt'][1]:.2f} | {d['objects_factor']:.2f} | "
+            f"{d['seconds'][0]:.2f}, {d['seconds'][1]:.2f} | {d['time_factor']:.2f} | {d['ratio']:.2f} | "
+            f"{pd['per_attempt'][0]:.2f}, {pd['per_attempt'][1]:.2f} | {pd['objects_factor']:.2f} | "
+            f"{pd['seconds'][0]:.2f}, {pd['seconds'][1]:.2f} | {pd['time_factor']:.2f} | {pd['ratio']:.2f} |"
+        )
     L += ["", "## Details per object set and method", "",
           "| Object set | Method | Delivered / objects | Delivered / attempt | Motion s / attempt | Compute s / attempt "
           "| PPH motion only | Wall s / trial | No grasp | Returned to bin | Stuck waves | Stop reasons |",
@@ -263,6 +282,38 @@ def write_report(out_dir: str | Path, title_note: str = "") -> Path:
     path = out / "report.md"
     path.write_text("\n".join(L), encoding="utf-8")
     return path
+
+
+def _decomposition(per_attempt: tuple[float, float], seconds: tuple[float, float]) -> dict[str, Any]:
+    objects_factor = per_attempt[1] / per_attempt[0]
+    time_factor = seconds[0] / seconds[1]
+    return {"per_attempt": per_attempt, "seconds": seconds, "objects_factor": objects_factor,
+            "time_factor": time_factor, "ratio": objects_factor * time_factor}
+
+
+def ratio_decomposition(single: dict[str, Any], multi: dict[str, Any]) -> dict[str, Any]:
+    """The pooled multi / single PPH ratio of two :func:`summarise` entries as a product of two factors.
+
+    PPH = 3600 x picked / (sim + compute) = 3600 x (picked / attempts) / ((sim + compute) / attempts), so
+    ``ratio = objects_factor x time_factor`` exactly, with ``objects_factor`` = multi / single objects
+    delivered per attempt and ``time_factor`` = single / multi seconds (simulated + compute) per attempt.
+    """
+    per = (single["picked"] / single["attempts"], multi["picked"] / multi["attempts"])
+    sec = tuple((st["sim_time_s"] + st["compute_time_s"]) / st["attempts"] for st in (single, multi))
+    return _decomposition(per, sec)  # type: ignore[arg-type]
+
+
+#: Objects per set in the paper's experiment (it cleared each set).
+PAPER_COUNTS = {"boxes": 50, "fruits": 50, "daily": 51}
+
+
+def paper_decomposition(objects: str) -> dict[str, Any]:
+    """:func:`ratio_decomposition` of the paper's Table 2 rows (objects = :data:`PAPER_COUNTS`)."""
+    n = PAPER_COUNTS[objects]
+    rows = [PAPER_TABLE2[(objects, p)] for p in ("single", "multi")]
+    per = tuple(n / r[0] for r in rows)
+    sec = tuple(3600.0 * n / (r[3] * r[0]) for r in rows)
+    return _decomposition(per, sec)  # type: ignore[arg-type]
 
 
 def _paired_ratios(trials: list[dict], objects: str) -> list[float]:
