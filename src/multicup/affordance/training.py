@@ -63,7 +63,7 @@ log = logging.getLogger(__name__)
 LABEL_VERSION = 1  # bump when the analytic method changes its output for the same parameters
 RECORD_FORMAT = "multicup.sgunetpp.training/1"
 # settings a --resume may change (the augmentation changes what later epochs see, not the model or the labels)
-RESUME_MAY_CHANGE = {"epochs", "max_steps", "device", "zoom_probability", "zoom_max"}
+RESUME_MAY_CHANGE = {"epochs", "max_steps", "device", "zoom_probability", "zoom_max", "flip_probability"}
 
 
 class TrainConfig(BaseModel):
