@@ -192,6 +192,8 @@ def test_small_trial_end_to_end_writes_a_valid_report(tmp_path):
     assert "| Boxes | Single-object grasping |" in text and "| Boxes | Multiple-object grasping |" in text
     assert "| 59 | 50 | 85% | 468 |" in text  # the paper's numbers beside ours
     assert "Multi / single PPH ratio" in text and "## Failures" in text
+    assert "## Where the ratio comes from" in text
+    assert "| 0.85, 1.39 | 1.64 | 6.52, 7.39 | 0.88 | 1.45 |" in text  # the paper's boxes row of the split
     assert list((out / "frames").glob("*.png"))
     stats = summarise(read_jsonl(out / "trials.jsonl"), attempts)
     for planner in ("single", "multi"):
@@ -354,3 +356,7 @@ def test_ratio_decomposition_is_exact_and_reads_the_paper_table():
     assert pf["per_attempt"] == pytest.approx((50 / 64, 50 / 33))
     assert pf["ratio"] == pytest.approx(779 / 472)
     assert pf["seconds"][0] == pytest.approx(3600 * 50 / (472 * 64))
+    assert paper_decomposition("boxes")["objects_factor"] == pytest.approx(59 / 36)  # 50/36 over 50/59
+    assert paper_decomposition("daily")["per_attempt"] == pytest.approx((51 / 56, 51 / 53))
+    # a planner without attempts (three empty captures) gives NaN, not a crash
+    assert math.isnan(ratio_decomposition(single, dict(multi, attempts=0, picked=0))["ratio"])

@@ -290,11 +290,10 @@ def _zoom(item: tuple[np.ndarray, np.ndarray, np.ndarray], probability: float, m
 def _flip(item: tuple[np.ndarray, np.ndarray, np.ndarray], probability: float, rng: np.random.Generator):
     """With ``probability``: the item mirrored left-right (input, labels and validity alike).
 
-    A left-right mirror is the mirror image of the scene (about the vertical plane through the optical
-    axis and the image's vertical axis) seen by the camera with its turn about the optical axis
-    reversed, a camera pose the scene generator draws too (yaw is drawn symmetric about 0). Gravity stays
-    in that plane's mirror, so the normal cone and the clearance of the analytic labels are mirrored with
-    it. An up-down mirror is not used: it turns the camera's tilt towards the bin upside down, which no
+    A left-right mirror is the image of the scene mirrored in a vertical plane, seen by the camera mirrored
+    with it: a camera with its turn about the optical axis reversed, a pose the scene generator draws too
+    (yaw is drawn symmetric about 0). Gravity is unchanged by that mirror, so the normal cone and the
+    clearance of the analytic labels are mirrored with the image (tested). An up-down mirror is not used: it turns the camera's tilt towards the bin upside down, which no
     camera of the scenes (or a real cell) has. No random number is drawn when ``probability`` is 0.
     """
     if probability <= 0.0 or rng.random() >= probability:

@@ -230,7 +230,9 @@ def write_report(out_dir: str | Path, title_note: str = "") -> Path:
     L += ["", "## Where the ratio comes from", "",
           "PPH = 3600 x (objects delivered / attempt) / (seconds / attempt), so the ratio is the product of "
           "the two columns marked x; the paper's values follow from its Table 2 (it cleared every set: "
-          "objects = 50 / 50 / 51, seconds / attempt = 3600 x objects / (PPH x attempts)).", "",
+          "objects = 50 / 50 / 51, seconds / attempt = 3600 x objects / (PPH x attempts)). Our seconds / attempt "
+          "are the trials' whole simulated and compute time over the executed attempts, captures that found no "
+          "grasp included (so a little more than motion + compute per attempt in the details below).", "",
           "| Object set | Delivered / attempt: single, multi | x multi / single | s / attempt: single, multi "
           "| x single / multi | = ratio | Paper: delivered / attempt | Paper: x | Paper: s / attempt | Paper: x | Paper: ratio |",
           "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
@@ -240,6 +242,11 @@ def write_report(out_dir: str | Path, title_note: str = "") -> Path:
             continue
         d = ratio_decomposition(a, b)
         pd = paper_decomposition(objects)
+        if math.isnan(d["ratio"]):
+            L.append(f"| {_SET_TITLE[objects]} | - | - | - | - | - | "
+                     f"{pd['per_attempt'][0]:.2f}, {pd['per_attempt'][1]:.2f} | {pd['objects_factor']:.2f} | "
+                     f"{pd['seconds'][0]:.2f}, {pd['seconds'][1]:.2f} | {pd['time_factor']:.2f} | {pd['ratio']:.2f} |")
+            continue
         L.append(
             f"| {_SET_TITLE[objects]} | {d['per_attempt'][0]:.2f}, {d['per_attempt'][1]:.2f} | {d['objects_factor']:.2f} | "
             f"{d['seconds'][0]:.2f}, {d['seconds'][1]:.2f} | {d['time_factor']:.2f} | {d['ratio']:.2f} | "
@@ -298,6 +305,9 @@ def ratio_decomposition(single: dict[str, Any], multi: dict[str, Any]) -> dict[s
     ``ratio = objects_factor x time_factor`` exactly, with ``objects_factor`` = multi / single objects
     delivered per attempt and ``time_factor`` = single / multi seconds (simulated + compute) per attempt.
     """
+    if single["attempts"] <= 0 or multi["attempts"] <= 0 or single["picked"] <= 0:
+        nan = math.nan
+        return {"per_attempt": (nan, nan), "seconds": (nan, nan), "objects_factor": nan, "time_factor": nan, "ratio": nan}
     per = (single["picked"] / single["attempts"], multi["picked"] / multi["attempts"])
     sec = tuple((st["sim_time_s"] + st["compute_time_s"]) / st["attempts"] for st in (single, multi))
     return _decomposition(per, sec)  # type: ignore[arg-type]
