@@ -110,7 +110,6 @@ def figure3(model, demo: Path, top_percent: float) -> dict:
     from PIL import Image
 
     from multicup.affordance.network import predict
-    from multicup.geometry.camera import Intrinsics
 
     depth = np.asarray(Image.open(demo / "test-image.depth.png"), dtype=np.float32) / 10000.0
     bg = np.asarray(Image.open(demo / "test-background.depth.png"), dtype=np.float32) / 10000.0
@@ -147,8 +146,7 @@ def figure3(model, demo: Path, top_percent: float) -> dict:
     native = predict(model, depth, K).affordance
     res["native_640x480"] = score(native)
     half_depth = depth[::2, ::2].copy()
-    K_half = Intrinsics(K.fx / 2, K.fy / 2, K.cx / 2, K.cy / 2, half_depth.shape[1], half_depth.shape[0])
-    half = _upsample(predict(model, half_depth, K_half).affordance, depth.shape) * valid
+    half = _upsample(predict(model, half_depth, K.scaled(*half_depth.shape)).affordance, depth.shape) * valid
     res["subsampled_320x240"] = score(half)
     res["suction_fcn_itself"] = score(fcn * valid)
     return res

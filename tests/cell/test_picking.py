@@ -339,7 +339,7 @@ def test_retry_suppression_blanks_only_the_failed_region_of_a_smooth_map():
     out = _suppress_near(aff, obs, failed, 0.02, threshold=0.5)
     assert out[boxes[0] & (aff > 0.5)].max() == 0.0  # the failed box's region is blanked
     assert np.array_equal(out[boxes[1]], aff[boxes[1]])  # the other box keeps its affordance
-    assert (_suppress_near(aff, obs, failed, 0.02) > 0.5).sum() == 0  # (the old > 0 rule blanked it all)
+    assert (_suppress_near(aff, obs, failed, 0.02, threshold=0.0) > 0.5).sum() == 0  # (the old > 0 rule blanked it all)
 
 
 def test_ratio_decomposition_is_exact_and_reads_the_paper_table():
@@ -359,4 +359,8 @@ def test_ratio_decomposition_is_exact_and_reads_the_paper_table():
     assert paper_decomposition("boxes")["objects_factor"] == pytest.approx(59 / 36)  # 50/36 over 50/59
     assert paper_decomposition("daily")["per_attempt"] == pytest.approx((51 / 56, 51 / 53))
     # a planner without attempts (three empty captures) gives NaN, not a crash
-    assert math.isnan(ratio_decomposition(single, dict(multi, attempts=0, picked=0))["ratio"])
+    empty = ratio_decomposition(single, dict(multi, attempts=0, picked=0))
+    assert math.isnan(empty["ratio"])
+    from multicup.cell.report import _split_cells
+
+    assert _split_cells(empty) == "- | - | - | - | -"  # and the report shows dashes

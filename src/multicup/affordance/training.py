@@ -293,8 +293,9 @@ def _flip(item: tuple[np.ndarray, np.ndarray, np.ndarray], probability: float, r
     A left-right mirror is the image of the scene mirrored in a vertical plane, seen by the camera mirrored
     with it: a camera with its turn about the optical axis reversed, a pose the scene generator draws too
     (yaw is drawn symmetric about 0). Gravity is unchanged by that mirror, so the normal cone and the
-    clearance of the analytic labels are mirrored with the image (tested). An up-down mirror is not used: it turns the camera's tilt towards the bin upside down, which no
-    camera of the scenes (or a real cell) has. No random number is drawn when ``probability`` is 0.
+    clearance of the analytic labels are mirrored with the image (tested). An up-down mirror is not
+    used: it turns the camera's tilt towards the bin upside down, which no camera of the scenes (or a
+    real cell) has. No random number is drawn when ``probability`` is 0.
     """
     if probability <= 0.0 or rng.random() >= probability:
         return item

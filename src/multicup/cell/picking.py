@@ -982,7 +982,7 @@ def choose_grasp(cell: PickingCell, planner: str, affordance_fns: AffordanceFn |
         affordance = np.asarray(fn(depth, cell.intrinsics, cell.T_world_camera), dtype=np.float32)
         if avoid_world is not None and len(avoid_world):
             affordance = _suppress_near(affordance, obs, np.asarray(avoid_world, np.float64), cfg.retry_exclusion_m,
-                                        cfg.planner.affordance_threshold)
+                                        threshold=cfg.planner.affordance_threshold)
         c1 = time.perf_counter()
         chosen, n, t, sk = _first_executable(cell, planner, obs, affordance)
         t_aff += c1 - c0
@@ -1000,8 +1000,8 @@ def choose_grasp(cell: PickingCell, planner: str, affordance_fns: AffordanceFn |
     return record, chosen
 
 
-def _suppress_near(affordance: np.ndarray, obs: Observation, points_world: np.ndarray, radius_m: float,
-                   threshold: float = 0.0) -> np.ndarray:
+def _suppress_near(affordance: np.ndarray, obs: Observation, points_world: np.ndarray, radius_m: float, *,
+                   threshold: float) -> np.ndarray:
     """Zero the affordance of every connected affordable region (affordance > ``threshold``, the
     planner's ``affordance_threshold``) that comes within ``radius_m`` of any of ``points_world`` (P, 3):
     the surface where a recent attempt failed, not only the spot.

@@ -240,19 +240,8 @@ def write_report(out_dir: str | Path, title_note: str = "") -> Path:
         a, b = stats.get((objects, "single")), stats.get((objects, "multi"))
         if not a or not b:
             continue
-        d = ratio_decomposition(a, b)
-        pd = paper_decomposition(objects)
-        if math.isnan(d["ratio"]):
-            L.append(f"| {_SET_TITLE[objects]} | - | - | - | - | - | "
-                     f"{pd['per_attempt'][0]:.2f}, {pd['per_attempt'][1]:.2f} | {pd['objects_factor']:.2f} | "
-                     f"{pd['seconds'][0]:.2f}, {pd['seconds'][1]:.2f} | {pd['time_factor']:.2f} | {pd['ratio']:.2f} |")
-            continue
-        L.append(
-            f"| {_SET_TITLE[objects]} | {d['per_attempt'][0]:.2f}, {d['per_attempt'][1]:.2f} | {d['objects_factor']:.2f} | "
-            f"{d['seconds'][0]:.2f}, {d['seconds'][1]:.2f} | {d['time_factor']:.2f} | {d['ratio']:.2f} | "
-            f"{pd['per_attempt'][0]:.2f}, {pd['per_attempt'][1]:.2f} | {pd['objects_factor']:.2f} | "
-            f"{pd['seconds'][0]:.2f}, {pd['seconds'][1]:.2f} | {pd['time_factor']:.2f} | {pd['ratio']:.2f} |"
-        )
+        L.append(f"| {_SET_TITLE[objects]} | {_split_cells(ratio_decomposition(a, b))} | "
+                 f"{_split_cells(paper_decomposition(objects))} |")
     L += ["", "## Details per object set and method", "",
           "| Object set | Method | Delivered / objects | Delivered / attempt | Motion s / attempt | Compute s / attempt "
           "| PPH motion only | Wall s / trial | No grasp | Returned to bin | Stuck waves | Stop reasons |",
@@ -291,6 +280,15 @@ def write_report(out_dir: str | Path, title_note: str = "") -> Path:
     return path
 
 
+def _split_cells(d: dict[str, Any]) -> str:
+    """The five table cells of a decomposition (delivered / attempt, factor, s / attempt, factor, ratio);
+    "-" where it is undefined."""
+    if math.isnan(d["ratio"]):
+        return " | ".join("-" for _ in range(5))
+    return (f"{d['per_attempt'][0]:.2f}, {d['per_attempt'][1]:.2f} | {d['objects_factor']:.2f} | "
+            f"{d['seconds'][0]:.2f}, {d['seconds'][1]:.2f} | {d['time_factor']:.2f} | {d['ratio']:.2f}")
+
+
 def _decomposition(per_attempt: tuple[float, float], seconds: tuple[float, float]) -> dict[str, Any]:
     objects_factor = per_attempt[1] / per_attempt[0]
     time_factor = seconds[0] / seconds[1]
@@ -306,8 +304,7 @@ def ratio_decomposition(single: dict[str, Any], multi: dict[str, Any]) -> dict[s
     delivered per attempt and ``time_factor`` = single / multi seconds (simulated + compute) per attempt.
     """
     if single["attempts"] <= 0 or multi["attempts"] <= 0 or single["picked"] <= 0:
-        nan = math.nan
-        return {"per_attempt": (nan, nan), "seconds": (nan, nan), "objects_factor": nan, "time_factor": nan, "ratio": nan}
+        return _decomposition((math.nan, math.nan), (math.nan, math.nan))
     per = (single["picked"] / single["attempts"], multi["picked"] / multi["attempts"])
     sec = tuple((st["sim_time_s"] + st["compute_time_s"]) / st["attempts"] for st in (single, multi))
     return _decomposition(per, sec)  # type: ignore[arg-type]
