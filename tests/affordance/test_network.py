@@ -40,7 +40,11 @@ def _depth(h: int = 77, w: int = 101, seed: int = 0) -> np.ndarray:
 # --- shapes ---------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("config", [UNetPPConfig(), SMALL, UNetPPConfig(levels=3, base_width=8, stem_stride=1)])
+@pytest.mark.parametrize(
+    "config",
+    [UNetPPConfig(), SMALL, UNetPPConfig(levels=3, base_width=8, stem_stride=1),
+     SMALL.model_copy(update={"residual_width": 4}), UNetPPConfig(levels=3, base_width=8, stem_stride=1, residual_width=4)],
+)
 @pytest.mark.parametrize("hw", [(77, 101), (1, 1), (32, 48), (33, 65)])
 def test_forward_any_size(config, hw):
     model = _model(config).eval()

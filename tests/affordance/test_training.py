@@ -429,3 +429,62 @@ def test_flip_mirrors_a_scene_as_the_analytic_labels_would():
     # and probability 0 returns the item untouched, drawing nothing
     rng = np.random.default_rng(1)
     assert _flip((x, y, depth > 0), 0.0, rng)[0] is x and rng.random() == np.random.default_rng(1).random()
+
+
+def test_residual_head_starts_from_the_model_without_it(scenes, tmp_path):
+    """A model with the full-resolution residual head, widened from one without it (and without the
+    scale channel), predicts exactly what that model did; fine-tuning from it moves the head."""
+    from multicup.affordance.network import predict
+    from multicup.affordance.training import _widens, widened_state
+    from multicup.datasets.synthetic import load_scene
+    from multicup.geometry.camera import Intrinsics
+
+    data, paths = scenes
+    first = train(data, tmp_path / "a.pt", _tiny_config(epochs=1, max_steps=2))
+    old = load_model(first.weights)
+    cfg = TINY_MODEL.model_copy(update={"scale_channel": True, "residual_width": 6})
+    assert _widens(TINY_MODEL, cfg) and _widens(cfg.model_copy(update={"residual_width": 0}), cfg)
+    assert not _widens(cfg, TINY_MODEL)  # no narrowing
+    assert not _widens(cfg.model_copy(update={"residual_width": 4}), cfg)  # another head
+    assert not _widens(TINY_MODEL.model_copy(update={"base_width": 4}), cfg)
+    wide = UNetPlusPlus(cfg)
+    wide.load_state_dict(widened_state(old.state_dict(), wide.state_dict()))
+    sc = load_scene(paths[0])
+    K = Intrinsics.from_matrix(sc.intrinsics, sc.depth.shape[1], sc.depth.shape[0])
+    a, b = predict(old, sc.depth), predict(wide, sc.depth, K)
+    np.testing.assert_allclose(b.quality, a.quality, atol=1e-6)
+    np.testing.assert_allclose(b.approachability, a.approachability, atol=1e-6)
+    r = train(data, tmp_path / "b.pt", _tiny_config(epochs=1, max_steps=3, model=cfg), init=first.weights)
+    tuned = load_model(r.weights)
+    assert tuned.config.residual_width == 6
+    assert float(tuned.residual[-1].weight.detach().abs().sum()) > 0  # the head's zero start was trained
+    with pytest.raises(ModelError, match="lack"):
+        widened_state({k: v for k, v in old.state_dict().items() if not k.startswith("head.")}, wide.state_dict())
+    with pytest.raises(ModelError, match="architecture"):
+        train(data, tmp_path / "c.pt", _tiny_config(epochs=1, max_steps=1, model=TINY_MODEL), init=r.weights)
+
+
+def test_train_only_the_residual_head_leaves_the_rest_untouched(scenes, tmp_path):
+    from pydantic import ValidationError
+
+    data, _ = scenes
+    first = train(data, tmp_path / "a.pt", _tiny_config(epochs=1, max_steps=2))
+    cfg = TINY_MODEL.model_copy(update={"residual_width": 4})
+    r = train(data, tmp_path / "b.pt", _tiny_config(epochs=1, max_steps=2, model=cfg, train_only="residual"), init=first.weights)
+    old, new = load_model(first.weights).state_dict(), load_model(r.weights).state_dict()
+    for k, v in new.items():
+        if k.startswith("residual."):
+            continue
+        assert torch.equal(v, old[k]), k  # weights and batch-norm statistics alike
+    last = max(k for k in new if k.startswith("residual.") and k.endswith(".weight"))
+    assert new[last].abs().sum() > 0  # the head's last convolution starts at zero and was trained
+    with pytest.raises(ValidationError, match="residual head"):
+        _tiny_config(train_only="residual")
+
+
+def test_cli_train_rejects_residual_only_without_a_head(tmp_path, capsys):
+    from multicup.cli import main
+
+    rc = main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "m.pt"), "--train-only", "residual"])
+    err = capsys.readouterr().err
+    assert rc != 0 and "residual head" in err and "Traceback" not in err

@@ -69,6 +69,14 @@ class UNetPPConfig(BaseModel):
         pixels per millimetre, 0 where invalid). The centred depth alone does not tell the network how
         many pixels a cup radius spans (camera height and focal length vary); with it, the border a cup
         radius inside each face is a fixed distance in the input. Needs the intrinsics at inference.
+    residual_width : int
+        0: none. Otherwise a full-resolution residual head of that many channels: three 3x3
+        convolutions (dilations 1, 2, 4; BN, ReLU) on the input, the full-resolution features and the
+        logits, and a 1x1 convolution whose output is *added* to the logits. Its last convolution
+        starts at zero, so a model with the head computes what the same model without it did until
+        training moves it (``--init`` from weights without the head, see ``training.widened_state``).
+        It sharpens the mask borders, which lie a cup radius (3-8 px) inside each face's edge
+        (``docs/model.md``).
 
     Input sizes are padded to a multiple of ``stem_stride * 2 ** (levels - 1)``.
     """
@@ -80,6 +88,7 @@ class UNetPPConfig(BaseModel):
     stem_stride: Literal[1, 2] = 2
     depth_scale: float = Field(0.1, gt=0.0, le=10.0)
     scale_channel: bool = False
+    residual_width: int = Field(0, ge=0, le=64)
 
     @property
     def in_channels(self) -> int:
@@ -110,7 +119,8 @@ class UNetPlusPlus(nn.Module):
     * ``X[i][j] = block(concat(X[i][0], ..., X[i][j-1], up(X[i+1][j-1])))`` for ``j >= 1``
       (the dense skip pathways);
     * output: 2 logits (quality, approachability) from ``X[0][levels-1]``, through the full-resolution
-      branch when ``stem_stride == 2``.
+      branch when ``stem_stride == 2``, plus the full-resolution residual head's correction when
+      ``residual_width > 0``.
 
     ``forward`` takes ``(B, 2, H, W)`` (see :func:`normalise_depth`) of any ``H, W``: it pads with zeros
     (= invalid pixels) to a multiple of ``config.multiple`` and crops the logits back to ``(B, 2, H, W)``.
@@ -139,6 +149,17 @@ class UNetPlusPlus(nn.Module):
                 nodes[f"x{i}_{j}"] = _ConvBlock(j * widths[i] + widths[i + 1], widths[i])
         self.nodes = nn.ModuleDict(nodes)
         self.head = nn.Conv2d(c_head, OUT_CHANNELS, 1)
+        if config.residual_width:
+            w = config.residual_width
+            layers: list[nn.Module] = []
+            c = config.in_channels + c_head + OUT_CHANNELS
+            for d in (1, 2, 4):
+                layers += [nn.Conv2d(c, w, 3, padding=d, dilation=d, bias=False), nn.BatchNorm2d(w), nn.ReLU(inplace=True)]
+                c = w
+            last = nn.Conv2d(w, OUT_CHANNELS, 1)
+            nn.init.zeros_(last.weight)
+            nn.init.zeros_(last.bias)
+            self.residual = nn.Sequential(*layers, last)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """(B, C, H, W) float (C = ``config.in_channels``) -> (B, 2, H, W) logits (quality, approachability)."""
@@ -162,7 +183,10 @@ class UNetPlusPlus(nn.Module):
         if self.config.stem_stride == 2:
             up = F.interpolate(top, scale_factor=2.0, mode="bilinear", align_corners=False)
             top = self.refine(torch.cat([up, self.full(x)], dim=1))
-        return self.head(top)[..., :H, :W]
+        logits = self.head(top)
+        if self.config.residual_width:
+            logits = logits + self.residual(torch.cat([x, top, logits], dim=1))
+        return logits[..., :H, :W]
 
 
 def normalise_depth(depth: np.ndarray, depth_scale: float = 0.1, fx: float | None = None) -> np.ndarray:

@@ -31,7 +31,7 @@ from typing import Any, Callable, Literal
 import numpy as np
 import torch
 import torch.nn.functional as F
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from multicup.affordance.analytic import AnalyticParams, analytic_affordance
 from multicup.affordance.network import CHECKPOINT_FORMAT, UNetPlusPlus, UNetPPConfig, load_model, normalise_depth, save_model
@@ -91,6 +91,9 @@ class TrainConfig(BaseModel):
     dice_weight: float = Field(
         0.0, ge=0.0, le=10.0, description="weight of a soft Dice loss on the affordance (quality x approachability) against the affordable mask, added to the BCE of the two maps (sharper mask borders; 0 = BCE only)"
     )
+    train_only: Literal["all", "residual"] = Field(
+        "all", description="all: train every weight; residual: only the residual head (model.residual_width > 0), the rest frozen, batch-norm statistics included"
+    )
     seed: int = Field(0, ge=0)
     val_fraction: float = Field(0.2, ge=0.0, lt=1.0)
     crop_size: int | None = Field(None, ge=16, description="px, random square crops for training (None = whole images)")
@@ -101,6 +104,12 @@ class TrainConfig(BaseModel):
     pred_threshold: float = Field(0.25, ge=0.0, lt=1.0, description="predicted affordance > this = affordable (half the stability floor)")
     model: UNetPPConfig = UNetPPConfig()
     analytic: AnalyticParams = AnalyticParams()
+
+    @model_validator(mode="after")
+    def _head_to_train(self) -> "TrainConfig":
+        if self.train_only == "residual" and not self.model.residual_width:
+            raise ValueError("train_only='residual' needs a residual head (model.residual_width > 0)")
+        return self
 
     @field_validator("device")
     @classmethod
@@ -436,18 +445,24 @@ def init_model(config: UNetPPConfig, seed: int) -> UNetPlusPlus:
 
 
 def widened_state(old: dict[str, torch.Tensor], new: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-    """``old`` weights in the shapes of ``new`` where ``new`` has more input channels: the extra input
-    channels of a convolution get zero weights, so the widened model computes what the old one did
-    until training moves them (used to start a ``scale_channel`` model from one without it).
+    """``old`` weights in the shapes of ``new`` where ``new`` has more input channels or a residual head:
+    the extra input channels of a convolution get zero weights, and the tensors of a residual head
+    (``residual.*``) that ``old`` lacks keep ``new``'s values (its last convolution is zero), so the
+    widened model computes what the old one did until training moves them (used to start a
+    ``scale_channel`` and / or ``residual_width`` model from one without).
 
     Raises
     ------
     ModelError
-        If a tensor differs other than by extra input channels (dimension 1 of a 4-D weight).
+        If a tensor differs other than by extra input channels (dimension 1 of a 4-D weight), or
+        ``old`` lacks a tensor outside the residual head.
     """
     out = {}
     for k, w_new in new.items():
         w = old.get(k)
+        if w is None and k.startswith("residual."):
+            out[k] = w_new.clone()
+            continue
         if w is None:
             raise ModelError(f"init weights lack {k!r}")
         if w.shape != w_new.shape:
@@ -458,6 +473,12 @@ def widened_state(old: dict[str, torch.Tensor], new: dict[str, torch.Tensor]) ->
             w = z
         out[k] = w
     return out
+
+
+def _widens(old: UNetPPConfig, new: UNetPPConfig) -> bool:
+    """Whether ``new`` is ``old`` with the scale channel and / or a residual head added (see widened_state)."""
+    same_rest = old.model_copy(update={"scale_channel": new.scale_channel, "residual_width": new.residual_width}) == new
+    return same_rest and (new.scale_channel or not old.scale_channel) and old.residual_width in (0, new.residual_width)
 
 
 def artifact_paths(out: str | os.PathLike) -> tuple[Path, Path, Path]:
@@ -563,14 +584,20 @@ def train(
         start = load_model(init)
         if start.config == config.model:
             model.load_state_dict(start.state_dict())
-        elif start.config.model_copy(update={"scale_channel": True}) == config.model:
+        elif _widens(start.config, config.model):
             model.load_state_dict(widened_state(start.state_dict(), model.state_dict()))
         else:
             raise ModelError(
                 f"init weights {str(init)!r} have architecture {start.config.model_dump()}, "
                 f"the run asks for {config.model.model_dump()}"
             )
-    optimiser = torch.optim.Adam(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
+    if config.train_only == "residual":
+        for p in model.parameters():
+            p.requires_grad_(False)
+        for p in model.residual.parameters():
+            p.requires_grad_(True)
+    trainable = [p for p in model.parameters() if p.requires_grad]
+    optimiser = torch.optim.Adam(trainable, lr=config.learning_rate, weight_decay=config.weight_decay)
     history: list[dict[str, Any]] = []
     start_epoch, step = 0, 0
     best_loss, best_epoch = math.inf, None
@@ -623,6 +650,9 @@ def train(
         rng = np.random.default_rng([config.seed, epoch])
         order = rng.permutation(len(train_data))
         model.train()
+        if config.train_only == "residual":  # the frozen part keeps its batch-norm statistics
+            model.eval()
+            model.residual.train()
         losses = []
         for b in range(n_batches):
             items = [

@@ -48,11 +48,15 @@ def _register_train(sub) -> None:
     p.add_argument("--base-width", type=int, default=16, help="channels of the top level (default: 16)")
     p.add_argument("--scale-channel", action="store_true",
                    help="give the network the pixel scale (fx / depth) as a third input; --init may then be a model without it")
+    p.add_argument("--residual-width", type=int, default=0, metavar="C",
+                   help="add a full-resolution residual head of C channels that sharpens the mask borders (default: 0 = none); --init may then be a model without it")
+    p.add_argument("--train-only", choices=("all", "residual"), default="all",
+                   help="all: train every weight (default); residual: only the residual head, the rest frozen")
     p.add_argument("--bf16", action="store_true", help="bfloat16 autocast in the forward pass")
     p.add_argument("--device", default="cpu", help="torch device (default: cpu)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint beside FILE if there is one")
-    p.add_argument("--init", default=None, metavar="WEIGHTS", help="fine-tune: start from these weights (same architecture, or the same without --scale-channel) instead of a fresh model")
+    p.add_argument("--init", default=None, metavar="WEIGHTS", help="fine-tune: start from these weights (same architecture, or the same without --scale-channel / --residual-width) instead of a fresh model")
     p.add_argument("--lr-schedule", choices=("constant", "cosine"), default="constant", help="learning-rate schedule (default: constant)")
     p.add_argument("--zoom", type=float, default=0.0, metavar="P", help="zoom augmentation: share of images replaced by a random zoom (default: 0)")
     p.add_argument("--zoom-max", type=float, default=2.0, metavar="S", help="largest zoom factor of the augmentation (default: 2)")
@@ -80,15 +84,19 @@ def _train_config(args: argparse.Namespace):
             zoom_max=args.zoom_max,
             flip_probability=args.flip,
             dice_weight=args.dice_weight,
+            train_only=args.train_only,
             crop_size=args.crop,
             max_steps=args.max_steps,
             bf16=args.bf16,
             device=args.device,
-            model=UNetPPConfig(levels=args.levels, base_width=args.base_width, scale_channel=args.scale_channel),
+            model=UNetPPConfig(levels=args.levels, base_width=args.base_width, scale_channel=args.scale_channel,
+                               residual_width=args.residual_width),
         )
     except ValidationError as exc:
         err = exc.errors()[0]
         where = ".".join(str(x) for x in err.get("loc", ()))
+        if not where:  # a check across settings: the message names them
+            raise ConfigError(f"invalid training settings: {err.get('msg')}") from None
         raise ConfigError(f"invalid training setting {where}: {err.get('msg')} (got {err.get('input')!r})") from None
 
 
