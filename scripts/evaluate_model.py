@@ -41,8 +41,9 @@ def _load(weights: str | None):
     return load_default_model(), str(default_model_path())
 
 
-def figure1(model, scene_dir: Path, top_percent: float, pred_threshold: float, limit: int | None) -> dict:
-    """Top-1 % precision and IoU on each scene of ``scene_dir`` (labels cached beside the scenes)."""
+def figure1(model, scene_dir: Path, top_percent: float, pred_thresholds: list[float], limit: int | None) -> dict:
+    """Top-1 % precision and IoU at each of ``pred_thresholds`` on each scene of ``scene_dir`` (labels
+    cached beside the scenes). The per-scene values are kept (``per_scene``) so that folders can be pooled."""
     from multicup.affordance.analytic import AnalyticParams
     from multicup.affordance.network import predict
     from multicup.affordance.training import mask_iou, scene_labels, top_percent_precision
@@ -55,7 +56,8 @@ def figure1(model, scene_dir: Path, top_percent: float, pred_threshold: float, l
     if not paths:
         raise SystemExit(f"no scenes in {scene_dir}")
     params = AnalyticParams()
-    prec, iou = [], []
+    prec: list[float] = []
+    iou: dict[float, list[float]] = {t: [] for t in pred_thresholds}
     for p in paths:
         scene = load_scene(p)
         q, a = scene_labels(p, params, scene=scene)
@@ -66,16 +68,32 @@ def figure1(model, scene_dir: Path, top_percent: float, pred_threshold: float, l
         pr = top_percent_precision(maps.affordance, label_aff, percent=top_percent, valid=valid)
         if np.isfinite(pr):
             prec.append(pr)
-        iou.append(mask_iou(maps.affordance, label_aff, pred_threshold=pred_threshold, valid=valid))
+        for t in pred_thresholds:
+            iou[t].append(mask_iou(maps.affordance, label_aff, pred_threshold=t, valid=valid))
+    return _summary(prec, iou) | {"scenes": len(paths), "per_scene": {"precision": prec, "iou": {str(t): v for t, v in iou.items()}}}
+
+
+def _summary(prec: list[float], iou: dict[float, list[float]]) -> dict:
     return {
-        "scenes": len(paths),
         "precision_mean": float(np.mean(prec)),
         "precision_median": float(np.median(prec)),
         "precision_min": float(np.min(prec)),
-        "iou_mean": float(np.mean(iou)),
-        "iou_median": float(np.median(iou)),
-        "iou_min": float(np.min(iou)),
+        "iou": {str(t): {"mean": float(np.mean(v)), "median": float(np.median(v)), "min": float(np.min(v))} for t, v in iou.items()},
     }
+
+
+def _print_figure1(name: str, r: dict, top_percent: float, thresholds: list[float], seconds: float | None) -> None:
+    t0 = thresholds[0]
+    main_iou = r["iou"][str(t0)]
+    ok = r["precision_mean"] >= 0.95 and main_iou["mean"] >= 0.8
+    others = "".join(f"; IoU (pred > {t:g}) {r['iou'][str(t)]['mean']:.4f}" for t in thresholds[1:])
+    took = "" if seconds is None else f" ({seconds:.0f} s)"
+    print(
+        f"[1] {name} ({r['scenes']} scenes): top-{top_percent:g}% precision "
+        f"mean {r['precision_mean']:.4f} (median {r['precision_median']:.4f}, min {r['precision_min']:.4f}); "
+        f"IoU (pred > {t0:g}) mean {main_iou['mean']:.4f} (median {main_iou['median']:.4f}, "
+        f"min {main_iou['min']:.4f}){others} -> targets >= 0.95 / >= 0.8 {'met' if ok else 'NOT met'}{took}"
+    )
 
 
 def figure2(model, threads: int, runs: int) -> dict:
@@ -155,14 +173,17 @@ def figure3(model, demo: Path, top_percent: float) -> dict:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--weights", default=None, help="weights file (default: the bundled model)")
-    ap.add_argument("--test-scenes", default=str(REPO / "out" / "scenes_test"), help="held-out scene folder (default: out/scenes_test)")
+    ap.add_argument("--test-scenes", nargs="+", default=[str(REPO / "out" / "scenes_test")],
+                    help="held-out scene folder(s); with several, each and all pooled (default: out/scenes_test)")
     ap.add_argument("--limit", type=int, default=None, help="use only the first N test scenes")
     ap.add_argument("--record", default=None, help="training record JSON: also print its best epoch's validation figures")
     ap.add_argument("--shared-data", default=str(REPO.parent / "shared" / "data"), help="shared data folder (default: ../shared/data)")
     ap.add_argument("--threads", type=int, default=2, help="torch threads for the benchmark (default: 2)")
     ap.add_argument("--runs", type=int, default=21, help="timed runs per size (default: 21)")
     ap.add_argument("--top-percent", type=float, default=1.0)
-    ap.add_argument("--pred-threshold", type=float, default=0.25)
+    ap.add_argument("--pred-threshold", type=float, nargs="+", default=[0.5, 0.25],
+                    help="predicted affordance > T = affordable; the first decides the target, the others are "
+                         "printed beside it (default: 0.5, the planner's affordance_threshold, and 0.25, the metric before stage 10)")
     ap.add_argument("--skip", default="", help="comma-separated figures to skip: 1,2,3")
     ap.add_argument("--json", default=None, help="also write the results as JSON here")
     args = ap.parse_args(argv)
@@ -188,17 +209,21 @@ def main(argv: list[str] | None = None) -> int:
             )
 
     if "1" not in skip:
-        t0 = time.perf_counter()
-        r1 = figure1(model, Path(args.test_scenes), args.top_percent, args.pred_threshold, args.limit)
-        results["figure1"] = r1
-        ok = r1["precision_mean"] >= 0.95 and r1["iou_mean"] >= 0.8
-        print(
-            f"[1] held-out scenes {args.test_scenes} ({r1['scenes']} scenes): top-{args.top_percent:g}% precision "
-            f"mean {r1['precision_mean']:.4f} (median {r1['precision_median']:.4f}, min {r1['precision_min']:.4f}); "
-            f"IoU (pred > {args.pred_threshold:g}) mean {r1['iou_mean']:.4f} (median {r1['iou_median']:.4f}, "
-            f"min {r1['iou_min']:.4f}) -> targets >= 0.95 / >= 0.8 {'met' if ok else 'NOT met'} "
-            f"({time.perf_counter() - t0:.0f} s)"
-        )
+        pooled_prec: list[float] = []
+        pooled_iou: dict[float, list[float]] = {t: [] for t in args.pred_threshold}
+        results["figure1"] = {}
+        for folder in args.test_scenes:
+            t0 = time.perf_counter()
+            r1 = figure1(model, Path(folder), args.top_percent, args.pred_threshold, args.limit)
+            results["figure1"][folder] = r1
+            _print_figure1(f"held-out scenes {folder}", r1, args.top_percent, args.pred_threshold, time.perf_counter() - t0)
+            pooled_prec += r1["per_scene"]["precision"]
+            for t in args.pred_threshold:
+                pooled_iou[t] += r1["per_scene"]["iou"][str(t)]
+        if len(args.test_scenes) > 1:
+            pooled = _summary(pooled_prec, pooled_iou) | {"scenes": len(pooled_iou[args.pred_threshold[0]])}
+            results["figure1"]["pooled"] = pooled
+            _print_figure1("all these held-out scenes pooled", pooled, args.top_percent, args.pred_threshold, None)
 
     if "2" not in skip:
         r2 = figure2(model, args.threads, args.runs)

@@ -488,3 +488,13 @@ def test_cli_train_rejects_residual_only_without_a_head(tmp_path, capsys):
     rc = main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "m.pt"), "--train-only", "residual"])
     err = capsys.readouterr().err
     assert rc != 0 and "residual head" in err and "Traceback" not in err
+
+
+def test_iou_metric_uses_the_planners_affordable_threshold():
+    """The affordable mask the IoU measures is the one the planner keeps (affordance > its threshold)."""
+    import inspect
+
+    from multicup.config import PlannerConfig
+
+    assert TrainConfig().pred_threshold == PlannerConfig().affordance_threshold
+    assert inspect.signature(mask_iou).parameters["pred_threshold"].default == PlannerConfig().affordance_threshold

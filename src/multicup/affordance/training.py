@@ -101,7 +101,7 @@ class TrainConfig(BaseModel):
     bf16: bool = Field(False, description="bfloat16 autocast for the forward pass")
     device: str = Field("cpu", description="torch device: cpu, cuda, cuda:0, ...")
     top_percent: float = Field(1.0, gt=0.0, le=100.0, description="%, pixels ranked for the precision metric")
-    pred_threshold: float = Field(0.25, ge=0.0, lt=1.0, description="predicted affordance > this = affordable (half the stability floor)")
+    pred_threshold: float = Field(0.5, ge=0.0, lt=1.0, description="predicted affordance > this = affordable (the planner's affordance_threshold and the analytic quality floor; 0.25 before stage 10, docs/model.md)")
     model: UNetPPConfig = UNetPPConfig()
     analytic: AnalyticParams = AnalyticParams()
 
@@ -406,7 +406,7 @@ def mask_iou(
     pred: np.ndarray,
     label: np.ndarray,
     *,
-    pred_threshold: float = 0.25,
+    pred_threshold: float = 0.5,
     label_threshold: float = 0.0,
     valid: np.ndarray | None = None,
 ) -> float:
