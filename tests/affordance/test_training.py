@@ -310,6 +310,10 @@ def test_cli_train_and_affordance(scenes, tmp_path, capsys):
     args = parser.parse_args(["train", "--data", str(data), "--out", str(out), "--epochs", "1", "--batch-size", "2",
                               "--max-steps", "2", "--levels", "3", "--base-width", "8", "--val-fraction", "0.34"])
     assert args.func(args) == 0 and out.is_file() and out.with_suffix(".json").is_file()
+    # not a terminal: plain progress lines as the run goes (a live bar would show only at the end)
+    err = capsys.readouterr().err
+    assert "analytic labels: 6 scenes ready" in err and "epoch 1/1 train 1/2 loss" in err and "epoch 1: train" in err
+    assert err.index("epoch 1/1 train 1/2") < err.index("epoch 1: train") < err.index("training history")
 
     scene = load_scene(paths[0])
     np.save(tmp_path / "depth.npy", scene.depth)

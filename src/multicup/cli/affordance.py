@@ -7,6 +7,7 @@ stays fast.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import time
 from pathlib import Path
 
@@ -121,10 +122,20 @@ def run_train(args: argparse.Namespace) -> int:
         TimeElapsedColumn(),
         TimeRemainingColumn(),
     )
-    with Progress(*columns, console=console, transient=False) as bar:
+    # Not a terminal (a log file, a pipe): rich shows a live bar only at its end, and holds back what is
+    # printed under it, so the log would stay empty for the whole run; print plain lines instead.
+    live = console.is_terminal
+    with Progress(*columns, console=console, transient=False) if live else contextlib.nullcontext() as bar:
         tasks: dict[str, int] = {}
 
         def on_event(ev: TrainEvent) -> None:
+            if not live:
+                if ev.stage == "labels" and ev.done == ev.total:
+                    console.print(f"analytic labels: {ev.total} scenes ready")
+                elif ev.stage == "train" and (ev.done == 1 or ev.done % 100 == 0 or ev.done == ev.total):
+                    console.print(f"epoch {ev.epoch + 1}/{config.epochs} train {ev.done}/{ev.total} loss {ev.loss:.4f}")
+            if not live and ev.stage != "epoch":
+                return
             if ev.stage == "labels":
                 if "labels" not in tasks:
                     tasks["labels"] = bar.add_task("analytic labels", total=ev.total)
