@@ -2,7 +2,8 @@
 """Measure the SG-U-Net++ figures of docs/model.md ("Measured figures").
 
 1. Held-out synthetic scenes vs the analytic labels: precision of the top 1 % pixels and IoU of the
-   affordable mask (the metrics of ``multicup.affordance.training``, same thresholds as the validation).
+   affordable mask (the metrics of ``multicup.affordance.training``) at each ``--pred-threshold``; the
+   validation figures read from ``--record`` are at the threshold that record names.
 2. Inference latency of ``predict`` at 320x240 and 640x480 with ``torch.set_num_threads(THREADS)``.
 3. The real Suction FCN demo frame (SR300, 640x480): share of the top 1 % pixels of our affordance map
    (depth only; no mask, no background) that lie on objects, i.e. where the frame's depth differs from
@@ -56,7 +57,7 @@ def figure1(model, scene_dir: Path, top_percent: float, pred_thresholds: list[fl
     if not paths:
         raise SystemExit(f"no scenes in {scene_dir}")
     params = AnalyticParams()
-    prec: list[float] = []
+    prec: list[float | None] = []
     iou: dict[float, list[float]] = {t: [] for t in pred_thresholds}
     for p in paths:
         scene = load_scene(p)
@@ -66,14 +67,14 @@ def figure1(model, scene_dir: Path, top_percent: float, pred_thresholds: list[fl
         valid = np.isfinite(scene.depth) & (scene.depth > 0)
         label_aff = q * a
         pr = top_percent_precision(maps.affordance, label_aff, percent=top_percent, valid=valid)
-        if np.isfinite(pr):
-            prec.append(pr)
+        prec.append(float(pr) if np.isfinite(pr) else None)  # None: no valid pixel to rank
         for t in pred_thresholds:
             iou[t].append(mask_iou(maps.affordance, label_aff, pred_threshold=t, valid=valid))
     return _summary(prec, iou) | {"scenes": len(paths), "per_scene": {"precision": prec, "iou": {str(t): v for t, v in iou.items()}}}
 
 
-def _summary(prec: list[float], iou: dict[float, list[float]]) -> dict:
+def _summary(prec: list[float | None], iou: dict[float, list[float]]) -> dict:
+    prec = [p for p in prec if p is not None]
     return {
         "precision_mean": float(np.mean(prec)),
         "precision_median": float(np.median(prec)),
@@ -175,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--weights", default=None, help="weights file (default: the bundled model)")
     ap.add_argument("--test-scenes", nargs="+", default=[str(REPO / "out" / "scenes_test")],
                     help="held-out scene folder(s); with several, each and all pooled (default: out/scenes_test)")
-    ap.add_argument("--limit", type=int, default=None, help="use only the first N test scenes")
+    ap.add_argument("--limit", type=int, default=None, help="use only the first N scenes of each test folder")
     ap.add_argument("--record", default=None, help="training record JSON: also print its best epoch's validation figures")
     ap.add_argument("--shared-data", default=str(REPO.parent / "shared" / "data"), help="shared data folder (default: ../shared/data)")
     ap.add_argument("--threads", type=int, default=2, help="torch threads for the benchmark (default: 2)")
@@ -205,17 +206,18 @@ def main(argv: list[str] | None = None) -> int:
             pk = next(k for k in h if k.startswith("val_precision"))
             print(
                 f"[validation split, from {args.record}] best epoch {best + 1}: {len(rec['split']['val'])} scenes, "
-                f"val loss {h['val_loss']:.4f}, top-{args.top_percent:g}% precision {h[pk]:.4f}, IoU {h['val_iou']:.4f}"
+                f"val loss {h['val_loss']:.4f}, top-{args.top_percent:g}% precision {h[pk]:.4f}, "
+                f"IoU (pred > {rec['config'].get('pred_threshold', 0.25):g}) {h['val_iou']:.4f}"
             )
 
     if "1" not in skip:
-        pooled_prec: list[float] = []
+        pooled_prec: list[float | None] = []
         pooled_iou: dict[float, list[float]] = {t: [] for t in args.pred_threshold}
-        results["figure1"] = {}
+        results["figure1"] = {"folders": {}}
         for folder in args.test_scenes:
             t0 = time.perf_counter()
             r1 = figure1(model, Path(folder), args.top_percent, args.pred_threshold, args.limit)
-            results["figure1"][folder] = r1
+            results["figure1"]["folders"][folder] = r1
             _print_figure1(f"held-out scenes {folder}", r1, args.top_percent, args.pred_threshold, time.perf_counter() - t0)
             pooled_prec += r1["per_scene"]["precision"]
             for t in args.pred_threshold:

@@ -23,7 +23,7 @@ from multicup.affordance.training import (
     top_percent_precision,
     train,
 )
-from multicup.errors import InputError, ModelError
+from multicup.errors import ConfigError, InputError, ModelError
 from tests.affordance.test_analytic import camera, render
 
 TINY_MODEL = UNetPPConfig(levels=3, base_width=8)
@@ -451,6 +451,8 @@ def test_residual_head_starts_from_the_model_without_it(scenes, tmp_path):
     assert not _widens(cfg, TINY_MODEL)  # no narrowing
     assert not _widens(cfg.model_copy(update={"residual_width": 4}), cfg)  # another head
     assert not _widens(TINY_MODEL.model_copy(update={"base_width": 4}), cfg)
+    # a head that exists already reads [input, features, logits]: adding an input channel would shift them
+    assert not _widens(cfg.model_copy(update={"scale_channel": False}), cfg)
     wide = UNetPlusPlus(cfg)
     wide.load_state_dict(widened_state(old.state_dict(), wide.state_dict()))
     sc = load_scene(paths[0])
@@ -480,8 +482,13 @@ def test_train_only_the_residual_head_leaves_the_rest_untouched(scenes, tmp_path
         if k.startswith("residual."):
             continue
         assert torch.equal(v, old[k]), k  # weights and batch-norm statistics alike
-    last = max(k for k in new if k.startswith("residual.") and k.endswith(".weight"))
-    assert new[last].abs().sum() > 0  # the head's last convolution starts at zero and was trained
+    tuned = load_model(r.weights)
+    assert tuned.residual[-1].weight.abs().sum() > 0  # the head's last convolution starts at zero and was trained
+    fresh_bn = next(m for m in UNetPlusPlus(cfg).residual if isinstance(m, torch.nn.BatchNorm2d))
+    head_bn = next(m for m in tuned.residual if isinstance(m, torch.nn.BatchNorm2d))
+    assert not torch.equal(head_bn.running_mean, fresh_bn.running_mean)  # the head's own statistics do update
+    with pytest.raises(ConfigError, match="init"):  # a head on a frozen random network is no use
+        train(data, tmp_path / "c.pt", _tiny_config(epochs=1, max_steps=1, model=cfg, train_only="residual"))
     with pytest.raises(ValidationError, match="residual head"):
         _tiny_config(train_only="residual")
 
@@ -502,3 +509,24 @@ def test_iou_metric_uses_the_planners_affordable_threshold():
 
     assert TrainConfig().pred_threshold == PlannerConfig().affordance_threshold
     assert inspect.signature(mask_iou).parameters["pred_threshold"].default == PlannerConfig().affordance_threshold
+
+
+def test_resume_accepts_checkpoints_older_than_newer_settings(scenes, tmp_path):
+    """A checkpoint written before a setting existed resumes when the run keeps that setting's default;
+    metric settings (pred_threshold, top_percent) may change; a real change of setting is refused."""
+    from multicup.affordance.training import RESUME_MAY_CHANGE, _same_settings
+
+    cfg = _tiny_config(epochs=1, max_steps=1)
+    comparable = cfg.model_dump(exclude=RESUME_MAY_CHANGE)
+    old = {k: v for k, v in comparable.items() if k != "train_only"}
+    old["model"] = {k: v for k, v in old["model"].items() if k != "residual_width"}
+    old["pred_threshold"] = 0.25  # what checkpoints of stages 1-10 hold
+    assert _same_settings(json.dumps(old), comparable)
+    assert not _same_settings(json.dumps({**old, "learning_rate": 0.5}), comparable)
+    assert not _same_settings(json.dumps({**old, "model": {**old["model"], "residual_width": 4}}), comparable)
+    assert not _same_settings("not json", comparable) and not _same_settings(None, comparable)
+    data, _ = scenes
+    out = tmp_path / "r.pt"
+    train(data, out, cfg)
+    r = train(data, out, _tiny_config(epochs=2, max_steps=2, pred_threshold=0.3), resume=True)
+    assert [h["epoch"] for h in r.history] == [0, 1]

@@ -36,7 +36,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from multicup.affordance.analytic import AnalyticParams, analytic_affordance
 from multicup.affordance.network import CHECKPOINT_FORMAT, UNetPlusPlus, UNetPPConfig, load_model, normalise_depth, save_model
 from multicup.datasets.synthetic import list_scenes, load_scene
-from multicup.errors import InputError, ModelError
+from multicup.errors import ConfigError, InputError, ModelError
 from multicup.outputs import atomic_write_json, atomic_write_with
 
 __all__ = [
@@ -63,7 +63,8 @@ log = logging.getLogger(__name__)
 LABEL_VERSION = 1  # bump when the analytic method changes its output for the same parameters
 RECORD_FORMAT = "multicup.sgunetpp.training/1"
 # settings a --resume may change (the augmentation changes what later epochs see, not the model or the labels)
-RESUME_MAY_CHANGE = {"epochs", "max_steps", "device", "zoom_probability", "zoom_max", "flip_probability"}
+RESUME_MAY_CHANGE = {"epochs", "max_steps", "device", "zoom_probability", "zoom_max", "flip_probability",
+                     "top_percent", "pred_threshold"}  # the last two are metric settings, not training ones
 
 
 class TrainConfig(BaseModel):
@@ -101,7 +102,7 @@ class TrainConfig(BaseModel):
     bf16: bool = Field(False, description="bfloat16 autocast for the forward pass")
     device: str = Field("cpu", description="torch device: cpu, cuda, cuda:0, ...")
     top_percent: float = Field(1.0, gt=0.0, le=100.0, description="%, pixels ranked for the precision metric")
-    pred_threshold: float = Field(0.5, ge=0.0, lt=1.0, description="predicted affordance > this = affordable (the planner's affordance_threshold and the analytic quality floor; 0.25 before stage 10, docs/model.md)")
+    pred_threshold: float = Field(0.5, ge=0.0, lt=1.0, description="predicted affordance > this = affordable (the planner's affordance_threshold and the analytic quality floor; 0.25 up to and including the stage-10 record, docs/model.md)")
     model: UNetPPConfig = UNetPPConfig()
     analytic: AnalyticParams = AnalyticParams()
 
@@ -476,9 +477,13 @@ def widened_state(old: dict[str, torch.Tensor], new: dict[str, torch.Tensor]) ->
 
 
 def _widens(old: UNetPPConfig, new: UNetPPConfig) -> bool:
-    """Whether ``new`` is ``old`` with the scale channel and / or a residual head added (see widened_state)."""
+    """Whether ``new`` is ``old`` with the scale channel and / or a residual head added (see widened_state);
+    not the scale channel added to a model that has a head already."""
     same_rest = old.model_copy(update={"scale_channel": new.scale_channel, "residual_width": new.residual_width}) == new
-    return same_rest and (new.scale_channel or not old.scale_channel) and old.residual_width in (0, new.residual_width)
+    # an existing head reads [input, features, logits]: a new input channel would land in the middle of
+    # its first convolution's inputs, which widened_state (zeros appended at the end) does not do
+    head_kept_as_is = old.residual_width == 0 or old.scale_channel == new.scale_channel
+    return same_rest and (new.scale_channel or not old.scale_channel) and old.residual_width in (0, new.residual_width) and head_kept_as_is
 
 
 def artifact_paths(out: str | os.PathLike) -> tuple[Path, Path, Path]:
@@ -561,8 +566,12 @@ def train(
         If the folder has no scenes, or too few for the split.
     ModelError
         If ``resume`` finds a checkpoint that is unreadable or from other settings.
+    ConfigError
+        If ``config.train_only`` is ``"residual"`` with neither ``init`` nor a checkpoint to resume.
     """
     weights_path, ckpt_path, record_path = artifact_paths(out)
+    if config.train_only == "residual" and init is None and not (resume and ckpt_path.is_file()):
+        raise ConfigError("train_only='residual' trains the residual head of existing weights: give init (--init WEIGHTS)")
     device = torch.device(config.device)
     paths = list_scenes(data_dir)
     if not paths:
@@ -604,7 +613,7 @@ def train(
     comparable = config.model_dump(exclude=RESUME_MAY_CHANGE)
     if resume and ckpt_path.is_file():
         ck = _read_checkpoint(ckpt_path)
-        if ck.get("train_config") != json.dumps(comparable, sort_keys=True):
+        if not _same_settings(ck.get("train_config"), comparable):
             raise ModelError(f"checkpoint {str(ckpt_path)!r} was made with other settings; remove it or match them")
         try:
             model.load_state_dict(ck["state_dict"])
@@ -697,6 +706,29 @@ def train(
         record.update(history=history, best_epoch=best_epoch, steps=step)
         atomic_write_json(record_path, record)
     return TrainResult(weights_path, ckpt_path, record_path, history, best_epoch)
+
+
+def _with_defaults(stored: dict[str, Any], defaults: dict[str, Any]) -> dict[str, Any]:
+    """``stored`` with the keys it lacks taken from ``defaults`` (recursively): settings added after a
+    checkpoint was written take their default, which is what that run used."""
+    out = dict(defaults)
+    for k, v in stored.items():
+        out[k] = _with_defaults(v, defaults[k]) if isinstance(v, dict) and isinstance(defaults.get(k), dict) else v
+    return out
+
+
+def _same_settings(stored_json: Any, comparable: dict[str, Any]) -> bool:
+    """Whether a checkpoint's recorded settings match ``comparable`` (metric settings and the ones a
+    resume may change left out; settings newer than the checkpoint count as their defaults)."""
+    try:
+        stored = json.loads(stored_json)
+    except (TypeError, ValueError):
+        return False
+    if not isinstance(stored, dict):
+        return False
+    defaults = TrainConfig().model_dump(exclude=RESUME_MAY_CHANGE)
+    stored = {k: v for k, v in stored.items() if k not in RESUME_MAY_CHANGE}
+    return _with_defaults(stored, defaults) == _with_defaults(comparable, defaults)
 
 
 def _write_checkpoint(path: Path, model, optimiser, epoch, step, history, best_loss, best_epoch, comparable) -> None:

@@ -52,12 +52,12 @@ def _register_train(sub) -> None:
     p.add_argument("--residual-width", type=int, default=0, metavar="C",
                    help="add a full-resolution residual head of C channels that sharpens the mask borders (default: 0 = none); --init may then be a model without it")
     p.add_argument("--train-only", choices=("all", "residual"), default="all",
-                   help="all: train every weight (default); residual: only the residual head, the rest frozen")
+                   help="all: train every weight (default); residual: only the residual head, the rest frozen (needs --init or a checkpoint to --resume)")
     p.add_argument("--bf16", action="store_true", help="bfloat16 autocast in the forward pass")
     p.add_argument("--device", default="cpu", help="torch device (default: cpu)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint beside FILE if there is one")
-    p.add_argument("--init", default=None, metavar="WEIGHTS", help="fine-tune: start from these weights (same architecture, or the same without --scale-channel / --residual-width) instead of a fresh model")
+    p.add_argument("--init", default=None, metavar="WEIGHTS", help="fine-tune: start from these weights (same architecture, or the same without --scale-channel and / or --residual-width; not a model with a residual head but without the scale channel this run adds) instead of a fresh model")
     p.add_argument("--lr-schedule", choices=("constant", "cosine"), default="constant", help="learning-rate schedule (default: constant)")
     p.add_argument("--zoom", type=float, default=0.0, metavar="P", help="zoom augmentation: share of images replaced by a random zoom (default: 0)")
     p.add_argument("--zoom-max", type=float, default=2.0, metavar="S", help="largest zoom factor of the augmentation (default: 2)")
