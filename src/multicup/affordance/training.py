@@ -479,11 +479,13 @@ def widened_state(old: dict[str, torch.Tensor], new: dict[str, torch.Tensor]) ->
 def _widens(old: UNetPPConfig, new: UNetPPConfig) -> bool:
     """Whether ``new`` is ``old`` with the scale channel and / or a residual head added (see widened_state);
     not the scale channel added to a model that has a head already."""
-    same_rest = old.model_copy(update={"scale_channel": new.scale_channel, "residual_width": new.residual_width}) == new
-    # an existing head reads [input, features, logits]: a new input channel would land in the middle of
-    # its first convolution's inputs, which widened_state (zeros appended at the end) does not do
-    head_kept_as_is = old.residual_width == 0 or old.scale_channel == new.scale_channel
-    return same_rest and (new.scale_channel or not old.scale_channel) and old.residual_width in (0, new.residual_width) and head_kept_as_is
+    if old.model_copy(update={"scale_channel": new.scale_channel, "residual_width": new.residual_width}) != new:
+        return False
+    # the scale channel may only be added, and not under an existing head: that head reads [input,
+    # features, logits], so a new input channel would land in the middle of its first convolution's
+    # inputs, where widened_state (zeros appended at the end) does not put it
+    scale_ok = old.scale_channel == new.scale_channel or (new.scale_channel and not old.residual_width)
+    return scale_ok and old.residual_width in (0, new.residual_width)
 
 
 def artifact_paths(out: str | os.PathLike) -> tuple[Path, Path, Path]:
@@ -591,9 +593,7 @@ def train(
     model = init_model(config.model, config.seed).to(device)
     if init is not None:
         start = load_model(init)
-        if start.config == config.model:
-            model.load_state_dict(start.state_dict())
-        elif _widens(start.config, config.model):
+        if _widens(start.config, config.model):  # the same architecture included (a plain copy then)
             model.load_state_dict(widened_state(start.state_dict(), model.state_dict()))
         else:
             raise ModelError(
@@ -726,9 +726,8 @@ def _same_settings(stored_json: Any, comparable: dict[str, Any]) -> bool:
         return False
     if not isinstance(stored, dict):
         return False
-    defaults = TrainConfig().model_dump(exclude=RESUME_MAY_CHANGE)
     stored = {k: v for k, v in stored.items() if k not in RESUME_MAY_CHANGE}
-    return _with_defaults(stored, defaults) == _with_defaults(comparable, defaults)
+    return _with_defaults(stored, TrainConfig().model_dump(exclude=RESUME_MAY_CHANGE)) == comparable
 
 
 def _write_checkpoint(path: Path, model, optimiser, epoch, step, history, best_loss, best_epoch, comparable) -> None:

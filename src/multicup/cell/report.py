@@ -216,13 +216,13 @@ def write_report(out_dir: str | Path, title_note: str = "") -> Path:
                 f"{_fmt(st['attempts_trial'], 1)} | {_fmt(st['successes_trial'], 1)} | "
                 f"{_fmt(st['success_rate_trial'], 0, pct=True)} | {_fmt(st['pph_trial'], 0)} | {paper} |"
             )
+    # the sets with both planners measured, for the two ratio tables
+    pairs = [(o, stats[(o, "single")], stats[(o, "multi")]) for o in ("boxes", "fruits", "daily")
+             if stats.get((o, "single")) and stats.get((o, "multi"))]
     L += ["", "## Multi / single PPH ratio", "",
           "| Object set | PPH single | PPH multi | Ratio (pooled) | Ratio (mean of per-trial ratios) | Paper ratio |",
           "| --- | --- | --- | --- | --- | --- |"]
-    for objects in ("boxes", "fruits", "daily"):
-        a, b = stats.get((objects, "single")), stats.get((objects, "multi"))
-        if not a or not b:
-            continue
+    for objects, a, b in pairs:
         paired = _paired_ratios(trials, objects)
         pr = PAPER_TABLE2[(objects, "multi")][3] / PAPER_TABLE2[(objects, "single")][3]
         L.append(f"| {_SET_TITLE[objects]} | {a['pph']:.0f} | {b['pph']:.0f} | {b['pph'] / a['pph']:.2f} | "
@@ -230,16 +230,14 @@ def write_report(out_dir: str | Path, title_note: str = "") -> Path:
     L += ["", "## Where the ratio comes from", "",
           "PPH = 3600 x (objects delivered / attempt) / (seconds / attempt), so the ratio is the product of "
           "the two columns marked x; the paper's values follow from its Table 2 (it cleared every set: "
-          "objects = 50 / 50 / 51, seconds / attempt = 3600 x objects / (PPH x attempts)). Our seconds / attempt "
+          f"objects = {' / '.join(str(PAPER_COUNTS[o]) for o in ('boxes', 'fruits', 'daily'))}, "
+          "seconds / attempt = 3600 x objects / (PPH x attempts)). Our seconds / attempt "
           "are the trials' whole simulated and compute time over the executed attempts, captures that found no "
           "grasp included (so a little more than motion + compute per attempt in the details below).", "",
           "| Object set | Delivered / attempt: single, multi | x multi / single | s / attempt: single, multi "
           "| x single / multi | = ratio | Paper: delivered / attempt | Paper: x | Paper: s / attempt | Paper: x | Paper: ratio |",
           "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
-    for objects in ("boxes", "fruits", "daily"):
-        a, b = stats.get((objects, "single")), stats.get((objects, "multi"))
-        if not a or not b:
-            continue
+    for objects, a, b in pairs:
         L.append(f"| {_SET_TITLE[objects]} | {_split_cells(ratio_decomposition(a, b))} | "
                  f"{_split_cells(paper_decomposition(objects))} |")
     L += ["", "## Details per object set and method", "",

@@ -134,8 +134,8 @@ def run_train(args: argparse.Namespace) -> int:
                     console.print(f"analytic labels: {ev.total} scenes ready")
                 elif ev.stage == "train" and (ev.done == 1 or ev.done % 100 == 0 or ev.done == ev.total):
                     console.print(f"epoch {ev.epoch + 1}/{config.epochs} train {ev.done}/{ev.total} loss {ev.loss:.4f}")
-            if not live and ev.stage != "epoch":
-                return
+                if ev.stage != "epoch":
+                    return
             if ev.stage == "labels":
                 if "labels" not in tasks:
                     tasks["labels"] = bar.add_task("analytic labels", total=ev.total)
