@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from multicup.datasets.files import validate_depth
+from multicup.images import validate_depth
 from multicup.errors import InputError
 from multicup.geometry.camera import Intrinsics
 from multicup.geometry.rotations import rotation_to_quaternion_xyzw

@@ -46,6 +46,7 @@ from multicup.errors import InputError
 from multicup.geometry.camera import Intrinsics
 from multicup.geometry.normals import estimate_normals, smooth_points
 from multicup.geometry.transforms import default_T_world_camera, validate_transform
+from multicup.images import validate_depth
 
 __all__ = [
     "AnalyticParams",
@@ -53,7 +54,6 @@ __all__ = [
     "analytic_affordance",
     "segment_from_depth",
     "workspace_keep",
-    "validate_depth",
 ]
 
 
@@ -136,26 +136,6 @@ class AffordanceMaps:
         return self.quality.shape  # type: ignore[return-value]
 
 
-def validate_depth(depth: object, name: str = "depth") -> np.ndarray:
-    """Check that ``depth`` is a (H, W) floating-point array in metres; return it as float32.
-
-    Raises
-    ------
-    InputError
-        If it is not a numpy array, not 2-D, or not of a floating dtype (a raw uint16 depth image must be
-        scaled to metres first, for example with ``multicup.datasets.files.read_depth``).
-    """
-    if not isinstance(depth, np.ndarray):
-        raise InputError(f"{name} must be a numpy array, got {type(depth).__name__}")
-    if depth.ndim != 2:
-        raise InputError(f"{name} must be (H, W), got shape {depth.shape}")
-    if not np.issubdtype(depth.dtype, np.floating):
-        raise InputError(f"{name} must be floating-point metres, got dtype {depth.dtype} (scale raw depth to metres first)")
-    if depth.shape[0] < 1 or depth.shape[1] < 1:
-        raise InputError(f"{name} must not be empty, got shape {depth.shape}")
-    return depth.astype(np.float32, copy=False)
-
-
 def workspace_keep(
     depth: np.ndarray,
     *,
@@ -179,7 +159,7 @@ def workspace_keep(
     -------
     keep : (H, W) bool
     """
-    depth = validate_depth(depth)
+    depth = validate_depth(depth, strict=False)
     keep = np.ones(depth.shape, dtype=bool)
     if mask is not None:
         mask = np.asarray(mask)
@@ -187,7 +167,7 @@ def workspace_keep(
             raise InputError(f"mask must be {depth.shape} like the depth, got {mask.shape}")
         keep &= mask.astype(bool) if mask.dtype == bool else (mask != 0)
     if background is not None:
-        background = validate_depth(background, "background")
+        background = validate_depth(background, "background", strict=False)
         if background.shape != depth.shape:
             raise InputError(f"background must be {depth.shape} like the depth, got {background.shape}")
         both = (depth > 0) & (background > 0) & np.isfinite(depth) & np.isfinite(background)
@@ -525,7 +505,7 @@ def analytic_affordance(
     >>> bool(maps.affordance[32, 32] > 0.9)
     True
     """
-    depth = validate_depth(depth)
+    depth = validate_depth(depth, strict=False)
     if not isinstance(intrinsics, Intrinsics):
         raise InputError(f"intrinsics must be an Intrinsics, got {type(intrinsics).__name__}")
     if depth.shape != intrinsics.shape:

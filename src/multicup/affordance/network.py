@@ -24,7 +24,8 @@ import torch.nn.functional as F
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from torch import nn
 
-from multicup.affordance.analytic import AffordanceMaps, validate_depth
+from multicup.affordance.analytic import AffordanceMaps
+from multicup.images import validate_depth
 from multicup.errors import InputError, ModelError
 from multicup.outputs import atomic_write_with
 
@@ -207,7 +208,7 @@ def normalise_depth(depth: np.ndarray, depth_scale: float = 0.1, fx: float | Non
         height; the fixed scale keeps heights comparable between images.) Channel 2 (with ``fx``):
         ``fx / (1000 depth)``, the pixels per millimetre at that depth, 0 where invalid.
     """
-    depth = validate_depth(depth)
+    depth = validate_depth(depth, strict=False)
     if fx is not None and not (np.isfinite(fx) and fx > 0):
         raise InputError(f"fx must be a positive focal length in pixels, got {fx!r}")
     valid = np.isfinite(depth) & (depth > 0)
@@ -242,7 +243,7 @@ def predict(model: UNetPlusPlus, depth: np.ndarray, intrinsics=None) -> Affordan
     InputError
         If ``depth`` is not a 2-D floating-point array, or the model needs intrinsics and none came.
     """
-    depth = validate_depth(depth)
+    depth = validate_depth(depth, strict=False)
     fx = None
     if model.config.scale_channel:
         if intrinsics is None:

@@ -34,6 +34,7 @@ import numpy as np
 from multicup.errors import InputError
 from multicup.geometry.camera import Intrinsics
 from multicup.geometry.transforms import validate_transform
+from multicup.images import validate_affordance, validate_depth
 
 
 def _existing(path: str | Path, what: str) -> Path:
@@ -72,29 +73,6 @@ def _read_matrix_text(p: Path, what: str) -> np.ndarray:
         return np.loadtxt(p, dtype=np.float64, ndmin=2)
     except (ValueError, OSError) as exc:
         raise InputError(f"cannot read {what} matrix {p}: {exc}") from None
-
-
-def validate_depth(depth: np.ndarray, name: str = "depth") -> np.ndarray:
-    """Check a metric depth image and return it as float32 with NaN replaced by 0.
-
-    Raises
-    ------
-    InputError
-        Not 2-D, not a float array, infinite or negative values, or no valid pixel.
-    """
-    depth = np.asarray(depth)
-    if depth.ndim != 2:
-        raise InputError(f"{name} must be a 2-D (H, W) image, got shape {depth.shape}")
-    if not np.issubdtype(depth.dtype, np.floating):
-        raise InputError(f"{name} must be a float array in metres, got dtype {depth.dtype}")
-    if np.any(np.isinf(depth)):
-        raise InputError(f"{name} has infinite values (use 0 or NaN for invalid pixels)")
-    d = np.nan_to_num(depth.astype(np.float32), nan=0.0)
-    if np.any(d < 0):
-        raise InputError(f"{name} has negative values (min {float(d.min()):.4g} m)")
-    if not np.any(d > 0):
-        raise InputError(f"{name} has no valid pixel (all 0 or NaN)")
-    return d
 
 
 def read_depth(path: str | Path, depth_scale: float | None = None) -> np.ndarray:
@@ -236,24 +214,6 @@ def read_affordance(path: str | Path, shape: tuple[int, int]) -> np.ndarray:
     else:
         raise InputError(f"affordance {p}: unsupported file type {suffix!r} (use .png, .npy or .h5)")
     return validate_affordance(resize_to(arr, shape, f"affordance {p.name}"), name=f"affordance {p.name}")
-
-
-def validate_affordance(aff: np.ndarray, shape: tuple[int, int] | None = None, name: str = "affordance") -> np.ndarray:
-    """Check an affordance map: finite, in [0, 1], and of ``shape`` if given; returns float32."""
-    aff = np.asarray(aff)
-    if aff.ndim != 2:
-        raise InputError(f"{name} must be 2-D (H, W), got shape {aff.shape}")
-    if shape is not None and aff.shape != tuple(shape):
-        raise InputError(f"{name} must be {tuple(shape)} to match the depth, got {aff.shape}")
-    if not np.issubdtype(aff.dtype, np.floating) and aff.dtype != np.bool_:
-        raise InputError(f"{name} must be float in [0, 1], got dtype {aff.dtype}")
-    aff = aff.astype(np.float32)
-    if not np.all(np.isfinite(aff)):
-        raise InputError(f"{name} has non-finite values")
-    lo, hi = float(aff.min()), float(aff.max())
-    if lo < -1e-6 or hi > 1 + 1e-6:
-        raise InputError(f"{name} values must lie in [0, 1], got [{lo:.4g}, {hi:.4g}]")
-    return np.clip(aff, 0.0, 1.0)
 
 
 def read_color(path: str | Path, shape: tuple[int, int] | None = None) -> np.ndarray:

@@ -13,7 +13,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from multicup.config import PlannerConfig
-from multicup.datasets.files import validate_affordance
+from multicup.images import validate_affordance
 from multicup.geometry.normals import normals_from_depth, smooth_depth
 from multicup.geometry.transforms import apply_rotation, apply_transform
 from multicup.geometry.voxels import voxelize
