@@ -1,6 +1,7 @@
 # Two commands set everything up on a fresh machine:
 #   make demo   - create .venv if missing, install multicup (torch pinned by constraints.txt), run the demo
-#   make test   - same install plus the ray extra (one test runs trials on a local Ray instance), then the test suite
+#   make test   - same install plus the ray extra (one test runs trials on a local Ray instance), then ruff
+#                 (lint) and the test suite with the library's doctests
 PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
@@ -8,7 +9,7 @@ STAMP := $(VENV)/.multicup-installed
 TEST_STAMP := $(VENV)/.multicup-test-extras
 PYTEST_ARGS ?=
 
-.PHONY: install demo test test-slow bench clean
+.PHONY: install demo test lint test-slow bench clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -28,7 +29,10 @@ $(TEST_STAMP): $(STAMP)
 demo: install
 	$(VENV)/bin/multicup demo --out out/demo
 
-test: $(TEST_STAMP)
+lint: $(STAMP)
+	$(VENV)/bin/ruff check src tests
+
+test: $(TEST_STAMP) lint
 	$(PY) -m pytest $(PYTEST_ARGS)
 
 test-slow: $(TEST_STAMP)
