@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
+from multicup.geometry.edges import mark_pairs, neighbour_pairs
 from multicup.geometry.transforms import apply_rotation, apply_transform
 
 
@@ -111,21 +112,16 @@ def cluster_affordable(
     h, w = m.shape
     cos_t = np.cos(np.deg2rad(crease_deg))
     boundary = np.zeros((h, w), bool)
-    for axis in (0, 1):
-        a = [slice(None)] * 2
-        b = [slice(None)] * 2
-        a[axis] = slice(0, -1)
-        b[axis] = slice(1, None)
-        pa, pb = cloud_f[tuple(a)], cloud_f[tuple(b)]
-        na, nb = normals_f[tuple(a)], normals_f[tuple(b)]
-        both = surf[tuple(a)] & surf[tuple(b)]
+    # the rule of this caller: a 3-D distance and a normal angle between 4-neighbours, both on the surface
+    for _, a, b in neighbour_pairs((h, w)):
+        pa, pb = cloud_f[a], cloud_f[b]
+        na, nb = normals_f[a], normals_f[b]
+        both = surf[a] & surf[b]
         with np.errstate(invalid="ignore"):
             diff = pa - pb
             gap = (diff[..., 0] ** 2 + diff[..., 1] ** 2 + diff[..., 2] ** 2) > jump_m**2
             crease = (na[..., 0] * nb[..., 0] + na[..., 1] * nb[..., 1] + na[..., 2] * nb[..., 2]) < cos_t
-        cut = both & (gap | crease)
-        boundary[tuple(a)] |= cut
-        boundary[tuple(b)] |= cut
+        mark_pairs(boundary, both & (gap | crease), a, b)
     labels, n = ndimage.label(surf & ~boundary)
     # boundary pixels join an adjacent region (two 3x3 growth steps); the rest stay unlabelled
     for _ in range(2):
