@@ -25,15 +25,7 @@ from scipy.ndimage import gaussian_filter
 
 from multicup.errors import InputError
 from multicup.geometry.camera import Intrinsics
-from multicup.geometry.normals import normals_from_depth
-
-
-def _tangent_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    a = np.where(np.abs(n[:, :1]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
-    t1 = np.cross(n, a)
-    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
-    t2 = np.cross(n, t1)
-    return t1, t2
+from multicup.geometry.normals import normals_from_depth, tangent_basis
 
 
 def seal_score_map(
@@ -77,7 +69,7 @@ def seal_score_map(
         v, u = vs[c0 : c0 + chunk], us[c0 : c0 + chunk]
         p = cloud[v, u]
         n = normals[v, u].astype(np.float64)
-        t1, t2 = _tangent_basis(n)
+        t1, t2 = tangent_basis(n)  # float64, as n
         ring = p[:, None, :] + cupring(t1, t2, ca, sa, cup_radius)  # (M, R, 3)
         vu = intrinsics.project(ring)
         rv, ru = np.rint(vu[..., 0]), np.rint(vu[..., 1])

@@ -159,3 +159,38 @@ def normals_from_depth(depth: np.ndarray, intrinsics, step: int = 2, window: int
     n[inner + (1,)] = ny * scale
     n[inner + (2,)] = nz * scale
     return n
+
+
+def tangent_basis(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors spanning the plane perpendicular to each normal.
+
+    ``t1 = normalise(n x a)`` with ``a`` = x when ``|n_x| < 0.9``, else y (never nearly parallel to
+    ``n``); ``t2 = n x t1``. ``(t1, t2, n)`` is right-handed for unit ``n``. The arithmetic runs in
+    the dtype of ``normals``.
+
+    Parameters
+    ----------
+    normals : (M, 3) float, unit, any frame
+
+    Returns
+    -------
+    t1, t2 : (M, 3), the dtype of ``normals``; NaN where the normal is NaN
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> t1, t2 = tangent_basis(np.array([[0.0, 0.0, 1.0]]))
+    >>> t1.tolist(), t2.tolist()
+    ([[0.0, 1.0, 0.0]], [[-1.0, 0.0, 0.0]])
+    """
+    normals = np.asarray(normals)
+    if normals.ndim != 2 or normals.shape[1] != 3:
+        raise InputError(f"normals must be (M, 3), got {normals.shape}")
+    use_x = np.abs(normals[:, 0]) < 0.9
+    a = np.zeros_like(normals)
+    a[use_x, 0] = 1.0
+    a[~use_x, 1] = 1.0
+    t1 = np.cross(normals, a)
+    t1 /= np.linalg.norm(t1, axis=-1, keepdims=True)
+    t2 = np.cross(normals, t1)
+    return t1, t2
