@@ -24,9 +24,9 @@ import torch.nn.functional as F
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from torch import nn
 
-from multicup.affordance.analytic import AffordanceMaps
-from multicup.images import validate_depth
+from multicup.affordance.maps import AffordanceMaps
 from multicup.errors import InputError, ModelError
+from multicup.images import validate_depth
 from multicup.outputs import atomic_write_with
 
 __all__ = [
