@@ -32,7 +32,7 @@ from multicup.cell.picking import (  # noqa: E402
     yaw_variants,
 )
 from multicup.cell.report import PAPER_TABLE2, prepare_resume, read_jsonl, summarise, write_report  # noqa: E402
-from multicup.sim.scene import SimClient  # noqa: E402
+from multicup.sim.client import SimClient  # noqa: E402
 
 ATTEMPT_KEYS = {"objects", "planner", "trial", "seed", "attempt", "success", "objects_picked", "active_cups", "mode",
                 "failure", "sim_time_s", "compute_time_s"}

@@ -157,7 +157,7 @@ def test_generated_scene_round_trips_through_files(tmp_path):
 
 @pybullet_needed
 def test_resume_regenerates_only_the_missing_scene(tmp_path):
-    from multicup.cli.scenes import generate_dataset
+    from multicup.sim.dataset import generate_dataset
 
     cfg = _small_config()
     first = generate_dataset(tmp_path, 3, 9, cfg)
@@ -178,7 +178,7 @@ def test_resume_regenerates_only_the_missing_scene(tmp_path):
 
 @pybullet_needed
 def test_workers_give_the_same_files(tmp_path):
-    from multicup.cli.scenes import generate_dataset
+    from multicup.sim.dataset import generate_dataset
 
     cfg = _small_config()
     generate_dataset(tmp_path / "serial", 2, 5, cfg)

@@ -26,17 +26,12 @@ from multicup.sim.sensor import (
 
 pybullet = pytest.importorskip("pybullet", reason="needs pybullet (pip install multicup[sim])")
 
-from multicup.sim.scene import (  # noqa: E402  (after the importorskip)
-    BinSpec,
-    SceneConfig,
-    SimClient,
-    build_bin,
-    create_object_body,
-    generate_scene,
-    look_at_pose,
-    plan_drop,
-    render_depth,
-)
+from multicup.sim.bodies import create_object_body  # noqa: E402  (after the importorskip)
+from multicup.sim.camera import look_at_pose, render_depth  # noqa: E402
+from multicup.sim.client import SimClient  # noqa: E402
+from multicup.sim.drop import plan_drop  # noqa: E402
+from multicup.sim.scene import SceneConfig, generate_scene  # noqa: E402
+from multicup.sim.world import BinSpec, build_bin  # noqa: E402
 
 
 def _shared_data() -> Path:

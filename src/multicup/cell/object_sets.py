@@ -231,7 +231,7 @@ def _vessel_parts(spec) -> list[tuple[str, list[float], list[float], list[float]
 
 def create_set_body(client, spec, position, quaternion_xyzw) -> int:
     """A body for ``spec``: mugs and bowls here, everything else through ``sim.scene.create_object_body``."""
-    from multicup.sim.scene import create_object_body
+    from multicup.sim.bodies import create_object_body
 
     if spec.shape not in ("mug", "bowl"):
         return create_object_body(client, spec, position, quaternion_xyzw)

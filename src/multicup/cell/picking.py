@@ -398,7 +398,8 @@ class PickingCell:
     """
 
     def __init__(self, client, config: CellConfig, gripper: GripperSpec, *, visual: bool = False) -> None:
-        from multicup.sim.scene import BinSpec, build_bin, look_at_pose
+        from multicup.sim.camera import look_at_pose
+        from multicup.sim.world import BinSpec, build_bin
 
         self.client = client
         self.config = config
@@ -468,7 +469,7 @@ class PickingCell:
 
         Returns the number of physics steps taken (not counted as picking time).
         """
-        from multicup.sim.scene import plan_drop, settle
+        from multicup.sim.drop import plan_drop, settle
 
         todo = list(zip(indices, specs))
         steps = 0
@@ -506,7 +507,7 @@ class PickingCell:
     def capture(self) -> tuple[np.ndarray, np.ndarray]:
         """Clean depth (H, W) float32 metres and segmentation (H, W) int32 (-1 nothing, 0 bin/tote/ground,
         k >= 1 = 1 + the object's trial index) from the home camera."""
-        from multicup.sim.scene import render_depth
+        from multicup.sim.camera import render_depth
 
         depth, body_ids = render_depth(self.client, self.intrinsics, self.T_world_camera, near_m=0.1, far_m=3.0)
         top = max([int(body_ids.max(initial=-1))] + [o.body for o in self.objects] + list(self.static_ids))
@@ -822,7 +823,7 @@ def run_trial(
     -------
     TrialResult (deterministic in ``spec`` except the measured ``compute_time_s`` and ``wall_time_s``)
     """
-    from multicup.sim.scene import SimClient
+    from multicup.sim.client import SimClient
     from multicup.sim.sensor import SensorNoiseConfig, sample_sensor_params
 
     if spec.planner not in PLANNERS:

@@ -7,39 +7,18 @@ Example::
 
 Scene ``i`` depends only on ``(seed, i, settings)``, so an interrupted run resumes where it stopped
 (scenes whose ``.npz`` and ``.json`` both exist are skipped) and ``--workers`` gives the same files.
-The format is described in :mod:`multicup.datasets.synthetic` and ``docs/scenes.md``.
+The generator is :func:`multicup.sim.dataset.generate_dataset`; the format is described in
+:mod:`multicup.datasets.synthetic` and ``docs/scenes.md``.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
-import time
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from dataclasses import dataclass, field
-from multiprocessing import get_context
 from pathlib import Path
-from typing import Callable, Sequence
 
 from multicup.errors import InputError
-
-PRIMITIVES = ("box", "sphere", "ellipsoid", "cylinder")
-
-
-@dataclass
-class GenerateSummary:
-    """What a :func:`generate_dataset` run did; ``seconds`` = compute time per generated scene."""
-
-    out_dir: Path
-    n: int
-    generated: list[int] = field(default_factory=list)
-    skipped: int = 0
-    seconds: list[float] = field(default_factory=list)
-
-    @property
-    def mean_seconds(self) -> float:
-        """Mean generate-and-write time per generated scene, seconds (0 if none)."""
-        return sum(self.seconds) / len(self.seconds) if self.seconds else 0.0
+from multicup.sim.objects import ALL_FAMILIES, PRIMITIVE_FAMILIES
 
 
 def register(subparsers) -> None:
@@ -61,7 +40,7 @@ def register(subparsers) -> None:
     g.add_argument("--objects-dir", type=Path, default=None, help="folder of */model.urdf (e.g. the YCB data)")
     g.add_argument(
         "--families", default=None,
-        help="comma-separated object families from box,sphere,ellipsoid,cylinder,ycb "
+        help=f"comma-separated object families from {','.join(ALL_FAMILIES)} "
         "(default: the four primitives, plus ycb when --objects-dir is given)",
     )
     g.add_argument("--min-objects", type=int, default=5, help="fewest objects dropped per scene (default 5)")
@@ -98,7 +77,7 @@ def _range(text: str) -> tuple[float, float]:
 def parse_families(text: str | None, objects_dir: Path | None) -> tuple[str, ...]:
     """``"box, ycb"`` -> ``("box", "ycb")``; ``None`` -> the primitives (plus ``ycb`` with an objects dir)."""
     if text is None:
-        return PRIMITIVES + (("ycb",) if objects_dir is not None else ())
+        return PRIMITIVE_FAMILIES + (("ycb",) if objects_dir is not None else ())
     names = tuple(s.strip() for s in text.split(",") if s.strip())
     if not names:
         raise InputError(f"--families must name at least one family, got {text!r}")
@@ -149,97 +128,19 @@ def config_from_args(args: argparse.Namespace):
         raise InputError(f"invalid scene settings: {problems}") from None
 
 
-def _generate_one(out_dir: Path, seed: int, index: int, config, catalog) -> tuple[int, float]:
-    from multicup.datasets.synthetic import write_scene
-    from multicup.sim.scene import generate_scene
-
-    t0 = time.perf_counter()
-    write_scene(out_dir, generate_scene(seed, index, config, catalog=catalog))
-    return index, time.perf_counter() - t0
-
-
-def generate_dataset(
-    out_dir: str | Path,
-    n: int,
-    seed: int,
-    config,
-    *,
-    workers: int = 1,
-    on_scene: Callable[[int, float], None] | None = None,
-    on_start: Callable[[int, int], None] | None = None,
-) -> GenerateSummary:
-    """Generate the missing scenes among ``0..n-1`` into ``out_dir`` (resumable).
-
-    Parameters
-    ----------
-    out_dir : path
-        Created if needed; holds ``manifest.json`` and ``scene_{index:05d}.npz/.json``.
-    n : int, >= 1
-    seed : int, >= 0
-    config : SceneConfig
-    workers : int, keyword-only
-        Processes; scenes are the same for any number.
-    on_scene : callable, optional, keyword-only
-        ``on_scene(index, seconds)`` after each scene is written.
-    on_start : callable, optional, keyword-only
-        ``on_start(n_todo, n_skipped)`` once the missing scenes are known.
-
-    Returns
-    -------
-    GenerateSummary
-
-    Raises
-    ------
-    InputError
-        For bad ``n``, ``seed`` or ``workers``, an output path that is a file, an unreadable objects
-        folder, or a folder that holds scenes made with other settings.
-    """
-    from multicup.datasets.synthetic import ensure_manifest, missing_indices
-    from multicup.sim.objects import load_ycb_catalog
-
-    for name, value, low in (("n", n, 1), ("seed", seed, 0), ("workers", workers, 1)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < low:
-            raise InputError(f"--{name} must be an integer >= {low}, got {value!r}")
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out must be a folder, got a file: {out}")
-    catalog: Sequence = load_ycb_catalog(config.objects_dir) if "ycb" in config.families else ()
-    out.mkdir(parents=True, exist_ok=True)
-    ensure_manifest(out, {"seed": seed, "config": config.model_dump(mode="json")})
-    todo = missing_indices(out, n)
-    summary = GenerateSummary(out_dir=out, n=n, skipped=n - len(todo))
-    if on_start is not None:
-        on_start(len(todo), summary.skipped)
-
-    def done(index: int, seconds: float) -> None:
-        summary.generated.append(index)
-        summary.seconds.append(seconds)
-        if on_scene is not None:
-            on_scene(index, seconds)
-
-    if workers == 1 or len(todo) <= 1:
-        for i in todo:
-            done(*_generate_one(out, seed, i, config, catalog))
-        return summary
-    pool = ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=get_context("spawn"))
-    try:
-        pending = {pool.submit(_generate_one, out, seed, i, config, catalog) for i in todo}
-        while pending:
-            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for f in finished:
-                done(*f.result())
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
-    summary.generated.sort()
-    return summary
-
-
 def run_generate(args: argparse.Namespace) -> int:
     """The ``scenes generate`` action: parse, generate with a progress bar, print a summary."""
     from rich.console import Console
     from rich.progress import (
-        BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn,
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
     )
+
+    from multicup.sim.dataset import generate_dataset
 
     for name in ("n", "workers"):
         if getattr(args, name) < 1:

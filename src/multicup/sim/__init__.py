@@ -1,1 +1,15 @@
-"""PyBullet simulation: synthetic bin scenes (bin, dropped objects, depth camera with a sensor model)."""
+"""The one PyBullet world: synthetic bin scenes and the world the picking cell (:mod:`multicup.cell`) runs in.
+
+Modules, from the bottom up (PyBullet is imported only when a client is made):
+
+* :mod:`~multicup.sim.client` - one ``DIRECT`` client (:class:`~multicup.sim.client.SimClient`), quiet.
+* :mod:`~multicup.sim.world` - physics settings, bins and totes, the in-bin rule, body-id -> label maps.
+* :mod:`~multicup.sim.objects` - object specs and the scene families (primitives, YCB models).
+* :mod:`~multicup.sim.object_sets` - the picking cell's sets (boxes, fruits, daily necessities).
+* :mod:`~multicup.sim.bodies` - PyBullet bodies from object specs (the only place objects are created).
+* :mod:`~multicup.sim.drop` - start poses above a bin and settling.
+* :mod:`~multicup.sim.camera` - camera poses, randomised intrinsics, depth / body-id / RGB rendering.
+* :mod:`~multicup.sim.sensor` - the depth sensor model (noise, holes, shadows).
+* :mod:`~multicup.sim.scene` - scene settings, building a scene's world, one seeded scene.
+* :mod:`~multicup.sim.dataset` - a seeded, resumable scene dataset (``multicup scenes generate``).
+"""
