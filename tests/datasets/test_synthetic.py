@@ -66,7 +66,7 @@ def test_write_then_load_round_trips(tmp_path):
 def test_writing_twice_gives_byte_identical_files(tmp_path):
     a = write_scene(tmp_path / "a", _handmade_scene(1))
     b = write_scene(tmp_path / "b", _handmade_scene(1))
-    for pa, pb in zip(a, b):
+    for pa, pb in zip(a, b, strict=True):
         assert pa.read_bytes() == pb.read_bytes()
 
 

@@ -1,16 +1,118 @@
-"""One entry point for every affordance source the CLI offers: the shipped network, the analytic
-backend, or a file (PNG / .npy / Suction FCN .h5)."""
+"""The one place that maps an affordance source to a function of ``(depth, intrinsics, T_world_camera)``.
+
+Sources: ``model`` (the shipped SG-U-Net++, or other weights), ``analytic`` (the network-free backend)
+and an affordance map that the caller has already loaded (:func:`loaded_affordance_fn`). Files are not
+read here (``affordance`` sits below ``datasets``): :mod:`multicup.datasets.affordance_source` reads a
+map file with :func:`multicup.datasets.files.read_affordance` and hands the array over. The picking
+cell adds its simulator-side oracle (:mod:`multicup.cell.oracle`) beside these.
+
+Every function returned here maps a depth image ``(H, W) float32, metres, 0 = invalid``, its
+:class:`~multicup.geometry.camera.Intrinsics` and ``T_world_camera`` ((4, 4) or None: the default
+frame) to an ``(H, W) float32`` affordance in [0, 1].
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
+from multicup.errors import ConfigError, InputError
 from multicup.geometry.camera import Intrinsics
 
 #: Names that select a computed backend rather than a file.
 BACKENDS = ("model", "analytic")
+
+#: ``fn(depth, intrinsics, T_world_camera) -> (H, W) float32 in [0, 1]``.
+AffordanceFn = Callable[[np.ndarray, Intrinsics, "np.ndarray | None"], np.ndarray]
+
+
+def affordance_fn(
+    source: str,
+    *,
+    mask: np.ndarray | None = None,
+    background: np.ndarray | None = None,
+    weights: str | Path | None = None,
+) -> AffordanceFn:
+    """The affordance function of a computed backend; a network is loaded once, here.
+
+    Parameters
+    ----------
+    source : "model" or "analytic"
+    mask : (H, W) bool, optional, keyword-only
+        Workspace (bin) region; pixels outside it are not affordable.
+    background : (H, W) float32, metres, optional, keyword-only
+        Depth of the empty bin: pixels within 2 cm of it are not affordable.
+    weights : path, optional, keyword-only
+        Network weights for ``model`` (default: the shipped ones).
+
+    Raises
+    ------
+    InputError
+        For an unknown ``source``.
+    ConfigError
+        If the backend's module cannot be imported.
+    ModelError
+        If the network's weights cannot be loaded.
+    """
+    if source == "analytic":  # (weights are ignored)
+        try:
+            from multicup.affordance.analytic import analytic_affordance
+        except ImportError as exc:
+            raise ConfigError(f"affordance 'analytic' needs multicup.affordance.analytic ({exc})") from None
+
+        def analytic(depth, intrinsics, T_world_camera=None):
+            maps = analytic_affordance(depth, intrinsics, T_world_camera=T_world_camera, mask=mask, background=background)
+            return maps.affordance.astype(np.float32)
+
+        return analytic
+    if source == "model":
+        try:
+            from multicup.affordance.network import load_default_model, load_model, predict
+        except ImportError as exc:
+            raise ConfigError(f"affordance 'model' needs multicup.affordance.network ({exc})") from None
+        net = load_model(weights) if weights else load_default_model()
+
+        def model(depth, intrinsics, T_world_camera=None):
+            return _in_workspace(predict(net, depth, intrinsics).affordance, depth, mask, background)
+
+        return model
+    raise InputError(f"affordance source must be one of {', '.join(BACKENDS)}, got {source!r}")
+
+
+def loaded_affordance_fn(
+    affordance: np.ndarray, *, mask: np.ndarray | None = None, background: np.ndarray | None = None
+) -> AffordanceFn:
+    """An already loaded affordance map as an affordance function (limited to the workspace).
+
+    Parameters
+    ----------
+    affordance : (H, W) float in [0, 1]
+        For example read with :func:`multicup.datasets.files.read_affordance`.
+    mask, background : keyword-only
+        As in :func:`affordance_fn`.
+
+    Raises
+    ------
+    InputError
+        When called with a depth image of another shape than ``affordance``.
+    """
+    aff = np.asarray(affordance)
+
+    def loaded(depth, intrinsics, T_world_camera=None):
+        if aff.shape != np.shape(depth):
+            raise InputError(f"affordance map {aff.shape} does not match the depth image {np.shape(depth)}")
+        return _in_workspace(aff, depth, mask, background)
+
+    return loaded
+
+
+def describe(source: str, weights: str | Path | None = None) -> str:
+    """A short description of a computed backend (for outputs and summaries)."""
+    if source == "analytic":
+        return "analytic backend"
+    return f"network {Path(weights).name}" if weights else "shipped SG-U-Net++ network"
 
 
 def compute_affordance(
@@ -22,37 +124,35 @@ def compute_affordance(
     background: np.ndarray | None = None,
     weights: str | Path | None = None,
 ) -> tuple[np.ndarray, str]:
-    """Single-cup affordance of a depth image from ``source``.
+    """Single-cup affordance of one depth image from a computed backend (:func:`affordance_fn`).
+
+    A map file as the source: :func:`multicup.datasets.affordance_source.compute_affordance`.
 
     Parameters
     ----------
-    source : "model" (the shipped SG-U-Net++, or ``weights``), "analytic", or a path to a map file
+    source : "model" (the shipped SG-U-Net++, or ``weights``) or "analytic"
     depth : (H, W) float32, metres, 0 = invalid
+    intrinsics : Intrinsics
+    T_world_camera : (4, 4) float, optional
     mask : (H, W) bool, optional workspace (bin) region
     background : (H, W) float32, metres, optional depth of the empty bin (pixels within 2 cm of it
         are not affordable)
+    weights : path, optional, network weights for ``model``
 
     Returns
     -------
     affordance : (H, W) float32 in [0, 1]
     description : str, what produced it
     """
-    from multicup.affordance.analytic import analytic_affordance, workspace_keep
+    fn = affordance_fn(source, mask=mask, background=background, weights=weights)
+    return fn(depth, intrinsics, T_world_camera), describe(source, weights)
 
-    if source == "analytic":
-        maps = analytic_affordance(depth, intrinsics, T_world_camera=T_world_camera, mask=mask, background=background)
-        return maps.affordance.astype(np.float32), "analytic backend"
-    if source == "model":
-        from multicup.affordance.network import load_default_model, load_model, predict
 
-        model = load_model(weights) if weights else load_default_model()
-        aff = predict(model, depth, intrinsics).affordance
-        desc = f"network {Path(weights).name}" if weights else "shipped SG-U-Net++ network"
-    else:
-        from multicup.datasets.files import read_affordance
-
-        aff = read_affordance(source, depth.shape)
-        desc = f"file {Path(source).name}"
+def _in_workspace(aff: np.ndarray, depth: np.ndarray, mask: np.ndarray | None,
+                  background: np.ndarray | None) -> np.ndarray:
+    """``aff`` as float32, zero outside the workspace (when a mask or a background is given)."""
     if mask is not None or background is not None:
+        from multicup.affordance.workspace import workspace_keep
+
         aff = aff * workspace_keep(depth, mask=mask, background=background)
-    return np.asarray(aff, np.float32), desc
+    return np.asarray(aff, np.float32)

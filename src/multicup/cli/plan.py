@@ -57,7 +57,7 @@ def load_inputs(args: argparse.Namespace):
     -------
     observation, affordance (H, W) float32, description of the affordance source
     """
-    from multicup.affordance.source import BACKENDS, compute_affordance
+    from multicup.datasets.affordance_source import BACKENDS, compute_affordance
     from multicup.datasets.files import read_camera_pose, read_depth, read_intrinsics, read_workspace
     from multicup.geometry.transforms import default_T_world_camera
     from multicup.types import Observation

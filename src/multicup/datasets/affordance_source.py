@@ -1,0 +1,53 @@
+"""Affordance from a backend name or a map file: what ``multicup plan --affordance model|analytic|FILE`` takes.
+
+The backends are chosen in :mod:`multicup.affordance.source` (the one place that maps a source to an
+affordance function); this module only adds the file case, which reads the map with
+:func:`multicup.datasets.files.read_affordance` (PNG, ``.npy`` or the Suction FCN ``.h5`` output, resized
+to the depth image) and hands the array to :func:`multicup.affordance.source.loaded_affordance_fn`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from multicup.affordance.source import BACKENDS, loaded_affordance_fn
+from multicup.affordance.source import compute_affordance as compute_backend_affordance
+from multicup.datasets.files import read_affordance
+from multicup.geometry.camera import Intrinsics
+
+__all__ = ["BACKENDS", "compute_affordance"]
+
+
+def compute_affordance(
+    source: str | Path,
+    depth: np.ndarray,
+    intrinsics: Intrinsics,
+    T_world_camera: np.ndarray | None = None,
+    mask: np.ndarray | None = None,
+    background: np.ndarray | None = None,
+    weights: str | Path | None = None,
+) -> tuple[np.ndarray, str]:
+    """Single-cup affordance of a depth image from ``source``.
+
+    Parameters
+    ----------
+    source : "model" (the shipped SG-U-Net++, or ``weights``), "analytic", or a path to a map file
+    depth : (H, W) float32, metres, 0 = invalid
+    intrinsics : Intrinsics
+    T_world_camera : (4, 4) float, optional
+    mask : (H, W) bool, optional workspace (bin) region
+    background : (H, W) float32, metres, optional depth of the empty bin (pixels within 2 cm of it
+        are not affordable)
+    weights : path, optional, network weights for ``model``
+
+    Returns
+    -------
+    affordance : (H, W) float32 in [0, 1]
+    description : str, what produced it
+    """
+    if isinstance(source, str) and source in BACKENDS:
+        return compute_backend_affordance(source, depth, intrinsics, T_world_camera, mask, background, weights)
+    fn = loaded_affordance_fn(read_affordance(source, depth.shape), mask=mask, background=background)
+    return fn(depth, intrinsics, T_world_camera), f"file {Path(source).name}"
