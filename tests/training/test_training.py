@@ -11,7 +11,8 @@ import torch
 
 from multicup.affordance.analytic import AnalyticParams
 from multicup.affordance.network import UNetPlusPlus, UNetPPConfig, load_model
-from multicup.affordance.training import (
+from multicup.errors import ConfigError, InputError, ModelError
+from multicup.training import (
     TrainConfig,
     artifact_paths,
     init_model,
@@ -23,7 +24,6 @@ from multicup.affordance.training import (
     top_percent_precision,
     train,
 )
-from multicup.errors import ConfigError, InputError, ModelError
 from tests.affordance.test_analytic import camera, render
 
 TINY_MODEL = UNetPPConfig(levels=3, base_width=8)
@@ -115,9 +115,9 @@ def test_split_is_seeded_and_disjoint(tmp_path):
 
 def test_same_seed_same_initial_weights():
     a, b, c = init_model(TINY_MODEL, 7), init_model(TINY_MODEL, 7), init_model(TINY_MODEL, 8)
-    for (k, va), vb, vc in zip(a.state_dict().items(), b.state_dict().values(), c.state_dict().values()):
+    for (k, va), vb in zip(a.state_dict().items(), b.state_dict().values(), strict=True):
         assert torch.equal(va, vb), k
-    assert any(not torch.equal(va, vc) for va, vc in zip(a.state_dict().values(), c.state_dict().values()))
+    assert any(not torch.equal(va, vc) for va, vc in zip(a.state_dict().values(), c.state_dict().values(), strict=True))
 
 
 # --- loss and metrics ---------------------------------------------------------------------------
@@ -232,7 +232,7 @@ def test_resume_continues_from_the_checkpoint(scenes, tmp_path):
 
 
 def test_soft_dice_loss_known_answers_and_a_run_with_it(scenes, tmp_path):
-    from multicup.affordance.training import soft_dice_loss
+    from multicup.training import soft_dice_loss
 
     t = torch.zeros(2, 2, 8, 8)
     t[:, :, 2:6, 2:6] = 1
@@ -365,9 +365,9 @@ def test_bf16_autocast_and_device_validation(scenes, tmp_path):
 
 def test_scale_channel_model_starts_from_one_without_it(scenes, tmp_path):
     from multicup.affordance.network import predict
-    from multicup.affordance.training import widened_state
     from multicup.datasets.synthetic import load_scene
     from multicup.geometry.camera import Intrinsics
+    from multicup.training import widened_state
 
     data, paths = scenes
     first = train(data, tmp_path / "a.pt", _tiny_config(epochs=1, max_steps=2))
@@ -386,7 +386,7 @@ def test_scale_channel_model_starts_from_one_without_it(scenes, tmp_path):
 
 
 def test_zoom_scales_the_pixel_scale_channel():
-    from multicup.affordance.training import _zoom
+    from multicup.training.data import random_zoom as _zoom
 
     rng = np.random.default_rng(0)
     x = np.zeros((3, 40, 40), np.float32)
@@ -403,8 +403,8 @@ def test_flip_mirrors_a_scene_as_the_analytic_labels_would():
     """The mirror augmentation is label-consistent: the analytic labels of the mirrored scene, seen by the
     camera whose turn about its axis is reversed, are the mirrored labels (a tilted, turned camera)."""
     from multicup.affordance.analytic import analytic_affordance
-    from multicup.affordance.training import _flip
     from multicup.geometry.rotations import rotation_zyz
+    from multicup.training.data import random_flip as _flip
 
     h, w = 72, 96
     K, T = camera(h, w, f=150.0, height=0.5)
@@ -439,9 +439,10 @@ def test_residual_head_starts_from_the_model_without_it(scenes, tmp_path):
     """A model with the full-resolution residual head, widened from one without it (and without the
     scale channel), predicts exactly what that model did; fine-tuning from it moves the head."""
     from multicup.affordance.network import predict
-    from multicup.affordance.training import _widens, widened_state
     from multicup.datasets.synthetic import load_scene
     from multicup.geometry.camera import Intrinsics
+    from multicup.training.warm_start import widened_state
+    from multicup.training.warm_start import widens as _widens
 
     data, paths = scenes
     first = train(data, tmp_path / "a.pt", _tiny_config(epochs=1, max_steps=2))
@@ -514,7 +515,8 @@ def test_iou_metric_uses_the_planners_affordable_threshold():
 def test_resume_accepts_checkpoints_older_than_newer_settings(scenes, tmp_path):
     """A checkpoint written before a setting existed resumes when the run keeps that setting's default;
     metric settings (pred_threshold, top_percent) may change; a real change of setting is refused."""
-    from multicup.affordance.training import RESUME_MAY_CHANGE, _same_settings
+    from multicup.training.checkpoint import same_settings as _same_settings
+    from multicup.training.config import RESUME_MAY_CHANGE
 
     cfg = _tiny_config(epochs=1, max_steps=1)
     comparable = cfg.model_dump(exclude=RESUME_MAY_CHANGE)

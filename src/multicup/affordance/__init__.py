@@ -12,9 +12,12 @@ workspace, segmentation, cup_model
     and clearance tests of the label model's single-cup reference tool.
 seal
     A SuctionNet-style seal score for annotating frames that come without suction labels.
+source
+    The affordance of an observation by backend name (the network, the analytic method or a file).
 network
     SG-U-Net++: a small nested U-Net (U-Net++) that infers the same two maps from depth alone;
     safe weight files and the bundled default model.
-training
-    Dataset over synthetic scene folders, cached analytic labels, the training loop and its metrics.
+
+The network's training (which reads the synthetic scene format of :mod:`multicup.datasets`) is the
+package :mod:`multicup.training`.
 """

@@ -70,7 +70,7 @@ def _train_config(args: argparse.Namespace):
     from pydantic import ValidationError
 
     from multicup.affordance.network import UNetPPConfig
-    from multicup.affordance.training import TrainConfig
+    from multicup.training import TrainConfig
 
     try:
         return TrainConfig(
@@ -104,10 +104,17 @@ def _train_config(args: argparse.Namespace):
 def run_train(args: argparse.Namespace) -> int:
     import torch
     from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
     from rich.table import Table
 
-    from multicup.affordance.training import TrainEvent, train
+    from multicup.training import TrainEvent, train
 
     config = _train_config(args)
     if args.threads is not None:

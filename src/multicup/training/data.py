@@ -1,0 +1,144 @@
+"""Training data: the seeded split, the dataset of scenes, the augmentation and batching.
+
+An item is ``(x, target, valid)``: ``x`` (C, H, W) float32 the network input (normalised noisy depth,
+validity, optionally the pixel scale), ``target`` (2, H, W) float32 the analytic quality and
+approachability, ``valid`` (H, W) bool the pixels with a valid input depth. The augmentations draw
+from a passed ``np.random.Generator`` and draw nothing when switched off.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from multicup.affordance.network import normalise_depth
+from multicup.affordance.params import AnalyticParams
+from multicup.datasets.synthetic import load_scene
+from multicup.errors import InputError
+from multicup.training.labels import scene_labels
+
+__all__ = ["SceneDataset", "collate", "random_crop", "random_flip", "random_zoom", "split_scenes"]
+
+
+def split_scenes(paths: list[Path], val_fraction: float, seed: int) -> tuple[list[Path], list[Path]]:
+    """Seeded split into (train, validation), each in the input order.
+
+    ``round(val_fraction * n)`` scenes (at least 1 when ``val_fraction > 0``, and at most ``n - 1``) go to
+    validation.
+    """
+    n = len(paths)
+    if n == 0:
+        raise InputError("no scenes to split")
+    if val_fraction <= 0:
+        return list(paths), []
+    if n < 2:
+        raise InputError(f"a validation split needs at least 2 scenes, got {n} (or use val_fraction 0)")
+    n_val = min(n - 1, max(1, round(val_fraction * n)))
+    val_idx = set(np.random.default_rng(seed).permutation(n)[:n_val].tolist())
+    return [p for i, p in enumerate(paths) if i not in val_idx], [p for i, p in enumerate(paths) if i in val_idx]
+
+
+class SceneDataset:
+    """Synthetic scenes as network inputs and analytic targets.
+
+    ``item(i)`` returns ``x`` (2, H, W) float32 (normalised noisy depth, validity; with ``scale_channel``
+    (3, H, W), the pixel scale from the scene's focal length third), ``target`` (2, H, W) float32
+    (quality, approachability labels) and ``valid`` (H, W) bool (valid input depth).
+    """
+
+    def __init__(self, paths: list[Path], params: AnalyticParams, depth_scale: float, scale_channel: bool = False) -> None:
+        self.paths = [Path(p) for p in paths]
+        self.params = params
+        self.depth_scale = depth_scale
+        self.scale_channel = scale_channel
+
+    def __len__(self) -> int:
+        return len(self.paths)
+
+    def prepare(self, progress: Callable[[int, int], None] | None = None) -> None:
+        """Compute (or check) the cached labels of every scene."""
+        for i, p in enumerate(self.paths):
+            scene_labels(p, self.params)
+            if progress:
+                progress(i + 1, len(self.paths))
+
+    def item(self, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        scene = load_scene(self.paths[i])
+        q, a = scene_labels(self.paths[i], self.params, scene=scene)
+        x = normalise_depth(scene.depth, self.depth_scale, float(scene.intrinsics[0, 0]) if self.scale_channel else None)
+        return x, np.stack([q, a]), x[1] > 0
+
+
+def random_crop(arrays: tuple[np.ndarray, ...], size: int | None, rng: np.random.Generator) -> tuple[np.ndarray, ...]:
+    """The same random ``size`` x ``size`` crop of (..., H, W) arrays (none if the image is smaller)."""
+    if size is None:
+        return arrays
+    H, W = arrays[0].shape[-2:]
+    h, w = min(size, H), min(size, W)
+    r0 = int(rng.integers(0, H - h + 1))
+    c0 = int(rng.integers(0, W - w + 1))
+    return tuple(a[..., r0 : r0 + h, c0 : c0 + w] for a in arrays)
+
+
+def random_zoom(item: tuple[np.ndarray, np.ndarray, np.ndarray], probability: float, max_zoom: float, rng: np.random.Generator):
+    """With ``probability``: a random ``H/s x W/s`` window (s ~ U[1, max_zoom]) resampled to ``H x W``.
+
+    This is the view of a camera with ``s`` x the focal length (the same scene at a smaller pixel
+    footprint): the depth channel is interpolated bilinearly and kept only where all its neighbours were
+    valid (no blending across holes), then re-centred on the window's median (as ``normalise_depth``
+    would); a pixel-scale channel (the third, if any) is multiplied by ``s``; the labels are resampled
+    nearest-neighbour (they are per-point properties of the surface). No random number is drawn when
+    ``probability`` is 0.
+    """
+    if probability <= 0.0 or rng.random() >= probability:
+        return item
+    x, y, _ = item
+    H, W = x.shape[-2:]
+    s = float(rng.uniform(1.0, max_zoom))
+    h, w = max(2, round(H / s)), max(2, round(W / s))
+    r0 = int(rng.integers(0, H - h + 1))
+    c0 = int(rng.integers(0, W - w + 1))
+    xt = torch.from_numpy(np.ascontiguousarray(x[:, r0 : r0 + h, c0 : c0 + w]))[None]
+    yt = torch.from_numpy(np.ascontiguousarray(y[:, r0 : r0 + h, c0 : c0 + w]))[None]
+    xz = F.interpolate(xt, size=(H, W), mode="bilinear", align_corners=False)[0].numpy()
+    yz = F.interpolate(yt, size=(H, W), mode="nearest")[0].numpy()
+    valid = xz[1] >= 1.0 - 1e-4
+    out = np.zeros_like(xz)
+    if valid.any():
+        out[0][valid] = xz[0][valid] - np.median(xz[0][valid])
+        if len(out) > 2:
+            out[2][valid] = xz[2][valid] * np.float32(s)
+    out[1] = valid
+    return out, yz.astype(np.float32), valid
+
+
+def random_flip(item: tuple[np.ndarray, np.ndarray, np.ndarray], probability: float, rng: np.random.Generator):
+    """With ``probability``: the item mirrored left-right (input, labels and validity alike).
+
+    A left-right mirror is the image of the scene mirrored in a vertical plane, seen by the camera mirrored
+    with it: a camera with its turn about the optical axis reversed, a pose the scene generator draws too
+    (yaw is drawn symmetric about 0). Gravity is unchanged by that mirror, so the normal cone and the
+    clearance of the analytic labels are mirrored with the image (tested). An up-down mirror is not
+    used: it turns the camera's tilt towards the bin upside down, which no camera of the scenes (or a
+    real cell) has. No random number is drawn when ``probability`` is 0.
+    """
+    if probability <= 0.0 or rng.random() >= probability:
+        return item
+    return tuple(np.ascontiguousarray(a[..., ::-1]) for a in item)
+
+
+def collate(items: list[tuple[np.ndarray, np.ndarray, np.ndarray]], device: torch.device):
+    """Stack items, zero-padding to the largest size (padding is invalid input, so it has no loss)."""
+    H = max(it[0].shape[-2] for it in items)
+    W = max(it[0].shape[-1] for it in items)
+    x = np.zeros((len(items), items[0][0].shape[0], H, W), np.float32)
+    y = np.zeros((len(items), 2, H, W), np.float32)
+    v = np.zeros((len(items), H, W), bool)
+    for b, (xi, yi, vi) in enumerate(items):
+        h, w = xi.shape[-2:]
+        x[b, :, :h, :w], y[b, :, :h, :w], v[b, :h, :w] = xi, yi, vi
+    return torch.from_numpy(x).to(device), torch.from_numpy(y).to(device), torch.from_numpy(v).to(device)

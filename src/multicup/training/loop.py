@@ -1,0 +1,220 @@
+"""The training loop: :func:`train`, with its checkpoints, resume and record.
+
+Seeded: the same seed gives the same split, initial weights, batch order, augmentation and crops.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import platform
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import torch
+
+from multicup.affordance.network import load_model, save_model
+from multicup.datasets.synthetic import list_scenes
+from multicup.errors import ConfigError, InputError, ModelError
+from multicup.outputs import atomic_write_json
+from multicup.training.checkpoint import artifact_paths, read_checkpoint, same_settings, write_checkpoint
+from multicup.training.config import RECORD_FORMAT, RESUME_MAY_CHANGE, TrainConfig, TrainEvent, TrainResult
+from multicup.training.data import SceneDataset, collate, random_crop, random_flip, random_zoom, split_scenes
+from multicup.training.labels import LABEL_VERSION
+from multicup.training.metrics import masked_bce, soft_dice_loss
+from multicup.training.validation import validate
+from multicup.training.warm_start import init_model, widened_state, widens
+
+__all__ = ["train"]
+
+log = logging.getLogger(__name__)
+
+
+def _environment(device: torch.device) -> dict[str, Any]:
+    return {
+        "torch": torch.__version__,
+        "numpy": np.__version__,
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "device": str(device),
+        "torch_threads": torch.get_num_threads(),
+    }
+
+
+def train(
+    data_dir: str | os.PathLike,
+    out: str | os.PathLike,
+    config: TrainConfig = TrainConfig(),
+    *,
+    resume: bool = False,
+    init: str | os.PathLike | None = None,
+    progress: Callable[[TrainEvent], None] | None = None,
+) -> TrainResult:
+    """Train SG-U-Net++ on the synthetic scenes in ``data_dir``; write weights, checkpoint and record.
+
+    Parameters
+    ----------
+    data_dir : folder of ``scene_XXXXX.npz`` + ``.json`` (see :mod:`multicup.datasets.synthetic`)
+    out : path of the weights file (the best epoch by validation loss, or the last without validation)
+    config : TrainConfig
+    resume : bool
+        Continue from the checkpoint if it exists (its settings must match ``config``, except ``epochs``,
+        ``max_steps``, ``device`` and the zoom augmentation).
+    init : path, optional
+        Fine-tune: start from these weights (a :func:`multicup.affordance.network.save_model` file of
+        the same architecture) instead of a fresh initialisation. A checkpoint found by ``resume``
+        takes precedence (it already holds the fine-tuned weights).
+    progress : callable(TrainEvent), optional
+
+    Returns
+    -------
+    TrainResult
+
+    Raises
+    ------
+    InputError
+        If the folder has no scenes, or too few for the split.
+    ModelError
+        If ``resume`` finds a checkpoint that is unreadable or from other settings.
+    ConfigError
+        If ``config.train_only`` is ``"residual"`` with neither ``init`` nor a checkpoint to resume.
+    """
+    weights_path, ckpt_path, record_path = artifact_paths(out)
+    if config.train_only == "residual" and init is None and not (resume and ckpt_path.is_file()):
+        raise ConfigError("train_only='residual' trains the residual head of existing weights: give init (--init WEIGHTS)")
+    device = torch.device(config.device)
+    paths = list_scenes(data_dir)
+    if not paths:
+        raise InputError(f"no complete scenes (scene_XXXXX.npz + .json) in {str(data_dir)!r}")
+    train_paths, val_paths = split_scenes(paths, config.val_fraction, config.seed)
+    params = config.analytic
+    sc = config.model.scale_channel
+    train_data = SceneDataset(train_paths, params, config.model.depth_scale, sc)
+    val_data = SceneDataset(val_paths, params, config.model.depth_scale, sc)
+
+    def label_progress(done: int, total: int) -> None:
+        if progress:
+            progress(TrainEvent("labels", 0, done, total))
+
+    SceneDataset(paths, params, config.model.depth_scale).prepare(label_progress)
+
+    model = init_model(config.model, config.seed).to(device)
+    if init is not None:
+        start = load_model(init)
+        if widens(start.config, config.model):  # the same architecture included (a plain copy then)
+            model.load_state_dict(widened_state(start.state_dict(), model.state_dict()))
+        else:
+            raise ModelError(
+                f"init weights {str(init)!r} have architecture {start.config.model_dump()}, "
+                f"the run asks for {config.model.model_dump()}"
+            )
+    if config.train_only == "residual":
+        for p in model.parameters():
+            p.requires_grad_(False)
+        for p in model.residual.parameters():
+            p.requires_grad_(True)
+    trainable = [p for p in model.parameters() if p.requires_grad]
+    optimiser = torch.optim.Adam(trainable, lr=config.learning_rate, weight_decay=config.weight_decay)
+    history: list[dict[str, Any]] = []
+    start_epoch, step = 0, 0
+    best_loss, best_epoch = math.inf, None
+    comparable = config.model_dump(exclude=RESUME_MAY_CHANGE)
+    if resume and ckpt_path.is_file():
+        ck = read_checkpoint(ckpt_path)
+        if not same_settings(ck.get("train_config"), comparable):
+            raise ModelError(f"checkpoint {str(ckpt_path)!r} was made with other settings; remove it or match them")
+        try:
+            model.load_state_dict(ck["state_dict"])
+            optimiser.load_state_dict(ck["optimizer"])
+        except (KeyError, RuntimeError, ValueError) as exc:
+            raise ModelError(f"checkpoint {str(ckpt_path)!r} does not fit the model: {exc}") from exc
+        start_epoch, step = int(ck["epoch"]) + 1, int(ck["step"])
+        history = json.loads(ck["history"])
+        best_loss = float(ck["best_loss"])
+        best_epoch = None if ck["best_epoch"] < 0 else int(ck["best_epoch"])
+        log.info("resuming from %s after epoch %d", ckpt_path, start_epoch - 1)
+
+    n_batches = math.ceil(len(train_data) / config.batch_size)
+    total_steps = config.epochs * n_batches if config.max_steps is None else min(config.max_steps, config.epochs * n_batches)
+
+    def set_lr(at_step: int) -> None:
+        """The learning rate of optimiser step ``at_step`` (0-based) under ``config.lr_schedule``."""
+        lr = config.learning_rate
+        if config.lr_schedule == "cosine":
+            t = min(at_step, total_steps - 1) / max(1, total_steps - 1)
+            f = config.lr_final_fraction
+            lr = config.learning_rate * (f + (1.0 - f) * 0.5 * (1.0 + math.cos(math.pi * t)))
+        for g in optimiser.param_groups:
+            g["lr"] = lr
+    record: dict[str, Any] = {
+        "format": RECORD_FORMAT,
+        "seed": config.seed,
+        "config": config.model_dump(),
+        "data_dir": str(Path(data_dir).resolve()),
+        "split": {"train": [p.name for p in train_paths], "val": [p.name for p in val_paths]},
+        "label_version": LABEL_VERSION,
+        "environment": _environment(device),
+        "weights": weights_path.name,
+        "checkpoint": ckpt_path.name,
+        "init_weights": None if init is None else str(Path(init).resolve()),
+        "history": history,
+        "note": "every number in history was measured by this run",
+    }
+    for epoch in range(start_epoch, config.epochs):
+        if config.max_steps is not None and step >= config.max_steps:
+            break
+        t0 = time.perf_counter()
+        rng = np.random.default_rng([config.seed, epoch])
+        order = rng.permutation(len(train_data))
+        model.train()
+        if config.train_only == "residual":  # the frozen part keeps its batch-norm statistics
+            model.eval()
+            model.residual.train()
+        losses = []
+        for b in range(n_batches):
+            items = [
+                random_crop(
+                    random_flip(random_zoom(train_data.item(int(i)), config.zoom_probability, config.zoom_max, rng), config.flip_probability, rng),
+                    config.crop_size,
+                    rng,
+                )
+                for i in order[b * config.batch_size : (b + 1) * config.batch_size]
+            ]
+            x, y, v = collate(items, device)
+            with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=config.bf16):
+                logits = model(x)
+            loss = masked_bce(logits, y, v)
+            if config.dice_weight > 0:
+                loss = loss + config.dice_weight * soft_dice_loss(logits, y, v)
+            set_lr(step)
+            optimiser.zero_grad(set_to_none=True)
+            loss.backward()
+            optimiser.step()
+            step += 1
+            losses.append(float(loss.detach()))
+            if progress:
+                progress(TrainEvent("train", epoch, b + 1, n_batches, losses[-1]))
+            if config.max_steps is not None and step >= config.max_steps:
+                break
+        entry: dict[str, Any] = {"epoch": epoch, "steps": step, "train_loss": float(np.mean(losses)), "lr": optimiser.param_groups[0]["lr"]}
+        if len(val_data):
+            entry.update(validate(model, val_data, config, device, progress, epoch))
+        entry["seconds"] = round(time.perf_counter() - t0, 3)
+        history.append(entry)
+        # the weights file holds the epoch with the lowest validation loss (the last one without validation)
+        if not len(val_data) or entry["val_loss"] < best_loss or best_epoch is None:
+            best_loss, best_epoch = entry.get("val_loss", math.inf), epoch
+            save_model(model, weights_path, extra={"epoch": epoch, "seed": config.seed})
+        write_checkpoint(ckpt_path, model, optimiser, epoch, step, history, best_loss, best_epoch, comparable)
+        record.update(history=history, best_epoch=best_epoch, steps=step)
+        atomic_write_json(record_path, record)
+        if progress:
+            progress(TrainEvent("epoch", epoch, epoch + 1, config.epochs, entry["train_loss"], dict(entry)))
+    if not record_path.is_file():  # nothing left to do after a resume
+        record.update(history=history, best_epoch=best_epoch, steps=step)
+        atomic_write_json(record_path, record)
+    return TrainResult(weights_path, ckpt_path, record_path, history, best_epoch)
