@@ -94,7 +94,7 @@ def test_errors_against_the_true_surface(tmp_path):
 def test_synthetic_frames_keep_the_bin_as_the_workspace(tmp_path):
     """Pixels outside the bin and its contents (segmentation -1) are neither planned on nor scored."""
     from multicup.evaluation.sources import synthetic_frames
-    from tests.affordance.test_training import write_scenes
+    from tests.training.test_training import write_scenes
 
     paths = write_scenes(tmp_path / "s", n=1)
     seg = np.load(paths[0])["segmentation"].copy()

@@ -1,1 +1,1 @@
-"""Geometry: camera model, rigid transforms, rotations, normals and voxel grids."""
+"""Geometry: camera model, rigid transforms, rotations, normals and tangent bases, pixel-neighbour edges, voxel grids."""
