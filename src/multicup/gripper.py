@@ -27,6 +27,44 @@ _MIN_SEPARATION_M = 1e-4
 _PLANE_TOLERANCE_M = 1e-6
 
 
+class GripperBodySpec(BaseModel):
+    """Collision geometry and mass of the gripper's body in the picking cell (``body:`` in the YAML).
+
+    The planner never reads it; the simulated cell (:mod:`multicup.cell.gripper_body`) builds the
+    floating gripper from it: one cylinder per cup (radius ``cup_radius_m``) from the lip up
+    ``cup_length_m``, a plate over all cups ``plate_margin_m`` beyond the outermost cup and
+    ``plate_thickness_m`` thick, and a wrist cylinder above the plate (``wrist_radius_m`` x
+    ``wrist_length_m``) standing in for the tool flange and the end of the arm, so that reaching deep
+    next to a bin wall can collide. Metres and kilograms; frozen, unknown keys are errors.
+
+    (The analytic affordance's ``AnalyticParams.body_length`` is another tool: the single-cup tool of
+    the label model recorded with the shipped network weights, not this body.)
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    cup_length_m: float = 0.02
+    plate_thickness_m: float = 0.01
+    plate_margin_m: float = 0.012
+    wrist_radius_m: float = 0.035
+    wrist_length_m: float = 0.12
+    mass_kg: float = 1.0
+
+    @field_validator("cup_length_m", "plate_thickness_m", "wrist_radius_m", "wrist_length_m", "mass_kg")
+    @classmethod
+    def _positive(cls, v: float, info) -> float:
+        if not np.isfinite(v) or v <= 0:
+            raise ValueError(f"{info.field_name} must be > 0, got {v}")
+        return v
+
+    @field_validator("plate_margin_m")
+    @classmethod
+    def _non_negative(cls, v: float) -> float:
+        if not np.isfinite(v) or v < 0:
+            raise ValueError(f"plate_margin_m must be >= 0, got {v}")
+        return v
+
+
 class GripperSpec(BaseModel):
     """A vacuum gripper with several identical suction cups.
 
@@ -39,6 +77,8 @@ class GripperSpec(BaseModel):
         Radius of every cup (all cups identical).
     vacuum_pressure_pa : float, pascals
         Pressure difference a sealed cup holds (used by the simulator).
+    body : GripperBodySpec
+        The body's geometry and mass in the simulated cell (default: the bundled grippers' values).
     description : str
     """
 
@@ -48,6 +88,7 @@ class GripperSpec(BaseModel):
     cups_m: list[tuple[float, float, float]]
     cup_radius_m: float
     vacuum_pressure_pa: float = 60_000.0
+    body: GripperBodySpec = GripperBodySpec()
     description: str = ""
 
     @field_validator("cup_radius_m")

@@ -1,14 +1,14 @@
-"""The picking cell: oracle affordance, a hand-built two-box pick, a small trial end to end with its
-report, resume after an interruption, and the ``simulate`` command's parser."""
+"""The picking cell: oracle affordance, object sets, a hand-built two-box pick, grasp variants, a small
+trial end to end with its report, retry suppression and the report's ratio split (the runner and the
+``simulate`` command: ``test_runner.py``)."""
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 
 import numpy as np
 import pytest
+from pydantic import ValidationError
 
 from multicup.config import PlannerConfig
 from multicup.errors import InputError
@@ -17,22 +17,15 @@ from multicup.sim.objects import ObjectSpec
 
 pytest.importorskip("pybullet", reason="needs pybullet (pip install multicup[sim])")
 
-from multicup.cell.picking import (  # noqa: E402
-    CellConfig,
-    PickingCell,
-    TrialSpec,
-    choose_grasp,
-    make_affordance_fns,
-    oracle_affordance,
-    run_trial,
-    sample_set_object,
-    trial_rng,
-    single_cup_variants,
-    tilt_variants,
-    yaw_variants,
-)
+from multicup.cell.config import CellConfig  # noqa: E402
+from multicup.cell.oracle import oracle_affordance  # noqa: E402
+from multicup.cell.picking import PickingCell  # noqa: E402
+from multicup.cell.policy import choose_grasp, make_affordance_fns  # noqa: E402
 from multicup.cell.report import PAPER_TABLE2, prepare_resume, read_jsonl, summarise, write_report  # noqa: E402
+from multicup.cell.trial import TrialSpec, run_trial, trial_rng  # noqa: E402
+from multicup.cell.variants import single_cup_variants, tilt_variants, yaw_variants  # noqa: E402
 from multicup.sim.client import SimClient  # noqa: E402
+from multicup.sim.object_sets import sample_set_object  # noqa: E402
 
 ATTEMPT_KEYS = {"objects", "planner", "trial", "seed", "attempt", "success", "objects_picked", "active_cups", "mode",
                 "failure", "sim_time_s", "compute_time_s"}
@@ -79,7 +72,7 @@ def test_object_sets_and_mass_limit():
     light = [sample_set_object("boxes", rng, max_mass_kg=0.3) for _ in range(30)]
     assert max(b.mass_kg for b in light) <= 0.3
     # boxes and fruits come from the product catalogues, each edge within +-3 % (fruits +-8 %)
-    from multicup.cell.object_sets import FRUITS, RETAIL_BOXES
+    from multicup.sim.object_sets import FRUITS, RETAIL_BOXES
 
     items = {b.name: b for b in RETAIL_BOXES}
     for b in light:
@@ -101,7 +94,7 @@ def test_object_sets_and_mass_limit():
     cfg = CellConfig()
     assert cfg.n_objects == 50 and CellConfig(objects="daily").n_objects == 51
     assert cfg.mass_limit_kg(cfg.load_gripper()) == pytest.approx(60_000 * math.pi * 1e-4 / (2 * 9.81))
-    with pytest.raises(Exception):
+    with pytest.raises(ValidationError):
         CellConfig(objectz="boxes")  # typo in a key
 
 
@@ -203,85 +196,6 @@ def test_small_trial_end_to_end_writes_a_valid_report(tmp_path):
     assert set(PAPER_TABLE2) == {(o, p) for o in ("boxes", "fruits", "daily") for p in ("single", "multi")}
 
 
-def _parser():
-    from multicup.cli import simulate
-
-    p = argparse.ArgumentParser(prog="multicup")
-    simulate.register(p.add_subparsers(dest="command", required=True))
-    return p
-
-
-def _small_args(out, *extra):
-    return _parser().parse_args([
-        "simulate", "--objects", "fruits", "--planner", "single", "multi", "--count", "2", "--trials", "1",
-        "--width", "320", "--height", "240", "--frames", "0", "--out", str(out), *extra,
-    ])
-
-
-def test_simulate_parser_and_bad_input(tmp_path):
-    args = _small_args(tmp_path / "x")
-    assert args.objects == ["fruits"] and args.planner == ["single", "multi"] and callable(args.func)
-    assert args.gripper == "two-cup" and args.affordance == "model" and not args.ray
-    with pytest.raises(SystemExit):
-        _parser().parse_args(["simulate", "--objects", "cars", "--out", "x"])
-    bad = _small_args(tmp_path / "y", "--trials", "0")
-    with pytest.raises(InputError):
-        bad.func(bad)
-    bad = _small_args(tmp_path / "z", "--max-object-mass", "heavy")
-    with pytest.raises(InputError):
-        bad.func(bad)
-
-
-@pytest.mark.slow
-def test_resume_after_an_interrupted_run_gives_the_same_totals(tmp_path, monkeypatch):
-    import multicup.cli.simulate as sim
-
-    # the CLI's configs with a low voxel threshold for the small camera
-    orig = sim.cell_configs
-    monkeypatch.setattr(sim, "cell_configs", lambda a: {k: c.model_copy(update={"planner": SMALL["planner"]})
-                                                         for k, c in orig(a).items()})
-    full, cut = tmp_path / "full", tmp_path / "cut"
-    args = _small_args(full)
-    assert args.func(args) == 0
-    trials_full = read_jsonl(full / "trials.jsonl")
-    attempts_full = read_jsonl(full / "attempts.jsonl")
-    assert len(trials_full) == 2
-
-    # an interrupted run: the first trial finished, the second one stopped after its first attempt
-    cut.mkdir()
-    (cut / "run.json").write_text((full / "run.json").read_text())
-    first = trials_full[0]
-    key = lambda r: (r["objects"], r["planner"], r["trial"])  # noqa: E731
-    with open(cut / "trials.jsonl", "w") as f:
-        f.write(json.dumps(first) + "\n")
-    with open(cut / "attempts.jsonl", "w") as f:
-        for a in attempts_full:
-            if key(a) == key(first):
-                f.write(json.dumps(a) + "\n")
-        partial = [a for a in attempts_full if key(a) != key(first)][:1]
-        for a in partial:
-            f.write(json.dumps(a) + "\n")
-        f.write('{"objects": "fruits", "planner": "mul')  # a line cut off mid-write
-    args = _small_args(cut)
-    assert args.func(args) == 0
-
-    def strip(rows):
-        return sorted(({k: v for k, v in r.items() if k not in TIMING_KEYS} for r in rows), key=lambda r: json.dumps(r, sort_keys=True))
-
-    assert strip(read_jsonl(cut / "trials.jsonl")) == strip(trials_full)
-    assert strip(read_jsonl(cut / "attempts.jsonl")) == strip(attempts_full)
-    # and the report's totals agree
-    a = summarise(read_jsonl(full / "trials.jsonl"), read_jsonl(full / "attempts.jsonl"))
-    b = summarise(read_jsonl(cut / "trials.jsonl"), read_jsonl(cut / "attempts.jsonl"))
-    for k in a:
-        for field in ("attempts", "successes", "picked", "sim_time_s", "failures", "objects_per_pick"):
-            assert a[k][field] == b[k][field]
-    # a run folder with other settings is refused
-    other = _small_args(full, "--seed", "3")
-    with pytest.raises(InputError):
-        other.func(other)
-
-
 def test_trial_streams_do_not_depend_on_the_planner():
     a = trial_rng(0, 1, "boxes", 0).random(3)
     b = trial_rng(0, 1, "boxes", 0).random(3)
@@ -290,43 +204,11 @@ def test_trial_streams_do_not_depend_on_the_planner():
     assert not np.array_equal(a, c)
 
 
-@pytest.mark.slow
-def test_ray_runs_the_same_trial_function_with_the_same_outcome(tmp_path, monkeypatch):
-    """``--ray`` on a local Ray instance: the same trials, the same records as the process pool."""
-    pytest.importorskip("ray", reason="needs Ray (pip install multicup[ray])")
-    import ray
-
-    import multicup.cli.simulate as sim
-
-    orig = sim.cell_configs
-    monkeypatch.setattr(sim, "cell_configs", lambda a: {k: c.model_copy(update={"planner": SMALL["planner"]})
-                                                         for k, c in orig(a).items()})
-    pool, on_ray = tmp_path / "pool", tmp_path / "ray"
-    args = _small_args(pool, "--workers", "2")
-    assert args.func(args) == 0
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    try:
-        args = _small_args(on_ray, "--ray", "--workers", "2")
-        assert args.func(args) == 0
-    finally:
-        ray.shutdown()
-
-    def strip(rows):
-        return sorted(({k: v for k, v in r.items() if k not in TIMING_KEYS} for r in rows),
-                      key=lambda r: json.dumps(r, sort_keys=True))
-
-    trials = read_jsonl(on_ray / "trials.jsonl")
-    assert len(trials) == 2 and {t["planner"] for t in trials} == {"single", "multi"}
-    assert strip(trials) == strip(read_jsonl(pool / "trials.jsonl"))
-    assert strip(read_jsonl(on_ray / "attempts.jsonl")) == strip(read_jsonl(pool / "attempts.jsonl"))
-    assert (on_ray / "report.md").is_file()
-
-
 def test_retry_suppression_blanks_only_the_failed_region_of_a_smooth_map():
     """A network's map is small but positive everywhere: the region blanked after a failure is the
     affordable (> threshold) region near the failed cups, not everything above 0."""
     import multicup.datasets.procedural as P
-    from multicup.cell.picking import _suppress_near
+    from multicup.cell.policy import _suppress_near
 
     s = P.two_boxes_scene()
     obs = s.observation

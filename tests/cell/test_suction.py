@@ -9,12 +9,14 @@ import numpy as np
 import pytest
 
 import multicup
-from multicup.cell.suction import SuctionConfig, cup_forces_n, cup_loads
+from multicup.cell.hold import cup_loads
+from multicup.cell.suction import SuctionConfig, cup_forces_n
 
 pytest.importorskip("pybullet", reason="needs pybullet (pip install multicup[sim])")
 
 from multicup.cell.gripper_body import RAY_MASK, GripperBody  # noqa: E402
-from multicup.cell.suction import SuctionHold, check_seals  # noqa: E402
+from multicup.cell.hold import SuctionHold  # noqa: E402
+from multicup.cell.suction import check_seals  # noqa: E402
 from multicup.sim.client import SimClient  # noqa: E402
 from multicup.sim.world import BinSpec, build_bin  # noqa: E402
 

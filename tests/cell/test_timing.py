@@ -6,8 +6,16 @@ import math
 
 import numpy as np
 import pytest
+from pydantic import ValidationError
 
-from multicup.cell.timing import MotionTiming, PoseSegment, rotation_angle, slerp, trapezoid_duration, trapezoid_progress
+from multicup.cell.timing import (
+    MotionTiming,
+    PoseSegment,
+    rotation_angle,
+    slerp,
+    trapezoid_duration,
+    trapezoid_progress,
+)
 from multicup.errors import InputError
 
 
@@ -79,9 +87,9 @@ def test_slerp_halfway_and_half_turn():
 
 def test_timing_config_is_frozen_and_strict():
     t = MotionTiming()
-    with pytest.raises(Exception):
+    with pytest.raises(ValidationError):
         MotionTiming(v_max_mps=-1)
-    with pytest.raises(Exception):
+    with pytest.raises(ValidationError):
         MotionTiming(typo_mps=1.0)
-    with pytest.raises(Exception):
+    with pytest.raises(ValidationError):
         t.v_max_mps = 2.0  # type: ignore[misc]

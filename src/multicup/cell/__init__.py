@@ -1,15 +1,21 @@
-"""Simulated picking cell (PyBullet) for the paper's picking experiment (Sec. 6.2, Table 2).
+"""The picking benchmark (paper Sec. 6.2, Table 2), built on the PyBullet world of :mod:`multicup.sim`.
 
-Modules: :mod:`~multicup.cell.suction` (per-cup seal test and holding model),
-:mod:`~multicup.cell.gripper_body` (floating gripper driven by a force-limited constraint),
-:mod:`~multicup.cell.timing` (trapezoidal motion timing), :mod:`~multicup.cell.object_sets` (the
-boxes, fruits and daily necessities), :mod:`~multicup.cell.picking` (the cell, affordance sources,
-one trial), :mod:`~multicup.cell.report` (records, resume, Table 2
-report). PyBullet is imported only when a cell is built. See ``docs/simulation.md``.
+Modules: :mod:`~multicup.cell.config` (:class:`CellConfig`), :mod:`~multicup.cell.picking` (the cell in
+a live client and one attempt), :mod:`~multicup.cell.policy` (affordance sources, planning, which grasp
+to try, retries), :mod:`~multicup.cell.variants` (yaw / tilt variants of a single-cup grasp),
+:mod:`~multicup.cell.oracle` (the simulator-side affordance), :mod:`~multicup.cell.trial` (one trial),
+:mod:`~multicup.cell.runner` (jobs, process pool, Ray, resume), :mod:`~multicup.cell.report` (records
+and the Table 2 report), :mod:`~multicup.cell.frames` (overview pictures), :mod:`~multicup.cell.timing`
+(trapezoidal motion timing), :mod:`~multicup.cell.suction` (seal test), :mod:`~multicup.cell.hold`
+(holding and letting go), :mod:`~multicup.cell.gripper_body` (the floating gripper). PyBullet is
+imported only when a cell is built. See ``docs/simulation.md``.
 """
 
-from multicup.cell.picking import CellConfig, TrialResult, TrialSpec, run_trial
+from multicup.cell.config import CellConfig
+from multicup.cell.runner import RunSummary, run_benchmark
 from multicup.cell.suction import SuctionConfig
 from multicup.cell.timing import MotionTiming
+from multicup.cell.trial import TrialResult, TrialSpec, run_trial
 
-__all__ = ["CellConfig", "TrialSpec", "TrialResult", "run_trial", "SuctionConfig", "MotionTiming"]
+__all__ = ["CellConfig", "TrialSpec", "TrialResult", "run_trial", "run_benchmark", "RunSummary", "SuctionConfig",
+           "MotionTiming"]

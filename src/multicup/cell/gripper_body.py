@@ -1,12 +1,14 @@
 """The floating gripper of the picking cell: a rigid body driven through a force-limited constraint.
 
 The body's base frame is the TCP of the gripper spec (cups in its x-y plane, axis ``z = n_g``). Its
-collision geometry, all in one compound base:
+collision geometry and mass are the spec's ``body`` (:class:`multicup.gripper.GripperBodySpec`, the
+``body:`` section of the gripper's YAML), all in one compound base:
 
-* one cylinder per cup, radius ``cup_radius_m``, from the lip (z = 0) up ``cup_length_m``;
-* a plate over all cups (``plate_margin_m`` beyond the outermost cup, ``plate_thickness_m`` thick);
-* a wrist cylinder above the plate (``wrist_radius_m`` x ``wrist_length_m``), standing in for the tool
-  flange and the end of the arm, so that reaching deep next to a bin wall can collide.
+* one cylinder per cup, radius ``cup_radius_m``, from the lip (z = 0) up ``body.cup_length_m``;
+* a plate over all cups (``body.plate_margin_m`` beyond the outermost cup, ``body.plate_thickness_m``
+  thick);
+* a wrist cylinder above the plate (``body.wrist_radius_m`` x ``body.wrist_length_m``), standing in for
+  the tool flange and the end of the arm, so that reaching deep next to a bin wall can collide.
 
 A fixed constraint from the world to the base (``maxForce`` = the drive force) pulls the body towards
 its target pose. The robot therefore moves what it holds by forces: a held object is accelerated
@@ -19,30 +21,17 @@ before moving (``getClosestPoints``).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from multicup.geometry.rotations import rotation_to_quaternion_xyzw
+from multicup.gripper import GripperBodySpec, GripperSpec
 
-__all__ = ["GRIPPER_GROUP", "RAY_MASK", "GripperGeometry", "GripperBody", "ApproachProbe", "pose_matrix"]
+__all__ = ["GRIPPER_GROUP", "RAY_MASK", "GripperBody", "ApproachProbe", "pose_matrix"]
 
 #: Collision group of the gripper body (bit 3; PyBullet uses 1 for dynamic and 2 for static bodies).
 GRIPPER_GROUP = 8
 #: Ray ``collisionFilterMask`` that sees everything but the gripper.
 RAY_MASK = 0xFFFF & ~GRIPPER_GROUP
-
-
-@dataclass(frozen=True)
-class GripperGeometry:
-    """Collision geometry and mass of the floating gripper (metres, kilograms)."""
-
-    cup_length_m: float = 0.02
-    plate_thickness_m: float = 0.01
-    plate_margin_m: float = 0.012
-    wrist_radius_m: float = 0.035
-    wrist_length_m: float = 0.12
-    mass_kg: float = 1.0
 
 
 def pose_matrix(position, quaternion_xyzw, p) -> np.ndarray:
@@ -53,7 +42,7 @@ def pose_matrix(position, quaternion_xyzw, p) -> np.ndarray:
     return T
 
 
-def _shapes(client, cups: np.ndarray, cup_radius: float, geo: GripperGeometry, visual: bool) -> int:
+def _shapes(client, cups: np.ndarray, cup_radius: float, geo: GripperBodySpec, visual: bool) -> int:
     p, cid = client.p, client.id
     types, radii, lengths, halves, frames = [], [], [], [], []
     for c in cups:
@@ -89,22 +78,22 @@ class GripperBody:
 
     Parameters
     ----------
-    client : multicup.sim.scene.SimClient
+    client : multicup.sim.client.SimClient
     gripper : GripperSpec
+        Its cups and its ``body`` (geometry and mass).
     T_world_tcp : (4, 4) float
         Start pose (and first target).
-    geometry : GripperGeometry, keyword-only
     drive_force_n : float, keyword-only, newtons
         ``maxForce`` of the drive constraint (also the torque limit of its angular rows, N m).
     visual : bool, keyword-only
         Give the body visual shapes (only for rendered frames; the planner's camera never sees it).
     """
 
-    def __init__(self, client, gripper, T_world_tcp: np.ndarray, *, geometry: GripperGeometry = GripperGeometry(),
-                 drive_force_n: float = 300.0, visual: bool = True) -> None:
+    def __init__(self, client, gripper: GripperSpec, T_world_tcp: np.ndarray, *, drive_force_n: float = 300.0,
+                 visual: bool = True) -> None:
         self.client = client
         self.spec = gripper
-        self.geometry = geometry
+        self.geometry = geometry = gripper.body
         self.cups = gripper.cups
         p, cid = client.p, client.id
         col = _shapes(client, self.cups, gripper.cup_radius_m, geometry, visual=False)
@@ -164,10 +153,10 @@ class GripperBody:
 class ApproachProbe:
     """A static, non-colliding copy of the gripper's shapes for collision queries at arbitrary poses."""
 
-    def __init__(self, client, gripper, geometry: GripperGeometry = GripperGeometry()) -> None:
+    def __init__(self, client, gripper: GripperSpec) -> None:
         self.client = client
         p, cid = client.p, client.id
-        col = _shapes(client, gripper.cups, gripper.cup_radius_m, geometry, visual=False)
+        col = _shapes(client, gripper.cups, gripper.cup_radius_m, gripper.body, visual=False)
         self.id = p.createMultiBody(0.0, col, -1, [0, 0, -10.0], physicsClientId=cid)
         p.setCollisionFilterGroupMask(self.id, -1, 0, 0, physicsClientId=cid)
 

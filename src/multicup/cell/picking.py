@@ -1,368 +1,65 @@
-"""The simulated picking cell and one picking trial (paper Sec. 6.2, Table 2).
+"""The simulated picking cell in a live client: bin, tote, camera, gripper, suction and the objects.
 
 A bin (default 0.60 x 0.40 x 0.20 m inner) with a tote beside it (+x), a depth camera at the gripper's
 home position above the bin looking straight down, and a floating gripper body
-(:mod:`multicup.cell.gripper_body`) with the per-cup suction model (:mod:`multicup.cell.suction`).
-One PyBullet ``DIRECT`` client per trial; everything random comes from ``(seed, trial, object set)``,
-never from the planner, so both planners face the same bins.
+(:mod:`multicup.cell.gripper_body`) with the per-cup suction model (:mod:`multicup.cell.suction`,
+:mod:`multicup.cell.hold`). The world is built with :mod:`multicup.sim` (physics settings, containers,
+object bodies, the in-bin rule, rendering); the cell adds the tote's place, the robot's motions and
+one attempt. One PyBullet ``DIRECT`` client per trial (:mod:`multicup.cell.trial`).
 
-One attempt: capture depth at home -> affordance -> plan -> try the ranked grasps in order until one
-passes the pre-checks (reach, collision of the gripper along the approach) -> move to the pre-grasp
-pose -> approach along ``-n_g`` with a weak drive -> open the active cups' valves, wait for the vacuum,
-test each cup's seal -> retreat along ``n_g`` -> lift to the carry height -> carry to the tote -> vent ->
-return home while what was released falls. An attempt succeeds when something reaches the tote and
-nothing dropped on the way. Failure reasons: :data:`FAILURES`.
+One attempt (:meth:`PickingCell.execute`): move to the pre-grasp pose -> approach along ``-n_g`` with a
+weak drive -> open the active cups' valves, wait for the vacuum, test each cup's seal -> retreat along
+``n_g`` -> lift to the carry height -> carry to the tote -> vent -> return home while what was released
+falls. An attempt succeeds when something reaches the tote and nothing dropped on the way. Failure
+reasons: :data:`FAILURES`. Objects knocked out of the bin onto the floor are put back in (as an
+operator would) and counted as ``returned``.
 
-All objects of a trial are dropped into the bin at the start, as in the paper (which cleared 50 boxes,
-50 fruits and 51 daily necessities from one bin); with ``wave_size`` they come in waves of at most that
-many instead: when the bin is clear the next wave is dropped in; refilling costs no simulated time.
-Objects knocked out of the bin onto the floor are put back in (as an operator would) and counted as
-``returned``.
-
-Stop rules: all objects delivered (``cleared``), ``max_attempts`` executed attempts,
-``max_consecutive_failures`` failed attempts in a row, or ``max_no_grasp`` captures in a row with no
-executable grasp. The last two end only the last wave: an earlier wave that gets stuck keeps what is
-left and the next wave is dropped on top (``stuck_waves`` counts it).
+Frames: world z up, the bin's floor top at z = 0, bin centred at the origin; metres, seconds.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import logging
 import math
-import time
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any, Callable, Literal, Sequence
+from typing import Callable, Sequence
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
-from scipy import ndimage
 
-from multicup.config import PlannerConfig
-from multicup.errors import ConfigError, InputError
+from multicup.cell.config import CellConfig
+from multicup.cell.gripper_body import RAY_MASK, ApproachProbe, GripperBody
+from multicup.cell.hold import SuctionHold
+from multicup.cell.suction import check_seals, cup_forces_n
+from multicup.cell.timing import PoseSegment
 from multicup.geometry.camera import Intrinsics
-from multicup.gripper import GripperSpec, load_gripper
-from multicup.types import Grasp, Observation
+from multicup.gripper import GripperSpec
+from multicup.planner.single_cup import align_rotation
+from multicup.sim.bodies import create_object_body
+from multicup.sim.camera import look_at_pose, render_depth
+from multicup.sim.drop import plan_drop, settle
+from multicup.sim.objects import ObjectSpec
+from multicup.sim.world import (
+    TOTE_RGBA,
+    BinSpec,
+    PlacedObject,
+    build_bin,
+    is_inside_bin,
+    label_image,
+    setup_physics,
+)
+from multicup.types import Grasp
 
-from multicup.cell.object_sets import create_set_body, sample_set_object, set_catalog
-from multicup.cell.gripper_body import RAY_MASK, ApproachProbe, GripperBody, GripperGeometry
-from multicup.cell.suction import SuctionConfig, SuctionHold, check_seals, cup_forces_n
-from multicup.cell.timing import MotionTiming, PoseSegment
-
-log = logging.getLogger(__name__)
-
-ObjectSet = Literal["boxes", "fruits", "daily"]
-PlannerName = Literal["single", "multi"]
-AffordanceSource = Literal["oracle", "model", "analytic"]
-
-OBJECT_SETS: tuple[str, ...] = ("boxes", "fruits", "daily")
-PLANNERS: tuple[str, ...] = ("single", "multi")
-#: Objects per trial in the paper: 50 boxes, 50 fruits, 51 daily necessities.
-DEFAULT_COUNTS = {"boxes": 50, "fruits": 50, "daily": 51}
 #: Why an attempt failed (``None`` = success).
 FAILURES = ("no_seal", "missed", "collision", "slipped", "dropped_in_transit", "released_outside", "no_grasp")
-_SET_INDEX = {name: i for i, name in enumerate(OBJECT_SETS)}
-
-# ------------------------------------------------------------------------------------------- config
-
-
-class CellConfig(BaseModel):
-    """Everything about the cell and the trial besides the planner, the seed and the trial index.
-
-    Distances in metres, times in seconds, forces in newtons (frozen; unknown keys are errors).
-
-    Attributes
-    ----------
-    objects : "boxes" | "fruits" | "daily"
-    count : int or None
-        Objects per trial (default :data:`DEFAULT_COUNTS`: 50 / 50 / 51).
-    objects_dir : path or None
-        A folder of ``*/model.urdf`` (e.g. the shared ``ycb`` folder): use its models instead of the
-        procedural shapes. Read at run time, never copied.
-    wave_size : int or None
-        Most objects in the bin at once; None (default): all of them (see the module docstring).
-    max_object_mass_kg : float, "auto" or None
-        Objects heavier than this are drawn again (None: no limit). ``auto`` = what one cup holds with
-        a safety factor of 2 (``F / (2 g)``, 0.96 kg for the bundled grippers): the paper's
-        single-cup baseline cleared every set, so its objects were all liftable by one cup.
-    gripper : str
-        Bundled preset name or a YAML path.
-    bin_inner_m, tote_inner_m : (3,) float
-        Inner length, width and wall height.
-    tote_gap_m : float
-        Gap between the bin's +x wall and the tote's -x wall.
-    camera_height_m : float
-        Camera above the bin floor at the home pose (the TCP is 5 mm above the camera).
-    width, height : int
-        Planner camera resolution (640 x 480 keeps >= 10 points per 5 mm voxel at the floor).
-    focal_ref : float
-        ``fx = focal_ref x width`` (about 58 deg horizontal field of view).
-    noise : bool
-        Apply the depth sensor model of :mod:`multicup.sim.sensor` to the planner's image.
-    affordance : "model" (default: the shipped SG-U-Net++) | "oracle" | "analytic"
-    oracle_max_tilt_deg : float
-        Steepest surface (degrees from horizontal) the oracle affordance marks.
-    oracle_relax_tilts_deg : tuple of float
-        When no grasp is found, the oracle is asked again with these steeper limits in turn (a cell
-        policy: with nothing flat left, try what is reachable).
-    oracle_margin_m : float
-        The oracle erodes silhouettes and faces by the cup radius plus this.
-    planner : PlannerConfig
-    timing : MotionTiming
-    suction : SuctionConfig
-    time_step_s, transport_time_step_s : float
-        Physics step near the bin (approach, grasp, lift) and during free motions (carry, return).
-    solver_iterations : int
-    drive_force_n, approach_force_n : float
-        Drive force limit in free motion; push limit during the approach (on top of the gripper's weight).
-    stall_tolerance_m : float
-        An approach that stops farther than this short of its target counts as a collision (as does one
-        that stops short against the bin or the tote).
-    max_axis_tilt_deg : float
-        Reach limit: largest angle of the gripper axis from vertical.
-    approach_tilt_deg : float
-        Cell policy, off by default: a single-cup grasp whose gripper collides (next to a wall, say) is
-        tried turned about its cup's axis and then tilted by this much about its contact point (the seal
-        test judges the tilted cup against the surface). Measured with 10 deg (docs/simulation.md): no
-        more objects cleared, and the single-cup baseline's success on boxes fell from 93 to 86 %.
-    carry_clearance_m : float
-        Gap kept under a carried load: it is lifted until its lowest point is this far above the
-        higher of the bin rim and the pile, and dropped from this far above the tote's rim.
-    settle_steps : int
-        Most physics steps to settle each drop batch when filling.
-    max_attempts, max_consecutive_failures, max_no_grasp : int or None
-        Stop rules (``max_attempts`` default: 3 x count).
-    retry_exclusion_m, retry_memory : float, int
-        Cell policy after a failed attempt: for the next ``retry_memory`` attempts the affordable regions
-        (connected in the image) within ``retry_exclusion_m`` of where its active cups were are 0
-        (0 turns it off).
-    frames : int
-        Attempts of which rendered frames are saved (when a frames folder is given).
-    """
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
-
-    objects: ObjectSet = "boxes"
-    count: int | None = Field(None, ge=1, le=500)
-    objects_dir: Path | None = None
-    wave_size: int | None = Field(None, ge=1, le=500)
-    max_object_mass_kg: float | Literal["auto"] | None = "auto"
-    gripper: str = "two-cup"
-    bin_inner_m: tuple[float, float, float] = (0.60, 0.40, 0.20)
-    tote_inner_m: tuple[float, float, float] = (0.40, 0.30, 0.15)
-    tote_gap_m: float = Field(0.10, ge=0)
-    camera_height_m: float = Field(0.75, gt=0)
-    width: int = Field(640, ge=32, le=2048)
-    height: int = Field(480, ge=32, le=2048)
-    focal_ref: float = Field(0.96, gt=0)
-    noise: bool = True
-    affordance: AffordanceSource = "model"
-    oracle_max_tilt_deg: float = Field(30.0, gt=0, lt=90)
-    oracle_relax_tilts_deg: tuple[float, ...] = (45.0, 60.0)
-    oracle_margin_m: float = Field(0.001, ge=0)
-    planner: PlannerConfig = PlannerConfig()
-    timing: MotionTiming = MotionTiming()
-    suction: SuctionConfig = SuctionConfig()
-    time_step_s: float = Field(1.0 / 240.0, gt=0, le=0.02)
-    transport_time_step_s: float = Field(1.0 / 120.0, gt=0, le=0.02)
-    solver_iterations: int = Field(30, ge=1, le=500)
-    drive_force_n: float = Field(300.0, gt=0)
-    approach_force_n: float = Field(5.0, gt=0)
-    stall_tolerance_m: float = Field(0.01, gt=0)
-    max_axis_tilt_deg: float = Field(60.0, gt=0, le=90)
-    approach_tilt_deg: float = Field(0.0, ge=0, le=30)
-    carry_clearance_m: float = Field(0.05, gt=0)
-    settle_steps: int = Field(480, ge=10)
-    max_attempts: int | None = Field(None, ge=1)
-    max_consecutive_failures: int = Field(10, ge=1)
-    max_no_grasp: int = Field(3, ge=1)
-    retry_exclusion_m: float = Field(0.02, ge=0)
-    retry_memory: int = Field(3, ge=0)
-    frames: int = Field(2, ge=0)
-
-    @model_validator(mode="after")
-    def _check(self) -> "CellConfig":
-        if min(self.bin_inner_m) <= 0 or min(self.tote_inner_m) <= 0:
-            raise ValueError("bin_inner_m and tote_inner_m must be > 0")
-        if self.camera_height_m < self.bin_inner_m[2] + 0.15:
-            raise ValueError(f"camera_height_m must be >= the wall height + 0.15, got {self.camera_height_m}")
-        return self
-
-    @property
-    def n_objects(self) -> int:
-        """Objects per trial."""
-        return int(self.count if self.count is not None else DEFAULT_COUNTS[self.objects])
-
-    @property
-    def attempt_limit(self) -> int:
-        """Executed attempts after which a trial stops."""
-        return int(self.max_attempts if self.max_attempts is not None else 3 * self.n_objects)
-
-    def load_gripper(self) -> GripperSpec:
-        """The gripper spec named by ``gripper``."""
-        return load_gripper(self.gripper)
-
-    def mass_limit_kg(self, gripper: GripperSpec) -> float | None:
-        """The object mass limit in kilograms (``max_object_mass_kg`` resolved), or None."""
-        if self.max_object_mass_kg == "auto":
-            return cup_forces_n(gripper, self.suction) / (2.0 * 9.81)
-        return None if self.max_object_mass_kg is None else float(self.max_object_mass_kg)
-
-
-# ------------------------------------------------------------------------------------ affordance
-
-
-def oracle_affordance(
-    depth: np.ndarray,
-    segmentation: np.ndarray,
-    intrinsics: Intrinsics,
-    T_world_camera: np.ndarray,
-    cup_radius_m: float,
-    *,
-    max_tilt_deg: float = 30.0,
-    crease_deg: float = 20.0,
-    margin_m: float = 0.0,
-) -> np.ndarray:
-    """Simulator-side affordance from a clean render and its segmentation.
-
-    A pixel is affordable when it shows an object (label >= 1, never the bin), its surface normal
-    (estimated from ``depth``) is within ``max_tilt_deg`` of world +z, and it lies at least one cup
-    radius (in pixels at its depth) inside the object's visible silhouette and away from its creases
-    (pixels where the normal turns by more than ``crease_deg`` within 2 pixels), so that a rim does not
-    straddle a box's edge onto a side face while a ball's cap keeps its full width. Affordable pixels get
-    ``0.6 + 0.4 x c`` with ``c`` in (0, 1] the distance to the silhouette's edge over the largest such
-    distance on that object (centres first, like the stability term of the learned affordance); all
-    others 0.
-
-    Parameters
-    ----------
-    depth : (H, W) float, metres, 0 = nothing
-    segmentation : (H, W) int, -1 nothing, 0 bin, k >= 1 object k
-    intrinsics : Intrinsics
-    T_world_camera : (4, 4) float
-    cup_radius_m : float, metres
-    max_tilt_deg, crease_deg : float, keyword-only, degrees
-    margin_m : float, keyword-only, metres
-        Extra erosion beyond the cup radius (pixel rounding, normal smoothing and depth noise move the
-        planner's contact by a few millimetres).
-
-    Returns
-    -------
-    (H, W) float32 in [0, 1]
-    """
-    from multicup.geometry.normals import normals_from_depth
-
-    depth = np.asarray(depth, dtype=np.float64)
-    seg = np.asarray(segmentation)
-    if depth.shape != intrinsics.shape or seg.shape != depth.shape:
-        raise InputError(f"depth {depth.shape} and segmentation {seg.shape} must both be {intrinsics.shape}")
-    lab = np.where(depth > 0, seg, -1).astype(np.int64)
-    normals_cam = normals_from_depth(depth.astype(np.float32), intrinsics)
-    nz_world = normals_cam @ np.asarray(T_world_camera, dtype=np.float64)[:3, :3].T
-    nz = np.nan_to_num(nz_world[..., 2], nan=-1.0)
-    up = nz >= math.cos(math.radians(max_tilt_deg))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        r_px = np.where(depth > 0, (cup_radius_m + margin_m) * intrinsics.fx / np.where(depth > 0, depth, 1.0), np.inf)
-    # erode the silhouettes and the faces: a cup next to a box's edge would straddle it even though the
-    # side face belongs to the same silhouette
-    dist = _edge_distance(lab)
-    # creases away from the silhouette's rim (where the smoothed normals bend anyway) split the faces
-    fine = normals_from_depth(depth.astype(np.float32), intrinsics, 1, 3) @ np.asarray(T_world_camera, dtype=np.float64)[:3, :3].T
-    creases = _creases(fine, crease_deg, step=1) & (dist > 2.0)
-    dist = np.minimum(dist, _edge_distance(np.where(creases, -1, lab)))
-    ok = (lab >= 1) & (dist >= r_px) & up
-    out = np.zeros(depth.shape, np.float32)
-    if not ok.any():
-        return out
-    ids = np.unique(lab[ok])
-    maxd = np.zeros(int(ids.max()) + 1)
-    maxd[ids] = ndimage.maximum(np.where(ok, dist, 0.0), labels=np.where(ok, lab, 0), index=ids)
-    out[ok] = (0.6 + 0.4 * dist[ok] / np.maximum(maxd[lab[ok]], 1e-9)).astype(np.float32)
-    return out
-
-
-def _creases(normals: np.ndarray, crease_deg: float, step: int = 2) -> np.ndarray:
-    """(H, W) bool: pixels whose unit normal differs by more than ``crease_deg`` from the one ``step``
-    pixels to the right or below (NaN normals count as creases)."""
-    cos_t = math.cos(math.radians(crease_deg))
-    n = np.nan_to_num(normals, nan=0.0)
-    out = ~np.isfinite(normals[..., 0])
-    right = np.sum(n[:, :-step] * n[:, step:], axis=-1) < cos_t
-    down = np.sum(n[:-step] * n[step:], axis=-1) < cos_t
-    out[:, :-step] |= right
-    out[:, step:] |= right
-    out[:-step] |= down
-    out[step:] |= down
-    return out
-
-
-def _edge_distance(labels: np.ndarray) -> np.ndarray:
-    """Distance (pixels) of each pixel to the nearest pixel whose 4-neighbour has another label."""
-    pad = np.pad(labels, 1, constant_values=-2)
-    c = pad[1:-1, 1:-1]
-    edge = (c != pad[:-2, 1:-1]) | (c != pad[2:, 1:-1]) | (c != pad[1:-1, :-2]) | (c != pad[1:-1, 2:])
-    return ndimage.distance_transform_edt(~edge)
-
-
-AffordanceFn = Callable[[np.ndarray, Intrinsics, np.ndarray], np.ndarray]
-
-
-def learned_affordance_fn() -> AffordanceFn:
-    """The bundled SG-U-Net++ (``multicup.affordance.network``) as an ``affordance_fn``."""
-    try:
-        from multicup.affordance.network import load_default_model, predict
-    except ImportError as exc:
-        raise ConfigError(f"affordance 'model' needs multicup.affordance.network, which is not available ({exc})") from None
-    model = load_default_model()
-
-    def fn(depth, intrinsics, T_world_camera):
-        return predict(model, depth, intrinsics).affordance
-
-    return fn
-
-
-def analytic_affordance_fn(background: np.ndarray | None = None) -> AffordanceFn:
-    """The analytic backend (``multicup.affordance.analytic``), segmentation-free, with an empty-bin
-    ``background`` depth so that the bin itself is never affordable."""
-    try:
-        from multicup.affordance.analytic import analytic_affordance
-    except ImportError as exc:
-        raise ConfigError(f"affordance 'analytic' needs multicup.affordance.analytic, which is not available ({exc})") from None
-
-    def fn(depth, intrinsics, T_world_camera):
-        return analytic_affordance(depth, intrinsics, T_world_camera=T_world_camera, background=background).affordance
-
-    return fn
-
-
-# ------------------------------------------------------------------------------------------ planners
-
-
-def plan_single(observation: Observation, affordance: np.ndarray, gripper: GripperSpec, config: PlannerConfig,
-                T_world_tcp_current: np.ndarray) -> list[Grasp]:
-    """The paper's single-object baseline (its ref. [39]): the planner's own single-cup fallback.
-
-    Ranked grasps, best first: the highest-affordance points, each with the cup that reaches it by the
-    least motion, after the planner's refinement. Until the planner has a single-cup option this calls
-    :func:`multicup.plan` with a voxel threshold no voxel can reach, so the multi-cup search finds
-    nothing and the pipeline takes its single-cup path (same normals, checks and refinement).
-    """
-    from multicup.planner.pipeline import plan
-
-    single_only = config.model_copy(update={"single_cup_only": True})
-    result = plan(observation, affordance, gripper, single_only, T_world_tcp_current)
-    return ([result.best] if result.best is not None else []) + list(result.alternatives)
-
-
-# ------------------------------------------------------------------------------------------ the cell
-
-
-@dataclass
-class _Obj:
-    body: int
-    spec: Any
-    index: int  # 0..count-1 in the trial's object list
+#: How far (metres) the centre of an object's bounding box may lie below a container's floor top and
+#: still count as inside (:func:`multicup.sim.world.is_inside_bin`): solver penetration and thin objects
+#: lying flat put it a few millimetres low. The scene generator tests base positions with 0 instead.
+FLOOR_TOLERANCE_M = 0.005
+#: The tote counts what lies up to this far (metres) above its rim.
+TOTE_RIM_ALLOWANCE_M = 0.05
+#: Wall thickness of the bin and the tote, metres; the tote's floor is thicker
+#: (:class:`multicup.sim.world.BinSpec`).
+WALL_THICKNESS_M = 0.01
+TOTE_FLOOR_M = 0.05
 
 
 @dataclass
@@ -380,8 +77,7 @@ class AttemptOutcome:
 
 
 def _up_rotation(R: np.ndarray) -> np.ndarray:
-    from multicup.planner.single_cup import align_rotation
-
+    """The rotation closest to ``R`` (3, 3) whose gripper axis points up (world +z)."""
     return align_rotation(R, np.array([0.0, 0.0, 1.0]))
 
 
@@ -390,7 +86,7 @@ class PickingCell:
 
     Parameters
     ----------
-    client : multicup.sim.scene.SimClient
+    client : multicup.sim.client.SimClient
     config : CellConfig
     gripper : GripperSpec
     visual : bool
@@ -398,22 +94,20 @@ class PickingCell:
     """
 
     def __init__(self, client, config: CellConfig, gripper: GripperSpec, *, visual: bool = False) -> None:
-        from multicup.sim.camera import look_at_pose
-        from multicup.sim.world import BinSpec, build_bin
-
         self.client = client
         self.config = config
         self.gripper = gripper
-        p, cid = client.p, client.id
-        p.setGravity(0, 0, -9.81, physicsClientId=cid)
-        p.setTimeStep(config.time_step_s, physicsClientId=cid)
-        p.setPhysicsEngineParameter(deterministicOverlappingPairs=1, numSolverIterations=config.solver_iterations,
-                                    physicsClientId=cid)
+        setup_physics(client, time_step_s=config.time_step_s, solver_iterations=config.solver_iterations)
         self.dt = config.time_step_s
-        self.bin = BinSpec(tuple(config.bin_inner_m), 0.01)
+        self.bin = BinSpec(tuple(config.bin_inner_m), WALL_THICKNESS_M)
         self.bin_ids, self.ground_id = build_bin(client, self.bin, ground=True)
-        self.tote_center = np.array([config.bin_inner_m[0] / 2 + 0.02 + config.tote_gap_m + config.tote_inner_m[0] / 2, 0.0, 0.0])
-        self.tote_ids = self._build_tote()
+        t = WALL_THICKNESS_M
+        self.tote_center = np.array([config.bin_inner_m[0] / 2 + 2 * t + config.tote_gap_m + config.tote_inner_m[0] / 2,
+                                     0.0, 0.0])
+        self.tote = BinSpec(tuple(config.tote_inner_m), t, floor_thickness_m=TOTE_FLOOR_M,
+                            center_xy_m=(float(self.tote_center[0]), 0.0))
+        # PyBullet's default friction on the tote (as it has always been)
+        self.tote_ids, _ = build_bin(client, self.tote, ground=False, rgba=TOTE_RGBA, friction=None)
         self.static_ids = tuple(self.bin_ids) + tuple(self.tote_ids) + ((self.ground_id,) if self.ground_id is not None else ())
         cam = np.array([0.0, 0.0, config.camera_height_m])
         self.T_world_camera = look_at_pose(cam, cam - np.array([0, 0, 1.0]))
@@ -421,42 +115,23 @@ class PickingCell:
         self.intrinsics = Intrinsics(fx, fx, (config.width - 1) / 2, (config.height - 1) / 2, config.width, config.height)
         self.T_home = np.eye(4)
         self.T_home[:3, 3] = cam + np.array([0, 0, 0.005])
-        self.body = GripperBody(client, gripper, self.T_home, geometry=GripperGeometry(),
-                                drive_force_n=config.drive_force_n, visual=visual)
+        self.body = GripperBody(client, gripper, self.T_home, drive_force_n=config.drive_force_n, visual=visual)
         self.probe = ApproachProbe(client, gripper)
         self.hold = SuctionHold(client, self.body.id, gripper.cups, gripper.cup_radius_m, config.suction)
-        self.objects: list[_Obj] = []
+        #: objects in the cell; label (``id``) = 1 + the object's index in the trial's list
+        self.objects: list[PlacedObject] = []
         self.sim_time_s = 0.0
         self.frame_hook: Callable[[str], None] | None = None
 
     # -- building
-    def _build_tote(self) -> tuple[int, ...]:
-        p, cid = self.client.p, self.client.id
-        ix, iy, h = self.config.tote_inner_m
-        t = 0.01
-        cx = float(self.tote_center[0])
-        # a 5 cm floor (top at z = 0): dropped objects reach ~2 m/s, 1.7 cm per step at 120 Hz, and
-        # would tunnel through a 1 cm one
-        boxes = [((ix / 2 + t, iy / 2 + t, 0.025), (cx, 0, -0.025))]
-        for sx in (1, -1):
-            boxes.append(((t / 2, iy / 2 + t, h / 2), (cx + sx * (ix / 2 + t / 2), 0, h / 2)))
-        for sy in (1, -1):
-            boxes.append(((ix / 2, t / 2, h / 2), (cx, sy * (iy / 2 + t / 2), h / 2)))
-        ids = []
-        for half, pos in boxes:
-            col = p.createCollisionShape(p.GEOM_BOX, halfExtents=list(half), physicsClientId=cid)
-            vis = p.createVisualShape(p.GEOM_BOX, halfExtents=list(half), rgbaColor=[0.55, 0.35, 0.25, 1.0], physicsClientId=cid)
-            ids.append(p.createMultiBody(0.0, col, vis, list(pos), physicsClientId=cid))
-        return tuple(ids)
-
     def in_bin(self, pos: np.ndarray) -> bool:
-        ix, iy, _ = self.bin.inner_size_m
-        return abs(pos[0]) <= ix / 2 and abs(pos[1]) <= iy / 2 and pos[2] >= -0.005
+        """Whether a world point (3,) (an object's bounding-box centre) is in the bin."""
+        return is_inside_bin(pos, self.bin, floor_tolerance_m=FLOOR_TOLERANCE_M)
 
     def in_tote(self, pos: np.ndarray) -> bool:
-        ix, iy, h = self.config.tote_inner_m
-        d = pos - self.tote_center
-        return abs(d[0]) <= ix / 2 and abs(d[1]) <= iy / 2 and -0.005 <= pos[2] <= h + 0.05
+        """Whether a world point (3,) (an object's bounding-box centre) is in the tote."""
+        return is_inside_bin(pos, self.tote, floor_tolerance_m=FLOOR_TOLERANCE_M,
+                             max_height_m=self.tote.inner_size_m[2] + TOTE_RIM_ALLOWANCE_M)
 
     def position(self, body: int) -> np.ndarray:
         """Centre of a body's bounding box, world (3,) metres (robust to mesh models whose origin is
@@ -464,14 +139,14 @@ class PickingCell:
         lo, hi = self.client.p.getAABB(body, physicsClientId=self.client.id)
         return (np.asarray(lo) + np.asarray(hi)) / 2.0
 
-    def fill(self, specs: Sequence, indices: Sequence[int], rng: np.random.Generator, batch: int = 6) -> int:
+    def fill(self, specs: Sequence[ObjectSpec], indices: Sequence[int], rng: np.random.Generator,
+             batch: int = 6) -> int:
         """Drop objects into the bin in batches, settling after each; re-drop any that land outside.
 
+        ``indices`` are the objects' indices in the trial's list (their labels are ``index + 1``).
         Returns the number of physics steps taken (not counted as picking time).
         """
-        from multicup.sim.drop import plan_drop, settle
-
-        todo = list(zip(indices, specs))
+        todo = list(zip(indices, specs, strict=True))
         steps = 0
         for _ in range(6):
             if not todo:
@@ -480,42 +155,39 @@ class PickingCell:
             for s in range(0, len(todo), batch):
                 chunk = todo[s : s + batch]
                 pos, quat = plan_drop(rng, [sp for _, sp in chunk], self.bin)
-                new = [(_Obj(create_set_body(self.client, sp, x, q), sp, i)) for (i, sp), x, q in zip(chunk, pos, quat)]
-                n, _, _ = settle(self.client, [o.body for o in self.objects + new], max_steps=self.config.settle_steps)
+                new = [PlacedObject(i + 1, create_object_body(self.client, sp, x, q), sp)
+                       for (i, sp), x, q in zip(chunk, pos, quat, strict=True)]
+                n, _, _ = settle(self.client, [o.body_id for o in self.objects + new],
+                                 max_steps=self.config.settle_steps)
                 steps += n
                 for o in new:
-                    if self.in_bin(self.position(o.body)):
+                    if self.in_bin(self.position(o.body_id)):
                         self.objects.append(o)
                     else:
-                        self.client.p.removeBody(o.body, physicsClientId=self.client.id)
-                        again.append((o.index, o.spec))
+                        self.client.p.removeBody(o.body_id, physicsClientId=self.client.id)
+                        again.append((o.id - 1, o.spec))
             todo = again
         for i, sp in todo:  # could not be placed after 6 rounds: put them in gently, one by one
             pos, quat = plan_drop(rng, [sp], self.bin)
             pos[0, 2] = min(pos[0, 2], self.bin.inner_size_m[2] + sp.bounding_radius_m + 0.01)
-            self.objects.append(_Obj(create_set_body(self.client, sp, pos[0], quat[0]), sp, i))
-            steps += settle(self.client, [o.body for o in self.objects], max_steps=self.config.settle_steps)[0]
+            self.objects.append(PlacedObject(i + 1, create_object_body(self.client, sp, pos[0], quat[0]), sp))
+            steps += settle(self.client, [o.body_id for o in self.objects], max_steps=self.config.settle_steps)[0]
         return steps
 
-    def add_object(self, spec, position, quaternion_xyzw=(0.0, 0.0, 0.0, 1.0), index: int | None = None) -> int:
+    def add_object(self, spec: ObjectSpec, position, quaternion_xyzw=(0.0, 0.0, 0.0, 1.0),
+                   index: int | None = None) -> int:
         """Put one object into the cell at a pose (for hand-built scenes); returns its body id."""
-        body = create_set_body(self.client, spec, position, quaternion_xyzw)
-        self.objects.append(_Obj(body, spec, len(self.objects) if index is None else int(index)))
+        body = create_object_body(self.client, spec, position, quaternion_xyzw)
+        self.objects.append(PlacedObject((len(self.objects) if index is None else int(index)) + 1, body, spec))
         return body
 
     # -- perception
     def capture(self) -> tuple[np.ndarray, np.ndarray]:
         """Clean depth (H, W) float32 metres and segmentation (H, W) int32 (-1 nothing, 0 bin/tote/ground,
         k >= 1 = 1 + the object's trial index) from the home camera."""
-        from multicup.sim.camera import render_depth
-
         depth, body_ids = render_depth(self.client, self.intrinsics, self.T_world_camera, near_m=0.1, far_m=3.0)
-        top = max([int(body_ids.max(initial=-1))] + [o.body for o in self.objects] + list(self.static_ids))
-        lut = np.full(top + 2, -1, np.int32)
-        lut[np.asarray(self.static_ids) + 1] = 0
-        for o in self.objects:
-            lut[o.body + 1] = o.index + 1
-        return depth, lut[np.clip(body_ids, -1, None) + 1]
+        labels = {b: 0 for b in self.static_ids} | {o.body_id: o.id for o in self.objects}
+        return depth, label_image(body_ids, labels)
 
     # -- stepping
     def _step(self, n: int, dt: float, phase: str) -> list:
@@ -561,7 +233,7 @@ class PickingCell:
         ix, iy, _ = self.bin.inner_size_m
         if abs(grasp.position[0]) > ix / 2 or abs(grasp.position[1]) > iy / 2:
             return "reach"
-        objects = [o.body for o in self.objects]
+        objects = [o.body_id for o in self.objects]
         d = self.config.timing.approach_distance_m
         # the walls must stay clear all the way down to the pressed pose; other objects down to 8 mm
         # above the contact (closer, the cups touch the target, whose surface the noisy depth places
@@ -611,8 +283,8 @@ class PickingCell:
         self.body.set_target(pose)
         centers = self.body.cup_centers_world(pose)
         seals = check_seals(self.client, centers[active], pose[:3, :3], self.gripper.cup_radius_m,
-                            [o.body for o in self.objects], cfg.suction, ray_mask=RAY_MASK)
-        seal_map = {int(k): s for k, s in zip(active, seals)}
+                            [o.body_id for o in self.objects], cfg.suction, ray_mask=RAY_MASK)
+        seal_map = {int(k): s for k, s in zip(active, seals, strict=True)}
         sealed = [bool(seal_map[k].sealed) if k in seal_map else False for k in range(self.gripper.n_cups)]
         reasons = [seal_map[k].reason if k in seal_map else "disabled" for k in range(self.gripper.n_cups)]
         n_leak = sum(1 for s in seals if not s.sealed)
@@ -660,7 +332,7 @@ class PickingCell:
         if failure is None and not delivered:
             failure = "released_outside" if released else "dropped_in_transit"
         returned = self._tidy()
-        self.hold.restore_collisions([o.body for o in self.objects])
+        self.hold.restore_collisions([o.body_id for o in self.objects])
         return AttemptOutcome(failure is None, failure, delivered, sealed, reasons, self.sim_time_s - t0, returned,
                               [f"{ph}:{e.reason}:cup{e.cup}" for ph, e in events])
 
@@ -668,7 +340,7 @@ class PickingCell:
         """Highest point (world z, metres) of the objects in the bin, ``exclude`` left out."""
         skip = set(exclude)
         p, cid = self.client.p, self.client.id
-        tops = [p.getAABB(o.body, physicsClientId=cid)[1][2] for o in self.objects if o.body not in skip]
+        tops = [p.getAABB(o.body_id, physicsClientId=cid)[1][2] for o in self.objects if o.body_id not in skip]
         return float(max(tops, default=0.0))
 
     def hang_below(self, bodies, T_world_tcp: np.ndarray) -> float:
@@ -679,16 +351,17 @@ class PickingCell:
 
     @property
     def gripper_weight_n(self) -> float:
-        return self.body.geometry.mass_kg * 9.81
+        """Weight of the gripper body (its spec's ``body.mass_kg``), newtons."""
+        return self.gripper.body.mass_kg * 9.81
 
     def _collect_tote(self) -> list[int]:
         """Remove objects that lie in the tote; returns their trial indices."""
         out = []
         for o in list(self.objects):
-            if self.in_tote(self.position(o.body)):
-                self.client.p.removeBody(o.body, physicsClientId=self.client.id)
+            if self.in_tote(self.position(o.body_id)):
+                self.client.p.removeBody(o.body_id, physicsClientId=self.client.id)
                 self.objects.remove(o)
-                out.append(o.index)
+                out.append(o.id - 1)
         return out
 
     def _tidy(self) -> int:
@@ -698,11 +371,13 @@ class PickingCell:
         ix, iy, h = self.bin.inner_size_m
         n = 0
         for k, o in enumerate(self.objects):
-            if not self.in_bin(self.position(o.body)):
-                x = 0.25 * ix * math.cos(1.3 * (o.index + k))
-                y = 0.25 * iy * math.sin(1.7 * (o.index + k))
-                p.resetBasePositionAndOrientation(o.body, [x, y, h + o.spec.bounding_radius_m + 0.02], [0, 0, 0, 1], physicsClientId=cid)
-                p.resetBaseVelocity(o.body, [0, 0, 0], [0, 0, 0], physicsClientId=cid)
+            if not self.in_bin(self.position(o.body_id)):
+                index = o.id - 1
+                x = 0.25 * ix * math.cos(1.3 * (index + k))
+                y = 0.25 * iy * math.sin(1.7 * (index + k))
+                p.resetBasePositionAndOrientation(o.body_id, [x, y, h + o.spec.bounding_radius_m + 0.02], [0, 0, 0, 1],
+                                                  physicsClientId=cid)
+                p.resetBaseVelocity(o.body_id, [0, 0, 0], [0, 0, 0], physicsClientId=cid)
                 n += 1
         if n:  # the operator's drop: simulated, but not counted as picking time
             p.setTimeStep(self.config.time_step_s, physicsClientId=cid)
@@ -715,419 +390,3 @@ class PickingCell:
         if self.frame_hook is not None:
             self.frame_hook(tag)
 
-
-# --------------------------------------------------------------------------------------------- trial
-
-
-@dataclass(frozen=True)
-class TrialSpec:
-    """One trial: an object set, a planner, a trial index and the run seed (plus the cell config)."""
-
-    planner: str
-    trial: int
-    seed: int
-    config: CellConfig
-
-    @property
-    def objects(self) -> str:
-        return self.config.objects
-
-    @property
-    def key(self) -> tuple[str, str, int]:
-        """``(objects, planner, trial)``, unique within a run."""
-        return (self.config.objects, self.planner, self.trial)
-
-
-@dataclass
-class TrialResult:
-    """Summary of one trial (one line of ``trials.jsonl``); ``attempts`` are the attempt records."""
-
-    objects: str
-    planner: str
-    trial: int
-    seed: int
-    count: int
-    picked: int
-    attempts: int
-    successes: int
-    no_grasp: int
-    cleared: bool
-    stop_reason: str
-    sim_time_s: float
-    compute_time_s: float
-    wall_time_s: float
-    waves: int
-    returned: int
-    stuck_waves: int = 0
-    records: list[dict] = field(default_factory=list, repr=False)
-
-    def summary(self) -> dict:
-        """JSON-ready dict without the attempt records."""
-        d = dataclasses.asdict(self)
-        d.pop("records")
-        return d
-
-
-def trial_rng(seed: int, trial: int, objects: str, *stream: int) -> np.random.Generator:
-    """The generator of one random stream of a trial; independent of the planner."""
-    return np.random.default_rng([int(seed), int(trial), _SET_INDEX[objects], *stream])
-
-
-def make_affordance_fns(cell: PickingCell, source: str, holder: dict) -> list[AffordanceFn]:
-    """The affordance functions of a source, in the order :func:`choose_grasp` tries them.
-
-    ``oracle``: one per tilt limit (``oracle_max_tilt_deg``, then ``oracle_relax_tilts_deg``), reading
-    the clean render and segmentation that :func:`choose_grasp` leaves in ``holder``. ``model`` and
-    ``analytic``: one each (the analytic one with the empty bin's depth as background, so call this
-    before the bin is filled).
-    """
-    if source == "oracle":
-        radius = cell.gripper.cup_radius_m
-        margin = cell.config.oracle_margin_m
-
-        def make(tilt: float) -> AffordanceFn:
-            def fn(depth, intrinsics, T_world_camera):
-                return oracle_affordance(holder["clean"], holder["seg"], intrinsics, T_world_camera, radius,
-                                         max_tilt_deg=tilt, margin_m=margin)
-
-            fn.tilt_deg = tilt  # type: ignore[attr-defined]
-            return fn
-
-        return [make(t) for t in (cell.config.oracle_max_tilt_deg, *cell.config.oracle_relax_tilts_deg)]
-    if source == "model":
-        return [learned_affordance_fn()]
-    background, _ = cell.capture()
-    return [analytic_affordance_fn(background)]
-
-
-def run_trial(
-    spec: TrialSpec,
-    on_attempt: Callable[[dict], None] | None = None,
-    *,
-    frames_dir: str | Path | None = None,
-    affordance_fn: AffordanceFn | None = None,
-) -> TrialResult:
-    """Run one picking trial in its own PyBullet client.
-
-    Parameters
-    ----------
-    spec : TrialSpec
-    on_attempt : callable, optional
-        Called with each attempt record (a JSON-ready dict) as soon as the attempt ends.
-    frames_dir : path, optional, keyword-only
-        Save overview frames (PNG) of the first ``config.frames`` attempts and of the end here.
-    affordance_fn : callable, optional, keyword-only
-        ``(depth, intrinsics, T_world_camera) -> (H, W) float32 in [0, 1]``; overrides ``config.affordance``.
-
-    Returns
-    -------
-    TrialResult (deterministic in ``spec`` except the measured ``compute_time_s`` and ``wall_time_s``)
-    """
-    from multicup.sim.client import SimClient
-    from multicup.sim.sensor import SensorNoiseConfig, sample_sensor_params
-
-    if spec.planner not in PLANNERS:
-        raise InputError(f"planner must be one of {PLANNERS}, got {spec.planner!r}")
-    wall0 = time.perf_counter()
-    cfg = spec.config
-    gripper = cfg.load_gripper()
-    catalog = set_catalog(cfg.objects, cfg.objects_dir)
-    n = cfg.n_objects
-    rng_objects = trial_rng(spec.seed, spec.trial, cfg.objects, 0)
-    limit = cfg.mass_limit_kg(gripper)
-    specs = [sample_set_object(cfg.objects, rng_objects, catalog, max_mass_kg=limit) for _ in range(n)]
-    sensor = sample_sensor_params(trial_rng(spec.seed, spec.trial, cfg.objects, 1), SensorNoiseConfig(), cfg.width)
-    wave = cfg.wave_size or n
-    waves = [list(range(s, min(s + wave, n))) for s in range(0, n, wave)]
-    frames = Path(frames_dir) if frames_dir is not None else None
-    if frames is not None:
-        frames.mkdir(parents=True, exist_ok=True)
-
-    records: list[dict] = []
-    picked = attempts = successes = no_grasp_total = returned = 0
-    compute_total = 0.0
-    stop = "cleared"
-    with SimClient() as client:
-        cell = PickingCell(client, cfg, gripper, visual=frames is not None)
-        holder: dict = {}
-        aff_fns = [affordance_fn] if affordance_fn is not None else make_affordance_fns(cell, cfg.affordance, holder)
-        state = {"attempt": 0}
-        if frames is not None:
-            cell.frame_hook = lambda tag: (
-                _save_frame(cell, frames / f"{cfg.objects}_{spec.planner}_t{spec.trial}_a{state['attempt']:03d}_{tag}.png")
-                if state["attempt"] <= cfg.frames else None
-            )
-        stuck_waves = 0
-        memory: list[tuple[int, np.ndarray]] = []  # (attempt number it expires after, failed cup centres)
-        for w, idx in enumerate(waves):
-            cell.fill([specs[i] for i in idx], idx, trial_rng(spec.seed, spec.trial, cfg.objects, 2, w))
-            if frames is not None and w == 0:
-                _save_frame(cell, frames / f"{cfg.objects}_{spec.planner}_t{spec.trial}_start.png")
-            consecutive = no_grasp_run = 0
-            ended = None
-            while cell.objects:
-                if attempts >= cfg.attempt_limit:
-                    ended = "max_attempts"
-                    break
-                if consecutive >= cfg.max_consecutive_failures or no_grasp_run >= cfg.max_no_grasp:
-                    if w + 1 < len(waves):  # stuck: leave what is left and drop the next wave on top
-                        stuck_waves += 1
-                    else:
-                        ended = "consecutive_failures" if consecutive >= cfg.max_consecutive_failures else "no_grasp"
-                    break
-                rng_cap = trial_rng(spec.seed, spec.trial, cfg.objects, 3, attempts + no_grasp_total)
-                memory = [m for m in memory if m[0] > attempts]
-                avoid = np.concatenate([m[1] for m in memory]) if memory else None
-                base, chosen = choose_grasp(cell, spec.planner, aff_fns, holder, sensor if cfg.noise else None, rng_cap,
-                                            avoid_world=avoid)
-                sim0 = base.pop("_sim0")
-                compute_total += base["compute_time_s"]
-                base = {"objects": cfg.objects, "planner": spec.planner, "trial": spec.trial, "seed": spec.seed,
-                        "wave": w} | base
-                if chosen is None:
-                    no_grasp_total += 1
-                    no_grasp_run += 1
-                    rec = base | {
-                        "attempt": attempts + 1, "executed": False, "success": False, "objects_picked": 0,
-                        "active_cups": [], "sealed_cups": [], "mode": "none", "planned_objects": 0,
-                        "failure": "no_grasp", "sim_time_s": cell.sim_time_s - sim0,
-                    }
-                else:
-                    no_grasp_run = 0
-                    attempts += 1
-                    state["attempt"] = attempts
-                    out = cell.execute(chosen)
-                    picked += len(out.delivered)
-                    returned += out.returned
-                    successes += int(out.success)
-                    consecutive = 0 if out.success else consecutive + 1
-                    if not out.success and cfg.retry_memory > 0 and cfg.retry_exclusion_m > 0:
-                        memory.append((attempts + cfg.retry_memory, chosen.cup_centers[chosen.active_cups].copy()))
-                    rec = base | {
-                        "attempt": attempts, "executed": True, "success": out.success,
-                        "objects_picked": len(out.delivered), "active_cups": [bool(x) for x in chosen.active_cups],
-                        "sealed_cups": out.sealed_cups, "seal_reasons": out.seal_reasons, "mode": chosen.mode,
-                        "planned_objects": int(chosen.n_objects), "failure": out.failure,
-                        "sim_time_s": cell.sim_time_s - sim0, "returned": out.returned, "hold_events": out.events,
-                    }
-                rec["cumulative_sim_time_s"] = cell.sim_time_s
-                rec["cumulative_picked"] = picked
-                records.append(rec)
-                if on_attempt is not None:
-                    on_attempt(rec)
-            if ended is not None:
-                stop = ended
-                break
-        cleared = picked >= n and not cell.objects
-        if cleared:
-            stop = "cleared"
-        if frames is not None:
-            _save_frame(cell, frames / f"{cfg.objects}_{spec.planner}_t{spec.trial}_end.png")
-        sim_total = cell.sim_time_s
-    return TrialResult(
-        objects=cfg.objects, planner=spec.planner, trial=spec.trial, seed=spec.seed, count=n, picked=picked,
-        attempts=attempts, successes=successes, no_grasp=no_grasp_total, cleared=cleared, stop_reason=stop,
-        sim_time_s=sim_total, compute_time_s=compute_total, wall_time_s=time.perf_counter() - wall0,
-        waves=len(waves), returned=returned, stuck_waves=stuck_waves, records=records,
-    )
-
-
-def choose_grasp(cell: PickingCell, planner: str, affordance_fns: AffordanceFn | Sequence[AffordanceFn], holder: dict,
-                 sensor=None, rng: np.random.Generator | None = None,
-                 avoid_world: np.ndarray | None = None) -> tuple[dict, Grasp | None]:
-    """Capture at home, compute the affordance, plan, and take the first ranked grasp that passes the
-    pre-checks (trying yaw variants of single-cup grasps, and for ``multi`` the single-cup fallback
-    once the multi-cup grasps are used up).
-
-    Parameters
-    ----------
-    cell : PickingCell, with the gripper at home
-    planner : "single" | "multi"
-    affordance_fns : callable ``(depth, intrinsics, T_world_camera) -> (H, W)``, or a list of them
-        tried in turn until one gives an executable grasp (:func:`make_affordance_fns`)
-    holder : dict
-        Receives the clean render (``clean``) and segmentation (``seg``) for the oracle.
-    sensor : SensorParams or None
-        Depth noise of the planner's image (None: the clean render).
-    rng : np.random.Generator, optional
-        Noise of this capture.
-    avoid_world : (P, 3) float, optional, metres
-        Points where recent attempts failed: every affordable region within ``config.retry_exclusion_m``
-        of them is set to 0 (so that the same failing grasp is not tried again and again).
-
-    Returns
-    -------
-    record : dict
-        Timing and candidate counts of this capture (``affordance_time_s``, ``planning_time_s``,
-        ``compute_time_s``, ``candidates``, ``candidates_tried``, ``skipped``, ``objects_in_bin``) and
-        ``_sim0``, the simulated time before the capture.
-    grasp : Grasp or None
-    """
-    from multicup.sim.sensor import apply_sensor_model
-
-    cfg = cell.config
-    gripper = cell.gripper
-    sim0 = cell.sim_time_s
-    cell.dwell(cfg.timing.capture_s, cfg.time_step_s, "capture")
-    clean, seg = cell.capture()
-    depth = clean
-    if sensor is not None:
-        depth = apply_sensor_model(clean, cell.intrinsics, sensor, rng or np.random.default_rng(0), segmentation=seg)
-    holder["clean"], holder["seg"] = clean, seg
-    obs = Observation(depth, cell.intrinsics, cell.T_world_camera)
-    fns = [affordance_fns] if callable(affordance_fns) else list(affordance_fns)
-    t_aff = t_plan = 0.0
-    chosen, tried, skipped, n_cand, level = None, 0, {}, 0, 0
-    for level, fn in enumerate(fns):
-        c0 = time.perf_counter()
-        affordance = np.asarray(fn(depth, cell.intrinsics, cell.T_world_camera), dtype=np.float32)
-        if avoid_world is not None and len(avoid_world):
-            affordance = _suppress_near(affordance, obs, np.asarray(avoid_world, np.float64), cfg.retry_exclusion_m,
-                                        threshold=cfg.planner.affordance_threshold)
-        c1 = time.perf_counter()
-        chosen, n, t, sk = _first_executable(cell, planner, obs, affordance)
-        t_aff += c1 - c0
-        t_plan += time.perf_counter() - c1
-        n_cand, tried = n_cand + n, tried + t
-        for key, v in sk.items():
-            skipped[key] = skipped.get(key, 0) + v
-        if chosen is not None:
-            break
-    record = {
-        "objects_in_bin": len(cell.objects), "affordance_time_s": t_aff, "planning_time_s": t_plan,
-        "compute_time_s": t_aff + t_plan, "candidates": n_cand, "candidates_tried": tried, "skipped": skipped,
-        "affordance_level": level, "_sim0": sim0,
-    }
-    return record, chosen
-
-
-def _suppress_near(affordance: np.ndarray, obs: Observation, points_world: np.ndarray, radius_m: float, *,
-                   threshold: float) -> np.ndarray:
-    """Zero the affordance of every connected affordable region (affordance > ``threshold``, the
-    planner's ``affordance_threshold``) that comes within ``radius_m`` of any of ``points_world`` (P, 3):
-    the surface where a recent attempt failed, not only the spot.
-
-    The regions are those the planner sees as affordable: a network's map is small but positive almost
-    everywhere, and its ``> 0`` region is the whole image (with ``> 0`` one failure would blank the map)."""
-    from scipy.spatial import cKDTree
-
-    from multicup.geometry.transforms import apply_transform
-
-    cloud = apply_transform(obs.T_world_camera, obs.intrinsics.unproject(obs.depth))
-    live = (affordance > threshold) & np.isfinite(cloud[..., 2])
-    if not live.any():
-        return affordance
-    d, _ = cKDTree(points_world).query(cloud[live], k=1)
-    near = np.zeros(affordance.shape, bool)
-    near[live] = d < radius_m
-    regions, _ = ndimage.label(live)
-    hit = np.unique(regions[near])
-    out = affordance.copy()
-    out[np.isin(regions, hit[hit > 0])] = 0.0
-    return out
-
-
-def _first_executable(cell: PickingCell, planner: str, obs: Observation, affordance: np.ndarray):
-    """Plan and walk the ranking; returns (grasp or None, candidates, tried, skipped counts)."""
-    gripper, cfg = cell.gripper, cell.config
-    candidates, plan_mode = _plan(planner, obs, affordance, gripper, cfg.planner, cell.T_home)
-    chosen, tried, skipped = None, 0, {}
-    fallback_done = plan_mode != "multi"
-    k = 0
-    while chosen is None:
-        if k >= len(candidates):
-            if fallback_done:
-                break
-            candidates = candidates + plan_single(obs, affordance, gripper, cfg.planner, cell.T_home)
-            fallback_done = True
-            continue
-        g = candidates[k]
-        k += 1
-        tried += 1
-        why = cell.precheck(g)
-        if why is None:
-            chosen = g
-            break
-        skipped[why] = skipped.get(why, 0) + 1
-        if g.mode == "single" and why == "collision":
-            # a single cup may turn about its own axis, then also tilt about its contact point: swing
-            # the rest of the gripper clear (of a wall, say)
-            chosen = next((v for v in single_cup_variants(g, gripper.cups, cfg.approach_tilt_deg)
-                           if cell.precheck(v) is None), None)
-    return chosen, len(candidates), tried, skipped
-
-
-def single_cup_variants(grasp: Grasp, cups: np.ndarray, tilt_deg: float) -> list[Grasp]:
-    """The poses tried for a single-cup grasp whose gripper collides, in order: turned about the cup's
-    axis (:func:`yaw_variants`), then tilted by ``tilt_deg`` about the cup's contact point in 8
-    directions (:func:`tilt_variants`), each of those also turned. The active cup stays on its point."""
-    out = yaw_variants(grasp, cups)
-    if tilt_deg > 0:
-        for t in tilt_variants(grasp, cups, tilt_deg):
-            out.append(t)
-            out.extend(yaw_variants(t, cups))
-    return out
-
-
-def tilt_variants(grasp: Grasp, cups: np.ndarray, tilt_deg: float, directions: int = 8) -> list[Grasp]:
-    """A single-cup grasp with its axis tilted by ``tilt_deg`` about its active cup's centre, towards
-    ``directions`` azimuths in the gripper's x-y plane; the cup stays on its point and its axis stays
-    within ``tilt_deg`` of the planned one (the seal test then judges the tilt against the surface)."""
-    from multicup.planner.single_cup import align_rotation
-
-    k = int(np.flatnonzero(grasp.active_cups)[0])
-    c = grasp.cup_centers[k]
-    R0 = grasp.rotation
-    a = math.radians(tilt_deg)
-    out = []
-    for j in range(directions):
-        phi = 2.0 * math.pi * j / directions
-        # tipped towards x sin(phi) - y cos(phi): the rotation by tilt_deg about x cos(phi) + y sin(phi)
-        towards = R0[:, 0] * math.sin(phi) - R0[:, 1] * math.cos(phi)
-        R = align_rotation(R0, R0[:, 2] * math.cos(a) + towards * math.sin(a))
-        tcp = c - R @ cups[k]
-        out.append(dataclasses.replace(grasp, position=tcp, rotation=R, cup_centers=tcp + cups @ R.T))
-    return out
-
-
-def yaw_variants(grasp: Grasp, cups: np.ndarray, step_deg: float = 30.0) -> list[Grasp]:
-    """A single-cup grasp turned about its active cup's axis (the cup stays on its point), in steps of
-    ``step_deg`` alternating sides (+30, -30, +60, ...); the rest of the gripper swings around it."""
-    k = int(np.flatnonzero(grasp.active_cups)[0])
-    c = grasp.cup_centers[k]
-    out = []
-    for i in range(1, int(round(180.0 / step_deg)) + 1):
-        for sign in ((1,) if i * step_deg >= 180.0 - 1e-9 else (1, -1)):
-            a = math.radians(sign * i * step_deg)
-            Rz = np.array([[math.cos(a), -math.sin(a), 0.0], [math.sin(a), math.cos(a), 0.0], [0.0, 0.0, 1.0]])
-            R = grasp.rotation @ Rz
-            # keep the active cup where it was: rotate about the axis through it
-            tcp = c - R @ cups[k]
-            out.append(dataclasses.replace(grasp, position=tcp, rotation=R, cup_centers=tcp + cups @ R.T))
-    return out
-
-
-def _plan(planner: str, obs: Observation, affordance: np.ndarray, gripper: GripperSpec, config: PlannerConfig,
-          T_home: np.ndarray) -> tuple[list[Grasp], str]:
-    if planner == "single":
-        return plan_single(obs, affordance, gripper, config, T_home), "single"
-    from multicup.planner.pipeline import plan
-
-    result = plan(obs, affordance, gripper, config, T_home)
-    grasps = ([result.best] if result.best is not None else []) + list(result.alternatives)
-    return grasps, result.mode
-
-
-def _save_frame(cell: PickingCell, path: Path, size: tuple[int, int] = (480, 360)) -> None:
-    """An overview RGB render of the cell (bin, tote, gripper) as a PNG."""
-    from PIL import Image
-
-    p, cid = cell.client.p, cell.client.id
-    target = [cell.tote_center[0] / 2, 0.0, 0.1]
-    view = p.computeViewMatrix([target[0] - 0.15, -1.05, 0.95], target, [0, 0, 1], physicsClientId=cid)
-    proj = p.computeProjectionMatrixFOV(50.0, size[0] / size[1], 0.1, 5.0, physicsClientId=cid)
-    with cell.client.silenced():
-        _, _, rgb, _, _ = p.getCameraImage(size[0], size[1], view, proj, shadow=0, renderer=cell.client.render_flag,
-                                           physicsClientId=cid)
-    img = np.asarray(rgb, dtype=np.uint8).reshape(size[1], size[0], 4)[..., :3]
-    Image.fromarray(img).save(path)

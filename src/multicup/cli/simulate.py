@@ -2,14 +2,14 @@
 
 Every attempt is appended to ``DIR/attempts.jsonl`` as it ends and every finished trial to
 ``DIR/trials.jsonl``; running the same command again resumes (unfinished trials start over).
-``DIR/report.md`` is rewritten at the end. See ``docs/simulation.md``.
+``DIR/report.md`` is rewritten at the end. See ``docs/simulation.md``. The runner is
+:func:`multicup.cell.runner.run_benchmark`.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
-import os
 import time
 from pathlib import Path
 
@@ -53,7 +53,7 @@ def cell_configs(args: argparse.Namespace) -> dict:
     """One :class:`CellConfig` per object set from the parsed arguments."""
     from pydantic import ValidationError
 
-    from multicup.cell.picking import CellConfig
+    from multicup.cell.config import CellConfig
 
     out = {}
     for objects in args.objects:
@@ -83,59 +83,12 @@ def _mass_arg(value: str):
     return mass
 
 
-def _settings(configs: dict) -> dict:
-    any_cfg = next(iter(configs.values()))
-    s = any_cfg.model_dump(mode="json", exclude={"objects", "count", "frames"})
-    s["counts"] = {k: c.n_objects for k, c in configs.items()}
-    return s
-
-
-def build_jobs(args: argparse.Namespace, configs: dict, done: set) -> list:
-    """The trials still to run, in order (object set, trial, planner)."""
-    from multicup.cell.picking import TrialSpec
-
-    jobs = []
-    for objects, cfg in configs.items():
-        for t in range(args.trials):
-            for planner in args.planner:
-                if (objects, planner, t) not in done:
-                    jobs.append(TrialSpec(planner, t, args.seed, cfg))
-    return jobs
-
-
-def _run_collect(spec, frames_dir):
-    """Run a trial and return (summary, records): the form a Ray task or a pool worker hands back."""
-    from multicup.cell.picking import run_trial
-
-    res = run_trial(spec, frames_dir=frames_dir if spec.trial == 0 else None)
-    return res.summary(), res.records
-
-
-def _limit_threads(n: int) -> None:
-    """Pool worker initialiser: at most ``n`` torch threads per trial process, so that parallel trials
-    do not oversubscribe the cores with the network's (``--affordance model``) intra-op threads."""
-    os.environ["OMP_NUM_THREADS"] = str(n)
-    try:
-        import torch
-    except ImportError:
-        return
-    torch.set_num_threads(n)
-
-
-def _run_streaming(spec, frames_dir, queue):
-    """Pool worker: run a trial, sending each attempt record to ``queue`` as it ends."""
-    from multicup.cell.picking import run_trial
-
-    res = run_trial(spec, lambda rec: queue.put(("attempt", rec)), frames_dir=frames_dir if spec.trial == 0 else None)
-    return res.summary()
-
-
 def run(args: argparse.Namespace) -> int:
-    """Entry point of ``multicup simulate``."""
+    """Entry point of ``multicup simulate``: parse, run :func:`multicup.cell.runner.run_benchmark`, print."""
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from multicup.cell.report import RUN_FORMAT, append_jsonl, prepare_resume, write_report
+    from multicup.cell.runner import run_benchmark
 
     for name in ("trials", "workers"):
         if getattr(args, name) < 1:
@@ -145,29 +98,25 @@ def run(args: argparse.Namespace) -> int:
     if args.objects_dir and not Path(args.objects_dir).is_dir():
         raise InputError(f"--objects-dir not found: {args.objects_dir}")
     configs = cell_configs(args)
-    next(iter(configs.values())).load_gripper()  # fail early on a bad gripper
-    if args.affordance == "model":
-        from multicup.cell.picking import learned_affordance_fn
-
-        learned_affordance_fn()  # fail early if the network or its weights are missing
-    out = Path(args.out)
-    done = prepare_resume(out, {"format": RUN_FORMAT, "seed": args.seed, "settings": _settings(configs)})
-    jobs = build_jobs(args, configs, done)
-    frames_dir = str(out / "frames") if args.frames > 0 else None
     console = Console(stderr=True)
-    if done:
-        console.print(f"resuming: {len(done)} trials already finished, {len(jobs)} to run", highlight=False)
-    attempts_path, trials_path = out / "attempts.jsonl", out / "trials.jsonl"
     stats = {"attempts": 0, "picked": 0}
+    progress = Progress(TextColumn("simulate"), BarColumn(), MofNCompleteColumn(), TextColumn("trials"),
+                        TimeElapsedColumn(), TextColumn("{task.fields[status]}"), console=console)
+    task = None
+
+    def on_start(n_done: int, n_todo: int) -> None:
+        nonlocal task
+        if n_done:
+            console.print(f"resuming: {n_done} trials already finished, {n_todo} to run", highlight=False)
+        progress.start()
+        task = progress.add_task("trials", total=n_todo, status="")
 
     def on_attempt(rec: dict) -> None:
-        append_jsonl(attempts_path, rec)
         stats["attempts"] += 1
         stats["picked"] += int(rec["objects_picked"])
         progress.update(task, status=f"{stats['attempts']} attempts, {stats['picked']} objects picked")
 
     def on_trial(summary: dict) -> None:
-        append_jsonl(trials_path, summary)
         progress.advance(task)
         console.print(
             f"{summary['objects']:>6} {summary['planner']:>6} trial {summary['trial']}: {summary['picked']}/"
@@ -176,66 +125,11 @@ def run(args: argparse.Namespace) -> int:
             highlight=False)
 
     t0 = time.perf_counter()
-    with Progress(TextColumn("simulate"), BarColumn(), MofNCompleteColumn(), TextColumn("trials"),
-                  TimeElapsedColumn(), TextColumn("{task.fields[status]}"), console=console) as progress:
-        task = progress.add_task("trials", total=len(jobs), status="")
-        if args.ray:
-            _run_ray(jobs, frames_dir, args.workers, on_attempt, on_trial)
-        elif args.workers == 1 or len(jobs) <= 1:
-            from multicup.cell.picking import run_trial
-
-            for spec in jobs:
-                res = run_trial(spec, on_attempt, frames_dir=frames_dir if spec.trial == 0 else None)
-                on_trial(res.summary())
-        else:
-            _run_pool(jobs, frames_dir, args.workers, on_attempt, on_trial)
-    path = write_report(out)
-    console.print(f"wrote {path} ({time.perf_counter() - t0:.0f} s)", highlight=False)
-    return 0
-
-
-def _run_pool(jobs, frames_dir, workers, on_attempt, on_trial) -> None:
-    import multiprocessing as mp
-    import queue as queue_mod
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-
-    ctx = mp.get_context("spawn")
-    with ctx.Manager() as manager:
-        q = manager.Queue()
-        threads = max(1, (os.cpu_count() or 1) // workers)
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_limit_threads, initargs=(threads,)) as pool:
-            pending = {pool.submit(_run_streaming, spec, frames_dir, q) for spec in jobs}
-            while pending:
-                finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
-                _drain(q, on_attempt, queue_mod)
-                for f in finished:
-                    _drain(q, on_attempt, queue_mod)
-                    on_trial(f.result())
-            _drain(q, on_attempt, queue_mod)
-
-
-def _drain(q, on_attempt, queue_mod) -> None:
-    while True:
-        try:
-            kind, rec = q.get_nowait()
-        except queue_mod.Empty:
-            return
-        on_attempt(rec)
-
-
-def _run_ray(jobs, frames_dir, workers, on_attempt, on_trial) -> None:
-    """Ray tasks: each returns its records at the end of its trial (written then, not streamed)."""
     try:
-        import ray
-    except ImportError:
-        raise InputError("--ray needs Ray: pip install multicup[ray]") from None
-    if not ray.is_initialized():
-        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
-    task = ray.remote(_run_collect)
-    pending = [task.remote(spec, frames_dir) for spec in jobs]
-    while pending:
-        ready, pending = ray.wait(pending, num_returns=1)
-        summary, records = ray.get(ready[0])
-        for rec in records:
-            on_attempt(rec)
-        on_trial(summary)
+        result = run_benchmark(args.out, configs, planners=args.planner, trials=args.trials, seed=args.seed,
+                               workers=args.workers, use_ray=args.ray, on_start=on_start, on_attempt=on_attempt,
+                               on_trial=on_trial)
+    finally:
+        progress.stop()
+    console.print(f"wrote {result.report} ({time.perf_counter() - t0:.0f} s)", highlight=False)
+    return 0

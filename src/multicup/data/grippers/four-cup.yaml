@@ -8,3 +8,11 @@ cups_m:
   - [-0.025, 0.025, 0.0]
   - [-0.025, -0.025, 0.0]
   - [0.025, -0.025, 0.0]
+# the body in the simulated picking cell (metres, kilograms): cups, a plate over them, a wrist above
+body:
+  cup_length_m: 0.02
+  plate_thickness_m: 0.01
+  plate_margin_m: 0.012
+  wrist_radius_m: 0.035
+  wrist_length_m: 0.12
+  mass_kg: 1.0
