@@ -135,9 +135,10 @@ def render(objects: list, intrinsics: Intrinsics, T_world_camera: np.ndarray, ma
     return ProceduralScene(Observation(depth, intrinsics, T_world_camera), aff, seg, list(objects))
 
 
-def _boxes(centres_xy, sizes, heights=None) -> list[Box]:
+def _boxes(centres_xy, sizes) -> list[Box]:
+    """Boxes standing on the floor (z = 0): centres (x, y) and full sizes (sx, sy, sz), metres."""
     out = []
-    for i, (xy, s) in enumerate(zip(centres_xy, sizes)):
+    for xy, s in zip(centres_xy, sizes, strict=True):
         s = np.asarray(s, float)
         out.append(Box(np.array([xy[0], xy[1], s[2] / 2]), s))
     return out
