@@ -19,7 +19,7 @@ def register(sub) -> None:
         "evaluate-model",
         help="the affordance network's figures: held-out precision / IoU, latency, the Suction FCN frame",
         description=(
-            "Measure the SG-U-Net++ figures of docs/model.md: [1] top-k%% precision and IoU of the affordable mask on "
+            "Measure the SG-U-Net++ figures of docs/model.md: [1] top-k% precision and IoU of the affordable mask on "
             "held-out synthetic scenes against their analytic labels (cached beside the scenes), [2] the latency of "
             "predict at 320x240 and 640x480, [3] where the top pixels fall on the real Suction FCN demo frame. Every "
             "number printed is measured by this run, except the validation figures read from --record."
