@@ -75,7 +75,7 @@ def test_bad_input_one_line_exit_2_no_output(files, tmp_path, mutate, words):
     base = {"--depth": files / "depth.npy", "--intrinsics": files / "K.txt", "--affordance": files / "aff.npy", "--out": out}
     extra = mutate(files, tmp_path)
     args = dict(base)
-    args.update(dict(zip(extra[::2], extra[1::2])))
+    args.update(dict(zip(extra[::2], extra[1::2], strict=False)))
     r = _run("plan", *[x for kv in args.items() for x in kv])
     assert r.returncode == 2, r.stderr
     lines = r.stderr.strip().splitlines()

@@ -111,7 +111,7 @@ def test_sparse_contacts_single_key_sort_and_normal_prefilter_are_exact(seed, K,
     part, _ = expand_candidates(sub, ks, groups)
     ok_part = voxel_normal_check(sub.contacts[part.row], slot[part.group], vn, axes, eps1, table)
     def rows(h, idx, ok):
-        return sorted((int(g), int(h.source[r]), *map(int, h.cell[r])) for g, r in zip(idx.group[ok], idx.row[ok]))
+        return sorted((int(g), int(h.source[r]), *map(int, h.cell[r])) for g, r in zip(idx.group[ok], idx.row[ok], strict=True))
 
     assert rows(hits, full, ok_full) == rows(sub, part, ok_part)
     assert set(np.flatnonzero(keep)) == set(full.row[ok_full].tolist())

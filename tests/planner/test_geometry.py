@@ -1,9 +1,12 @@
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 
 from multicup.geometry.rotations import (
-    quaternion_xyzw_to_rotation, rotation_to_quaternion_xyzw, rotation_zyz, spherical_angles,
+    quaternion_xyzw_to_rotation,
+    rotation_to_quaternion_xyzw,
+    rotation_zyz,
+    spherical_angles,
 )
 from multicup.geometry.voxels import voxelize
 

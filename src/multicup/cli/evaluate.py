@@ -44,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
     modes = ["paper"] if args.no_refine else ["paper", "refined"] + (["search"] if args.refine_search else [])
     out = Path(args.out)
     loaded = []
-    for ds, path in zip(args.dataset, args.path):
+    for ds, path in zip(args.dataset, args.path, strict=True):
         skipped: list[dict] = []
         if ds == "suction-fcn":
             frames = sources.suction_fcn_frames(path, skipped)
@@ -54,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
             from multicup.affordance.source import compute_affordance
 
             src = args.synthetic_affordance
-            frames = sources.synthetic_frames(path, lambda d, K, T: compute_affordance(src, d, K, T)[0],
+            frames = sources.synthetic_frames(path, lambda d, K, T, src=src: compute_affordance(src, d, K, T)[0],
                                               note=f"synthetic: our generator's scenes, affordance from the {src} backend, workspace = the bin and its contents (segmentation >= 0)",
                                               limit=args.limit)
         if not frames:

@@ -51,7 +51,7 @@ class CupErrors:
             {"grasp": int(g), "cup": int(c), "position_error_m": float(p), "orientation_error_deg": float(o),
              "plane_offset_m": float(f), "footprint_points": int(n)}
             for g, c, p, o, f, n in zip(self.grasp, self.cup, self.position_error, self.orientation_error_deg,
-                                        self.plane_offset, self.footprint_points)
+                                        self.plane_offset, self.footprint_points, strict=True)
         ]
 
 

@@ -97,7 +97,7 @@ def write_report(out: Path, results: list[EvalResult], grippers: list[str], mode
             for g in grippers:
                 s = summarise(res, g, "refined")
                 ok = [s["position_error_m"][0] <= t[0], s["orientation_error_deg"][0] <= t[1], s["plane_offset_m"][0] <= t[2]]
-                verdict = "yes" if all(ok) else "no: " + ", ".join(n for n, o in zip(("position", "orientation", "offset"), ok) if not o)
+                verdict = "yes" if all(ok) else "no: " + ", ".join(n for n, o in zip(("position", "orientation", "offset"), ok, strict=True) if not o)
                 lines.append(f"| {res.dataset} | {g} | {t[0]:.1e} m ({s['position_error_m'][0]:.2e}) | {t[1]} deg "
                              f"({s['orientation_error_deg'][0]:.2f}) | {t[2]:.0e} m ({s['plane_offset_m'][0]:.2e}) | {verdict} |")
         lines.append("")

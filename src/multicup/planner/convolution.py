@@ -131,7 +131,6 @@ def sparse_convolution(grid: VoxelGrid, kernels: KernelSet, voxel_ok: np.ndarray
     strides = np.array([pshape[1] * pshape[2], pshape[2], 1], dtype=np.int64)
     occ_lin = (occ + pad) @ strides  # (P,)
     off_lin = kernels.offsets @ strides  # (U, K)
-    U = kernels.n_kernels
     pa, pb = np.triu_indices(K, k=1)  # cup pairs a < b
     diff = off_lin[:, pb] - off_lin[:, pa]  # (U, n_pairs)
     d_uniq, d_inv = np.unique(diff, return_inverse=True)
