@@ -48,6 +48,7 @@ class TrialSpec:
 
     @property
     def objects(self) -> str:
+        """The object set (``config.objects``)."""
         return self.config.objects
 
     @property

@@ -3,7 +3,7 @@
 Each family draws an :class:`ObjectSpec` (shape, size, mass, friction, colour) from a passed
 ``np.random.Generator``. Masses of the primitives come from a sampled density times the shape's volume;
 YCB models get their published mass where we know it, otherwise an estimate from their size.
-This module does not import PyBullet: :mod:`multicup.sim.scene` turns specs into bodies.
+This module does not import PyBullet: :mod:`multicup.sim.bodies` turns specs into bodies.
 
 Families
 --------
@@ -93,11 +93,12 @@ class ObjectSpec:
     Parameters
     ----------
     family : str
-        ``box``, ``sphere``, ``ellipsoid``, ``cylinder`` or ``ycb``.
+        ``box``, ``sphere``, ``ellipsoid``, ``cylinder`` or ``ycb`` (the cell's sets add ``mug``, ``bowl``).
     name : str
         The family for primitives, the model folder name for ``ycb``.
     shape : str
-        How :mod:`multicup.sim.scene` builds it: ``box``, ``sphere``, ``ellipsoid``, ``cylinder``, ``urdf``.
+        How :mod:`multicup.sim.bodies` builds it: ``box``, ``sphere``, ``ellipsoid``, ``cylinder``, ``urdf``,
+        or the vessels ``mug`` and ``bowl`` of the picking cell's sets (:mod:`multicup.sim.object_sets`).
     size_m : (3,) tuple of float, metres
         Full extents along the body's own x, y, z axes (cylinders: ``(d, d, h)`` with the axis along z;
         ``ycb``: the collision mesh's bounding box).
