@@ -1,4 +1,5 @@
-"""The synthetic-scene file format (write, read, list, resume) and the ``scenes generate`` command."""
+"""The synthetic-scene file format (write, read, list, resume) and the ``scenes generate`` command (the
+dataset generator itself: ``tests/sim/test_dataset.py``)."""
 
 from __future__ import annotations
 
@@ -153,38 +154,6 @@ def test_generated_scene_round_trips_through_files(tmp_path):
     assert np.array_equal(back.depth, scene.depth) and np.array_equal(back.segmentation, scene.segmentation)
     assert back.metadata == json.loads(json.dumps(scene.metadata))
     assert back.metadata["format"] == "multicup-scene/1" and back.metadata["width"] == 96
-
-
-@pybullet_needed
-def test_resume_regenerates_only_the_missing_scene(tmp_path):
-    from multicup.sim.dataset import generate_dataset
-
-    cfg = _small_config()
-    first = generate_dataset(tmp_path, 3, 9, cfg)
-    assert first.generated == [0, 1, 2] and first.skipped == 0
-    originals = {p.name: p.read_bytes() for p in sorted(tmp_path.glob("scene_*"))}
-    mtimes = {p.name: p.stat().st_mtime_ns for p in tmp_path.glob("scene_*")}
-    scene_paths(tmp_path, 1)[1].unlink()  # as if killed between the npz and the json of scene 1
-    again = generate_dataset(tmp_path, 3, 9, cfg)
-    assert again.generated == [1] and again.skipped == 2
-    for p in sorted(tmp_path.glob("scene_*")):
-        assert p.read_bytes() == originals[p.name], p.name  # the regenerated scene is the same scene
-        if not p.name.startswith("scene_00001"):
-            assert p.stat().st_mtime_ns == mtimes[p.name], p.name  # the others were not rewritten
-    assert generate_dataset(tmp_path, 3, 9, cfg).generated == []
-    with pytest.raises(InputError, match="other settings"):
-        generate_dataset(tmp_path, 3, 10, cfg)
-
-
-@pybullet_needed
-def test_workers_give_the_same_files(tmp_path):
-    from multicup.sim.dataset import generate_dataset
-
-    cfg = _small_config()
-    generate_dataset(tmp_path / "serial", 2, 5, cfg)
-    generate_dataset(tmp_path / "parallel", 2, 5, cfg, workers=2)
-    for p in sorted((tmp_path / "serial").iterdir()):
-        assert p.read_bytes() == (tmp_path / "parallel" / p.name).read_bytes(), p.name
 
 
 @pybullet_needed

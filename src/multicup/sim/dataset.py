@@ -82,10 +82,10 @@ def generate_dataset(
     """
     for name, value, low in (("n", n, 1), ("seed", seed, 0), ("workers", workers, 1)):
         if isinstance(value, bool) or not isinstance(value, int) or value < low:
-            raise InputError(f"--{name} must be an integer >= {low}, got {value!r}")
+            raise InputError(f"{name} must be an integer >= {low}, got {value!r}")
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
-        raise InputError(f"--out must be a folder, got a file: {out}")
+        raise InputError(f"out_dir must be a folder, got a file: {out}")
     catalog: Sequence = load_ycb_catalog(config.objects_dir) if "ycb" in config.families else ()
     out.mkdir(parents=True, exist_ok=True)
     ensure_manifest(out, {"seed": seed, "config": config.model_dump(mode="json")})
