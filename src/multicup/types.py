@@ -1,4 +1,5 @@
-"""Core value types: the observation, candidates, grasps and the plan (frozen, shape-checked)."""
+"""Core value types: the observation, candidates, grasps (with their score terms and check diagnostics)
+and the plan (frozen, shape-checked)."""
 
 from __future__ import annotations
 
@@ -6,11 +7,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from multicup.images import validate_depth
 from multicup.errors import InputError
 from multicup.geometry.camera import Intrinsics
 from multicup.geometry.rotations import rotation_to_quaternion_xyzw
 from multicup.geometry.transforms import default_T_world_camera, validate_transform
+from multicup.images import validate_depth
 
 
 @dataclass(frozen=True)
@@ -75,6 +76,69 @@ class Candidates:
 
 
 @dataclass(frozen=True)
+class ScoreTerms:
+    """The terms of ``J`` of a multi-cup grasp (:mod:`multicup.planner.ranking`); dimensionless, higher
+    is better, ``J = J_dist + J_var + J_orient (+ J_align)``.
+
+    Attributes
+    ----------
+    J_dist, J_var, J_orient : float
+    J_align : float or None, the contact-normal alignment term (None where ``rank_normal_alignment`` is
+        off, as in paper mode)
+    """
+
+    J_dist: float
+    J_var: float
+    J_orient: float
+    J_align: float | None = None
+
+    def to_dict(self) -> dict[str, float]:
+        """``J_dist``, ``J_var``, ``J_orient`` and, when set, ``J_align``, in that order."""
+        out = {"J_dist": float(self.J_dist), "J_var": float(self.J_var), "J_orient": float(self.J_orient)}
+        if self.J_align is not None:
+            out["J_align"] = float(self.J_align)
+        return out
+
+
+@dataclass(frozen=True)
+class SingleCupTerms:
+    """What a single-cup grasp was chosen by (:mod:`multicup.planner.single_cup`).
+
+    Attributes
+    ----------
+    affordance : float in [0, 1], the affordance of the grasped pixel (the grasp's ``score``)
+    motion_m : float, metres, distance of the grasp's TCP from the gripper's current TCP
+    """
+
+    affordance: float
+    motion_m: float
+
+    def to_dict(self) -> dict[str, float]:
+        """``affordance``, ``motion_m``."""
+        return {"affordance": float(self.affordance), "motion_m": float(self.motion_m)}
+
+
+@dataclass(frozen=True)
+class CheckDiagnostics:
+    """How close a returned grasp came to the limits of the exact checks, over its active cups.
+
+    Attributes
+    ----------
+    max_normal_error_deg : float, degrees, largest angle between a contact normal and the gripper axis
+        (Eq. 3 allows ``eps1``)
+    max_distance_error_m : float, metres, largest ``|d_cp - d_c0|`` (Eq. 4 allows ``eps2``)
+    """
+
+    max_normal_error_deg: float
+    max_distance_error_m: float
+
+    def to_dict(self) -> dict[str, float]:
+        """``max_normal_error_deg``, ``max_distance_error_m``."""
+        return {"max_normal_error_deg": float(self.max_normal_error_deg),
+                "max_distance_error_m": float(self.max_distance_error_m)}
+
+
+@dataclass(frozen=True)
 class Grasp:
     """One planned grasp (world frame, metres).
 
@@ -87,8 +151,14 @@ class Grasp:
     active_cups : (K,) bool
     n_objects : int, distinct contact labels of the active cups
     contact_labels : tuple of int, cluster label under each active cup (in cup order)
-    score : float, ``J`` (higher is better)
-    scores : dict of float, the terms of ``J``
+    score : float, ``J`` of a multi-cup grasp, the affordance of a single-cup one (higher is better)
+    terms : ScoreTerms (multi-cup), SingleCupTerms (single-cup) or None (a grasp made by hand)
+    diagnostics : CheckDiagnostics or None, the exact checks' errors of the returned pose (None for an
+        unrefined single-cup grasp, which the exact checks do not see)
+    refined : bool, the pose is the sub-voxel refinement's (:mod:`multicup.planner.refine`)
+
+    ``dataclasses.replace(grasp, position=..., rotation=..., cup_centers=...)`` moves a grasp and keeps
+    its scores.
     """
 
     mode: str
@@ -99,15 +169,34 @@ class Grasp:
     n_objects: int
     contact_labels: tuple[int, ...]
     score: float
-    scores: dict
+    terms: ScoreTerms | SingleCupTerms | None = None
+    diagnostics: CheckDiagnostics | None = None
+    refined: bool = False
+
+    def __post_init__(self) -> None:
+        if self.terms is not None and not isinstance(self.terms, (ScoreTerms, SingleCupTerms)):
+            raise TypeError(f"Grasp.terms must be ScoreTerms, SingleCupTerms or None, got {type(self.terms).__name__} "
+                            "(the former scores dict is now terms, diagnostics and refined)")
 
     @property
     def axis(self) -> np.ndarray:
         """(3,) gripper axis ``n_g`` (the approach is along ``-n_g``)."""
         return self.rotation[:, 2]
 
+    def scores_dict(self) -> dict[str, float]:
+        """The ``scores`` object of ``plan.json``: the terms (``J_dist``, ``J_var``, ``J_orient`` and, when
+        set, ``J_align``; or ``affordance``, ``motion_m``), then the diagnostics (``max_normal_error_deg``,
+        ``max_distance_error_m``) where there are any, then ``"refined": 1.0`` for a refined grasp (the
+        key is absent otherwise). All values float."""
+        out = self.terms.to_dict() if self.terms is not None else {}
+        if self.diagnostics is not None:
+            out.update(self.diagnostics.to_dict())
+        if self.refined:
+            out["refined"] = 1.0
+        return out
+
     def to_dict(self) -> dict:
-        """JSON-ready dict (SI units, lists)."""
+        """JSON-ready dict (SI units, lists); ``scores`` as :meth:`scores_dict`."""
         return {
             "mode": self.mode,
             "position": [float(x) for x in self.position],
@@ -120,7 +209,7 @@ class Grasp:
             "n_objects": int(self.n_objects),
             "contact_labels": [int(x) for x in self.contact_labels],
             "score": float(self.score),
-            "scores": {k: float(v) for k, v in self.scores.items()},
+            "scores": self.scores_dict(),
         }
 
 

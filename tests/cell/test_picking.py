@@ -131,7 +131,7 @@ def test_yaw_variants_keep_the_active_cup_in_place():
     g = multicup.load_gripper("two-cup")
     R = np.eye(3)
     tcp = np.array([0.1, 0.0, 0.05])
-    grasp = Grasp("single", tcp, R, tcp + g.cups @ R.T, np.array([True, False]), 1, (), 1.0, {})
+    grasp = Grasp("single", tcp, R, tcp + g.cups @ R.T, np.array([True, False]), 1, (), 1.0)
     variants = yaw_variants(grasp, g.cups)
     assert len(variants) == 11  # +-30 ... +-150, 180
     for v in variants:
@@ -147,7 +147,7 @@ def test_tilt_variants_keep_the_active_cup_and_tilt_the_axis_by_the_angle():
     g = multicup.load_gripper("two-cup")
     R = np.eye(3)
     tcp = np.array([0.1, 0.0, 0.05])
-    grasp = Grasp("single", tcp, R, tcp + g.cups @ R.T, np.array([False, True]), 1, (), 1.0, {})
+    grasp = Grasp("single", tcp, R, tcp + g.cups @ R.T, np.array([False, True]), 1, (), 1.0)
     tilted = tilt_variants(grasp, g.cups, 10.0)
     assert len(tilted) == 8
     for v in tilted:

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from multicup.evaluation.metrics import grasp_errors, mean_sd
-from multicup.geometry.rotations import rotation_zyz
 from multicup.gripper import load_gripper
 from multicup.types import Grasp
 
@@ -22,7 +21,7 @@ def _plane(n_pts=40000, size=0.2, tilt_deg=0.0, z0=0.1, seed=0):
 def _grasp(position, R, cups, active=None):
     centres = position + cups @ R.T
     act = np.ones(len(cups), bool) if active is None else np.asarray(active)
-    return Grasp("multi", np.asarray(position, float), R, centres, act, 1, (0,) * int(act.sum()), 0.0, {})
+    return Grasp("multi", np.asarray(position, float), R, centres, act, 1, (0,) * int(act.sum()), 0.0)
 
 
 def test_perfect_grasp_has_zero_error():

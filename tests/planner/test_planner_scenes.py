@@ -145,11 +145,13 @@ def _noisy(scene, seed=0, sigma=0.0015, length_px=12.0):
 
 
 def test_lateral_search_never_fits_worse_and_keeps_the_checks():
+    import dataclasses
+
     from scipy.spatial import cKDTree
 
     from multicup.planner.checks import SceneSurface
-    from multicup.planner.pipeline import affordable_cloud
-    from multicup.planner.refine import refine_grasps, search_variants
+    from multicup.planner.refine import RefineSettings, refine_grasps, search_variants
+    from multicup.planner.scene import affordable_cloud
 
     s = P.bin_scene(seed=2)
     obs = _noisy(s)
@@ -161,21 +163,22 @@ def test_lateral_search_never_fits_worse_and_keeps_the_checks():
     front = affordable_cloud(obs, s.affordance, cfg)
     surface = SceneSurface(front.points, front.normals, cKDTree(front.points), front.depth, obs.intrinsics,
                            np.asarray(obs.T_world_camera, np.float64))
-    args = (surface, g.cups, g.cup_radius_m, np.deg2rad(11.5), 0.01, True, 0.002)
-    plain = refine_grasps(grasps, *args)
-    searched = refine_grasps(grasps, *args, search_m=0.0025, search_yaw_deg=2.5)
+    settings = RefineSettings.from_config(cfg, g)  # eps1 11.5 deg, eps2 0.01 m, disabled-cup check, 0.002 m
+    assert (settings.checks.eps1_rad, settings.checks.eps2_m, settings.checks.collision_tolerance_m) == (np.deg2rad(11.5), 0.01, 0.002)
+    plain = refine_grasps(grasps, surface, settings)
+    searched = refine_grasps(grasps, surface, dataclasses.replace(settings, search_m=0.0025, search_yaw_deg=2.5))
     assert len(searched) == len(grasps)
     assert sum(ok for _, ok, _ in searched) >= sum(ok for _, ok, _ in plain)
-    for (gp, okp, ap), (gs, oks, as_), g0 in zip(plain, searched, grasps):
+    for (_, okp, ap), (gs, oks, as_), g0 in zip(plain, searched, grasps, strict=True):
         if okp:
             assert oks and as_ <= ap + 1e-9  # the unshifted start is among the variants
         if not oks:
             assert gs is g0  # nothing passed: the lattice grasp comes back untouched
         else:
-            assert gs.scores["max_normal_error_deg"] < 11.5 and gs.scores["max_distance_error_m"] < 0.01
+            assert gs.refined and gs.diagnostics.max_normal_error_deg < 11.5 and gs.diagnostics.max_distance_error_m < 0.01
             lateral = (gs.position - g0.position) - ((gs.position - g0.position) @ gs.axis) * gs.axis
             assert np.linalg.norm(lateral) < 0.0025 * np.sqrt(2) + 0.003  # a search step, plus the re-tilt
-    assert any(as_ < ap - 1e-6 for (_, okp, ap), (_, _, as_) in zip(plain, searched) if okp)  # it did search
+    assert any(as_ < ap - 1e-6 for (_, okp, ap), (_, _, as_) in zip(plain, searched, strict=True) if okp)  # it did search
     variants, owner = search_variants(grasps[:2], g.cups, 0.0025, 1, 2.5)
     assert len(variants) == 2 * 9 * 3 and owner.tolist() == [0] * 27 + [1] * 27
     assert np.allclose(variants[0].position, grasps[0].position) and np.allclose(variants[0].rotation, grasps[0].rotation)

@@ -5,7 +5,13 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from multicup.planner.ranking import (
-    lattice_primary, lattice_scores, normal_alignment, normal_alignment_sums, primary_threshold, score, top_candidates,
+    lattice_primary,
+    lattice_scores,
+    normal_alignment,
+    normal_alignment_sums,
+    primary_threshold,
+    score,
+    top_candidates,
 )
 
 
@@ -29,9 +35,9 @@ def test_lattice_primary_and_deduplicated_scores_equal_the_plain_score(seed, K, 
     active = contacts >= 0
     ids = np.maximum(contacts, 0)
     plain = score(vlab[ids], active, vcent[ids], centres, axes, 0.05)
-    assert np.array_equal(lattice_primary(contacts, vlab, prefer), plain.primary(prefer))
-    prim, J = lattice_scores(contacts, active, vlab, vcent, centres, axes, 0.05, prefer)
-    assert np.array_equal(prim, plain.primary(prefer)) and np.array_equal(J, plain.J)
+    assert np.array_equal(lattice_primary(contacts, vlab, prefer_more_cups=prefer), plain.primary(prefer_more_cups=prefer))
+    prim, J = lattice_scores(contacts, active, vlab, vcent, centres, axes, 0.05, prefer_more_cups=prefer)
+    assert np.array_equal(prim, plain.primary(prefer_more_cups=prefer)) and np.array_equal(J, plain.J)
 
 
 @settings(max_examples=30, deadline=None)
@@ -67,25 +73,30 @@ def test_refined_quality_gate_works_within_each_object_count():
     a one-object grasp outrank a two-object one (the paper's maxObj-first order), but a tight one-object
     grasp with fewer cups still beats a loose one with more."""
     from multicup.config import PlannerConfig
-    from multicup.planner.pipeline import _rerank_by_footprint
-    from multicup.types import Grasp
+    from multicup.planner.finish import rerank_by_footprint
+    from multicup.planner.refine import Refined
+    from multicup.types import Grasp, ScoreTerms
+
+    names = {}
 
     def g(n_obj, score, tag, active=(True, True, False)):
         act = np.array(active)
-        return Grasp("multi", np.zeros(3), np.eye(3), np.zeros((3, 3)), act, n_obj,
-                     tuple(range(1, n_obj + 1)) + (n_obj,) * (int(act.sum()) - n_obj), score, {"tag": tag})
+        grasp = Grasp("multi", np.zeros(3), np.eye(3), np.zeros((3, 3)), act, n_obj,
+                      tuple(range(1, n_obj + 1)) + (n_obj,) * (int(act.sum()) - n_obj), score, ScoreTerms(score, 0.0, 0.0))
+        names[id(grasp)] = tag
+        return grasp
 
     cfg = PlannerConfig()  # gate 5 deg
     deg = np.deg2rad
     pool = [
-        (g(1, 0.9, "one-tight"), True, deg(1.0)),
-        (g(1, 0.99, "one-loose"), True, deg(8.0)),  # better J, but a one-object grasp is within the gate
-        (g(1, 0.99, "one-loose-3", (True, True, True)), True, deg(8.0)),  # more cups, still dropped
-        (g(2, 0.1, "two-loose"), True, deg(8.0)),  # no two-object grasp is within the gate: kept, first
+        Refined(g(1, 0.9, "one-tight"), True, deg(1.0)),
+        Refined(g(1, 0.99, "one-loose"), True, deg(8.0)),  # better J, but a one-object grasp is within the gate
+        Refined(g(1, 0.99, "one-loose-3", (True, True, True)), True, deg(8.0)),  # more cups, still dropped
+        Refined(g(2, 0.1, "two-loose"), True, deg(8.0)),  # no two-object grasp is within the gate: kept, first
     ]
-    tags = [x.scores["tag"] for x in _rerank_by_footprint(pool, cfg)]
+    tags = [names[id(x)] for x in rerank_by_footprint(pool, cfg)]
     assert tags == ["two-loose", "one-tight"]
     # with a tight two-object grasp in the pool, the loose one goes
-    pool.append((g(2, 0.05, "two-tight"), True, deg(2.0)))
-    tags = [x.scores["tag"] for x in _rerank_by_footprint(pool, cfg)]
+    pool.append(Refined(g(2, 0.05, "two-tight"), True, deg(2.0)))
+    tags = [names[id(x)] for x in rerank_by_footprint(pool, cfg)]
     assert tags == ["two-tight", "one-tight"]

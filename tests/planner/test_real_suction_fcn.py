@@ -4,14 +4,14 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
+from multicup.config import PlannerConfig
 from multicup.datasets.files import read_affordance, read_depth, read_intrinsics
 from multicup.geometry.normals import normals_from_depth
+from multicup.geometry.planes import footprint_planes
 from multicup.geometry.transforms import apply_rotation, apply_transform
 from multicup.gripper import load_gripper
 from multicup.planner.pipeline import plan
 from multicup.types import Observation
-from multicup.config import PlannerConfig
-from multicup.geometry.planes import footprint_planes
 
 
 @pytest.fixture(scope="module")
@@ -68,7 +68,7 @@ def test_refined_grasps_satisfy_eq3_and_eq4_on_footprint_planes(frame, gripper):
     for grasp in [p.best, *p.alternatives]:
         c = grasp.cup_centers[grasp.active_cups]
         cp, n, _, _ = footprint_planes(tree, pts, c, g.cup_radius_m, up=grasp.axis)
-        if grasp.scores.get("refined"):
+        if grasp.refined:
             assert np.all(np.degrees(np.arccos(np.clip(n @ grasp.axis, -1, 1))) < 11.5)
         d = np.abs(np.linalg.norm(cp - grasp.position, axis=1) - g.cup_distances[grasp.active_cups])
         assert np.all(d < 0.01)

@@ -44,7 +44,7 @@ def _dense_vs_sparse(obs, aff, gripper, cfg, n_orient: int) -> tuple[float, floa
     from multicup.planner.decode import kernel_level
     from multicup.planner.kernels import build_kernels
     from multicup.planner.orientations import sample_orientations
-    from multicup.planner.pipeline import affordable_cloud
+    from multicup.planner.scene import affordable_cloud
 
     front = affordable_cloud(obs, aff, cfg)
     grid = voxelize(front.points, cfg.voxel_size_m, cfg.voxel_point_threshold)

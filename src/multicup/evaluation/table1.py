@@ -116,7 +116,7 @@ def evaluate(
                     res.grasps.append({
                         "frame": fr.name, "gripper": g.name, "mode": mode, "rank": i, "plan_mode": p.mode,
                         "n_objects": gr.n_objects, "n_active": int(gr.active_cups.sum()),
-                        "refined": bool(gr.scores.get("refined", 0.0)), "plan_time_s": t_plan,
+                        "refined": gr.refined, "plan_time_s": t_plan,
                     })
                 if not grasps:
                     res.grasps.append({"frame": fr.name, "gripper": g.name, "mode": mode, "rank": -1,

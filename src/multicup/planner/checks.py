@@ -21,9 +21,46 @@ from functools import cached_property
 import numpy as np
 from scipy.spatial import cKDTree
 
+from multicup.config import PlannerConfig
 from multicup.geometry.camera import Intrinsics
 from multicup.geometry.voxels import voxel_means
+from multicup.gripper import GripperSpec
 from multicup.types import Candidates
+
+
+@dataclass(frozen=True, eq=False)
+class CheckSettings:
+    """The gripper geometry and tolerances the exact checks apply (also read by the refinement and the
+    single-cup fallback).
+
+    Attributes
+    ----------
+    cups : (K, 3) float64, metres, cup centres ``C^0`` in the gripper frame
+    cup_radius_m : float, metres
+    eps1_rad : float, radians, Eq. 3's normal tolerance ``epsilon_1``
+    eps2_m : float, metres, Eq. 4's distance tolerance ``epsilon_2``
+    disabled_cup_check : bool, reject poses where the scene rises into a disabled cup
+    collision_tolerance_m : float, metres, how far above the active cups' contact plane a point under a
+        disabled cup may reach
+    """
+
+    cups: np.ndarray
+    cup_radius_m: float
+    eps1_rad: float
+    eps2_m: float
+    disabled_cup_check: bool = True
+    collision_tolerance_m: float = 0.003
+
+    @classmethod
+    def from_config(cls, config: PlannerConfig, gripper: GripperSpec) -> "CheckSettings":
+        """The planner's settings for ``gripper`` (``eps1_deg`` converted to radians)."""
+        return cls(gripper.cups, gripper.cup_radius_m, float(np.deg2rad(config.eps1_deg)), config.eps2_m,
+                   config.disabled_cup_check, config.collision_tolerance_m)
+
+    @property
+    def cup_distances(self) -> np.ndarray:
+        """(K,) float64, metres, distances ``d^0_{c_i}`` of the cup centres from the TCP."""
+        return np.linalg.norm(self.cups, axis=1)
 
 
 def voxel_mean_normals(ids: np.ndarray, normals: np.ndarray, n_voxels: int) -> np.ndarray:
@@ -205,17 +242,11 @@ def _cup_hits(surface: SceneSurface, vu: np.ndarray, C: np.ndarray, axis: np.nda
     return hit.any(axis=1)
 
 
-def exact_checks(
-    cands: Candidates,
-    surface: SceneSurface,
-    cup_distances: np.ndarray,
-    cup_radius: float,
-    eps1: float,
-    eps2: float,
-    disabled_cup_check: bool = True,
-    collision_tolerance: float = 0.003,
-) -> CheckResult:
-    """Eq. 3, Eq. 4 and the disabled-cup check at the nearest affordable cloud point of each cup."""
+def exact_checks(cands: Candidates, surface: SceneSurface, settings: CheckSettings) -> CheckResult:
+    """Eq. 3, Eq. 4 and (``settings.disabled_cup_check``) the disabled-cup check at the nearest affordable
+    cloud point of each active cup of ``cands`` (N candidates, world frame)."""
+    cup_distances, cup_radius = settings.cup_distances, settings.cup_radius_m
+    eps1, eps2 = settings.eps1_rad, settings.eps2_m
     N, K, _ = cands.cup_centers.shape
     act = cands.active
     n_i, k_i = np.nonzero(act)  # only the active cups make contact
@@ -233,11 +264,12 @@ def exact_checks(
     distance_ok = np.all((dist_err < eps2) | ~act, axis=1)
     collision_ok = np.ones(N, bool)
     todo = normal_ok & distance_ok
-    if disabled_cup_check and todo.any():
+    if settings.disabled_cup_check and todo.any():
         h = np.einsum("nkc,nc->nk", cp - cands.cup_centers, axis)
         heights = np.where(act, h, 0.0).sum(axis=1) / np.maximum(act.sum(axis=1), 1)
         sub = np.flatnonzero(todo)
-        collision_ok[sub] = disabled_cup_collisions(cands.take(sub), surface, cup_radius, heights[sub], collision_tolerance)
+        collision_ok[sub] = disabled_cup_collisions(cands.take(sub), surface, cup_radius, heights[sub],
+                                                   settings.collision_tolerance_m)
     return CheckResult(
         normal_ok & distance_ok & collision_ok, normal_ok, distance_ok, collision_ok, cp,
         np.where(act, angle, np.nan), np.where(act, dist_err, np.nan),

@@ -34,6 +34,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from multicup.types import ScoreTerms
+
 
 @dataclass(frozen=True)
 class Scores:
@@ -46,6 +48,7 @@ class Scores:
     J, J_dist, J_var, J_orient : (N,) float64
     labels : (N, K) int64, contact label per cup (-1 for disabled cups)
     key : (N,) int64, a hash of the candidate's set of contact labels
+    J_align : (N,) float64 or None, the normal-alignment term (None when it is not ranked by)
     """
 
     max_obj: np.ndarray
@@ -58,13 +61,18 @@ class Scores:
     key: np.ndarray
     J_align: np.ndarray | None = None
 
-    def primary(self, prefer_more_cups: bool = True) -> np.ndarray:
+    def terms(self, i: int) -> ScoreTerms:
+        """The terms of ``J`` of candidate ``i``, as a grasp carries them."""
+        return ScoreTerms(float(self.J_dist[i]), float(self.J_var[i]), float(self.J_orient[i]),
+                          float(self.J_align[i]) if self.J_align is not None else None)
+
+    def primary(self, *, prefer_more_cups: bool = True) -> np.ndarray:
         """Integer rank key before ``J``: ``maxObj`` (then active cups): (N,) int64, higher is better."""
         K = self.labels.shape[1] if self.labels.ndim == 2 else 0
-        return primary_key(self.max_obj, self.n_active, K, prefer_more_cups)
+        return primary_key(self.max_obj, self.n_active, K, prefer_more_cups=prefer_more_cups)
 
 
-def primary_key(max_obj, n_active, n_cups: int, prefer_more_cups: bool = True):
+def primary_key(max_obj, n_active, n_cups: int, *, prefer_more_cups: bool = True):
     """The rank key before ``J``: ``maxObj`` first, then (``prefer_more_cups``) the active cups with a
     contact label; integer(s), higher is better. Shared by every stage that orders candidates."""
     return max_obj * (n_cups + 1) + (n_active if prefer_more_cups else 0)
@@ -100,7 +108,7 @@ def normal_alignment_sums(normal_sum: np.ndarray, n_active: np.ndarray, axis: np
 
 
 def score(labels: np.ndarray, active: np.ndarray, cup_points: np.ndarray, centres: np.ndarray, axes: np.ndarray, scale: float,
-          J_align: np.ndarray | None = None) -> Scores:
+          *, J_align: np.ndarray | None = None) -> Scores:
     """``maxObj`` and ``J`` of candidates.
 
     Parameters
@@ -161,10 +169,10 @@ def score(labels: np.ndarray, active: np.ndarray, cup_points: np.ndarray, centre
     return Scores(max_obj.astype(np.int64), act.sum(axis=1).astype(np.int64), J, J_dist, J_var, J_orient, lab.astype(np.int64), key, J_align)
 
 
-def rank_order(scores: Scores, prefer_more_cups: bool = True) -> np.ndarray:
+def rank_order(scores: Scores, *, prefer_more_cups: bool = True) -> np.ndarray:
     """Candidate indices best first: by primary key (descending), then ``J`` (descending), then index."""
     n = len(scores.J)
-    return np.lexsort((np.arange(n), -scores.J, -scores.primary(prefer_more_cups)))
+    return np.lexsort((np.arange(n), -scores.J, -scores.primary(prefer_more_cups=prefer_more_cups)))
 
 
 def lattice_scores(
@@ -175,6 +183,7 @@ def lattice_scores(
     centres: np.ndarray,
     axes: np.ndarray,
     scale: float,
+    *,
     prefer_more_cups: bool = True,
     chunk: int = 262_144,
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -205,13 +214,14 @@ def lattice_scores(
                 key = key * base + (contacts[:, k] + 1)
             _, first, inv = np.unique(key, return_index=True, return_inverse=True)
             p, j = _score_rows(contacts[first], active[first], voxel_label, voxel_centroid, centres, axes, scale,
-                               prefer_more_cups, chunk)
+                               prefer_more_cups=prefer_more_cups, chunk=chunk)
             inv = inv.reshape(-1)
             return p[inv], j[inv]
-    return _score_rows(contacts, active, voxel_label, voxel_centroid, centres, axes, scale, prefer_more_cups, chunk)
+    return _score_rows(contacts, active, voxel_label, voxel_centroid, centres, axes, scale,
+                       prefer_more_cups=prefer_more_cups, chunk=chunk)
 
 
-def _score_rows(contacts, active, voxel_label, voxel_centroid, centres, axes, scale, prefer_more_cups, chunk):
+def _score_rows(contacts, active, voxel_label, voxel_centroid, centres, axes, scale, *, prefer_more_cups, chunk):
     """:func:`lattice_scores` of every row, in chunks."""
     M = len(contacts)
     prim = np.empty(M, np.int64)
@@ -219,12 +229,12 @@ def _score_rows(contacts, active, voxel_label, voxel_centroid, centres, axes, sc
     for c0 in range(0, M, chunk):
         ids = np.maximum(contacts[c0 : c0 + chunk], 0)
         s = score(voxel_label[ids], active[c0 : c0 + chunk], voxel_centroid[ids], centres, axes, scale)
-        prim[c0 : c0 + chunk] = s.primary(prefer_more_cups)
+        prim[c0 : c0 + chunk] = s.primary(prefer_more_cups=prefer_more_cups)
         J[c0 : c0 + chunk] = s.J
     return prim, J
 
 
-def lattice_primary(contacts: np.ndarray, voxel_label: np.ndarray, prefer_more_cups: bool = True) -> np.ndarray:
+def lattice_primary(contacts: np.ndarray, voxel_label: np.ndarray, *, prefer_more_cups: bool = True) -> np.ndarray:
     """The primary key of :func:`lattice_scores` alone, cheaply: (M,) int64 (``maxObj`` = distinct
     contact labels, then active cups with a label)."""
     M, K = contacts.shape
@@ -233,7 +243,7 @@ def lattice_primary(contacts: np.ndarray, voxel_label: np.ndarray, prefer_more_c
     new = srt >= 0
     new[:, 1:] &= srt[:, 1:] != srt[:, :-1]
     max_obj = new.sum(axis=1).astype(np.int64)
-    return primary_key(max_obj, (lab >= 0).sum(axis=1), K, prefer_more_cups)
+    return primary_key(max_obj, (lab >= 0).sum(axis=1), K, prefer_more_cups=prefer_more_cups)
 
 
 def primary_threshold(primary: np.ndarray, n_top: int) -> int | None:

@@ -31,46 +31,91 @@ agree, which is why it is off.
 from __future__ import annotations
 
 import dataclasses
+from dataclasses import dataclass
+from typing import Callable, NamedTuple
 
 import numpy as np
 
+from multicup.config import PlannerConfig
 from multicup.errors import ConfigError
 from multicup.geometry.rotations import rotation_zyz
-from multicup.planner.checks import SceneSurface, disabled_cup_collisions, image_footprints
+from multicup.gripper import GripperSpec
+from multicup.planner.checks import CheckSettings, SceneSurface, disabled_cup_collisions, image_footprints
 from multicup.planner.single_cup import align_rotation
-from multicup.types import Candidates, Grasp
+from multicup.types import Candidates, CheckDiagnostics, Grasp
 
 
-def refine_grasps(
-    grasps: list[Grasp],
-    surface: SceneSurface,
-    cups: np.ndarray,
-    cup_radius: float,
-    eps1: float,
-    eps2: float,
-    disabled_cup_check: bool = True,
-    collision_tolerance: float = 0.003,
-    iterations: int = 2,
-    max_offset: float = 0.004,
-    search_m: float = 0.0,
-    search_steps: int = 1,
-    search_yaw_deg: float = 0.0,
-) -> list[tuple[Grasp, bool, float]]:
+class Refined(NamedTuple):
+    """One grasp after :func:`refine_grasps`.
+
+    Attributes
+    ----------
+    grasp : Grasp, the refined grasp where it passed, else the input grasp
+    refined : bool, the refinement passed
+    mean_angle : float, radians, mean angle between the active cups' footprint normals and ``grasp``'s axis
+    """
+
+    grasp: Grasp
+    refined: bool
+    mean_angle: float
+
+
+@dataclass(frozen=True, eq=False)
+class RefineSettings:
+    """Settings of :func:`refine_grasps`.
+
+    Attributes
+    ----------
+    checks : CheckSettings, the cups and the tolerances the refined pose must pass again
+    iterations : int, axis-and-TCP updates (steps 1-3 of the module docstring)
+    max_offset_m : float, metres, how far an active cup may sit from its footprint plane
+    search_m : float, metres, lateral search step (0: no shifts)
+    search_steps : int, lateral search steps each way
+    search_yaw_deg : float, degrees, lateral search turn about the axis (0: no turn)
+    """
+
+    checks: CheckSettings
+    iterations: int = 2
+    max_offset_m: float = 0.004
+    search_m: float = 0.0
+    search_steps: int = 1
+    search_yaw_deg: float = 0.0
+
+    @classmethod
+    def from_config(cls, config: PlannerConfig, gripper: GripperSpec) -> "RefineSettings":
+        """The planner's refinement of grasps of ``gripper`` (the lateral search as configured)."""
+        return cls(CheckSettings.from_config(config, gripper), search_m=config.refine_search_m,
+                   search_steps=config.refine_search_steps, search_yaw_deg=config.refine_search_yaw_deg)
+
+    @property
+    def searches(self) -> bool:
+        """The lateral search is on."""
+        return self.search_m > 0 or self.search_yaw_deg > 0
+
+
+def refine_grasps(grasps: list[Grasp], surface: SceneSurface, settings: RefineSettings) -> list[Refined]:
     """Refine grasps together (one KD-tree query per step for all their cups), optionally with the
     lateral search of the module docstring.
 
+    Parameters
+    ----------
+    grasps : list of Grasp, world frame
+    surface : SceneSurface, the scene the footprints are fitted to and the checks read
+    settings : RefineSettings
+
     Returns
     -------
-    list of ``(grasp, refined, mean_angle)``, one per input grasp: the refined grasp where it passed,
-    else the original and False; ``mean_angle`` (radians) is the mean angle between the active cups'
-    footprint normals and the returned grasp's axis.
+    list of Refined, one per input grasp, in order: the refined grasp where it passed (``refined=True``,
+    its diagnostics from the refined pose), else the original.
     """
     if not grasps:
         return []
-    if search_m > 0 or search_yaw_deg > 0:
-        return _search(grasps, surface, cups, cup_radius, search_m, search_steps, search_yaw_deg, max_offset,
-                       lambda variants: refine_grasps(variants, surface, cups, cup_radius, eps1, eps2, disabled_cup_check,
-                                                      collision_tolerance, iterations, max_offset))
+    if settings.searches:
+        plain = dataclasses.replace(settings, search_m=0.0, search_yaw_deg=0.0)
+        return _search(grasps, surface, settings, lambda variants: refine_grasps(variants, surface, plain))
+    chk = settings.checks
+    cups, cup_radius, eps1, eps2 = chk.cups, chk.cup_radius_m, chk.eps1_rad, chk.eps2_m
+    max_offset = settings.max_offset_m
     G = len(grasps)
     act = np.stack([np.asarray(g.active_cups, bool) for g in grasps])  # (G, K)
     P = np.stack([np.asarray(g.position, float) for g in grasps])
@@ -86,7 +131,7 @@ def refine_grasps(
     _, axis0, _, n0 = footprints(P, R)
     ang0 = np.arccos(np.clip(np.einsum("mc,mc->m", n0, axis0[gi]), -1, 1))
     P1, R1 = P.copy(), R.copy()
-    for _ in range(iterations):
+    for _ in range(settings.iterations):
         centres, axis, cp, n = footprints(P1, R1)
         ok = np.isfinite(n).all(axis=1)
         acc = np.zeros((G, 3))
@@ -109,28 +154,29 @@ def refine_grasps(
     mean_new = np.bincount(gi, weights=np.nan_to_num(ang, nan=np.pi), minlength=G) / np.maximum(act.sum(1), 1)
     mean_old = np.bincount(gi, weights=np.nan_to_num(ang0, nan=np.pi), minlength=G) / np.maximum(act.sum(1), 1)
     passes &= mean_new <= mean_old + 1e-9
-    if disabled_cup_check and passes.any() and (~act[passes]).any():
+    if chk.disabled_cup_check and passes.any() and (~act[passes]).any():
         heights = np.bincount(gi, weights=offset, minlength=G) / np.maximum(act.sum(1), 1)
         c = Candidates(P1, R1, centres, act, np.full(act.shape, -1), np.zeros(G, np.int64))
         sub = np.flatnonzero(passes)
-        passes[sub] = disabled_cup_collisions(c.take(sub), surface, cup_radius, heights[sub], collision_tolerance)
+        passes[sub] = disabled_cup_collisions(c.take(sub), surface, cup_radius, heights[sub], chk.collision_tolerance_m)
     out = []
     for g, grasp in enumerate(grasps):
         if not passes[g]:
-            out.append((grasp, False, float(mean_old[g])))
+            out.append(Refined(grasp, False, float(mean_old[g])))
             continue
         m = gi == g
-        scores = dict(grasp.scores)
-        scores["max_normal_error_deg"] = float(np.degrees(ang[m].max()))
-        scores["max_distance_error_m"] = float(d_err[m].max())
-        scores["refined"] = 1.0
-        out.append((dataclasses.replace(grasp, position=P1[g], rotation=R1[g], cup_centers=centres[g], scores=scores), True,
-                    float(mean_new[g])))
+        diag = CheckDiagnostics(float(np.degrees(ang[m].max())), float(d_err[m].max()))
+        moved = dataclasses.replace(grasp, position=P1[g], rotation=R1[g], cup_centers=centres[g], diagnostics=diag,
+                                    refined=True)
+        out.append(Refined(moved, True, float(mean_new[g])))
     return out
 
 
-def _search(grasps, surface, cups, cup_radius, step_m, steps, yaw_deg, max_offset, refine) -> list[tuple[Grasp, bool, float]]:
+def _search(grasps: list[Grasp], surface: SceneSurface, settings: RefineSettings,
+            refine: Callable[[list[Grasp]], list[Refined]]) -> list[Refined]:
     """The lateral search of the module docstring; ``refine`` refines a list of grasps without it."""
+    cups, cup_radius, max_offset = settings.checks.cups, settings.checks.cup_radius_m, settings.max_offset_m
+    step_m, steps, yaw_deg = settings.search_m, settings.search_steps, settings.search_yaw_deg
     reach = search_reach(cups, step_m, steps, yaw_deg)
     if reach > cup_radius + 1e-12:
         raise ConfigError(
@@ -146,9 +192,10 @@ def _search(grasps, surface, cups, cup_radius, step_m, steps, yaw_deg, max_offse
     out = []
     for g in range(len(grasps)):
         idx = np.flatnonzero(owner == g)  # idx[0] is the unshifted grasp
-        start = res[idx[0]][2]  # its refined angle, or the lattice grasp's where that failed
-        ok = [int(i) for i in idx if res[i][1] and (i == idx[0] or off[i] == 0 and res[i][2] <= start + 1e-9)]
-        out.append(res[min(ok, key=lambda i: res[i][2])] if ok else (grasps[g], False, start))
+        start = res[idx[0]].mean_angle  # its refined angle, or the lattice grasp's where that failed
+        ok = [int(i) for i in idx
+              if res[i].refined and (i == idx[0] or off[i] == 0 and res[i].mean_angle <= start + 1e-9)]
+        out.append(res[min(ok, key=lambda i: res[i].mean_angle)] if ok else Refined(grasps[g], False, start))
     return out
 
 

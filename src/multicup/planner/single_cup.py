@@ -10,10 +10,15 @@ cup or the next-best point.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
-from multicup.planner.checks import SceneSurface, disabled_cup_collisions
-from multicup.types import Candidates, Grasp
+from multicup.config import PlannerConfig
+from multicup.gripper import GripperSpec
+from multicup.planner.checks import CheckSettings, SceneSurface, disabled_cup_collisions
+from multicup.planner.scene import AffordableCloud
+from multicup.types import Candidates, Grasp, Observation, SingleCupTerms
 
 
 def align_rotation(R_current: np.ndarray, axis: np.ndarray) -> np.ndarray:
@@ -34,34 +39,67 @@ def align_rotation(R_current: np.ndarray, axis: np.ndarray) -> np.ndarray:
     return R_align @ R_current
 
 
+def default_current_pose(observation: Observation) -> np.ndarray:
+    """The gripper's pose before the grasp when none is given: at the camera, axis straight up (+z):
+    (4, 4) float64, world frame.
+
+    The paper's camera sits in the centre of the gripper at the robot's home position.
+    """
+    T = np.eye(4)
+    T[:3, 3] = observation.T_world_camera[:3, 3]
+    return T
+
+
+@dataclass(frozen=True, eq=False)
+class SingleCupSettings:
+    """Settings of :func:`plan_single_cup`.
+
+    Attributes
+    ----------
+    checks : CheckSettings, the cups; with ``checks.disabled_cup_check`` a choice whose other cups would
+        hit the scene is skipped
+    max_grasps : int, grasps returned at most
+    max_points : int, highest-affordance points tried at most
+    min_separation_m : float, metres, least distance between the grasped points of two grasps
+    """
+
+    checks: CheckSettings
+    max_grasps: int = 21
+    max_points: int = 256
+    min_separation_m: float = 0.01
+
+    @classmethod
+    def from_config(cls, config: PlannerConfig, gripper: GripperSpec) -> "SingleCupSettings":
+        """The planner's fallback: the best grasp and ``max_alternatives`` alternatives."""
+        return cls(CheckSettings.from_config(config, gripper), max_grasps=1 + config.max_alternatives)
+
+
 def plan_single_cup(
     affordance: np.ndarray,
-    mask: np.ndarray,
-    cloud_world: np.ndarray,
-    normals_world: np.ndarray,
-    cups: np.ndarray,
-    cup_radius: float,
-    surface: SceneSurface | None,
+    cloud: AffordableCloud,
+    surface: SceneSurface,
     T_world_tcp_current: np.ndarray,
-    max_grasps: int = 21,
-    max_points: int = 256,
-    min_separation_m: float = 0.01,
-    collision_tolerance: float = 0.003,
+    settings: SingleCupSettings,
 ) -> list[Grasp]:
     """Ranked single-cup grasps, best first (empty if no pixel is affordable).
 
     Parameters
     ----------
     affordance : (H, W) float in [0, 1]
-    mask : (H, W) bool, affordable pixels with valid points and normals
-    cloud_world, normals_world : (H, W, 3) float, world frame
-    cups : (K, 3) float, metres, gripper frame
-    surface : SceneSurface or None; when given, the disabled-cup collision check is applied
-    T_world_tcp_current : (4, 4) float, the gripper's current pose
+    cloud : AffordableCloud, the front end: ``mask`` (H, W) bool (affordable pixels with valid points and
+        normals), ``cloud_world`` and ``normals_world`` (H, W, 3) world frame
+    surface : SceneSurface, read by the disabled-cup check (when ``settings.checks`` has it on)
+    T_world_tcp_current : (4, 4) float, the gripper's current pose, world frame
+    settings : SingleCupSettings
     """
+    mask = cloud.mask
+    cups, cup_radius = settings.checks.cups, settings.checks.cup_radius_m
+    max_grasps, max_points, min_separation_m = settings.max_grasps, settings.max_points, settings.min_separation_m
     v, u = np.nonzero(mask)
     if len(v) == 0:
         return []
+    cloud_world, normals_world = cloud.cloud_world, cloud.normals_world
+    check = settings.checks.disabled_cup_check
     order = np.lexsort((u, v, -affordance[v, u]))[: max_points * 8]
     v, u = v[order], u[order]
     R_cur = T_world_tcp_current[:3, :3]
@@ -69,7 +107,7 @@ def plan_single_cup(
     K = len(cups)
     out: list[Grasp] = []
     taken: list[np.ndarray] = []
-    for vi, ui in zip(v, u):
+    for vi, ui in zip(v, u, strict=True):
         if len(out) >= max_grasps or len(taken) >= max_points:
             break
         p = cloud_world[vi, ui]
@@ -83,15 +121,15 @@ def plan_single_cup(
             active = np.zeros(K, bool)
             active[i] = True
             centres = tcps[i] + cups @ R.T
-            if surface is not None:
+            if check:
                 c = Candidates(tcps[i][None], R[None], centres[None], active[None], np.full((1, K), -1), np.zeros(1, np.int64))
-                if not disabled_cup_collisions(c, surface, cup_radius, np.zeros(1), collision_tolerance)[0]:
+                if not disabled_cup_collisions(c, surface, cup_radius, np.zeros(1), settings.checks.collision_tolerance_m)[0]:
                     continue
             out.append(
                 Grasp(
                     mode="single", position=tcps[i], rotation=R, cup_centers=centres, active_cups=active,
                     n_objects=1, contact_labels=(), score=float(affordance[vi, ui]),
-                    scores={"affordance": float(affordance[vi, ui]), "motion_m": float(motion[i])},
+                    terms=SingleCupTerms(float(affordance[vi, ui]), float(motion[i])),
                 )
             )
             break

@@ -1,0 +1,75 @@
+"""The planner's last step (beyond the paper where refinement is on): refine the collected grasps, re-rank
+a multi-cup pool by its footprint fit, and keep the best grasp and ``max_alternatives`` alternatives.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from multicup.config import PlannerConfig
+from multicup.gripper import GripperSpec
+from multicup.planner.checks import SceneSurface
+from multicup.planner.ranking import primary_key
+from multicup.planner.refine import Refined, RefineSettings, refine_grasps
+from multicup.planner.stages import PlanLog
+from multicup.types import Grasp, ScoreTerms
+
+
+def final_grasps(grasps: list[Grasp], surface: SceneSurface | None, config: PlannerConfig, gripper: GripperSpec,
+                 log: PlanLog, *, multi: bool) -> list[Grasp]:
+    """The returned grasps, best first: at most ``1 + max_alternatives`` of ``grasps``.
+
+    With ``config.refine``, every grasp is refined first (:func:`refine_grasps`; counted as ``refined``
+    among the returned number); a multi-cup pool (``multi``) is then re-ranked by
+    :func:`rerank_by_footprint`, a single-cup list keeps its order. ``surface`` may be None only when
+    ``grasps`` is empty.
+    """
+    want = 1 + config.max_alternatives
+    if config.refine and grasps:
+        with log.stage("refine"):
+            refined = refine_grasps(grasps, surface, RefineSettings.from_config(config, gripper))
+            log.counts["refined"] = sum(int(r.refined) for r in refined[:want])
+            grasps = rerank_by_footprint(refined, config) if multi else [r.grasp for r in refined]
+    return grasps[:want]
+
+
+def rerank_by_footprint(refined: list[Refined], config: PlannerConfig) -> list[Grasp]:
+    """Re-rank the refined pool (beyond the paper): ``maxObj`` (then active cups) first as before, then
+    grasps whose refinement passed before those kept unrefined, then ``J`` with the lattice alignment term
+    replaced by the footprint-plane alignment of the final pose.
+
+    The quality gate works within each ``maxObj``: a grasp whose active cups' footprint normals deviate
+    from the final axis by more than ``refine_max_angle_deg`` on average is dropped when another grasp
+    with as many objects passes the gate, and kept when none does. A tighter fit therefore never
+    outranks a grasp that holds more objects (the paper's ``maxObj``-first order stands, and Eq. 3's
+    ``eps1`` stays the feasibility limit), while among grasps of one object count it still beats a
+    looser one with more cups.
+
+    Parameters
+    ----------
+    refined : list of Refined (grasp, refined, mean_angle in radians), in rank order
+    config : PlannerConfig (``eps1_deg``, ``refine_max_angle_deg``, ``prefer_more_cups``,
+        ``rank_normal_alignment``)
+    """
+    eps1 = np.deg2rad(config.eps1_deg)
+    tight = np.deg2rad(config.refine_max_angle_deg)
+    prims = [primary_key(r.grasp.n_objects, int(r.grasp.active_cups.sum()), len(r.grasp.active_cups),
+                         prefer_more_cups=config.prefer_more_cups) for r in refined]
+    passing = {r.grasp.n_objects for r in refined if r.mean_angle <= tight}
+    keys = []
+    for i, (r, prim) in enumerate(zip(refined, prims, strict=True)):
+        g = r.grasp
+        if g.n_objects in passing and r.mean_angle > tight:
+            continue  # a grasp with as many objects is within the gate
+        base = g.score - _lattice_alignment(g)
+        align = -(1.0 - np.cos(r.mean_angle)) / (1.0 - np.cos(eps1)) if config.rank_normal_alignment else 0.0
+        keys.append((-prim, -int(r.refined), -(base + align), i))
+    return [refined[k[-1]].grasp for k in sorted(keys)]
+
+
+def _lattice_alignment(grasp: Grasp) -> float:
+    """The ``J_align`` term in ``grasp.score`` (0 where there is none)."""
+    terms = grasp.terms
+    if isinstance(terms, ScoreTerms) and terms.J_align is not None:
+        return terms.J_align
+    return 0.0
