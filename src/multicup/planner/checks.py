@@ -276,7 +276,7 @@ def exact_checks(cands: Candidates, surface: SceneSurface, settings: CheckSettin
     )
 
 
-def image_footprints(surface: SceneSurface, centres: np.ndarray, radius: float, up: np.ndarray,
+def image_footprints(surface: SceneSurface, centres: np.ndarray, radius: float, up: np.ndarray, *,
                      window_px: int | None = None, stride: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Contact point and footprint plane of cups on the whole organised cloud (not only affordable points).
 

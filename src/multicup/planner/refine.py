@@ -12,7 +12,7 @@ millimetre offsets and degree-level tilts. For each returned multi-cup grasp:
    planes (Eq. 4's design distances then hold by construction), and laterally not at all;
 4. steps 1-3 run twice; then Eq. 3 (footprint normals vs the axis), Eq. 4 and the disabled-cup check
    are evaluated again, and the refined grasp replaces the original only if it passes, every active cup
-   lies within ``max_offset`` (2 mm) of its footprint plane (contacts that no single plane can reach,
+   lies within ``max_offset_m`` (4 mm) of its footprint plane (contacts that no single plane can reach,
    such as two boxes of different heights, keep the lattice grasp), and its mean normal error is not
    worse.
 
@@ -20,7 +20,7 @@ Optional lateral search (``search_m > 0``, off by default): each grasp is also r
 by up to ``search_steps`` steps of ``search_m`` along the gripper's x and y axes and turned by
 ``+-search_yaw_deg`` about its axis, and the passing variant with the smallest mean footprint angle is
 kept, if it is no worse than the unshifted start (the refined one, or the lattice grasp where that
-failed) and each of its active cups lies within half a cup radius (plus ``max_offset``) of an affordable
+failed) and each of its active cups lies within half a cup radius (plus ``max_offset_m``) of an affordable
 point. The search may move a cup centre by at most one cup radius (shift plus the turn at the
 farthest cup), so each cup's footprint still overlaps the one it was planned with. Measured on
 our synthetic scenes (``docs/evaluation/report.md``), it lowers the angle to the *sensed* footprint
