@@ -1,7 +1,9 @@
 """SG-U-Net++: a small nested U-Net (U-Net++, Zhou et al. 2018) for single-cup suction affordance.
 
-Depth in, two maps out: grasp quality and approachability (sigmoid), affordance = their product. The
-architecture, its size and how to (re)train it are described in ``docs/model.md``.
+Depth in, two maps out: grasp quality and approachability (sigmoid), affordance = their product; with
+``UNetPPConfig.boundary_head`` a third, the probability of lying within 2 px of an object boundary
+(:mod:`multicup.affordance.boundaries`). The architecture, its size and how to (re)train it are
+described in ``docs/model.md``.
 
 Weight files are written with ``torch.save`` as a dict of plain types and tensors::
 
@@ -47,6 +49,9 @@ CHECKPOINT_FORMAT = "multicup.sgunetpp.checkpoint"  # training checkpoints (weig
 WEIGHTS_VERSION = 1
 IN_CHANNELS = 2  # normalised depth, validity (a third, the pixel scale, with ``UNetPPConfig.scale_channel``)
 OUT_CHANNELS = 2  # quality, approachability (logits)
+BOUNDARY_CHANNEL = 2  # the boundary logit's channel in the output of a model with ``boundary_head``
+BOUNDARY_WIDTH = 8  # channels of the boundary head's full-resolution convolutions
+BOUNDARY_PRIOR = 0.1  # the boundary head's initial probability (about the share of band pixels in a scene)
 
 
 class UNetPPConfig(BaseModel):
@@ -78,6 +83,14 @@ class UNetPPConfig(BaseModel):
         training moves it (``--init`` from weights without the head, see ``training.widened_state``).
         It sharpens the mask borders, which lie a cup radius (3-8 px) inside each face's edge
         (``docs/model.md``).
+    boundary_head : bool
+        A second head: one more logit, the probability that a pixel lies within 2 px of a boundary
+        between two objects or an object and the bin / background (the labels of
+        :func:`multicup.affordance.boundaries.boundary_labels`). Two 3x3 convolutions of
+        ``BOUNDARY_WIDTH`` channels (dilations 1 and 2; BN, ReLU) at the input resolution, on the
+        input and the full-resolution features (which carry the nested U-Net's context), and a 1x1
+        convolution to the logit. It reads the network but feeds nothing back into it, so the
+        affordance is the same with or without the head for the same weights.
 
     Input sizes are padded to a multiple of ``stem_stride * 2 ** (levels - 1)``.
     """
@@ -90,6 +103,12 @@ class UNetPPConfig(BaseModel):
     depth_scale: float = Field(0.1, gt=0.0, le=10.0)
     scale_channel: bool = False
     residual_width: int = Field(0, ge=0, le=64)
+    boundary_head: bool = False
+
+    @property
+    def out_channels(self) -> int:
+        """Output logits: quality, approachability (and the boundary with ``boundary_head``)."""
+        return OUT_CHANNELS + int(self.boundary_head)
 
     @property
     def in_channels(self) -> int:
@@ -121,10 +140,12 @@ class UNetPlusPlus(nn.Module):
       (the dense skip pathways);
     * output: 2 logits (quality, approachability) from ``X[0][levels-1]``, through the full-resolution
       branch when ``stem_stride == 2``, plus the full-resolution residual head's correction when
-      ``residual_width > 0``.
+      ``residual_width > 0``; with ``boundary_head``, a third logit (object boundary) from the
+      full-resolution features.
 
-    ``forward`` takes ``(B, 2, H, W)`` (see :func:`normalise_depth`) of any ``H, W``: it pads with zeros
-    (= invalid pixels) to a multiple of ``config.multiple`` and crops the logits back to ``(B, 2, H, W)``.
+    ``forward`` takes ``(B, C, H, W)`` (see :func:`normalise_depth`) of any ``H, W``: it pads with zeros
+    (= invalid pixels) to a multiple of ``config.multiple`` and crops the logits back to
+    ``(B, config.out_channels, H, W)``.
     """
 
     def __init__(self, config: UNetPPConfig = UNetPPConfig()) -> None:
@@ -161,9 +182,20 @@ class UNetPlusPlus(nn.Module):
             nn.init.zeros_(last.weight)
             nn.init.zeros_(last.bias)
             self.residual = nn.Sequential(*layers, last)
+        if config.boundary_head:  # built last, so the other modules draw the same initial weights
+            w = BOUNDARY_WIDTH
+            last = nn.Conv2d(w, 1, 1)
+            nn.init.normal_(last.weight, std=0.01)
+            nn.init.constant_(last.bias, float(np.log(BOUNDARY_PRIOR / (1.0 - BOUNDARY_PRIOR))))
+            self.boundary = nn.Sequential(
+                nn.Conv2d(config.in_channels + c_head, w, 3, padding=1, bias=False), nn.BatchNorm2d(w), nn.ReLU(inplace=True),
+                nn.Conv2d(w, w, 3, padding=2, dilation=2, bias=False), nn.BatchNorm2d(w), nn.ReLU(inplace=True),
+                last,
+            )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """(B, C, H, W) float (C = ``config.in_channels``) -> (B, 2, H, W) logits (quality, approachability)."""
+        """(B, C, H, W) float (C = ``config.in_channels``) -> (B, O, H, W) logits, O = ``config.out_channels``:
+        quality, approachability (and the object boundary, channel ``BOUNDARY_CHANNEL``)."""
         C = self.config.in_channels
         if x.ndim != 4 or x.shape[1] != C:
             raise InputError(f"network input must be (B, {C}, H, W), got {tuple(x.shape)}")
@@ -187,6 +219,8 @@ class UNetPlusPlus(nn.Module):
         logits = self.head(top)
         if self.config.residual_width:
             logits = logits + self.residual(torch.cat([x, top, logits], dim=1))
+        if self.config.boundary_head:
+            logits = torch.cat([logits, self.boundary(torch.cat([x, top], dim=1))], dim=1)
         return logits[..., :H, :W]
 
 
@@ -237,6 +271,8 @@ def predict(model: UNetPlusPlus, depth: np.ndarray, intrinsics=None) -> Affordan
     -------
     AffordanceMaps
         (H, W) float32 maps in [0, 1]; quality and approachability are 0 where the depth is invalid.
+        ``boundary``: the object-boundary probability (0 where the depth is invalid) for a model with
+        ``config.boundary_head``, else None.
 
     Raises
     ------
@@ -260,9 +296,26 @@ def predict(model: UNetPlusPlus, depth: np.ndarray, intrinsics=None) -> Affordan
         model.to(memory_format=cl)  # measured faster with oneDNN on CPU (docs/model.md)
     with torch.inference_mode():
         inp = torch.from_numpy(x)[None].to(next(model.parameters()).device).contiguous(memory_format=cl)
-        prob = torch.sigmoid(model(inp).float())[0].cpu().numpy()
+        logits = model(inp).float()
+        boundary = None
+        if model.config.boundary_head:
+            boundary = torch.sigmoid(logits[0, BOUNDARY_CHANNEL]).cpu().numpy() * x[1]
+            logits = _as_without_head(logits[:, :OUT_CHANNELS], model.config.multiple)
+        prob = torch.sigmoid(logits)[0].cpu().numpy()
     valid = x[1]
-    return AffordanceMaps(quality=prob[0] * valid, approachability=prob[1] * valid)
+    return AffordanceMaps(quality=prob[0] * valid, approachability=prob[1] * valid, boundary=boundary)
+
+
+def _as_without_head(logits: torch.Tensor, multiple: int) -> torch.Tensor:
+    """(1, 2, H, W) affordance logits copied into the memory layout that a model without the boundary head
+    returns (a crop of a padded channels-last tensor), so that the vectorised sigmoid rounds every
+    element as it does there: the same weights give bit-identical maps with and without the head."""
+    H, W = logits.shape[-2:]
+    shape = (1, OUT_CHANNELS, H + (-H) % multiple, W + (-W) % multiple)
+    padded = torch.empty(shape, dtype=logits.dtype, device=logits.device, memory_format=torch.channels_last)
+    out = padded[..., :H, :W]
+    out.copy_(logits)
+    return out
 
 
 def save_model(model: UNetPlusPlus, path: str | os.PathLike, extra: dict[str, Any] | None = None) -> Path:
