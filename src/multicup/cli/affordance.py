@@ -51,13 +51,19 @@ def _register_train(sub) -> None:
                    help="give the network the pixel scale (fx / depth) as a third input; --init may then be a model without it")
     p.add_argument("--residual-width", type=int, default=0, metavar="C",
                    help="add a full-resolution residual head of C channels that sharpens the mask borders (default: 0 = none); --init may then be a model without it")
-    p.add_argument("--train-only", choices=("all", "residual"), default="all",
-                   help="all: train every weight (default); residual: only the residual head, the rest frozen (needs --init or a checkpoint to --resume)")
+    p.add_argument("--boundary-head", action="store_true",
+                   help="add the object-boundary head (a third output: within 2 px of an object's edge); --init may then be a model without it")
+    p.add_argument("--boundary-weight", type=float, default=0.0, metavar="W",
+                   help="weight of the boundary head's BCE in the loss (default: 0 = not trained; needs --boundary-head)")
+    p.add_argument("--boundary-dice-weight", type=float, default=0.0, metavar="W",
+                   help="add W x a soft Dice loss on the boundary map to its BCE (default: 0)")
+    p.add_argument("--train-only", choices=("all", "residual", "boundary"), default="all",
+                   help="all: train every weight (default); residual / boundary: only that head, the rest frozen (needs --init or a checkpoint to --resume)")
     p.add_argument("--bf16", action="store_true", help="bfloat16 autocast in the forward pass")
     p.add_argument("--device", default="cpu", help="torch device (default: cpu)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint beside FILE if there is one")
-    p.add_argument("--init", default=None, metavar="WEIGHTS", help="fine-tune: start from these weights (same architecture, or the same without --scale-channel and / or --residual-width; not a model with a residual head but without the scale channel this run adds) instead of a fresh model")
+    p.add_argument("--init", default=None, metavar="WEIGHTS", help="fine-tune: start from these weights (same architecture, or the same without --scale-channel, --residual-width and / or --boundary-head; not a model with a residual head but without the scale channel this run adds) instead of a fresh model")
     p.add_argument("--lr-schedule", choices=("constant", "cosine"), default="constant", help="learning-rate schedule (default: constant)")
     p.add_argument("--zoom", type=float, default=0.0, metavar="P", help="zoom augmentation: share of images replaced by a random zoom (default: 0)")
     p.add_argument("--zoom-max", type=float, default=2.0, metavar="S", help="largest zoom factor of the augmentation (default: 2)")
@@ -85,13 +91,15 @@ def _train_config(args: argparse.Namespace):
             zoom_max=args.zoom_max,
             flip_probability=args.flip,
             dice_weight=args.dice_weight,
+            boundary_weight=args.boundary_weight,
+            boundary_dice_weight=args.boundary_dice_weight,
             train_only=args.train_only,
             crop_size=args.crop,
             max_steps=args.max_steps,
             bf16=args.bf16,
             device=args.device,
             model=UNetPPConfig(levels=args.levels, base_width=args.base_width, scale_channel=args.scale_channel,
-                               residual_width=args.residual_width),
+                               residual_width=args.residual_width, boundary_head=args.boundary_head),
         )
     except ValidationError as exc:
         err = exc.errors()[0]
@@ -208,7 +216,8 @@ def _register_affordance(sub) -> None:
     p.add_argument("--cup-radius", type=float, default=0.010, help="analytic: cup radius in metres (default: 0.010)")
     p.add_argument("--cone-deg", type=float, default=60.0, help="analytic: reachable cone half-angle around world +z (default: 60)")
     p.add_argument("--stride", type=int, default=1, help="analytic: evaluate every STRIDE-th pixel and interpolate (default: 1)")
-    p.add_argument("--save-maps", default=None, metavar="FILE.npz", help="also write quality, approachability and affordance as float32 .npz")
+    p.add_argument("--save-maps", default=None, metavar="FILE.npz",
+                   help="also write quality, approachability and affordance (and boundary, from a model with the boundary head) as float32 .npz")
     p.add_argument("--out", required=True, metavar="FILE", help="output PNG, e.g. aff.png")
     p.set_defaults(func=run_affordance)
 
@@ -244,7 +253,7 @@ def run_affordance(args: argparse.Namespace) -> int:
         maps = predict(model, depth, intrinsics)
         if mask is not None or background is not None:
             keep = workspace_keep(depth, mask=mask, background=background)
-            maps = AffordanceMaps(quality=maps.quality * keep, approachability=maps.approachability)
+            maps = AffordanceMaps(quality=maps.quality * keep, approachability=maps.approachability, boundary=maps.boundary)
     seconds = time.perf_counter() - t0
 
     aff = maps.affordance
@@ -252,8 +261,10 @@ def run_affordance(args: argparse.Namespace) -> int:
     out = Path(args.out)
     atomic_write_with(out, lambda f: Image.fromarray(png).save(f, format="PNG"))
     if args.save_maps:
-        q, a = maps.quality, maps.approachability
-        atomic_write_with(Path(args.save_maps), lambda f: np.savez_compressed(f, quality=q, approachability=a, affordance=aff))
+        arrays = {"quality": maps.quality, "approachability": maps.approachability, "affordance": aff}
+        if maps.boundary is not None:
+            arrays["boundary"] = maps.boundary
+        atomic_write_with(Path(args.save_maps), lambda f: np.savez_compressed(f, **arrays))
     share = float(np.mean(aff > 0)) * 100.0
     print(f"wrote {out} ({W}x{H}, backend {args.backend}, {share:.1f}% of pixels affordable, max {float(aff.max()):.3f}, {seconds * 1000:.0f} ms)")
     return 0

@@ -20,7 +20,8 @@ def register(sub) -> None:
         help="the affordance network's figures: held-out precision / IoU, latency, the Suction FCN frame",
         description=(
             "Measure the SG-U-Net++ figures of docs/model.md: [1] top-k% precision and IoU of the affordable mask on "
-            "held-out synthetic scenes against their analytic labels (cached beside the scenes), [2] the latency of "
+            "held-out synthetic scenes against their analytic labels (cached beside the scenes), and for a model with "
+            "the boundary head its boundary precision / recall / F1 at 2 px tolerance, [2] the latency of "
             "predict at 320x240 and 640x480, [3] where the top pixels fall on the real Suction FCN demo frame. Every "
             "number printed is measured by this run, except the validation figures read from --record."
         ),
@@ -79,10 +80,14 @@ def run(args: argparse.Namespace) -> int:
     def on_result(kind: str, name: str, r: dict[str, Any], seconds: float) -> None:
         if kind == "validation":
             pk = next(k for k in r if k.startswith("val_precision"))
+            boundary = ""
+            if "val_boundary_f1" in r:
+                boundary = (f", boundary (2 px) precision {r['val_boundary_precision']:.4f} recall "
+                            f"{r['val_boundary_recall']:.4f} F1 {r['val_boundary_f1']:.4f}")
             print(
                 f"[validation split, from {name}] best epoch {r['best_epoch']}: {r['val_scenes']} scenes, "
                 f"val loss {r['val_loss']:.4f}, top-{args.top_percent:g}% precision {r[pk]:.4f}, "
-                f"IoU (pred > {r['iou_pred_threshold']:g}) {r['val_iou']:.4f}"
+                f"IoU (pred > {r['iou_pred_threshold']:g}) {r['val_iou']:.4f}{boundary}"
             )
         elif kind == "folder":
             _print_heldout(f"held-out scenes {name}", r, args.top_percent, thresholds, seconds)
@@ -132,6 +137,13 @@ def _print_heldout(name: str, r: dict, top_percent: float, thresholds: list[floa
         f"IoU (pred > {t0:g}) mean {main_iou['mean']:.4f} (median {main_iou['median']:.4f}, "
         f"min {main_iou['min']:.4f}){others} -> targets >= 0.95 / >= 0.8 {'met' if ok else 'NOT met'}{took}"
     )
+    b = r.get("boundary")
+    if b is not None:
+        print(
+            f"    boundary head (2 px tolerance, pixels pooled over the scenes): precision {b['precision']:.4f}, "
+            f"recall {b['recall']:.4f}, F1 {b['f1']:.4f} (per scene mean {b['f1_mean']:.4f}, min {b['f1_min']:.4f}) "
+            f"-> target F1 >= 0.85 {'met' if b['f1'] >= 0.85 else 'NOT met'}"
+        )
 
 
 _FCN_LABELS = {

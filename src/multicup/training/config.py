@@ -45,8 +45,14 @@ class TrainConfig(BaseModel):
     dice_weight: float = Field(
         0.0, ge=0.0, le=10.0, description="weight of a soft Dice loss on the affordance (quality x approachability) against the affordable mask, added to the BCE of the two maps (sharper mask borders; 0 = BCE only)"
     )
-    train_only: Literal["all", "residual"] = Field(
-        "all", description="all: train every weight; residual: only the residual head (model.residual_width > 0), the rest frozen, batch-norm statistics included"
+    train_only: Literal["all", "residual", "boundary"] = Field(
+        "all", description="all: train every weight; residual: only the residual head (model.residual_width > 0); boundary: only the boundary head (model.boundary_head); the rest frozen, batch-norm statistics included"
+    )
+    boundary_weight: float = Field(
+        0.0, ge=0.0, le=100.0, description="weight of the boundary head's BCE (over the valid pixels, against multicup.affordance.boundaries.boundary_labels of the segmentation) in the loss; 0 = the head is not trained (needs model.boundary_head when > 0)"
+    )
+    boundary_dice_weight: float = Field(
+        0.0, ge=0.0, le=10.0, description="weight of a soft Dice loss on the boundary map, added to its BCE before boundary_weight scales both (0 = BCE only)"
     )
     seed: int = Field(0, ge=0)
     val_fraction: float = Field(0.2, ge=0.0, lt=1.0)
@@ -63,6 +69,10 @@ class TrainConfig(BaseModel):
     def _head_to_train(self) -> "TrainConfig":
         if self.train_only == "residual" and not self.model.residual_width:
             raise ValueError("train_only='residual' needs a residual head (model.residual_width > 0)")
+        if (self.boundary_weight > 0 or self.boundary_dice_weight > 0) and not self.model.boundary_head:
+            raise ValueError("boundary_weight / boundary_dice_weight need the boundary head (model.boundary_head)")
+        if self.train_only == "boundary" and not (self.model.boundary_head and self.boundary_weight > 0):
+            raise ValueError("train_only='boundary' needs the boundary head (model.boundary_head) and boundary_weight > 0")
         return self
 
     @field_validator("device")

@@ -2,8 +2,12 @@
 
 An item is ``(x, target, valid)``: ``x`` (C, H, W) float32 the network input (normalised noisy depth,
 validity, optionally the pixel scale), ``target`` (2, H, W) float32 the analytic quality and
-approachability, ``valid`` (H, W) bool the pixels with a valid input depth. The augmentations draw
-from a passed ``np.random.Generator`` and draw nothing when switched off.
+approachability, ``valid`` (H, W) bool the pixels with a valid input depth. With boundary labels
+(``SceneDataset(..., boundary=True)``) it is ``(x, target, valid, segmentation)``: ``target`` is
+(3, H, W), its third channel the boundary labels, and ``segmentation`` (H, W) int32 the scene's, so that
+the zoom can recompute the boundary labels of the zoomed view (their band is 2 px in the image, not on
+the surface). The augmentations draw from a passed ``np.random.Generator`` and draw nothing when
+switched off.
 """
 
 from __future__ import annotations
@@ -15,11 +19,12 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from multicup.affordance.boundaries import boundary_labels
 from multicup.affordance.network import normalise_depth
 from multicup.affordance.params import AnalyticParams
 from multicup.datasets.synthetic import load_scene
 from multicup.errors import InputError
-from multicup.training.labels import scene_labels
+from multicup.training.labels import scene_boundary, scene_labels
 
 __all__ = ["SceneDataset", "collate", "random_crop", "random_flip", "random_zoom", "split_scenes"]
 
@@ -47,14 +52,18 @@ class SceneDataset:
 
     ``item(i)`` returns ``x`` (2, H, W) float32 (normalised noisy depth, validity; with ``scale_channel``
     (3, H, W), the pixel scale from the scene's focal length third), ``target`` (2, H, W) float32
-    (quality, approachability labels) and ``valid`` (H, W) bool (valid input depth).
+    (quality, approachability labels) and ``valid`` (H, W) bool (valid input depth); with ``boundary``,
+    ``target`` is (3, H, W) (the boundary labels third, :func:`~multicup.training.labels.scene_boundary`)
+    and the scene's ``segmentation`` (H, W) int32 comes fourth.
     """
 
-    def __init__(self, paths: list[Path], params: AnalyticParams, depth_scale: float, scale_channel: bool = False) -> None:
+    def __init__(self, paths: list[Path], params: AnalyticParams, depth_scale: float, scale_channel: bool = False,
+                 boundary: bool = False) -> None:
         self.paths = [Path(p) for p in paths]
         self.params = params
         self.depth_scale = depth_scale
         self.scale_channel = scale_channel
+        self.boundary = boundary
 
     def __len__(self) -> int:
         return len(self.paths)
@@ -62,15 +71,21 @@ class SceneDataset:
     def prepare(self, progress: Callable[[int, int], None] | None = None) -> None:
         """Compute (or check) the cached labels of every scene."""
         for i, p in enumerate(self.paths):
-            scene_labels(p, self.params)
+            scene = load_scene(p)
+            scene_labels(p, self.params, scene=scene)
+            if self.boundary:
+                scene_boundary(p, self.params, scene=scene)
             if progress:
                 progress(i + 1, len(self.paths))
 
-    def item(self, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def item(self, i: int) -> tuple[np.ndarray, ...]:
         scene = load_scene(self.paths[i])
         q, a = scene_labels(self.paths[i], self.params, scene=scene)
         x = normalise_depth(scene.depth, self.depth_scale, float(scene.intrinsics[0, 0]) if self.scale_channel else None)
-        return x, np.stack([q, a]), x[1] > 0
+        if not self.boundary:
+            return x, np.stack([q, a]), x[1] > 0
+        b = scene_boundary(self.paths[i], self.params, scene=scene)
+        return x, np.stack([q, a, b]), x[1] > 0, np.asarray(scene.segmentation, np.int32)
 
 
 def random_crop(arrays: tuple[np.ndarray, ...], size: int | None, rng: np.random.Generator) -> tuple[np.ndarray, ...]:
@@ -91,12 +106,14 @@ def random_zoom(item: tuple[np.ndarray, np.ndarray, np.ndarray], probability: fl
     footprint): the depth channel is interpolated bilinearly and kept only where all its neighbours were
     valid (no blending across holes), then re-centred on the window's median (as ``normalise_depth``
     would); a pixel-scale channel (the third, if any) is multiplied by ``s``; the labels are resampled
-    nearest-neighbour (they are per-point properties of the surface). No random number is drawn when
+    nearest-neighbour (they are per-point properties of the surface). An item with a segmentation (a
+    fourth array) has it resampled nearest-neighbour too and its boundary labels (``target[2]``)
+    recomputed from it, so the band stays 2 px wide in the zoomed image. No random number is drawn when
     ``probability`` is 0.
     """
     if probability <= 0.0 or rng.random() >= probability:
         return item
-    x, y, _ = item
+    x, y = item[0], item[1]
     H, W = x.shape[-2:]
     s = float(rng.uniform(1.0, max_zoom))
     h, w = max(2, round(H / s)), max(2, round(W / s))
@@ -113,7 +130,13 @@ def random_zoom(item: tuple[np.ndarray, np.ndarray, np.ndarray], probability: fl
         if len(out) > 2:
             out[2][valid] = xz[2][valid] * np.float32(s)
     out[1] = valid
-    return out, yz.astype(np.float32), valid
+    if len(item) < 4:
+        return out, yz.astype(np.float32), valid
+    seg = torch.from_numpy(np.ascontiguousarray(item[3][r0 : r0 + h, c0 : c0 + w], dtype=np.float32))[None, None]
+    segz = F.interpolate(seg, size=(H, W), mode="nearest")[0, 0].numpy().astype(np.int32)  # exact below 2**24
+    yz = yz.astype(np.float32)
+    yz[2] = boundary_labels(segz)
+    return out, yz, valid, segz
 
 
 def random_flip(item: tuple[np.ndarray, np.ndarray, np.ndarray], probability: float, rng: np.random.Generator):
@@ -131,14 +154,19 @@ def random_flip(item: tuple[np.ndarray, np.ndarray, np.ndarray], probability: fl
     return tuple(np.ascontiguousarray(a[..., ::-1]) for a in item)
 
 
-def collate(items: list[tuple[np.ndarray, np.ndarray, np.ndarray]], device: torch.device):
-    """Stack items, zero-padding to the largest size (padding is invalid input, so it has no loss)."""
+def collate(items: list[tuple[np.ndarray, ...]], device: torch.device):
+    """Stack items, zero-padding to the largest size (padding is invalid input, so it has no loss).
+
+    Returns ``x`` (B, C, H, W) float32, ``target`` (B, T, H, W) float32 (T = 2, or 3 with boundary
+    labels) and ``valid`` (B, H, W) bool, on ``device``; an item's segmentation (if any) is not needed
+    past the augmentation and is dropped.
+    """
     H = max(it[0].shape[-2] for it in items)
     W = max(it[0].shape[-1] for it in items)
     x = np.zeros((len(items), items[0][0].shape[0], H, W), np.float32)
-    y = np.zeros((len(items), 2, H, W), np.float32)
+    y = np.zeros((len(items), items[0][1].shape[0], H, W), np.float32)
     v = np.zeros((len(items), H, W), bool)
-    for b, (xi, yi, vi) in enumerate(items):
+    for b, (xi, yi, vi, *_) in enumerate(items):
         h, w = xi.shape[-2:]
         x[b, :, :h, :w], y[b, :, :h, :w], v[b, :h, :w] = xi, yi, vi
     return torch.from_numpy(x).to(device), torch.from_numpy(y).to(device), torch.from_numpy(v).to(device)

@@ -6,7 +6,9 @@ What ``multicup evaluate-model`` measures (``docs/model.md``, "Measured figures"
    of the top ``top_percent`` % pixels and the IoU of the affordable mask at each predicted threshold,
    per scene and summarised, with the metric of the training's validation
    (:func:`multicup.training.metrics.affordance_scores`). Several folders are summarised each and
-   pooled (:func:`pool_figures`).
+   pooled (:func:`pool_figures`). A model with the boundary head also gets the boundary precision /
+   recall / F1 at 2 px tolerance against the segmentation's boundary labels
+   (:func:`multicup.training.metrics.boundary_matches`, counts pooled over the scenes).
 2. **Latency** of :func:`multicup.affordance.network.predict` at 320x240 and 640x480 on a random depth
    image, the median and minimum of ``runs`` timed runs after a warm-up (:func:`latency`), with the
    torch threads the caller set.
@@ -40,11 +42,12 @@ from multicup.datasets.files import read_intrinsics
 from multicup.datasets.synthetic import list_scenes, load_scene
 from multicup.errors import InputError
 from multicup.geometry.camera import Intrinsics
-from multicup.training.labels import scene_labels
-from multicup.training.metrics import affordance_scores
+from multicup.training.labels import scene_boundary, scene_labels
+from multicup.training.metrics import affordance_scores, boundary_matches, boundary_prf
 
 __all__ = [
     "FIGURES",
+    "boundary_summary",
     "evaluate_model",
     "heldout_figures",
     "latency",
@@ -85,6 +88,22 @@ def summarise(precision: Sequence[float | None], iou: dict[float, Sequence[float
     }
 
 
+def boundary_summary(per_scene: Sequence[dict[str, int]]) -> dict[str, Any]:
+    """Boundary figures of scenes from their :func:`~multicup.training.metrics.boundary_matches` counts.
+
+    Returns
+    -------
+    dict with ``precision``, ``recall``, ``f1`` (of the counts pooled over the scenes, see
+    :func:`~multicup.training.metrics.boundary_prf`), ``f1_mean`` / ``f1_min`` (per scene) and the
+    pooled ``counts``
+    """
+    pooled = {k: int(sum(c[k] for c in per_scene)) for k in ("pred", "pred_matched", "true", "true_matched")}
+    precision, recall, f1 = boundary_prf(pooled)
+    per_f1 = [boundary_prf(c)[2] for c in per_scene]
+    return {"precision": precision, "recall": recall, "f1": f1, "f1_mean": float(np.mean(per_f1)),
+            "f1_min": float(np.min(per_f1)), "counts": pooled}
+
+
 def _check_settings(top_percent: float, pred_thresholds: Sequence[float]) -> None:
     if not 0.0 < top_percent <= 100.0:
         raise InputError(f"top_percent must be in (0, 100], got {top_percent}")
@@ -121,7 +140,8 @@ def heldout_figures(
     dict
         :func:`summarise`'s figures, ``scenes`` (count) and ``per_scene`` (``precision``: list of float
         or None, aligned with the scenes; ``iou``: ``{str(threshold): list of float}``), so that folders
-        can be pooled.
+        can be pooled. With a boundary head also ``boundary`` (:func:`boundary_summary`) and
+        ``per_scene["boundary"]`` (the counts of each scene).
 
     Raises
     ------
@@ -138,6 +158,7 @@ def heldout_figures(
         raise InputError(f"no scenes (scene_XXXXX.npz + .json) in {str(scene_dir)!r}")
     prec: list[float | None] = []
     iou: dict[float, list[float]] = {t: [] for t in pred_thresholds}
+    counts: list[dict[str, int]] = []
     for p in paths:
         scene = load_scene(p)
         q, a = scene_labels(p, params, scene=scene)
@@ -148,8 +169,14 @@ def heldout_figures(
         prec.append(float(pr) if np.isfinite(pr) else None)  # None: no valid pixel to rank
         for t, v in zip(pred_thresholds, ious, strict=True):
             iou[t].append(v)
-    per_scene = {"precision": prec, "iou": {str(t): v for t, v in iou.items()}}
-    return summarise(prec, iou) | {"scenes": len(paths), "per_scene": per_scene}
+        if maps.boundary is not None:
+            counts.append(boundary_matches(maps.boundary, scene_boundary(p, params, scene=scene), valid=valid))
+    per_scene: dict[str, Any] = {"precision": prec, "iou": {str(t): v for t, v in iou.items()}}
+    out = summarise(prec, iou) | {"scenes": len(paths), "per_scene": per_scene}
+    if counts:
+        per_scene["boundary"] = counts
+        out["boundary"] = boundary_summary(counts)
+    return out
 
 
 def pool_figures(folders: Sequence[dict[str, Any]], pred_thresholds: Sequence[float]) -> dict[str, Any]:
@@ -160,7 +187,10 @@ def pool_figures(folders: Sequence[dict[str, Any]], pred_thresholds: Sequence[fl
         prec += r["per_scene"]["precision"]
         for t in pred_thresholds:
             iou[t] += r["per_scene"]["iou"][str(t)]
-    return summarise(prec, iou) | {"scenes": len(iou[pred_thresholds[0]])}
+    out = summarise(prec, iou) | {"scenes": len(iou[pred_thresholds[0]])}
+    if all("boundary" in r["per_scene"] for r in folders):
+        out["boundary"] = boundary_summary([c for r in folders for c in r["per_scene"]["boundary"]])
+    return out
 
 
 def latency(model: UNetPlusPlus, *, runs: int = 21, seed: int = 0) -> dict[str, dict[str, float]]:

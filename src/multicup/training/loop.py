@@ -24,9 +24,8 @@ from multicup.outputs import atomic_write_json
 from multicup.training.checkpoint import artifact_paths, read_checkpoint, same_settings, write_checkpoint
 from multicup.training.config import RECORD_FORMAT, RESUME_MAY_CHANGE, TrainConfig, TrainEvent, TrainResult
 from multicup.training.data import SceneDataset, collate, random_crop, random_flip, random_zoom, split_scenes
-from multicup.training.labels import LABEL_VERSION
-from multicup.training.metrics import masked_bce, soft_dice_loss
-from multicup.training.validation import validate
+from multicup.training.labels import BOUNDARY_LABEL_VERSION, LABEL_VERSION
+from multicup.training.validation import training_loss, validate
 from multicup.training.warm_start import init_model, widened_state, widens
 
 __all__ = ["train"]
@@ -66,7 +65,9 @@ def train(
         ``max_steps``, ``device`` and the zoom augmentation).
     init : path, optional
         Fine-tune: start from these weights (a :func:`multicup.affordance.network.save_model` file of
-        the same architecture) instead of a fresh initialisation. A checkpoint found by ``resume``
+        the same architecture, or one the run's widens: without the scale channel, the residual head
+        and / or the boundary head, see :func:`~multicup.training.warm_start.widens`) instead of a
+        fresh initialisation. A checkpoint found by ``resume``
         takes precedence (it already holds the fine-tuned weights).
     progress : callable(TrainEvent), optional
 
@@ -81,26 +82,28 @@ def train(
     ModelError
         If ``resume`` finds a checkpoint that is unreadable or from other settings.
     ConfigError
-        If ``config.train_only`` is ``"residual"`` with neither ``init`` nor a checkpoint to resume.
+        If ``config.train_only`` is ``"residual"`` or ``"boundary"`` with neither ``init`` nor a
+        checkpoint to resume.
     """
     weights_path, ckpt_path, record_path = artifact_paths(out)
-    if config.train_only == "residual" and init is None and not (resume and ckpt_path.is_file()):
-        raise ConfigError("train_only='residual' trains the residual head of existing weights: give init (--init WEIGHTS)")
+    head = config.train_only
+    if head != "all" and init is None and not (resume and ckpt_path.is_file()):
+        raise ConfigError(f"train_only={head!r} trains the {head} head of existing weights: give init (--init WEIGHTS)")
     device = torch.device(config.device)
     paths = list_scenes(data_dir)
     if not paths:
         raise InputError(f"no complete scenes (scene_XXXXX.npz + .json) in {str(data_dir)!r}")
     train_paths, val_paths = split_scenes(paths, config.val_fraction, config.seed)
     params = config.analytic
-    sc = config.model.scale_channel
-    train_data = SceneDataset(train_paths, params, config.model.depth_scale, sc)
-    val_data = SceneDataset(val_paths, params, config.model.depth_scale, sc)
+    sc, bd = config.model.scale_channel, config.model.boundary_head
+    train_data = SceneDataset(train_paths, params, config.model.depth_scale, sc, boundary=bd and config.boundary_weight > 0)
+    val_data = SceneDataset(val_paths, params, config.model.depth_scale, sc, boundary=bd)
 
     def label_progress(done: int, total: int) -> None:
         if progress:
             progress(TrainEvent("labels", 0, done, total))
 
-    SceneDataset(paths, params, config.model.depth_scale).prepare(label_progress)
+    SceneDataset(paths, params, config.model.depth_scale, boundary=bd).prepare(label_progress)
 
     model = init_model(config.model, config.seed).to(device)
     if init is not None:
@@ -112,10 +115,10 @@ def train(
                 f"init weights {str(init)!r} have architecture {start.config.model_dump()}, "
                 f"the run asks for {config.model.model_dump()}"
             )
-    if config.train_only == "residual":
+    if head != "all":  # the head alone: model.residual or model.boundary
         for p in model.parameters():
             p.requires_grad_(False)
-        for p in model.residual.parameters():
+        for p in getattr(model, head).parameters():
             p.requires_grad_(True)
     trainable = [p for p in model.parameters() if p.requires_grad]
     optimiser = torch.optim.Adam(trainable, lr=config.learning_rate, weight_decay=config.weight_decay)
@@ -157,6 +160,7 @@ def train(
         "data_dir": str(Path(data_dir).resolve()),
         "split": {"train": [p.name for p in train_paths], "val": [p.name for p in val_paths]},
         "label_version": LABEL_VERSION,
+        **({"boundary_label_version": BOUNDARY_LABEL_VERSION} if bd else {}),
         "environment": _environment(device),
         "weights": weights_path.name,
         "checkpoint": ckpt_path.name,
@@ -171,9 +175,9 @@ def train(
         rng = np.random.default_rng([config.seed, epoch])
         order = rng.permutation(len(train_data))
         model.train()
-        if config.train_only == "residual":  # the frozen part keeps its batch-norm statistics
+        if head != "all":  # the frozen part keeps its batch-norm statistics
             model.eval()
-            model.residual.train()
+            getattr(model, head).train()
         losses = []
         for b in range(n_batches):
             items = [
@@ -187,9 +191,7 @@ def train(
             x, y, v = collate(items, device)
             with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=config.bf16):
                 logits = model(x)
-            loss = masked_bce(logits, y, v)
-            if config.dice_weight > 0:
-                loss = loss + config.dice_weight * soft_dice_loss(logits, y, v)
+            loss = training_loss(logits, y, v, config)
             set_lr(step)
             optimiser.zero_grad(set_to_none=True)
             loss.backward()

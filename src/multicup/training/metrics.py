@@ -1,7 +1,9 @@
 """Losses and metrics of the affordance network.
 
 Losses on logits ``(B, 2, H, W)`` (quality, approachability) against the analytic labels over the valid
-pixels; metrics on the affordance ``quality x approachability`` as (H, W) arrays.
+pixels; metrics on the affordance ``quality x approachability`` as (H, W) arrays. For the boundary head:
+its loss (BCE, optionally + soft Dice, on the boundary logit) and the boundary precision / recall / F1
+at a 2 px tolerance (:func:`boundary_matches`, :func:`boundary_prf`).
 """
 
 from __future__ import annotations
@@ -11,10 +13,27 @@ import math
 import numpy as np
 import torch
 import torch.nn.functional as F
+from scipy import ndimage
 
 from multicup.errors import InputError
 
-__all__ = ["affordance_scores", "mask_iou", "masked_bce", "soft_dice_loss", "top_percent_precision"]
+__all__ = [
+    "BOUNDARY_THRESHOLD",
+    "BOUNDARY_TOLERANCE_PX",
+    "affordance_scores",
+    "boundary_loss",
+    "boundary_matches",
+    "boundary_prf",
+    "mask_iou",
+    "masked_bce",
+    "soft_dice_loss",
+    "top_percent_precision",
+]
+
+#: A predicted boundary pixel is one with probability above this.
+BOUNDARY_THRESHOLD = 0.5
+#: Pixels: a predicted boundary pixel is correct, and a true one recalled, within this distance of the other set.
+BOUNDARY_TOLERANCE_PX = 2.0
 
 
 def masked_bce(logits: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
@@ -151,3 +170,109 @@ def affordance_scores(
     """
     precision = top_percent_precision(pred, label, percent=top_percent, valid=valid)
     return precision, [mask_iou(pred, label, pred_threshold=t, valid=valid) for t in pred_thresholds]
+
+
+def boundary_loss(logit: torch.Tensor, target: torch.Tensor, valid: torch.Tensor, *, dice_weight: float = 0.0) -> torch.Tensor:
+    """Loss of the boundary head: BCE over the valid pixels, plus ``dice_weight`` x (1 - soft Dice).
+
+    Parameters
+    ----------
+    logit, target : (B, H, W) float; the boundary logit and the labels in {0, 1}
+    valid : (B, H, W) bool
+    dice_weight : float, >= 0; the soft Dice is per image over its valid pixels, averaged over the batch
+
+    Returns
+    -------
+    scalar tensor
+    """
+    loss = masked_bce(logit[:, None], target[:, None], valid)
+    if dice_weight > 0:
+        p = torch.sigmoid(logit.float())
+        t = target.float()
+        w = valid.float()
+        inter = (p * t * w).sum(dim=(1, 2))
+        denom = (p * w).sum(dim=(1, 2)) + (t * w).sum(dim=(1, 2))
+        loss = loss + dice_weight * (1.0 - (2.0 * inter + 1.0) / (denom + 1.0)).mean()
+    return loss
+
+
+def boundary_matches(
+    pred: np.ndarray,
+    label: np.ndarray,
+    *,
+    valid: np.ndarray | None = None,
+    threshold: float = BOUNDARY_THRESHOLD,
+    tolerance_px: float = BOUNDARY_TOLERANCE_PX,
+) -> dict[str, int]:
+    """Matched boundary pixels of one image at a distance tolerance (counts, so that images can be pooled).
+
+    A predicted boundary pixel (``pred > threshold``) is **correct** if a true boundary pixel
+    (``label > 0.5``) lies within ``tolerance_px`` of it (Euclidean distance between pixel centres,
+    inclusive); a true boundary pixel is **recalled** if a predicted one lies within ``tolerance_px``.
+    With ``valid``, only the valid pixels take part, in both sets.
+
+    Parameters
+    ----------
+    pred : (H, W) float, predicted boundary probability
+    label : (H, W) float or bool, boundary labels (e.g. :func:`multicup.affordance.boundaries.boundary_labels`)
+    valid : (H, W) bool, optional (default all pixels)
+    threshold : float, probability
+    tolerance_px : float, pixels, >= 0
+
+    Returns
+    -------
+    dict with ``pred`` (predicted pixels), ``pred_matched`` (of them correct), ``true`` (true pixels)
+    and ``true_matched`` (of them recalled); ints. See :func:`boundary_prf`.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> label = np.zeros((1, 10)); label[0, 2] = 1
+    >>> pred = np.zeros((1, 10)); pred[0, 4] = pred[0, 8] = 1
+    >>> boundary_matches(pred, label)
+    {'pred': 2, 'pred_matched': 1, 'true': 1, 'true_matched': 1}
+    """
+    pred = np.asarray(pred, dtype=np.float64)
+    label = np.asarray(label, dtype=np.float64)
+    if pred.ndim != 2 or pred.shape != label.shape:
+        raise InputError(f"pred and label must be equal (H, W) maps, got {pred.shape} and {label.shape}")
+    if not tolerance_px >= 0:
+        raise InputError(f"tolerance_px must be >= 0, got {tolerance_px!r}")
+    P = pred > threshold
+    T = label > 0.5
+    if valid is not None:
+        v = np.asarray(valid, bool)
+        if v.shape != pred.shape:
+            raise InputError(f"valid must be an (H, W) mask like pred {pred.shape}, got {v.shape}")
+        P, T = P & v, T & v
+
+    def near(target: np.ndarray) -> np.ndarray:
+        """Pixels within tolerance_px of a pixel of ``target`` (none when it is empty)."""
+        if not target.any():
+            return np.zeros(target.shape, bool)
+        return ndimage.distance_transform_edt(~target) <= tolerance_px
+
+    return {
+        "pred": int(P.sum()),
+        "pred_matched": int((P & near(T)).sum()),
+        "true": int(T.sum()),
+        "true_matched": int((T & near(P)).sum()),
+    }
+
+
+def boundary_prf(counts: dict[str, int]) -> tuple[float, float, float]:
+    """Precision, recall and F1 from (pooled) :func:`boundary_matches` counts.
+
+    Precision = ``pred_matched / pred`` (1.0 when nothing is predicted: nothing claimed wrongly),
+    recall = ``true_matched / true`` (1.0 when there is no true boundary), F1 = their harmonic mean (0.0
+    when both are 0). An untrained head that predicts no boundary scores (1.0, 0.0, 0.0).
+
+    Examples
+    --------
+    >>> boundary_prf({"pred": 4, "pred_matched": 3, "true": 6, "true_matched": 3})
+    (0.75, 0.5, 0.6)
+    """
+    precision = counts["pred_matched"] / counts["pred"] if counts["pred"] else 1.0
+    recall = counts["true_matched"] / counts["true"] if counts["true"] else 1.0
+    f1 = 2.0 * precision * recall / (precision + recall) if precision + recall > 0 else 0.0
+    return float(precision), float(recall), float(f1)

@@ -1,28 +1,63 @@
-"""Validation after each epoch: the loss and the figures on the validation split."""
+"""The loss of a batch (:func:`training_loss`) and the validation after each epoch: its loss and figures."""
 
 from __future__ import annotations
 
 import numpy as np
 import torch
 
-from multicup.affordance.network import UNetPlusPlus
+from multicup.affordance.network import BOUNDARY_CHANNEL, UNetPlusPlus
 from multicup.training.config import TrainConfig, TrainEvent
 from multicup.training.data import SceneDataset, collate
-from multicup.training.metrics import affordance_scores, masked_bce
+from multicup.training.metrics import (
+    affordance_scores,
+    boundary_loss,
+    boundary_matches,
+    boundary_prf,
+    masked_bce,
+    soft_dice_loss,
+)
 
-__all__ = ["validate"]
+__all__ = ["validate", "training_loss"]
+
+_COUNTS = ("pred", "pred_matched", "true", "true_matched")
+
+
+def training_loss(logits: torch.Tensor, y: torch.Tensor, v: torch.Tensor, config: TrainConfig, *, dice: bool = True) -> torch.Tensor:
+    """The loss of a batch: the affordance BCE (+ ``dice_weight`` x its soft Dice when ``dice``) and, with
+    ``boundary_weight > 0``, ``boundary_weight`` x the boundary loss (BCE + ``boundary_dice_weight`` x
+    soft Dice when ``dice``).
+
+    Parameters
+    ----------
+    logits : (B, O, H, W) float; y : (B, T, H, W) float (T = 3 with boundary labels); v : (B, H, W) bool
+    """
+    loss = masked_bce(logits[:, :2], y[:, :2], v)
+    if dice and config.dice_weight > 0:
+        loss = loss + config.dice_weight * soft_dice_loss(logits[:, :2], y[:, :2], v)
+    if config.boundary_weight > 0:
+        dw = config.boundary_dice_weight if dice else 0.0
+        loss = loss + config.boundary_weight * boundary_loss(logits[:, BOUNDARY_CHANNEL], y[:, BOUNDARY_CHANNEL], v, dice_weight=dw)
+    return loss
 
 
 def validate(model: UNetPlusPlus, data: SceneDataset, config: TrainConfig, device: torch.device, progress, epoch: int) -> dict[str, float]:
-    """Validation loss and metrics, averaged over the scenes (each scene whole, batch of 1)."""
+    """Validation loss and metrics, averaged over the scenes (each scene whole, batch of 1).
+
+    ``val_loss`` is the BCE part of :func:`training_loss` (no Dice terms): the affordance BCE, plus
+    ``boundary_weight`` x the boundary BCE when the run trains the head. With a boundary head (and
+    boundary labels in ``data``) also ``val_boundary_bce`` and the boundary precision / recall / F1 at
+    2 px tolerance (:func:`~multicup.training.metrics.boundary_matches`, pooled over the split).
+    """
     model.eval()
-    losses, precisions, ious = [], [], []
+    losses, precisions, ious, bces = [], [], [], []
+    counts = dict.fromkeys(_COUNTS, 0)
+    with_boundary = model.config.boundary_head and data.boundary
     with torch.inference_mode():
         for i in range(len(data)):
             x, y, v = collate([data.item(i)], device)
             with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=config.bf16):
                 logits = model(x)
-            losses.append(float(masked_bce(logits, y, v)))
+            losses.append(float(training_loss(logits, y, v, config, dice=False)))
             prob = torch.sigmoid(logits.float())[0].cpu().numpy()
             lab = y[0].cpu().numpy()
             valid = v[0].cpu().numpy()
@@ -33,12 +68,21 @@ def validate(model: UNetPlusPlus, data: SceneDataset, config: TrainConfig, devic
             )
             precisions.append(precision)
             ious.append(iou)
+            if with_boundary:
+                c = BOUNDARY_CHANNEL
+                bces.append(float(masked_bce(logits[:, c : c + 1], y[:, c : c + 1], v)))
+                for k, n in boundary_matches(prob[c], lab[c], valid=valid).items():
+                    counts[k] += n
             if progress:
                 progress(TrainEvent("val", epoch, i + 1, len(data), losses[-1]))
     finite = [p for p in precisions if np.isfinite(p)]
-    return {
+    out = {
         "val_loss": float(np.mean(losses)),
         # None (JSON null) when no validation image had a valid pixel
         f"val_precision_top{config.top_percent:g}pct": float(np.mean(finite)) if finite else None,
         "val_iou": float(np.mean(ious)),
     }
+    if with_boundary:
+        p, r, f1 = boundary_prf(counts)
+        out.update(val_boundary_bce=float(np.mean(bces)), val_boundary_precision=p, val_boundary_recall=r, val_boundary_f1=f1)
+    return out
