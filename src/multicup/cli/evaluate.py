@@ -7,6 +7,8 @@ import shlex
 import sys
 from pathlib import Path
 
+import numpy as np
+
 
 def register(sub) -> None:
     p = sub.add_parser("evaluate", help="pose accuracy of planned grasps on affordance datasets (Table 1)",
@@ -21,6 +23,9 @@ def register(sub) -> None:
     p.add_argument("--synthetic-affordance", default="model", choices=("model", "analytic"),
                    help="affordance of synthetic scenes (default: the shipped network)")
     p.add_argument("--limit", type=int, default=None, help="at most this many synthetic scenes")
+    p.add_argument("--noise-free", action="store_true",
+                   help="also evaluate every synthetic folder in the paper's SG-U-Net++ condition: planned on the "
+                        "noise-free depth (depth_clean), scored against the true surface (dataset synthetic-noise-free)")
     p.add_argument("--out", required=True, help="output folder for report.md, results.json, errors.png, overlays")
     p.set_defaults(func=run)
 
@@ -31,7 +36,7 @@ def run(args: argparse.Namespace) -> int:
     from multicup.errors import InputError
     from multicup.evaluation import sources
     from multicup.evaluation.report import write_report
-    from multicup.evaluation.table1 import evaluate
+    from multicup.evaluation.table1 import NOISE_FREE, evaluate
     from multicup.gripper import load_gripper
     from multicup.outputs import atomic_write_bytes
     from multicup.viz import plan_figure_png
@@ -44,6 +49,10 @@ def run(args: argparse.Namespace) -> int:
     modes = ["paper"] if args.no_refine else ["paper", "refined"] + (["search"] if args.refine_search else [])
     out = Path(args.out)
     loaded = []
+    synthetic_maps = None
+    boundary_matches = None
+    if "synthetic" in args.dataset:
+        from multicup.training.metrics import boundary_matches  # noqa: F811 (torch: only when needed)
     for ds, path in zip(args.dataset, args.path, strict=True):
         skipped: list[dict] = []
         if ds == "suction-fcn":
@@ -51,12 +60,17 @@ def run(args: argparse.Namespace) -> int:
         elif ds == "suctionnet":
             frames = sources.suctionnet_frames(path, skipped)
         else:
-            from multicup.affordance.source import compute_affordance
-
             src = args.synthetic_affordance
-            frames = sources.synthetic_frames(path, lambda d, K, T, src=src: compute_affordance(src, d, K, T)[0],
-                                              note=f"synthetic: our generator's scenes, affordance from the {src} backend, workspace = the bin and its contents (segmentation >= 0)",
-                                              limit=args.limit)
+            note = f"synthetic: our generator's scenes, affordance from the {src} backend, workspace = the bin and its contents (segmentation >= 0)"
+            maps = synthetic_maps or (synthetic_maps := _SyntheticMaps(src))
+            for name, noise_free in [(ds, False)] + ([(NOISE_FREE, True)] if args.noise_free else []):
+                frames = sources.synthetic_frames(
+                    path, maps.affordance, limit=args.limit, noise_free=noise_free, boundary_fn=maps.boundary,
+                    note=note + (", planned on the noise-free depth_clean (the paper's condition)" if noise_free else ""))
+                if not frames:
+                    raise InputError(f"no evaluable {ds} frame in {path}")
+                loaded.append((name, frames, skipped))
+            continue
         if not frames:
             raise InputError(f"no evaluable {ds} frame in {path}")
         loaded.append((ds, frames, skipped))
@@ -77,10 +91,48 @@ def run(args: argparse.Namespace) -> int:
         for ds, frames, skipped in loaded:
             res = evaluate(ds, frames, grippers, modes,
                            on_plan=lambda fr, g, mode, p, ds=ds: keep_overlay(ds, fr, g, mode, p),
-                           progress=lambda: bar.advance(task))
+                           progress=lambda: bar.advance(task), boundary_matches=boundary_matches)
             res.skipped.extend(skipped)
             results.append(res)
     command = "multicup evaluate " + " ".join(shlex.quote(a) for a in sys.argv[sys.argv.index("evaluate") + 1:]) if "evaluate" in sys.argv else "multicup evaluate ..."
     write_report(out, results, [g.name for g in grippers], modes, command, overlays)
     print(f"wrote {out / 'report.md'}, results.json, errors.png and {len(overlays)} overlays")
     return 0
+
+
+class _SyntheticMaps:
+    """The affordance and boundary maps of synthetic scenes from one source, the network loaded once.
+
+    ``affordance(depth, K, T)`` is what :func:`multicup.affordance.source.compute_affordance` gives for
+    the source; ``boundary(depth, K, T)`` the network's boundary map of the same depth (None for the
+    analytic backend and for models without the boundary head), from the same inference: the maps of
+    the last depth image are kept.
+    """
+
+    def __init__(self, source: str) -> None:
+        self.source = source
+        self._net = None
+        self._last: tuple = (None, None, None)
+
+    def _maps(self, depth, K, T):
+        if self._last[0] is not depth:
+            if self.source == "model":
+                from multicup.affordance.network import load_default_model, predict
+
+                self._net = self._net or load_default_model()
+                m = predict(self._net, depth, K)
+                # (what compute_affordance("model", ...) returns without a mask or background)
+                self._last = (depth, np.asarray(m.affordance, np.float32), getattr(m, "boundary", None))
+            else:
+                from multicup.affordance.source import compute_affordance
+
+                self._last = (depth, compute_affordance(self.source, depth, K, T)[0], None)
+        return self._last
+
+    def affordance(self, depth, K, T=None):
+        """(H, W) float32 affordance of ``depth``."""
+        return self._maps(depth, K, T)[1]
+
+    def boundary(self, depth, K, T=None):
+        """(H, W) float32 boundary probability of ``depth``, or None."""
+        return self._maps(depth, K, T)[2]

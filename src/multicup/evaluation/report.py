@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from multicup.evaluation.objects_report import boundary_rows, noise_free_section, object_rows, object_sections
 from multicup.evaluation.table1 import PAPER_TABLE1, TARGETS, EvalResult, summarise
 from multicup.outputs import atomic_write_bytes, atomic_write_json, atomic_write_text
 
@@ -56,7 +57,12 @@ def histogram_png(results: list[EvalResult], grippers: list[str], modes: list[st
 
 def write_report(out: Path, results: list[EvalResult], grippers: list[str], modes: list[str], command: str,
                  overlays: dict[str, str]) -> None:
-    """Write ``report.md``, ``errors.png`` and ``results.json`` into ``out`` (atomically)."""
+    """Write ``report.md``, ``errors.png`` and ``results.json`` into ``out`` (atomically).
+
+    Results with object counts, boundary matches or of the noise-free condition add their sections
+    (:mod:`multicup.evaluation.objects_report`) and the ``object_counts`` / ``boundary_head`` keys of
+    ``results.json``; without them the report is today's.
+    """
     lines = ["# Table 1: pose accuracy of planned multi-cup grasps", "", f"Command: `{command}`", "",
              "Per active cup of the top 20 ranked grasps of every frame: position error (Eq. 4, "
              "`| |cp - TCP| - d0 |`), orientation error (Eq. 3, `arccos(n_cp . n_g)`) and plane offset "
@@ -108,6 +114,7 @@ def write_report(out: Path, results: list[EvalResult], grippers: list[str], mode
                   "| Dataset | gripper | mode | orientation vs sensed cloud [deg] | orientation vs true surface [deg] | "
                   "position vs true surface [m] | plane offset vs true surface [m] |", "|---|---|---|---|---|---|---|"]
         lines += [truth_rows[k] for k in sorted(truth_rows)] + [""]
+    lines += noise_free_section(results, grippers, modes) + object_sections(results, grippers, modes)
     notes = [n for res in results for n in res.notes]
     skipped = [sk for res in results for sk in res.skipped]
     if notes or skipped:
@@ -117,5 +124,10 @@ def write_report(out: Path, results: list[EvalResult], grippers: list[str], mode
         lines += ["## Overlays (best grasp: large dots = active cups, small = disabled; orange = alternatives)", ""]
         lines += [f"![{name}]({path})" for name, path in overlays.items()] + [""]
     atomic_write_bytes(out / "errors.png", histogram_png(results, grippers, modes))
-    atomic_write_json(out / "results.json", {"command": command, "results": [r.to_dict() for r in results]})
+    record = {"command": command, "results": [r.to_dict() for r in results]}
+    if counts := object_rows(results, grippers, modes):
+        record["object_counts"] = counts
+    if boundary := boundary_rows(results):
+        record["boundary_head"] = boundary
+    atomic_write_json(out / "results.json", record)
     atomic_write_text(out / "report.md", "\n".join(lines))

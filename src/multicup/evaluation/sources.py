@@ -9,7 +9,7 @@ from typing import Callable
 import numpy as np
 
 from multicup.errors import InputError
-from multicup.evaluation.table1 import EvalFrame
+from multicup.evaluation.table1 import DEFAULT_LAYOUT, EvalFrame
 from multicup.geometry.planes import dominant_plane
 from multicup.geometry.transforms import apply_transform
 
@@ -93,10 +93,19 @@ def suctionnet_frames(path: str | Path, skipped: list[dict]) -> list[EvalFrame]:
     return frames
 
 
-def synthetic_frames(path: str | Path, affordance_fn: Callable, note: str, limit: int | None = None) -> list[EvalFrame]:
+def synthetic_frames(path: str | Path, affordance_fn: Callable, note: str, limit: int | None = None, *,
+                     noise_free: bool = False, boundary_fn: Callable | None = None) -> list[EvalFrame]:
     """Scenes of our generator (``multicup scenes generate``) with an affordance from ``affordance_fn``
     ``(depth, intrinsics, T_world_camera) -> (H, W)``, restricted to the bin and its contents (the
-    scene's segmentation >= 0; the ground around the bin is outside the workspace)."""
+    scene's segmentation >= 0; the ground around the bin is outside the workspace).
+
+    Every frame carries the scene's segmentation, its noise-free depth (for the object counts of
+    :mod:`multicup.evaluation.objects`) and its layout (the metadata's ``"layout"``, ``"drop"`` when
+    absent). With ``noise_free`` (the paper's SG-U-Net++ condition) the observation is the noise-free
+    ``depth_clean`` instead of the sensed ``depth``: the affordance, the plan and the metric cloud all
+    come from it. ``boundary_fn`` ``(depth, intrinsics, T_world_camera) -> (H, W) or None`` gives the
+    affordance source's object-boundary map (None: the source has none).
+    """
     from multicup.datasets.synthetic import list_scenes, load_scene
     from multicup.geometry.camera import Intrinsics
     from multicup.types import Observation
@@ -107,11 +116,15 @@ def synthetic_frames(path: str | Path, affordance_fn: Callable, note: str, limit
         sc = load_scene(p)
         H, W = sc.depth.shape
         intr = Intrinsics.from_matrix(sc.intrinsics, W, H)
-        obs = Observation(sc.depth, intr, sc.T_world_camera)
+        obs = Observation(sc.depth_clean if noise_free else sc.depth, intr, sc.T_world_camera)
         # the workspace: the bin and what is in it (segmentation >= 0), not the ground around it, as a
         # cell's --mask would be (the real frames get the same from background subtraction / the table plane)
         workspace = sc.segmentation >= 0
         aff = np.where(workspace, affordance_fn(obs.depth, intr, obs.T_world_camera), 0.0).astype(np.float32)
+        boundary = boundary_fn(obs.depth, intr, obs.T_world_camera) if boundary_fn is not None else None
         frames.append(EvalFrame(Path(p).stem, obs, aff, obs.depth, (obs.depth > 0) & workspace, note,
-                                truth_depth=np.where(workspace, sc.depth_clean, 0.0).astype(np.float32)))
+                                truth_depth=np.where(workspace, sc.depth_clean, 0.0).astype(np.float32),
+                                segmentation=np.asarray(sc.segmentation), surface_depth=np.asarray(sc.depth_clean),
+                                layout=str(sc.metadata.get("layout", DEFAULT_LAYOUT)),
+                                boundary=None if boundary is None else np.asarray(boundary, np.float32)))
     return frames

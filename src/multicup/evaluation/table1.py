@@ -2,11 +2,16 @@
 
 For each frame of a dataset, each gripper and each planner mode ("paper": ``PlannerConfig.paper()``,
 no refinement; "refined": the default planner), the top 20 ranked grasps (best + 19 alternatives) are
-scored per active cup with :mod:`multicup.evaluation.metrics`.
+scored per active cup with :mod:`multicup.evaluation.metrics`. Frames with a true segmentation
+(synthetic scenes) also get the true objects under each grasp's active cups
+(:mod:`multicup.evaluation.objects`), and frames with a predicted boundary map the boundary head's
+matches against the segmentation's boundary labels.
 """
 
 from __future__ import annotations
 
+import functools
+import inspect
 import time
 from dataclasses import dataclass, field
 from typing import Callable, Iterable
@@ -16,6 +21,7 @@ from scipy.spatial import cKDTree
 
 from multicup.config import PlannerConfig
 from multicup.evaluation.metrics import grasp_errors, mean_sd
+from multicup.evaluation.objects import grasp_object_counts, labelled_surface
 from multicup.geometry.transforms import apply_transform
 from multicup.gripper import GripperSpec
 from multicup.planner.pipeline import plan
@@ -30,6 +36,8 @@ PAPER_TABLE1 = {
     ("synthetic", "two-cup"): (2.88e-3, 0.18e-4, 2.85, 10.2),
     ("synthetic", "four-cup"): (2.30e-3, 0.07e-4, 2.68, 8.07),
 }
+#: The paper's synthetic rows are its noise-free condition: shown beside ``--noise-free`` too.
+PAPER_TABLE1 |= {("synthetic-noise-free", g): PAPER_TABLE1["synthetic", g] for g in ("two-cup", "four-cup")}
 #: The figures the refined planner must reach (position m, orientation deg, plane offset m), issue 4.
 TARGETS = {"suction-fcn": (3.1e-3, 2.3, 2e-3), "suctionnet": (3.8e-3, 2.3, 2e-3), "synthetic": (1.0e-3, 2.0, 2e-3)}
 #: The lateral search of ``multicup.planner.refine`` as evaluated (``--refine-search``): half a voxel each
@@ -39,6 +47,13 @@ MODES = {"paper": PlannerConfig.paper, "refined": PlannerConfig, "search": lambd
 N_EVALUATED = 20
 #: Per-cup errors also measured against the noise-free surface where a frame has one.
 TRUE_KEYS = ("position_error_m", "orientation_error_deg", "plane_offset_m")
+#: The dataset name of synthetic scenes in the paper's SG-U-Net++ condition (``--noise-free``: planned on
+#: ``depth_clean``, scored against it).
+NOISE_FREE = "synthetic-noise-free"
+#: Issue 14's figures in that condition, against the true surface: (position m, orientation deg).
+NOISE_FREE_TARGETS = (0.3e-3, 1.0)
+#: The layout of a synthetic scene whose metadata has no ``"layout"`` (scenes made before ``--layout``).
+DEFAULT_LAYOUT = "drop"
 
 
 @dataclass(frozen=True)
@@ -55,6 +70,12 @@ class EvalFrame:
     note : str, how the affordance was obtained
     truth_depth : (H, W) float32, metres, or None: the noise-free depth (synthetic scenes); when given,
         every cup is also scored against the true surface (the ``*_true`` keys of the cup rows)
+    segmentation : (H, W) int, or None: the true segmentation (-1 background, 0 bin, k >= 1 object k);
+        when given with ``surface_depth``, every grasp gets its true object counts
+    surface_depth : (H, W) float32, metres, or None: the full noise-free depth the footprint rule reads
+        (``depth_clean``, not restricted to the workspace)
+    layout : str or None: the scene layout (``drop``, ``packed``, ``mixed``) of a synthetic scene
+    boundary : (H, W) float32 in [0, 1], or None: the affordance source's object-boundary probability
     """
 
     name: str
@@ -64,6 +85,10 @@ class EvalFrame:
     region: np.ndarray
     note: str = ""
     truth_depth: np.ndarray | None = None
+    segmentation: np.ndarray | None = None
+    surface_depth: np.ndarray | None = None
+    layout: str | None = None
+    boundary: np.ndarray | None = None
 
 
 @dataclass
@@ -76,10 +101,36 @@ class EvalResult:
     notes: list[str] = field(default_factory=list)
     grasps: list[dict] = field(default_factory=list)
     cups: list[dict] = field(default_factory=list)
+    #: frame -> layout, for the frames that have one (synthetic scenes)
+    layouts: dict[str, str] = field(default_factory=dict)
+    #: per frame with a boundary map: ``{"frame", "pred", "pred_matched", "true", "true_matched"}``
+    boundary: list[dict] = field(default_factory=list)
 
     def to_dict(self) -> dict:
-        return {"dataset": self.dataset, "frames": self.frames, "skipped": self.skipped, "notes": self.notes,
-                "grasps": self.grasps, "cups": self.cups}
+        """The record; ``layouts`` and ``boundary`` only when present, so older records keep their keys."""
+        out = {"dataset": self.dataset, "frames": self.frames, "skipped": self.skipped, "notes": self.notes,
+               "grasps": self.grasps, "cups": self.cups}
+        if self.layouts:
+            out["layouts"] = self.layouts
+        if self.boundary:
+            out["boundary"] = self.boundary
+        return out
+
+
+@functools.lru_cache(maxsize=None)
+def _plan_takes(name: str) -> bool:
+    return name in inspect.signature(plan).parameters
+
+
+def plan_frame(frame: EvalFrame, gripper: GripperSpec, config: PlannerConfig) -> Plan:
+    """The one place the evaluation calls the planner.
+
+    The frame's boundary map goes to the planner as ``boundary=`` once the planner takes one (issue 14
+    item 2); until then, and for frames without a map, the call is today's.
+    """
+    if frame.boundary is not None and _plan_takes("boundary"):
+        return plan(frame.observation, frame.affordance, gripper, config, boundary=frame.boundary)
+    return plan(frame.observation, frame.affordance, gripper, config)
 
 
 def evaluate(
@@ -89,13 +140,31 @@ def evaluate(
     modes: list[str],
     on_plan: Callable[[EvalFrame, GripperSpec, str, Plan], None] | None = None,
     progress: Callable[[], None] | None = None,
+    boundary_matches: Callable[..., dict] | None = None,
 ) -> EvalResult:
-    """Plan on every frame with every gripper and mode; score the top 20 grasps per active cup."""
+    """Plan on every frame with every gripper and mode; score the top 20 grasps per active cup.
+
+    ``boundary_matches(pred, label, valid=...) -> {"pred", "pred_matched", "true", "true_matched"}``
+    (:func:`multicup.training.metrics.boundary_matches`, passed in by the CLI: ``evaluation`` may not
+    import ``training``) scores the boundary map of each frame that has one and a segmentation, against
+    :func:`multicup.affordance.boundaries.boundary_labels` over the valid depth pixels.
+    """
     res = EvalResult(dataset)
     for fr in frames:
         res.frames.append(fr.name)
         if fr.note and fr.note not in res.notes:
             res.notes.append(fr.note)
+        if fr.layout is not None:
+            res.layouts[fr.name] = fr.layout
+        surface = None
+        if fr.segmentation is not None and fr.surface_depth is not None:
+            surface = labelled_surface(fr.surface_depth, fr.segmentation, fr.observation.intrinsics,
+                                       fr.observation.T_world_camera)
+        if fr.segmentation is not None and fr.boundary is not None and boundary_matches is not None:
+            from multicup.affordance.boundaries import boundary_labels
+
+            counts = boundary_matches(fr.boundary, boundary_labels(fr.segmentation), valid=fr.observation.depth > 0)
+            res.boundary.append({"frame": fr.name, **{k: int(v) for k, v in counts.items()}})
         cloud = fr.observation.intrinsics.unproject(fr.observation.depth)
         pts = apply_transform(fr.observation.T_world_camera, cloud[fr.region & (fr.observation.depth > 0)])
         tree = cKDTree(pts)
@@ -107,7 +176,7 @@ def evaluate(
         for g in grippers:
             for mode in modes:
                 t0 = time.perf_counter()
-                p = plan(fr.observation, fr.affordance, g, MODES[mode]())
+                p = plan_frame(fr, g, MODES[mode]())
                 t_plan = time.perf_counter() - t0
                 grasps = ([p.best] if p.best else []) + p.alternatives[: N_EVALUATED - 1]
                 err = grasp_errors(grasps, pts, g.cups, g.cup_radius_m, tree)
@@ -118,6 +187,10 @@ def evaluate(
                         "n_objects": gr.n_objects, "n_active": int(gr.active_cups.sum()),
                         "refined": gr.refined, "plan_time_s": t_plan,
                     })
+                    if surface is not None:
+                        res.grasps[-1]["objects"] = grasp_object_counts(
+                            gr, fr.segmentation, fr.observation.intrinsics, fr.observation.T_world_camera,
+                            surface, g.cup_radius_m)
                 if not grasps:
                     res.grasps.append({"frame": fr.name, "gripper": g.name, "mode": mode, "rank": -1,
                                        "plan_mode": p.mode, "plan_time_s": t_plan})
