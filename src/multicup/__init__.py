@@ -11,10 +11,10 @@ from multicup.errors import ConfigError, EncodingError, InputError, ModelError, 
 from multicup.geometry.camera import Intrinsics
 from multicup.gripper import GripperSpec, load_gripper
 from multicup.planner.pipeline import plan
-from multicup.types import Candidates, CheckDiagnostics, Grasp, Observation, Plan, ScoreTerms, SingleCupTerms
+from multicup.types import Candidates, CheckDiagnostics, Grasp, ObjectMap, Observation, Plan, ScoreTerms, SingleCupTerms
 
 __all__ = [
     "plan", "load_gripper", "GripperSpec", "PlannerConfig", "Observation", "Intrinsics", "Plan", "Grasp",
-    "ScoreTerms", "SingleCupTerms", "CheckDiagnostics", "Candidates", "MulticupError", "InputError", "ConfigError", "EncodingError", "ModelError",
+    "ObjectMap", "ScoreTerms", "SingleCupTerms", "CheckDiagnostics", "Candidates", "MulticupError", "InputError", "ConfigError", "EncodingError", "ModelError",
 ]
 __version__ = "0.1.0"

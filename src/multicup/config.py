@@ -78,6 +78,14 @@ class PlannerConfig(BaseModel):
         Beyond the paper: add ``J_align`` to ``J``, preferring contacts that face the gripper squarely.
     normal_step_px, normal_window_px : int, pixels
         Image-space normal estimation (central-difference half step, smoothing window).
+    boundary_threshold : float in [0, 1]
+        Beyond the paper: with an object-boundary map given to the planner (``plan(..., boundary=)``,
+        the network's boundary head), the clustering also cuts its regions where the boundary
+        probability exceeds this. 1.0 never cuts (paper mode). Default 0.5 until chosen on validation
+        scenes.
+    merge_across_gaps : bool
+        Beyond the paper: regions on one plane across a gap of missing depth merge into one object
+        (the rule: :func:`multicup.planner.gaps.merge_across_gaps`); off in paper mode.
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -109,13 +117,16 @@ class PlannerConfig(BaseModel):
     rank_normal_alignment: bool = True
     normal_step_px: int = Field(2, ge=1)
     normal_window_px: int = Field(5, ge=1)
+    boundary_threshold: float = Field(0.5, ge=0, le=1)
+    merge_across_gaps: bool = True
 
     @classmethod
     def paper(cls, **overrides) -> "PlannerConfig":
         """The paper-faithful configuration: decimal encoding, full gamma circle, the paper's ranking order,
-        no disabled-cup check, no refinement."""
+        no disabled-cup check, no refinement, and the paper's clustering (no boundary cut, no merge
+        across gaps of missing depth)."""
         base = dict(encoding="decimal", disabled_cup_check=False, exploit_symmetry=False, prefer_more_cups=False,
-                    refine=False, rank_normal_alignment=False)
+                    refine=False, rank_normal_alignment=False, boundary_threshold=1.0, merge_across_gaps=False)
         base.update(overrides)
         return make_config(**base)
 

@@ -1,9 +1,10 @@
-"""Core value types: the observation, candidates, grasps (with their score terms and check diagnostics)
-and the plan (frozen, shape-checked)."""
+"""Core value types: the observation, the object map, candidates, grasps (with their score terms and check
+diagnostics) and the plan (frozen, shape-checked)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
@@ -41,6 +42,85 @@ class Observation:
     def shape(self) -> tuple[int, int]:
         """``(H, W)``."""
         return self.intrinsics.shape
+
+
+#: Where an :class:`ObjectMap` came from: the planner's clustering or the user's instance labels.
+ObjectSource = Literal["clustering", "instances"]
+
+
+@dataclass(frozen=True, eq=False)
+class ObjectMap:
+    """Which object each affordable pixel lies on: the paper's ``M_label`` with its per-object statistics
+    (``M_dist`` from the centres, ``M_orient`` the axes). Made by the planner
+    (:mod:`multicup.planner.objects`); read by the ranking (Eq. 9-11), ``plan.json`` and the plot.
+
+    Attributes
+    ----------
+    labels : (H, W) int32, object index ``0 .. L-1`` of each affordable pixel, -1 = no object (not
+        affordable, or an affordable pixel that no region / instance claims)
+    centres : (L, 3) float64, metres, world frame, mean affordable point of each object
+    axes : (L, 3) float64, unit, world frame, long axis of each object's affordable points in the
+        plane perpendicular to their mean normal (``M_orient``)
+    sizes : (L,) int64, affordable pixels per object
+    source : "clustering" (regions of affordable pixels cut at depth jumps, creases and, when given,
+        the boundary map) or "instances" (the user's instance label image)
+    instance_ids : (L,) int64, the user's label of each object (source "instances"), or None
+    """
+
+    labels: np.ndarray
+    centres: np.ndarray
+    axes: np.ndarray
+    sizes: np.ndarray
+    source: ObjectSource = "clustering"
+    instance_ids: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        L = self.centres.shape[0]
+        if self.labels.ndim != 2 or self.labels.dtype != np.int32:
+            raise ValueError(f"ObjectMap.labels must be (H, W) int32, got {self.labels.dtype} {self.labels.shape}")
+        if self.centres.shape != (L, 3) or self.axes.shape != (L, 3) or self.sizes.shape != (L,):
+            raise ValueError(f"ObjectMap: centres {self.centres.shape}, axes {self.axes.shape} and sizes "
+                             f"{self.sizes.shape} must be (L, 3), (L, 3), (L,)")
+        if self.instance_ids is not None and self.instance_ids.shape != (L,):
+            raise ValueError(f"ObjectMap.instance_ids must be ({L},), got {self.instance_ids.shape}")
+        if self.source not in ("clustering", "instances"):
+            raise ValueError(f"ObjectMap.source must be 'clustering' or 'instances', got {self.source!r}")
+
+    @property
+    def n_objects(self) -> int:
+        """``L``, the number of objects."""
+        return int(self.centres.shape[0])
+
+    #: The former ``Clusters`` names: ``label_map`` (the paper's ``M_label``) and ``n_clusters``.
+    @property
+    def label_map(self) -> np.ndarray:
+        """``labels`` under the paper's name ``M_label``."""
+        return self.labels
+
+    @property
+    def n_clusters(self) -> int:
+        """``n_objects`` (the former ``Clusters`` name)."""
+        return self.n_objects
+
+    def distance_map(self, cloud_world: np.ndarray) -> np.ndarray:
+        """``M_dist``: (H, W) float64 metres from each labelled point to its object centre (NaN elsewhere).
+
+        Parameters
+        ----------
+        cloud_world : (H, W, 3) float, metres, world frame
+        """
+        out = np.full(self.labels.shape, np.nan)
+        m = self.labels >= 0
+        out[m] = np.linalg.norm(cloud_world[m] - self.centres[self.labels[m]], axis=1)
+        return out
+
+    def summary(self) -> dict:
+        """The ``objects`` entry of ``plan.json``: ``source``, ``count`` and, for instances, ``instance_ids``
+        (the user's label of each object index that ``contact_labels`` refer to)."""
+        out: dict = {"source": self.source, "count": self.n_objects}
+        if self.instance_ids is not None:
+            out["instance_ids"] = [int(x) for x in self.instance_ids]
+        return out
 
 
 @dataclass(frozen=True)
@@ -150,7 +230,7 @@ class Grasp:
     cup_centers : (K, 3) float64
     active_cups : (K,) bool
     n_objects : int, distinct contact labels of the active cups
-    contact_labels : tuple of int, cluster label under each active cup (in cup order)
+    contact_labels : tuple of int, object index (:class:`ObjectMap`) under each active cup (in cup order)
     score : float, ``J`` of a multi-cup grasp, the affordance of a single-cup one (higher is better)
     terms : ScoreTerms (multi-cup), SingleCupTerms (single-cup) or None (a grasp made by hand)
     diagnostics : CheckDiagnostics or None, the exact checks' errors of the returned pose (None for an
@@ -228,6 +308,8 @@ class Plan:
     gripper : str
     T_world_camera : (4, 4) float64
     frame : str, the frame positions are given in ("world")
+    objects : ObjectMap or None, the object map the multi-cup grasps were ranked with (None when none
+        was made: no affordable pixel, or ``single_cup_only``); ``contact_labels`` index its objects
     """
 
     mode: str
@@ -238,6 +320,7 @@ class Plan:
     gripper: str
     T_world_camera: np.ndarray
     frame: str = "world"
+    objects: ObjectMap | None = None
 
     def to_dict(self) -> dict:
         """The ``plan.json`` layout."""
@@ -250,4 +333,5 @@ class Plan:
             "alternatives": [g.to_dict() for g in self.alternatives],
             "counts": {k: int(v) for k, v in self.counts.items()},
             "timing_ms": {k: float(v) for k, v in self.timing_ms.items()},
+            "objects": self.objects.summary() if self.objects is not None else None,
         }

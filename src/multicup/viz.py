@@ -23,6 +23,8 @@ def plan_figure_png(
     background: np.ndarray | None = None,
     title: str | None = None,
     n_alternatives: int = 5,
+    *,
+    show_objects: bool = False,
 ) -> bytes:
     """Render the plan over the affordance map and return PNG bytes.
 
@@ -32,6 +34,7 @@ def plan_figure_png(
     affordance : (H, W) float in [0, 1]
     intrinsics : Intrinsics of the image
     background : (H, W) depth in metres or (H, W, 3) uint8 colour, drawn under the affordance
+    show_objects : bool, outline the objects of ``plan.objects`` (where it has any)
     """
     import matplotlib
 
@@ -49,6 +52,10 @@ def plan_figure_png(
         else:
             ax.imshow(bg)
     ax.imshow(np.ma.masked_less(affordance, 0.05), cmap="viridis", alpha=0.6, vmin=0, vmax=1)
+    if show_objects and plan.objects is not None and plan.objects.n_objects:
+        edges = object_outlines(plan.objects.labels)
+        ax.imshow(np.ma.masked_where(~edges, edges.astype(np.float32)), cmap="autumn", vmin=0, vmax=1,
+                  alpha=0.9, interpolation="nearest")
     T = plan.T_world_camera
     for alt in plan.alternatives[:n_alternatives][::-1]:
         vu = _project(alt.cup_centers, intrinsics, T)
@@ -75,6 +82,18 @@ def plan_figure_png(
     fig.savefig(buf, format="png")
     plt.close(fig)
     return buf.getvalue()
+
+
+def object_outlines(labels: np.ndarray) -> np.ndarray:
+    """Outline pixels of an object map: (H, W) int labels (-1 = none) -> (H, W) bool, the labelled pixels
+    with a 4-neighbour of another label (or of none)."""
+    lab = np.asarray(labels)
+    out = np.zeros(lab.shape, bool)
+    for a, b in ((np.s_[:, :-1], np.s_[:, 1:]), (np.s_[:-1], np.s_[1:])):
+        diff = lab[a] != lab[b]
+        out[a] |= diff & (lab[a] >= 0)
+        out[b] |= diff & (lab[b] >= 0)
+    return out
 
 
 def affordance_png(affordance: np.ndarray) -> bytes:

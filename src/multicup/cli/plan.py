@@ -27,6 +27,8 @@ def planner_config(args: argparse.Namespace):
     kw = dict(backend=args.backend, device=args.device, affordance_threshold=args.affordance_threshold)
     if args.encoding is not None:
         kw["encoding"] = args.encoding
+    if getattr(args, "no_merge_across_gaps", False):
+        kw["merge_across_gaps"] = False
     return PlannerConfig.paper(**kw) if args.paper else make_config(**kw)
 
 
@@ -45,6 +47,9 @@ def register(sub) -> None:
     p.add_argument("--mask", default=None, help="workspace (bin region) mask: .png or .npy, non-zero = inside")
     p.add_argument("--background", default=None, help="depth of the empty bin (same format and scale as --depth): pixels within 2 cm of it are not affordable")
     p.add_argument("--color", default=None, help="optional colour image drawn under the overlay")
+    p.add_argument("--instances", default=None, help="instance label image from your own segmenter: .png (8/16-bit) or integer .npy of the depth's shape, 0 = no object; defines the objects instead of the clustering")
+    p.add_argument("--no-merge-across-gaps", action="store_true", help="do not merge regions on one plane across gaps of missing depth (the paper's clustering; --paper implies it)")
+    p.add_argument("--show-objects", action="store_true", help="draw the object map's outlines in plan.png")
     p.add_argument("--out", required=True, help="output folder")
     add_planner_options(p)
     p.set_defaults(func=run)
@@ -55,7 +60,8 @@ def load_inputs(args: argparse.Namespace):
 
     Returns
     -------
-    observation, affordance (H, W) float32, description of the affordance source
+    observation, affordance (H, W) float32, description of the affordance source, instances (H, W) int64
+    or None (``--instances``; read before the affordance is computed, so a bad file fails fast)
     """
     from multicup.datasets.affordance_source import BACKENDS, compute_affordance
     from multicup.datasets.files import read_camera_pose, read_depth, read_intrinsics, read_workspace
@@ -67,24 +73,33 @@ def load_inputs(args: argparse.Namespace):
     intr = read_intrinsics(args.intrinsics, W, H)
     T = read_camera_pose(args.camera_pose) if args.camera_pose else default_T_world_camera()
     obs = Observation(depth, intr, T)
+    instances = None
+    if getattr(args, "instances", None):
+        from multicup.datasets.files import read_instances
+
+        instances = read_instances(args.instances, depth.shape)
     mask, background = read_workspace(args.mask, args.background, depth.shape, args.depth_scale)
     if args.weights and args.affordance != "model":
         raise InputError("--weights applies to --affordance model only")
     if args.affordance not in BACKENDS and not Path(args.affordance).exists():
         raise InputError(f"affordance file not found: {args.affordance} (or use 'model' or 'analytic')")
     aff, desc = compute_affordance(args.affordance, obs.depth, intr, T, mask, background, args.weights)
-    return obs, aff, desc
+    return obs, aff, desc, instances
 
 
-def write_plan_outputs(out: Path, plan, affordance: np.ndarray, intrinsics, background=None, extra: dict | None = None) -> None:
-    """Write plan.json and plan.png atomically (a failure leaves earlier files untouched)."""
+def write_plan_outputs(out: Path, plan, affordance: np.ndarray, intrinsics, background=None, extra: dict | None = None,
+                       *, show_objects: bool = False) -> None:
+    """Write plan.json and plan.png atomically (a failure leaves earlier files untouched); with
+    ``show_objects`` the plot outlines the plan's object map."""
     from multicup.outputs import atomic_write_bytes, atomic_write_json
     from multicup.viz import plan_figure_png
 
-    png = plan_figure_png(plan, affordance, intrinsics, background)
+    png = plan_figure_png(plan, affordance, intrinsics, background, show_objects=show_objects)
     data = plan.to_dict()
+    objects = data.pop("objects")
     if extra:
         data.update(extra)
+    data["objects"] = objects  # last: the keys before it are those of plan.json before the object map
     atomic_write_bytes(out / "plan.png", png)
     atomic_write_json(out / "plan.json", data)
 
@@ -112,16 +127,16 @@ def run(args: argparse.Namespace) -> int:
 
     gripper = load_gripper(args.gripper)
     cfg = planner_config(args)
-    obs, aff, aff_desc = load_inputs(args)
+    obs, aff, aff_desc, instances = load_inputs(args)
     background = None
     if args.color:
         from multicup.datasets.files import read_color
 
         background = read_color(args.color, obs.shape)
-    result = run_plan(obs, aff, gripper, cfg)
+    result = run_plan(obs, aff, gripper, cfg, instances=instances)
     out = Path(args.out)
     write_plan_outputs(out, result, aff, obs.intrinsics, background if background is not None else obs.depth,
-                       extra={"affordance_source": aff_desc})
+                       extra={"affordance_source": aff_desc}, show_objects=args.show_objects)
     console = Console(stderr=False)
     console.print(f"affordance: {aff_desc}", highlight=False)
     for line in summary_lines(result):

@@ -22,6 +22,9 @@ affordance
     share one integer scale factor (the Suction FCN output is at 1/8); anything else is an error.
 mask
     ``.png`` or ``.npy``; non-zero = inside.
+instances
+    ``.png`` (8- or 16-bit greyscale or palette, e.g. a GraspNet / SuctionNet ``label/*.png``) or ``.npy``
+    (an integer array): the label of each pixel's object, 0 = no object, of the depth's shape.
 """
 
 from __future__ import annotations
@@ -251,3 +254,36 @@ def read_workspace(
         if background.shape != tuple(shape):
             raise InputError(f"background {background_path} is {background.shape}, the depth is {tuple(shape)}")
     return mask, background
+
+
+def read_instances(path: str | Path, shape: tuple[int, int]) -> np.ndarray:
+    """Read an instance label image of ``shape`` = (H, W): (H, W) int64, 0 = no object, k >= 1 = object k.
+
+    Parameters
+    ----------
+    path : .png (8- or 16-bit single channel, or a palette image: the palette indices) or .npy (integer)
+    shape : (H, W), the depth's; a label image is never resized
+
+    Raises
+    ------
+    InputError
+        Missing or unreadable file, an unsupported type, a colour image, a float or bool array, a shape
+        other than ``shape``, or negative labels.
+    """
+    p = _existing(path, "instances")
+    suffix = p.suffix.lower()
+    if suffix == ".npy":
+        arr = _read_npy(p, "instances")
+    elif suffix == ".png":
+        arr = _read_image(p, "instances")
+    else:
+        raise InputError(f"instances {p}: unsupported file type {suffix!r} (use .png or .npy)")
+    if arr.ndim != 2:
+        raise InputError(f"instances {p} must be a single-channel label image, got shape {arr.shape}")
+    if arr.dtype == bool or not np.issubdtype(arr.dtype, np.integer):
+        raise InputError(f"instances {p} must hold integer labels (0 = no object), got dtype {arr.dtype}")
+    if arr.shape != tuple(shape):
+        raise InputError(f"instances {p} is {arr.shape[0]}x{arr.shape[1]}, the depth is {shape[0]}x{shape[1]}")
+    if arr.size and int(arr.min()) < 0:
+        raise InputError(f"instances {p} has negative labels (min {int(arr.min())}); 0 = no object")
+    return arr.astype(np.int64)

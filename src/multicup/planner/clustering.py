@@ -1,49 +1,29 @@
 """Clustering of affordable points into per-object regions (paper Sec. 5.8, Fig. 6).
 
 Affordable pixels are grouped into 4-connected image regions that do not cross a depth jump or a
-normal crease. Each cluster gets a centre (mean 3-D point) and an orientation (the long axis of its
-points in the plane perpendicular to its mean normal). The paper's label / distance / orientation maps
-are :attr:`Clusters.label_map`, :meth:`Clusters.distance_map` and :attr:`Clusters.axes`.
+normal crease and, beyond the paper when a boundary map is given, a pixel whose object-boundary
+probability exceeds the threshold; beyond the paper too, regions on one plane across a gap of missing
+depth merge (:mod:`multicup.planner.gaps`). Each region gets a centre (mean 3-D point) and an
+orientation (the long axis of its points in the plane perpendicular to its mean normal). The paper's
+label / distance / orientation maps are :attr:`multicup.types.ObjectMap.labels`,
+:meth:`~multicup.types.ObjectMap.distance_map` and :attr:`~multicup.types.ObjectMap.axes`.
 """
 
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage
 
 from multicup.geometry.edges import mark_pairs, neighbour_pairs
 from multicup.geometry.transforms import apply_rotation, apply_transform
+from multicup.types import ObjectMap
 
+#: The former name of the clustering's result (one object-map type serves clustering and instances).
+Clusters = ObjectMap
 
-@dataclass(frozen=True)
-class Clusters:
-    """Affordable regions.
-
-    Attributes
-    ----------
-    label_map : (H, W) int32, cluster label per pixel, -1 outside the affordable mask (``M_label``)
-    centres : (L, 3) float64, metres, world, cluster centres
-    axes : (L, 3) float64, unit, world, long axis of each cluster (``M_orient``)
-    sizes : (L,) int64, pixels per cluster
-    """
-
-    label_map: np.ndarray
-    centres: np.ndarray
-    axes: np.ndarray
-    sizes: np.ndarray
-
-    @property
-    def n_clusters(self) -> int:
-        return int(self.centres.shape[0])
-
-    def distance_map(self, cloud_world: np.ndarray) -> np.ndarray:
-        """``M_dist``: (H, W) float64 metres from each clustered point to its cluster centre (NaN elsewhere)."""
-        out = np.full(self.label_map.shape, np.nan)
-        m = self.label_map >= 0
-        out[m] = np.linalg.norm(cloud_world[m] - self.centres[self.label_map[m]], axis=1)
-        return out
+#: Pixels: how far a boundary-cut pixel left unlabelled by the two growth steps may lie from the region
+#: it joins (the nearest); further ones stay without an object.
+CUT_FILL_PX = 8.0
 
 
 #: Pixels around the affordable pixels' bounding box that the regions may grow through.
@@ -70,7 +50,10 @@ def cluster_affordable(
     crease_deg: float = 25.0,
     margin_px: int = CLUSTER_MARGIN_PX,
     T_world_frame: np.ndarray | None = None,
-) -> Clusters:
+    *,
+    cut: np.ndarray | None = None,
+    merge_gaps: np.ndarray | None = None,
+) -> ObjectMap:
     """Label the affordable pixels by the surface region they lie on.
 
     Regions are grown over ``surface`` (all valid pixels; default: the affordable ones), so an object's
@@ -92,6 +75,15 @@ def cluster_affordable(
         When the cloud and normals are given in another frame (e.g. the camera's), the transform from
         that frame to the world: the regions do not depend on the frame (distances and angles), and the
         centres and axes are mapped to the world frame at the end.
+    cut : (H, W) bool, optional, beyond the paper: pixels on an object boundary (the boundary map above
+        its threshold). They seed no region, so regions do not connect through them; afterwards they
+        join an adjacent region like the depth-jump pixels (two 3x3 growth steps), then the nearest
+        region within ``CUT_FILL_PX`` pixels.
+    merge_gaps : (H, W) bool, optional, beyond the paper: the pixels without a surface estimate
+        (missing depth or normal); regions on one plane across a gap of them merge (:func:`multicup.planner.gaps.merge_across_gaps`, with ``jump_m`` and
+        ``crease_deg`` as its tolerances; never across ``cut`` pixels or between regions that touch).
+
+    With neither ``cut`` nor ``merge_gaps`` the result is the paper's clustering.
 
     ``cloud_world`` may instead be just the :func:`mask_region` crop of the cloud, (r1 - r0, c1 - c0, 3)
     (pixels outside it are never read), so that a caller builds the cloud only there.
@@ -99,7 +91,7 @@ def cluster_affordable(
     H, W = mask.shape
     region = mask_region(mask, margin_px)
     if region is None:
-        return Clusters(np.full((H, W), -1, np.int32), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64))
+        return ObjectMap(np.full((H, W), -1, np.int32), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64))
     r0, r1, c0, c1 = region
     if cloud_world.shape[:2] == (r1 - r0, c1 - c0) and (r1 - r0, c1 - c0) != (H, W):
         cloud_crop = cloud_world
@@ -122,7 +114,8 @@ def cluster_affordable(
             gap = (diff[..., 0] ** 2 + diff[..., 1] ** 2 + diff[..., 2] ** 2) > jump_m**2
             crease = (na[..., 0] * nb[..., 0] + na[..., 1] * nb[..., 1] + na[..., 2] * nb[..., 2]) < cos_t
         mark_pairs(boundary, both & (gap | crease), a, b)
-    labels, n = ndimage.label(surf & ~boundary)
+    cut_c = None if cut is None else cut[r0:r1, c0:c1] & surf
+    labels, n = ndimage.label(surf & ~boundary if cut_c is None else surf & ~boundary & ~cut_c)
     # boundary pixels join an adjacent region (two 3x3 growth steps); the rest stay unlabelled
     for _ in range(2):
         fill = surf & (labels == 0)
@@ -130,18 +123,54 @@ def cluster_affordable(
             break
         grown = ndimage.maximum_filter(labels, size=3)
         labels[fill] = grown[fill]
+    if cut_c is not None:
+        _fill_cut(labels, cut_c)
+    if merge_gaps is not None and n > 1:
+        from multicup.planner.gaps import merge_across_gaps
+
+        labels = merge_across_gaps(labels, merge_gaps[r0:r1, c0:c1], None if cut is None else cut[r0:r1, c0:c1], cloud_f, normals_f,
+                                   jump_m=jump_m, crease_deg=crease_deg)
     lab_m = np.where(m, labels, 0)
     used = np.unique(lab_m[lab_m > 0])
     remap = np.zeros(n + 1, np.int32) - 1
     remap[used] = np.arange(len(used), dtype=np.int32)
     label_map = np.full((H, W), -1, np.int32)
     label_map[r0:r1, c0:c1] = np.where(lab_m > 0, remap[lab_m], -1)
-    L = int(label_map.max()) + 1
+    return object_statistics(label_map, region, cloud_crop, normals_world[r0:r1, c0:c1], T_world_frame)
+
+
+def _fill_cut(labels: np.ndarray, cut: np.ndarray) -> None:
+    """Give the boundary-cut pixels that the growth steps left unlabelled the label of the nearest
+    labelled pixel within ``CUT_FILL_PX`` (in place; (h, w) int labels, 0 = none)."""
+    left = cut & (labels == 0)
+    if not left.any() or not (labels > 0).any():
+        return
+    dist, (iv, iu) = ndimage.distance_transform_edt(labels == 0, return_indices=True)
+    take = left & (dist <= CUT_FILL_PX)
+    labels[take] = labels[iv[take], iu[take]]
+
+
+def object_statistics(label_map: np.ndarray, region: tuple[int, int, int, int], cloud_crop: np.ndarray,
+                      normals_crop: np.ndarray, T_world_frame: np.ndarray | None = None,
+                      *, source: str = "clustering", instance_ids: np.ndarray | None = None) -> ObjectMap:
+    """The :class:`ObjectMap` of a label map: each object's centre, long axis and size.
+
+    Parameters
+    ----------
+    label_map : (H, W) int32, object index ``0 .. L-1`` per pixel, -1 = none; labels only in ``region``
+    region : (r0, r1, c0, c1), the crop that holds every label
+    cloud_crop, normals_crop : (r1 - r0, c1 - c0, 3) float, metres / unit, the points and normals of the
+        crop, in the frame of ``T_world_frame`` (world when None)
+    T_world_frame : (4, 4) float, optional, maps centres and axes to the world frame
+    source, instance_ids : as :class:`ObjectMap`
+    """
+    r0, r1, c0, c1 = region
+    L = int(label_map.max()) + 1 if label_map.size else 0
     crop = label_map[r0:r1, c0:c1]
     sel = crop >= 0
     lab = crop[sel]
     pts = cloud_crop[sel]
-    nrm = normals_world[r0:r1, c0:c1][sel]
+    nrm = normals_crop[sel]
     sizes = np.bincount(lab, minlength=L)
     centres = np.stack([np.bincount(lab, weights=pts[:, c], minlength=L) for c in range(3)], axis=1) / np.maximum(sizes, 1)[:, None]
     mean_n = np.stack([np.bincount(lab, weights=nrm[:, c], minlength=L) for c in range(3)], axis=1)
@@ -159,7 +188,7 @@ def cluster_affordable(
     if T_world_frame is not None:
         centres = apply_transform(T_world_frame, centres)
         axes = apply_rotation(T_world_frame, axes)
-    return Clusters(label_map, centres, axes, sizes.astype(np.int64))
+    return ObjectMap(label_map, centres, axes, sizes.astype(np.int64), source, instance_ids)
 
 
 def voxel_labels(point_labels: np.ndarray, voxel_ids: np.ndarray, n_voxels: int) -> np.ndarray:

@@ -127,11 +127,13 @@ def plan_multi(scene: PlanScene, config: PlannerConfig, gripper: GripperSpec, lo
         counts["normal_check"] = 0
         return []
     with log.stage("clustering_wait"):
-        clusters = scene.clusters.result()
+        objects = scene.objects.result()
     with log.stage("ranking"):
-        vlab = voxel_labels(clusters.label_map[scene.cloud.mask], point_vid, n_vox)
+        vlab = voxel_labels(objects.labels[scene.cloud.mask], point_vid, n_vox)
         vcent = voxel_means(point_vid, points, n_vox)
-    counts["clusters"] = clusters.n_clusters
+    counts["clusters"] = objects.n_objects
+    if objects.n_objects == 0:  # e.g. instances that label no affordable pixel: nothing to lift
+        return []
     with log.stage("decode"):
         hits = hits.sorted()
         contacts = hits.contacts
@@ -151,7 +153,7 @@ def plan_multi(scene: PlanScene, config: PlannerConfig, gripper: GripperSpec, lo
         prim_rows = np.zeros(len(hits), np.int64)
         J_rows = np.zeros(len(hits))
         prim_rows[rows], J_rows[rows] = lattice_scores(
-            contacts[rows], hits.active[rows], vlab, vcent, clusters.centres, clusters.axes, scale,
+            contacts[rows], hits.active[rows], vlab, vcent, objects.centres, objects.axes, scale,
             prefer_more_cups=cfg.prefer_more_cups,
         )
         J_cand = J_rows[index.row]
@@ -167,7 +169,7 @@ def plan_multi(scene: PlanScene, config: PlannerConfig, gripper: GripperSpec, lo
         if cfg.rank_normal_alignment:
             align = normal_alignment(vnorm[np.maximum(cands.contact_voxels, 0)], cands.active, cands.rotations[:, :, 2], eps1)
         scores = score(vlab[np.maximum(cands.contact_voxels, 0)], cands.active, cands.cup_centers,
-                       clusters.centres, clusters.axes, scale, J_align=align)
+                       objects.centres, objects.axes, scale, J_align=align)
         order = rank_order(scores, prefer_more_cups=cfg.prefer_more_cups)
     counts["ranked"] = len(order)
     with log.stage("exact_check"):

@@ -1,8 +1,9 @@
 """The whole planner (paper Algorithm 1): affordance + depth -> best grasp and ranked alternatives.
 
 1. front end: normals around the affordable pixels and the affordable points (:mod:`.scene`);
-2. the voxel grid of the affordable points; on a second thread meanwhile, the clustering and the
-   k-d tree of the exact checks (:mod:`.stages`);
+2. the voxel grid of the affordable points; on a second thread meanwhile, the object map (the
+   clustering, or the user's instances, :mod:`.objects`) and the k-d tree of the exact checks
+   (:mod:`.stages`);
 3. the multi-cup stage: orientations, kernels, 3D convolution, decoding, normal check, ranking and the
    exact checks (:mod:`.multi_cup`, :mod:`.selection`);
 4. where no multi-cup grasp survives, the single-cup fallback (:mod:`.single_cup`);
@@ -24,10 +25,11 @@ from multicup.images import validate_affordance
 from multicup.planner.checks import SceneSurface
 from multicup.planner.finish import final_grasps
 from multicup.planner.multi_cup import plan_multi
-from multicup.planner.scene import PlanScene, affordable_cloud, cluster_scene, scene_surface
+from multicup.planner.objects import object_map, validate_boundary, validate_instances
+from multicup.planner.scene import PlanScene, affordable_cloud, scene_surface
 from multicup.planner.single_cup import SingleCupSettings, default_current_pose, plan_single_cup
 from multicup.planner.stages import Job, Lazy, PlanLog
-from multicup.types import Grasp, Observation, Plan
+from multicup.types import Grasp, ObjectMap, Observation, Plan
 
 
 def plan(
@@ -36,6 +38,9 @@ def plan(
     gripper: GripperSpec,
     config: PlannerConfig | None = None,
     T_world_tcp_current: np.ndarray | None = None,
+    *,
+    boundary: np.ndarray | None = None,
+    instances: np.ndarray | None = None,
 ) -> Plan:
     """Plan a multi-cup grasp (single-cup fallback) on one depth image.
 
@@ -47,10 +52,22 @@ def plan(
     config : PlannerConfig, defaults to the paper's values
     T_world_tcp_current : (4, 4) float, optional; the gripper's pose before the grasp
         (default: at the camera, axis up), used to choose the cup of a single-cup grasp
+    boundary : (H, W) float in [0, 1], optional, keyword-only; the object-boundary probability (e.g. the
+        network's boundary head, ``AffordanceMaps.boundary``). Beyond the paper: the clustering also
+        cuts its regions where it exceeds ``config.boundary_threshold`` (never with
+        ``PlannerConfig.paper()``, whose threshold is 1).
+    instances : (H, W) int >= 0, optional, keyword-only; the user's instance labels (0 = no object),
+        e.g. a GraspNet / SuctionNet ``label/*.png``. When given they define the objects: each affordable
+        pixel takes its instance label, affordable pixels labelled 0 belong to no object; ``boundary``
+        and the clustering are not used.
 
     Returns
     -------
-    Plan with mode "multi", "single" or "none"
+    Plan with mode "multi", "single" or "none"; ``Plan.objects`` is the object map the grasps were
+    ranked with.
+
+    With ``boundary=None, instances=None`` and ``config.merge_across_gaps=False`` the plan is the
+    clustering of the paper's planner (and the same as before the object map existed).
 
     Examples
     --------
@@ -63,6 +80,8 @@ def plan(
     """
     cfg = config or PlannerConfig()
     aff = validate_affordance(affordance, observation.shape)
+    bnd = None if boundary is None else validate_boundary(boundary, observation.shape)
+    inst = None if instances is None else validate_instances(instances, observation.shape)
     plog = PlanLog()
     counts = plog.counts
     current = default_current_pose(observation) if T_world_tcp_current is None else np.asarray(T_world_tcp_current, float)
@@ -71,21 +90,21 @@ def plan(
         cloud = affordable_cloud(observation, aff, cfg)
     counts["affordable_points"] = int(cloud.mask.sum())
 
-    def result(mode: str, grasps: list[Grasp], surface: SceneSurface | None) -> Plan:
+    def result(mode: str, grasps: list[Grasp], surface: SceneSurface | None, objects: ObjectMap | None) -> Plan:
         grasps = final_grasps(grasps, surface, cfg, gripper, plog, multi=mode == "multi")
         counts["returned"] = len(grasps)
         best = grasps[0] if grasps else None
         return Plan(mode if best else "none", best, grasps[1:], counts, plog.timing_ms(), gripper.name,
-                    observation.T_world_camera.copy())
+                    observation.T_world_camera.copy(), objects=objects)
 
     if counts["affordable_points"] == 0:
-        return result("none", [], None)
+        return result("none", [], None, None)
 
     multi = not cfg.single_cup_only
     with ExitStack() as stack:
         # Jobs that only need the front end run on a second thread while the main thread convolves.
         pool = stack.enter_context(ThreadPoolExecutor(1)) if cfg.workers > 1 else None
-        clusters = Job(pool, plog, "clustering", cluster_scene, cloud) if multi else None
+        objects = Job(pool, plog, "clustering", object_map, cloud, cfg, bnd, inst) if multi else None
         tree = Job(pool, plog, "kd_tree", cKDTree, cloud.points)
         with plog.stage("voxel_grid"):
             grid = voxelize(cloud.points, cfg.voxel_size_m, cfg.voxel_point_threshold)
@@ -93,10 +112,11 @@ def plan(
         surface_job = Lazy(lambda: scene_surface(cloud, tree.result()))
         grasps: list[Grasp] = []
         if counts["occupied_voxels"] >= 2 and multi:
-            grasps = plan_multi(PlanScene(cloud, grid, clusters, surface_job), cfg, gripper, plog)
+            grasps = plan_multi(PlanScene(cloud, grid, objects, surface_job), cfg, gripper, plog)
         surface = surface_job.result()
+        omap = objects.result() if objects is not None else None
     if grasps:
-        return result("multi", grasps, surface)
+        return result("multi", grasps, surface, omap)
     with plog.stage("single_cup"):
         single = plan_single_cup(aff, cloud, surface, current, SingleCupSettings.from_config(cfg, gripper))
-    return result("single", single, surface)
+    return result("single", single, surface, omap)

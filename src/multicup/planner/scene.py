@@ -1,6 +1,6 @@
 """What the planner knows about one scene: the front end (paper Algorithm 1, lines 1-2: normals and
 the affordable points) and :class:`PlanScene`, the bundle the multi-cup stage reads (the front end, the
-voxel grid, and the clusters and the exact checks' surface, which may still be computing on a second
+voxel grid, and the object map and the exact checks' surface, which may still be computing on a second
 thread)."""
 
 from __future__ import annotations
@@ -17,9 +17,9 @@ from multicup.geometry.normals import normals_from_depth, smooth_depth
 from multicup.geometry.transforms import apply_rotation, apply_transform
 from multicup.geometry.voxels import VoxelGrid
 from multicup.planner.checks import SceneSurface
-from multicup.planner.clustering import CLUSTER_MARGIN_PX, Clusters, cluster_affordable, mask_region
+from multicup.planner.clustering import CLUSTER_MARGIN_PX, mask_region
 from multicup.planner.stages import Deferred
-from multicup.types import Observation
+from multicup.types import ObjectMap, Observation
 
 
 @dataclass(frozen=True)
@@ -104,14 +104,6 @@ def scene_surface(cloud: AffordableCloud, tree: cKDTree | None = None) -> SceneS
                         cloud.intrinsics, cloud.T_world_camera)
 
 
-def cluster_scene(cloud: AffordableCloud) -> Clusters:
-    """Regions of affordable pixels (the paper's clustering), cut at jumps of the smoothed surface so that
-    sensor noise does not read as depth jumps; the cloud is built only where the clustering looks."""
-    region = mask_region(cloud.mask)
-    cloud_s = cloud.intrinsics.unproject(np.nan_to_num(cloud.depth_smoothed), region)
-    return cluster_affordable(cloud.mask, cloud_s, cloud.normals_cam, T_world_frame=cloud.T_world_camera)
-
-
 @dataclass(frozen=True, eq=False)
 class PlanScene:
     """The inputs of the multi-cup stage (:func:`multicup.planner.multi_cup.plan_multi`).
@@ -120,11 +112,12 @@ class PlanScene:
     ----------
     cloud : AffordableCloud, the front end (``points``, ``normals`` (P, 3) world frame; ``mask`` (H, W))
     grid : VoxelGrid of ``cloud.points`` (cell size ``l``, metres)
-    clusters : Deferred[Clusters], :func:`cluster_scene` of ``cloud`` (the ranking waits for it)
+    objects : Deferred[ObjectMap], :func:`multicup.planner.objects.object_map` of ``cloud`` (the ranking
+        waits for it)
     surface : Deferred[SceneSurface], :func:`scene_surface` of ``cloud`` (the exact checks wait for it)
     """
 
     cloud: AffordableCloud
     grid: VoxelGrid
-    clusters: Deferred[Clusters]
+    objects: Deferred[ObjectMap]
     surface: Deferred[SceneSurface]
