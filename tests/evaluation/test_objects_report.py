@@ -193,3 +193,34 @@ def test_evaluate_synthetic_end_to_end(tmp_path):
         assert title in report
     clean_cups = [c for c in data["results"][1]["cups"]]
     assert clean_cups and all(c["position_error_m_true"] == pytest.approx(c["position_error_m"]) for c in clean_cups)
+
+
+def test_evaluate_scores_a_boundary_map_against_the_segmentation(tmp_path):
+    """A boundary map equal to the segmentation's labels scores precision = recall = 1; frames get per-grasp
+    object counts; without ``boundary_matches`` no boundary is scored."""
+    from multicup.affordance.boundaries import boundary_labels
+    from multicup.evaluation.sources import synthetic_frames
+    from multicup.evaluation.table1 import evaluate
+    from multicup.gripper import load_gripper
+    from multicup.training.metrics import boundary_matches
+    from tests.training.test_training import write_scenes
+
+    paths = write_scenes(tmp_path / "s", n=2)
+    segs = {p.stem: np.load(p)["segmentation"] for p in paths}
+    exact = {"i": 0}
+
+    def boundary_fn(depth, K, T):
+        seg = segs[paths[exact["i"]].stem]
+        exact["i"] += 1
+        return boundary_labels(seg)
+
+    frames = synthetic_frames(tmp_path / "s", lambda depth, K, T: np.ones(depth.shape, np.float32), "test",
+                              boundary_fn=boundary_fn)
+    g = load_gripper("two-cup")
+    res = evaluate("synthetic", frames, [g], ["paper"], boundary_matches=boundary_matches)
+    assert [b["frame"] for b in res.boundary] == [p.stem for p in paths]
+    for b, fr in zip(res.boundary, frames, strict=True):
+        valid = fr.observation.depth > 0
+        assert b["pred"] == b["pred_matched"] == b["true"] == b["true_matched"] == int((boundary_labels(fr.segmentation)[valid] > 0.5).sum())
+    assert all("objects" in r for r in res.grasps if r["rank"] >= 0)
+    assert not evaluate("synthetic", frames, [g], ["paper"]).boundary

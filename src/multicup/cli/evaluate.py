@@ -22,6 +22,9 @@ def register(sub) -> None:
                    help="also evaluate the refinement with the lateral search (PlannerConfig.refine_search_m, off by default)")
     p.add_argument("--synthetic-affordance", default="model", choices=("model", "analytic"),
                    help="affordance of synthetic scenes (default: the shipped network)")
+    p.add_argument("--weights", default=None,
+                   help="network weights for --synthetic-affordance model (default: the shipped ones); a model "
+                        "with the boundary head also gets the boundary precision / recall / F1")
     p.add_argument("--limit", type=int, default=None, help="at most this many synthetic scenes")
     p.add_argument("--noise-free", action="store_true",
                    help="also evaluate every synthetic folder in the paper's SG-U-Net++ condition: planned on the "
@@ -44,6 +47,8 @@ def run(args: argparse.Namespace) -> int:
     if len(args.dataset) != len(args.path):
         raise InputError(f"give one --path per --dataset: {len(args.dataset)} datasets, {len(args.path)} paths")
     grippers = [load_gripper(g) for g in args.gripper]
+    if args.weights and args.synthetic_affordance != "model":
+        raise InputError("--weights is for --synthetic-affordance model")
     if args.no_refine and args.refine_search:
         raise InputError("--refine-search needs the refinement: drop --no-refine")
     modes = ["paper"] if args.no_refine else ["paper", "refined"] + (["search"] if args.refine_search else [])
@@ -61,8 +66,9 @@ def run(args: argparse.Namespace) -> int:
             frames = sources.suctionnet_frames(path, skipped)
         else:
             src = args.synthetic_affordance
-            note = f"synthetic: our generator's scenes, affordance from the {src} backend, workspace = the bin and its contents (segmentation >= 0)"
-            maps = synthetic_maps or (synthetic_maps := _SyntheticMaps(src))
+            what = f"the network {Path(args.weights).name}" if args.weights and src == "model" else f"the {src} backend"
+            note = f"synthetic: our generator's scenes, affordance from {what}, workspace = the bin and its contents (segmentation >= 0)"
+            maps = synthetic_maps or (synthetic_maps := _SyntheticMaps(src, args.weights))
             for name, noise_free in [(ds, False)] + ([(NOISE_FREE, True)] if args.noise_free else []):
                 frames = sources.synthetic_frames(
                     path, maps.affordance, limit=args.limit, noise_free=noise_free, boundary_fn=maps.boundary,
@@ -109,17 +115,18 @@ class _SyntheticMaps:
     the last depth image are kept.
     """
 
-    def __init__(self, source: str) -> None:
+    def __init__(self, source: str, weights: str | None = None) -> None:
         self.source = source
+        self.weights = weights
         self._net = None
         self._last: tuple = (None, None, None)
 
     def _maps(self, depth, K, T):
         if self._last[0] is not depth:
             if self.source == "model":
-                from multicup.affordance.network import load_default_model, predict
+                from multicup.affordance.network import load_default_model, load_model, predict
 
-                self._net = self._net or load_default_model()
+                self._net = self._net or (load_model(self.weights) if self.weights else load_default_model())
                 m = predict(self._net, depth, K)
                 # (what compute_affordance("model", ...) returns without a mask or background)
                 self._last = (depth, np.asarray(m.affordance, np.float32), getattr(m, "boundary", None))
