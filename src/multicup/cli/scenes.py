@@ -4,6 +4,7 @@ Example::
 
     multicup scenes generate --n 2000 --out data/scenes --seed 0 --width 320 --height 240 \\
         --objects-dir /path/to/ycb --families box,sphere,ellipsoid,cylinder,ycb
+    multicup scenes generate --n 2000 --out data/mixed --seed 0 --layout mixed   # half packed totes
 
 Scene ``i`` depends only on ``(seed, i, settings)``, so an interrupted run resumes where it stopped
 (scenes whose ``.npz`` and ``.json`` both exist are skipped) and ``--workers`` gives the same files.
@@ -53,6 +54,11 @@ def register(subparsers) -> None:
                    help="camera tilt from straight down, degrees (default 0,25)")
     g.add_argument("--camera-height", type=_range, default=None, metavar="LO,HI",
                    help="camera height above the bin floor, metres (default 0.5,0.9)")
+    g.add_argument("--layout", default="drop", metavar="LAYOUT",
+                   help="drop (random drops, default), packed (box SKUs in flush grids or touching fruit layers) "
+                   "or mixed (packed with probability --packed-probability per scene, else drop)")
+    g.add_argument("--packed-probability", type=float, default=0.5, metavar="P",
+                   help="share of packed scenes with --layout mixed (default 0.5)")
     g.add_argument("--no-noise", action="store_true", help="store the clean render as depth too")
     g.add_argument(
         "--renderer", choices=("tiny", "egl"), default="tiny",
@@ -94,8 +100,15 @@ def config_from_args(args: argparse.Namespace):
     """
     from pydantic import ValidationError
 
-    from multicup.sim.scene import SceneConfig
+    from multicup.sim.scene import LAYOUTS, SceneConfig
 
+    layout = getattr(args, "layout", "drop")
+    if layout not in LAYOUTS:
+        raise InputError(f"--layout must be one of {', '.join(LAYOUTS)}, got {layout!r}")
+    packed_p = getattr(args, "packed_probability", 0.5)
+    if not (math.isfinite(packed_p) and 0.0 <= packed_p <= 1.0):
+        raise InputError(f"--packed-probability must lie in [0, 1], got {packed_p}")
+    layout_keys = {} if layout == "drop" else {"layout": layout, "packed_probability": packed_p}
     objects_dir = args.objects_dir
     if objects_dir is not None:
         objects_dir = Path(objects_dir).expanduser()
@@ -112,6 +125,7 @@ def config_from_args(args: argparse.Namespace):
     try:
         return SceneConfig(
             **{k: v for k, v in ranges.items() if v is not None},
+            **layout_keys,
             width=args.width,
             height=args.height,
             families=families,

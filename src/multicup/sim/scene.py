@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any, Literal, Sequence
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_serializer, model_validator
 
 from multicup.datasets.synthetic import FORMAT, SyntheticScene
 from multicup.errors import InputError
@@ -27,10 +27,16 @@ from multicup.sim.camera import render_depth, sample_camera
 from multicup.sim.client import SimClient
 from multicup.sim.drop import plan_drop, settle
 from multicup.sim.objects import ALL_FAMILIES, PRIMITIVE_FAMILIES, YcbModel, load_ycb_catalog, sample_object
+from multicup.sim.packing import PackingConfig, plan_packing
 from multicup.sim.sensor import SensorNoiseConfig, apply_sensor_model, sample_sensor_params
 from multicup.sim.world import BinSpec, BinWorld, PlacedObject, build_bin, is_inside_bin, setup_physics
 
 Range = tuple[float, float]
+#: Scene layouts: random drops, packed totes, or either per scene (``mixed``).
+LAYOUTS = ("drop", "packed", "mixed")
+#: Settings that exist only for the packed layouts; left out of a ``drop`` configuration's dump, so the
+#: files (manifest and scene JSON) of the drop datasets are the same as before layouts existed.
+_LAYOUT_KEYS = ("layout", "packed_probability", "packing")
 
 
 class SceneConfig(BaseModel):
@@ -38,6 +44,11 @@ class SceneConfig(BaseModel):
 
     Ranges are ``(low, high)`` and drawn uniformly; ``n_objects`` is inclusive. Pixel sizes are given
     for a 640 px wide image and scaled to ``width``. See ``docs/scenes.md`` for the reason of each range.
+
+    ``layout``: ``drop`` (objects of ``families`` dropped at random, ``n_objects`` of them), ``packed``
+    (a packed tote, :func:`multicup.sim.packing.plan_packing` with ``packing``; ``families`` and
+    ``n_objects`` do not apply), or ``mixed`` (packed with probability ``packed_probability`` per scene,
+    else drop).
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -67,6 +78,17 @@ class SceneConfig(BaseModel):
     time_step_s: float = Field(1.0 / 240.0, gt=0, le=0.02)
     max_settle_steps: int = Field(2000, ge=1)
     solver_iterations: int = Field(50, ge=1, le=500)
+    layout: Literal["drop", "packed", "mixed"] = "drop"
+    packed_probability: float = Field(0.5, ge=0, le=1)
+    packing: PackingConfig = PackingConfig()
+
+    @model_serializer(mode="wrap")
+    def _dump(self, handler) -> dict[str, Any]:
+        data = handler(self)
+        if self.layout == "drop":
+            for key in _LAYOUT_KEYS:
+                data.pop(key, None)
+        return data
 
     @model_validator(mode="after")
     def _check(self) -> "SceneConfig":
@@ -101,9 +123,10 @@ class SceneConfig(BaseModel):
 
 
 def build_world(
-    client: SimClient, rng: np.random.Generator, config: SceneConfig, *, catalog: Sequence[YcbModel] = ()
+    client: SimClient, rng: np.random.Generator, config: SceneConfig, *, catalog: Sequence[YcbModel] = (),
+    layout: Literal["drop", "packed"] | None = None,
 ) -> tuple[BinWorld, dict[str, Any]]:
-    """Build a bin, drop a random number of random objects into it, settle, drop the escaped ones.
+    """Build a bin, fill it (random drops or a packed arrangement), settle, remove the escaped objects.
 
     Parameters
     ----------
@@ -113,13 +136,16 @@ def build_world(
     config : SceneConfig
     catalog : sequence of YcbModel, keyword-only
         Models for the ``ycb`` family.
+    layout : ``"drop"``, ``"packed"`` or None, keyword-only
+        None: ``config.layout``, where ``mixed`` is decided with one draw from ``rng`` (after the bin's).
 
     Returns
     -------
     world : BinWorld
-        Objects that ended inside the bin, labelled 1..M in drop order.
+        Objects that ended inside the bin, labelled 1..M in drop (or placement) order.
     info : dict
-        ``dropped``, ``removed``, ``steps``, ``settled``, ``time_step_s``.
+        ``dropped`` (objects placed), ``removed``, ``steps``, ``settled``, ``time_step_s``; for a packed
+        layout also ``packing`` (:attr:`multicup.sim.packing.PackingPlan.params`).
     """
     setup_physics(client, time_step_s=config.time_step_s, solver_iterations=config.solver_iterations)
     wall_h = float(rng.uniform(*config.bin_wall_height_range_m))
@@ -128,10 +154,21 @@ def build_world(
     bin_spec = BinSpec((*config.bin_inner_xy_m, wall_h), config.bin_wall_thickness_m, slant)
     bin_ids, ground_id = build_bin(client, bin_spec, ground=config.ground)
 
-    n = int(rng.integers(config.n_objects[0], config.n_objects[1] + 1))
-    families = [config.families[int(i)] for i in rng.integers(len(config.families), size=n)]
-    specs = [sample_object(f, rng, catalog=catalog) for f in families]
-    positions, quats = plan_drop(rng, specs, bin_spec)
+    if layout is None:
+        layout = config.layout
+        if layout == "mixed":
+            layout = "packed" if rng.random() < config.packed_probability else "drop"
+    packing = None
+    if layout == "packed":
+        arrangement = plan_packing(rng, bin_spec, config.packing)
+        specs, positions, quats = arrangement.specs, arrangement.positions, arrangement.quaternions_xyzw
+        packing = arrangement.params
+    else:
+        n = int(rng.integers(config.n_objects[0], config.n_objects[1] + 1))
+        families = [config.families[int(i)] for i in rng.integers(len(config.families), size=n)]
+        specs = [sample_object(f, rng, catalog=catalog) for f in families]
+        positions, quats = plan_drop(rng, specs, bin_spec)
+    n = len(specs)
     bodies = [create_object_body(client, s, pos, q) for s, pos, q in zip(specs, positions, quats, strict=True)]
 
     # out of play while settling: below the floor's top outside the bin's footprint (fell over a wall)
@@ -149,6 +186,8 @@ def build_world(
     world.objects = [PlacedObject(k, o.body_id, o.spec) for k, o in enumerate(world.objects, start=1)]
     info = {"dropped": n, "removed": len(gone) + len(escaped), "steps": steps, "settled": settled,
             "time_step_s": config.time_step_s}
+    if packing is not None:
+        info["packing"] = packing
     return world, info
 
 
@@ -157,8 +196,10 @@ def generate_scene(
 ) -> SyntheticScene:
     """Generate scene ``index`` of the dataset with ``seed``: deterministic in ``(seed, index, config)``.
 
-    The generator is ``np.random.default_rng([seed, index])``, split with ``spawn(3)`` into world,
-    camera and sensor streams, so switching the noise off leaves the world and camera unchanged.
+    The generator is ``np.random.default_rng([seed, index])``, split with ``spawn(4)`` into world,
+    camera, sensor and layout streams, so switching the noise off leaves the world and camera unchanged,
+    and the drop scenes of a ``mixed`` dataset are those of a ``drop`` one (the layout stream decides
+    ``mixed``; the first three streams are those of ``spawn(3)``, which the datasets were made with).
 
     Parameters
     ----------
@@ -185,11 +226,15 @@ def generate_scene(
             raise InputError(f"{name} must be an integer >= 0, got {value!r}")
     if catalog is None:
         catalog = load_ycb_catalog(config.objects_dir) if "ycb" in config.families else ()
-    rng_world, rng_camera, rng_sensor = np.random.default_rng([int(seed), int(index)]).spawn(3)
+    rng_world, rng_camera, rng_sensor, rng_layout = np.random.default_rng([int(seed), int(index)]).spawn(4)
+    layout = config.layout
+    if layout == "mixed":
+        layout = "packed" if rng_layout.random() < config.packed_probability else "drop"
 
     camera = sample_camera(rng_camera, config)
     with SimClient(renderer=config.renderer) as client:
-        world, settle_info = build_world(client, rng_world, config, catalog=catalog)
+        world, settle_info = build_world(client, rng_world, config, catalog=catalog, layout=layout)
+        packing = settle_info.pop("packing", None)
         depth_clean, body_ids = render_depth(
             client, camera.intrinsics, camera.T_world_camera, near_m=config.near_m, far_m=config.far_m
         )
@@ -217,6 +262,9 @@ def generate_scene(
         "render": {"renderer": renderer},
         "config": config.model_dump(mode="json"),
     }
+    if config.layout != "drop":  # left out of the drop scenes, whose files stay as they were
+        metadata["layout"] = layout
+        metadata["packing"] = packing
     return SyntheticScene(
         depth=depth,
         depth_clean=depth_clean,
