@@ -44,15 +44,22 @@ DROP_CLEARANCE_M = 0.0005
 class PackingConfig(BaseModel):
     """How to randomise a packed tote (frozen; unknown keys are errors). Distances in metres.
 
-    Ranges are ``(low, high)``, drawn uniformly; integer ranges are inclusive.
+    Ranges are ``(low, high)``, drawn uniformly (box edges: uniformly in log); integer ranges are
+    inclusive. ``fruit_probability``: share of fruit totes (else boxes); ``box_skus``: SKUs per tote
+    (strips side by side along x); ``gap_range_m``: the drawn gap between boxes (one per tote);
+    ``yaw_jitter_deg``: largest yaw of a box (uniform in +-); ``shift_probability``: per column, shifted
+    along y by up to half a box; ``two_layer_probability``: per box strip, a second layer over its
+    first 1..n columns (where two boxes fit under the rim); ``fill_range``: share of the last strip's
+    columns that are filled (a partly picked tote); ``fruit_size_spread``: each fruit is its variety's size
+    times a factor in ``[1 - spread, 1]``.
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     fruit_probability: float = Field(0.3, ge=0, le=1)
     box_skus: tuple[int, int] = (1, 3)
-    box_length_range_m: Range = (0.06, 0.20)
-    box_width_range_m: Range = (0.05, 0.14)
+    box_length_range_m: Range = (0.05, 0.20)
+    box_width_range_m: Range = (0.04, 0.14)
     box_height_range_m: Range = (0.03, 0.12)
     box_density_range: Range = (150.0, 400.0)
     gap_range_m: Range = (0.0, 0.003)
@@ -154,13 +161,18 @@ def _spec(v: _Variety, size: tuple[float, float, float], rng: np.random.Generato
     )
 
 
+def _log_uniform(rng: np.random.Generator, bounds: Range) -> float:
+    """One draw, uniform in log between ``bounds`` (so small SKUs, many per tote, are as common as big ones)."""
+    return float(np.exp(rng.uniform(math.log(bounds[0]), math.log(bounds[1]))))
+
+
 def _box_varieties(rng: np.random.Generator, cfg: PackingConfig, wall_h: float) -> list[_Variety]:
     n = int(rng.integers(cfg.box_skus[0], cfg.box_skus[1] + 1))
     out = []
     for _ in range(n):
-        length = float(rng.uniform(*cfg.box_length_range_m))
-        width = float(min(rng.uniform(*cfg.box_width_range_m), length))
-        height = float(min(rng.uniform(*cfg.box_height_range_m), wall_h))
+        length, width, height = (_log_uniform(rng, r) for r in (
+            cfg.box_length_range_m, cfg.box_width_range_m, cfg.box_height_range_m))
+        width, height = min(width, length), min(height, wall_h)
         along_x = bool(rng.random() < 0.5)
         size = (length, width, height) if along_x else (width, length, height)
         out.append(_Variety("box", size, float(rng.uniform(*cfg.box_density_range)), "grid",
