@@ -224,3 +224,13 @@ def test_evaluate_scores_a_boundary_map_against_the_segmentation(tmp_path):
         assert b["pred"] == b["pred_matched"] == b["true"] == b["true_matched"] == int((boundary_labels(fr.segmentation)[valid] > 0.5).sum())
     assert all("objects" in r for r in res.grasps if r["rank"] >= 0)
     assert not evaluate("synthetic", frames, [g], ["paper"]).boundary
+
+
+def test_evaluate_refuses_options_without_their_dataset(tmp_path, capsys):
+    from multicup.cli import main
+
+    assert main(["evaluate", "--dataset", "suctionnet", "--path", str(tmp_path), "--noise-free", "--out", str(tmp_path)]) == 2
+    assert "--noise-free is for synthetic scenes" in capsys.readouterr().err
+    assert main(["evaluate", "--dataset", "synthetic", "--path", str(tmp_path), "--synthetic-affordance", "analytic",
+                 "--weights", "m.pt", "--out", str(tmp_path)]) == 2
+    assert "--weights is for --synthetic-affordance model" in capsys.readouterr().err

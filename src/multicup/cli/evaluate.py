@@ -47,6 +47,8 @@ def run(args: argparse.Namespace) -> int:
     if len(args.dataset) != len(args.path):
         raise InputError(f"give one --path per --dataset: {len(args.dataset)} datasets, {len(args.path)} paths")
     grippers = [load_gripper(g) for g in args.gripper]
+    if args.noise_free and "synthetic" not in args.dataset:
+        raise InputError("--noise-free is for synthetic scenes: add --dataset synthetic")
     if args.weights and args.synthetic_affordance != "model":
         raise InputError("--weights is for --synthetic-affordance model")
     if args.no_refine and args.refine_search:
