@@ -172,7 +172,8 @@ def _box_varieties(rng: np.random.Generator, cfg: PackingConfig, wall_h: float) 
     for _ in range(n):
         length, width, height = (_log_uniform(rng, r) for r in (
             cfg.box_length_range_m, cfg.box_width_range_m, cfg.box_height_range_m))
-        width, height = min(width, length), min(height, wall_h)
+        length, width = max(length, width), min(length, width)  # (a clip would make many SKUs square)
+        height = min(height, wall_h)
         along_x = bool(rng.random() < 0.5)
         size = (length, width, height) if along_x else (width, length, height)
         out.append(_Variety("box", size, float(rng.uniform(*cfg.box_density_range)), "grid",
