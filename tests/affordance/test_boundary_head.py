@@ -69,7 +69,7 @@ def test_predict_returns_the_boundary_map_for_a_model_with_the_head():
     assert a.boundary is None
     assert b.boundary is not None and b.boundary.shape == d.shape and b.boundary.dtype == np.float32
     assert 0.0 <= b.boundary.min() and b.boundary.max() <= 1.0
-    assert (b.boundary[d == 0] == 0).all() and (b.boundary[d > 0] > 0).all()
+    assert (b.boundary > 0).all()  # defined on missing depth too
     np.testing.assert_array_equal(a.quality, b.quality)
     np.testing.assert_array_equal(a.approachability, b.approachability)
 

@@ -92,8 +92,10 @@ def test_dataset_items_carry_the_boundary_and_the_zoom_recomputes_it(scenes):
     np.testing.assert_array_equal(yz[2], boundary_labels(segz))  # a 2 px band in the zoomed image
     xf, yf, vf, segf = random_flip((x, y, v, seg), 1.0, rng)
     np.testing.assert_array_equal(yf[2], boundary_labels(segf))
-    bx, by, bv = collate([(x, y, v, seg)], torch.device("cpu"))
-    assert by.shape == (1, 3) + x.shape[1:]
+    bx, by, bv = collate([(x, y, v, seg), (x[:, :-3, :-5], y[:, :-3, :-5], v[:-3, :-5], seg[:-3, :-5])], torch.device("cpu"))
+    assert by.shape == (2, 3) + x.shape[1:]
+    assert (by[1, 2, -3:] == -1).all() and (by[1, 2, :, -5:] == -1).all() and (by[1, :2, -3:] == 0).all()
+    assert (by[1, 2, :-3, :-5] >= 0).all() and (by[0, 2] >= 0).all()
 
 
 # --- the metric --------------------------------------------------------------------------------
@@ -213,7 +215,9 @@ def test_heldout_figures_report_the_boundary(scenes, plain_weights):
         sc = load_scene(p)
         H, W = sc.depth.shape
         maps = predict(model, sc.depth, Intrinsics.from_matrix(sc.intrinsics, W, H))
-        counts.append(boundary_matches(maps.boundary, boundary_labels(sc.segmentation), valid=sc.depth > 0))
+        counts.append(boundary_matches(maps.boundary, boundary_labels(sc.segmentation)))
+        assert r["per_scene"]["boundary_valid"][len(counts) - 1] == boundary_matches(
+            maps.boundary, boundary_labels(sc.segmentation), valid=sc.depth > 0)
     assert r["per_scene"]["boundary"] == counts
     pooled = {k: sum(c[k] for c in counts) for k in counts[0]}
     assert r["boundary"]["counts"] == pooled
@@ -242,3 +246,15 @@ def test_cli_trains_the_head_and_evaluate_model_reports_it(scenes, plain_weights
     assert "boundary (2 px) precision" in text  # from the record's validation
     rc = main(["train", "--data", str(data), "--out", str(tmp_path / "x.pt"), "--boundary-weight", "1"])
     assert rc != 0 and "boundary head" in capsys.readouterr().err
+
+
+def test_the_boundary_loss_counts_missing_depth_but_not_the_padding():
+    from multicup.training.validation import training_loss
+
+    cfg = _config(boundary_weight=2.0)
+    logits = torch.zeros(1, 3, 2, 3)
+    y = torch.zeros(1, 3, 2, 3)
+    y[0, 2] = torch.tensor([[1.0, 0.0, -1.0], [1.0, 0.0, -1.0]])  # last column: padding
+    v = torch.zeros(1, 2, 3, dtype=torch.bool)  # no valid depth at all
+    # affordance: no valid pixel, no loss; boundary: BCE of logit 0 = log 2 on the 4 labelled pixels
+    assert float(training_loss(logits, y, v, cfg)) == pytest.approx(2.0 * np.log(2.0))

@@ -271,8 +271,9 @@ def predict(model: UNetPlusPlus, depth: np.ndarray, intrinsics=None) -> Affordan
     -------
     AffordanceMaps
         (H, W) float32 maps in [0, 1]; quality and approachability are 0 where the depth is invalid.
-        ``boundary``: the object-boundary probability (0 where the depth is invalid) for a model with
-        ``config.boundary_head``, else None.
+        ``boundary``: the object-boundary probability for a model with ``config.boundary_head``, else
+        None. It is defined where the depth is invalid too (trained there: a hole along an object's
+        edge is a boundary, one across a face is not).
 
     Raises
     ------
@@ -299,7 +300,7 @@ def predict(model: UNetPlusPlus, depth: np.ndarray, intrinsics=None) -> Affordan
         logits = model(inp).float()
         boundary = None
         if model.config.boundary_head:
-            boundary = torch.sigmoid(logits[0, BOUNDARY_CHANNEL]).cpu().numpy() * x[1]
+            boundary = torch.sigmoid(logits[0, BOUNDARY_CHANNEL]).cpu().numpy()
             logits = _as_without_head(logits[:, :OUT_CHANNELS], model.config.multiple)
         prob = torch.sigmoid(logits)[0].cpu().numpy()
     valid = x[1]

@@ -137,12 +137,13 @@ def _print_heldout(name: str, r: dict, top_percent: float, thresholds: list[floa
         f"IoU (pred > {t0:g}) mean {main_iou['mean']:.4f} (median {main_iou['median']:.4f}, "
         f"min {main_iou['min']:.4f}){others} -> targets >= 0.95 / >= 0.8 {'met' if ok else 'NOT met'}{took}"
     )
-    b = r.get("boundary")
+    b, bv = r.get("boundary"), r.get("boundary_valid")
     if b is not None:
         print(
             f"    boundary head (2 px tolerance, pixels pooled over the scenes): precision {b['precision']:.4f}, "
             f"recall {b['recall']:.4f}, F1 {b['f1']:.4f} (per scene mean {b['f1_mean']:.4f}, min {b['f1_min']:.4f}) "
-            f"-> target F1 >= 0.85 {'met' if b['f1'] >= 0.85 else 'NOT met'}"
+            f"-> target F1 >= 0.85 {'met' if b['f1'] >= 0.85 else 'NOT met'}; valid-depth pixels only: precision "
+            f"{bv['precision']:.4f}, recall {bv['recall']:.4f}, F1 {bv['f1']:.4f}"
         )
 
 

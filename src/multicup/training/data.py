@@ -158,7 +158,9 @@ def collate(items: list[tuple[np.ndarray, ...]], device: torch.device):
     """Stack items, zero-padding to the largest size (padding is invalid input, so it has no loss).
 
     Returns ``x`` (B, C, H, W) float32, ``target`` (B, T, H, W) float32 (T = 2, or 3 with boundary
-    labels) and ``valid`` (B, H, W) bool, on ``device``; an item's segmentation (if any) is not needed
+    labels) and ``valid`` (B, H, W) bool, on ``device``. The boundary labels (``target[:, 2]``) are -1 in
+    the padding (no label): their loss counts every pixel of the image, valid depth or not (see
+    :func:`multicup.training.validation.training_loss`). An item's segmentation (if any) is not needed
     past the augmentation and is dropped.
     """
     H = max(it[0].shape[-2] for it in items)
@@ -169,4 +171,6 @@ def collate(items: list[tuple[np.ndarray, ...]], device: torch.device):
     for b, (xi, yi, vi, *_) in enumerate(items):
         h, w = xi.shape[-2:]
         x[b, :, :h, :w], y[b, :, :h, :w], v[b, :h, :w] = xi, yi, vi
+        if y.shape[1] > 2:
+            y[b, 2, h:], y[b, 2, :, w:] = -1.0, -1.0
     return torch.from_numpy(x).to(device), torch.from_numpy(y).to(device), torch.from_numpy(v).to(device)

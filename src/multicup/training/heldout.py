@@ -8,7 +8,8 @@ What ``multicup evaluate-model`` measures (``docs/model.md``, "Measured figures"
    (:func:`multicup.training.metrics.affordance_scores`). Several folders are summarised each and
    pooled (:func:`pool_figures`). A model with the boundary head also gets the boundary precision /
    recall / F1 at 2 px tolerance against the segmentation's boundary labels
-   (:func:`multicup.training.metrics.boundary_matches`, counts pooled over the scenes).
+   (:func:`multicup.training.metrics.boundary_matches`, counts pooled over the scenes), over every pixel
+   of the image and over the pixels with valid depth.
 2. **Latency** of :func:`multicup.affordance.network.predict` at 320x240 and 640x480 on a random depth
    image, the median and minimum of ``runs`` timed runs after a warm-up (:func:`latency`), with the
    torch threads the caller set.
@@ -140,8 +141,9 @@ def heldout_figures(
     dict
         :func:`summarise`'s figures, ``scenes`` (count) and ``per_scene`` (``precision``: list of float
         or None, aligned with the scenes; ``iou``: ``{str(threshold): list of float}``), so that folders
-        can be pooled. With a boundary head also ``boundary`` (:func:`boundary_summary`) and
-        ``per_scene["boundary"]`` (the counts of each scene).
+        can be pooled. With a boundary head also ``boundary`` / ``boundary_valid``
+        (:func:`boundary_summary` over every pixel / the valid-depth pixels) and
+        ``per_scene["boundary"]`` / ``per_scene["boundary_valid"]`` (the counts of each scene).
 
     Raises
     ------
@@ -159,6 +161,7 @@ def heldout_figures(
     prec: list[float | None] = []
     iou: dict[float, list[float]] = {t: [] for t in pred_thresholds}
     counts: list[dict[str, int]] = []
+    counts_valid: list[dict[str, int]] = []
     for p in paths:
         scene = load_scene(p)
         q, a = scene_labels(p, params, scene=scene)
@@ -170,12 +173,14 @@ def heldout_figures(
         for t, v in zip(pred_thresholds, ious, strict=True):
             iou[t].append(v)
         if maps.boundary is not None:
-            counts.append(boundary_matches(maps.boundary, scene_boundary(p, params, scene=scene), valid=valid))
+            label = scene_boundary(p, params, scene=scene)
+            counts.append(boundary_matches(maps.boundary, label))
+            counts_valid.append(boundary_matches(maps.boundary, label, valid=valid))
     per_scene: dict[str, Any] = {"precision": prec, "iou": {str(t): v for t, v in iou.items()}}
     out = summarise(prec, iou) | {"scenes": len(paths), "per_scene": per_scene}
     if counts:
-        per_scene["boundary"] = counts
-        out["boundary"] = boundary_summary(counts)
+        per_scene["boundary"], per_scene["boundary_valid"] = counts, counts_valid
+        out["boundary"], out["boundary_valid"] = boundary_summary(counts), boundary_summary(counts_valid)
     return out
 
 
@@ -189,7 +194,8 @@ def pool_figures(folders: Sequence[dict[str, Any]], pred_thresholds: Sequence[fl
             iou[t] += r["per_scene"]["iou"][str(t)]
     out = summarise(prec, iou) | {"scenes": len(iou[pred_thresholds[0]])}
     if all("boundary" in r["per_scene"] for r in folders):
-        out["boundary"] = boundary_summary([c for r in folders for c in r["per_scene"]["boundary"]])
+        for key in ("boundary", "boundary_valid"):
+            out[key] = boundary_summary([c for r in folders for c in r["per_scene"][key]])
     return out
 
 

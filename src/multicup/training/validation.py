@@ -23,9 +23,11 @@ _COUNTS = ("pred", "pred_matched", "true", "true_matched")
 
 
 def training_loss(logits: torch.Tensor, y: torch.Tensor, v: torch.Tensor, config: TrainConfig, *, dice: bool = True) -> torch.Tensor:
-    """The loss of a batch: the affordance BCE (+ ``dice_weight`` x its soft Dice when ``dice``) and, with
-    ``boundary_weight > 0``, ``boundary_weight`` x the boundary loss (BCE + ``boundary_dice_weight`` x
-    soft Dice when ``dice``).
+    """The loss of a batch: the affordance BCE (+ ``dice_weight`` x its soft Dice when ``dice``) over the
+    valid pixels and, with ``boundary_weight > 0``, ``boundary_weight`` x the boundary loss (BCE +
+    ``boundary_dice_weight`` x soft Dice when ``dice``) over every pixel of the image (valid depth or
+    not: most of a boundary band is missing depth in sensor-model scenes, and whether a hole is an
+    object's edge is what the head should tell; the padding, labelled -1 by ``collate``, is left out).
 
     Parameters
     ----------
@@ -36,7 +38,8 @@ def training_loss(logits: torch.Tensor, y: torch.Tensor, v: torch.Tensor, config
         loss = loss + config.dice_weight * soft_dice_loss(logits[:, :2], y[:, :2], v)
     if config.boundary_weight > 0:
         dw = config.boundary_dice_weight if dice else 0.0
-        loss = loss + config.boundary_weight * boundary_loss(logits[:, BOUNDARY_CHANNEL], y[:, BOUNDARY_CHANNEL], v, dice_weight=dw)
+        b = y[:, BOUNDARY_CHANNEL]
+        loss = loss + config.boundary_weight * boundary_loss(logits[:, BOUNDARY_CHANNEL], b, b >= 0, dice_weight=dw)
     return loss
 
 
@@ -45,12 +48,15 @@ def validate(model: UNetPlusPlus, data: SceneDataset, config: TrainConfig, devic
 
     ``val_loss`` is the BCE part of :func:`training_loss` (no Dice terms): the affordance BCE, plus
     ``boundary_weight`` x the boundary BCE when the run trains the head. With a boundary head (and
-    boundary labels in ``data``) also ``val_boundary_bce`` and the boundary precision / recall / F1 at
-    2 px tolerance (:func:`~multicup.training.metrics.boundary_matches`, pooled over the split).
+    boundary labels in ``data``) also ``val_boundary_bce`` (every pixel of the image) and the boundary
+    precision / recall / F1 at 2 px tolerance (:func:`~multicup.training.metrics.boundary_matches`,
+    pooled over the split): ``val_boundary_*`` over every pixel of the image, ``val_boundary_*_valid``
+    over the pixels with valid depth only.
     """
     model.eval()
     losses, precisions, ious, bces = [], [], [], []
     counts = dict.fromkeys(_COUNTS, 0)
+    counts_valid = dict.fromkeys(_COUNTS, 0)
     with_boundary = model.config.boundary_head and data.boundary
     with torch.inference_mode():
         for i in range(len(data)):
@@ -70,9 +76,11 @@ def validate(model: UNetPlusPlus, data: SceneDataset, config: TrainConfig, devic
             ious.append(iou)
             if with_boundary:
                 c = BOUNDARY_CHANNEL
-                bces.append(float(masked_bce(logits[:, c : c + 1], y[:, c : c + 1], v)))
-                for k, n in boundary_matches(prob[c], lab[c], valid=valid).items():
+                bces.append(float(masked_bce(logits[:, c : c + 1], y[:, c : c + 1], y[:, c] >= 0)))
+                for k, n in boundary_matches(prob[c], lab[c]).items():
                     counts[k] += n
+                for k, n in boundary_matches(prob[c], lab[c], valid=valid).items():
+                    counts_valid[k] += n
             if progress:
                 progress(TrainEvent("val", epoch, i + 1, len(data), losses[-1]))
     finite = [p for p in precisions if np.isfinite(p)]
@@ -85,4 +93,6 @@ def validate(model: UNetPlusPlus, data: SceneDataset, config: TrainConfig, devic
     if with_boundary:
         p, r, f1 = boundary_prf(counts)
         out.update(val_boundary_bce=float(np.mean(bces)), val_boundary_precision=p, val_boundary_recall=r, val_boundary_f1=f1)
+        p, r, f1 = boundary_prf(counts_valid)
+        out.update(val_boundary_precision_valid=p, val_boundary_recall_valid=r, val_boundary_f1_valid=f1)
     return out
