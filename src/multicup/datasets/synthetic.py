@@ -30,7 +30,9 @@ that the same scene gives byte-identical files)
     "bin": {"inner_size_m": [x, y, z], "wall_thickness_m": t}, "camera": {"height_m", "tilt_deg", ...},
     "objects": [{"id": k, "family": "box", "name": ..., "size_m": [...], "mass_kg": m,
     "position": [x, y, z], "quaternion_xyzw": [x, y, z, w]}, ...], ...}``; world frame, metres. The
-    generator adds ``sensor``, ``settle``, ``render`` and ``config`` (see ``docs/scenes.md``).
+    generator adds ``sensor``, ``settle``, ``render`` and ``config``, and in the scenes of a ``packed``
+    or ``mixed`` dataset ``layout`` (``"packed"`` or ``"drop"``; a file without it is a drop scene) and
+    ``packing`` (the arrangement, ``null`` for a drop scene); see ``docs/scenes.md``.
 """
 
 from __future__ import annotations

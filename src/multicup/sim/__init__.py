@@ -8,8 +8,9 @@ Modules, from the bottom up (PyBullet is imported only when a client is made):
 * :mod:`~multicup.sim.object_sets` - the picking cell's sets (boxes, fruits, daily necessities).
 * :mod:`~multicup.sim.bodies` - PyBullet bodies from object specs (the only place objects are created).
 * :mod:`~multicup.sim.drop` - start poses above a bin and settling.
+* :mod:`~multicup.sim.packing` - packed tote arrangements (box SKUs in flush grids, fruit layers).
 * :mod:`~multicup.sim.camera` - camera poses, randomised intrinsics, depth / body-id / RGB rendering.
 * :mod:`~multicup.sim.sensor` - the depth sensor model (noise, holes, shadows).
-* :mod:`~multicup.sim.scene` - scene settings, building a scene's world, one seeded scene.
+* :mod:`~multicup.sim.scene` - scene settings and layouts, building a scene's world, one seeded scene.
 * :mod:`~multicup.sim.dataset` - a seeded, resumable scene dataset (``multicup scenes generate``).
 """
