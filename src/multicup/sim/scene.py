@@ -198,8 +198,8 @@ def generate_scene(
 
     The generator is ``np.random.default_rng([seed, index])``, split with ``spawn(4)`` into world,
     camera, sensor and layout streams, so switching the noise off leaves the world and camera unchanged,
-    and the drop scenes of a ``mixed`` dataset are those of a ``drop`` one (the layout stream decides
-    ``mixed``; the first three streams are those of ``spawn(3)``, which the datasets were made with).
+    and a scene of a ``mixed`` dataset has the arrays of the ``drop`` or ``packed`` one (the layout stream
+    decides ``mixed``; the first three streams are those of ``spawn(3)``, which the datasets were made with).
 
     Parameters
     ----------
