@@ -38,8 +38,10 @@ def _records():
               _grasp("b", 0, 1, [3, 0], [3, 3]),
               _grasp("c", 0, 1, [4, 5], [4, 5]),
               _grasp("d", 0, 2, [6, 0], [6, 7])]
-    boundary = [{"frame": "a", "pred": 10, "pred_matched": 8, "true": 10, "true_matched": 9},
-                {"frame": "c", "pred": 10, "pred_matched": 10, "true": 30, "true_matched": 15}]
+    boundary = [{"frame": "a", "pred": 10, "pred_matched": 8, "true": 10, "true_matched": 9,
+                 "valid": {"pred": 5, "pred_matched": 5, "true": 5, "true_matched": 5}},
+                {"frame": "c", "pred": 10, "pred_matched": 10, "true": 30, "true_matched": 15,
+                 "valid": {"pred": 5, "pred_matched": 5, "true": 5, "true_matched": 0}}]
     return EvalResult("synthetic", frames=list("abcd"), grasps=grasps,
                       layouts={"a": "drop", "b": "drop", "c": "packed", "d": "packed"}, boundary=boundary)
 
@@ -70,7 +72,8 @@ def test_boundary_summary_pools_counts_and_matches_training():
     assert (b["pred"], b["pred_matched"], b["true"], b["true_matched"]) == (20, 18, 40, 24)
     assert (b["precision"], b["recall"]) == (0.9, 0.6) and b["f1"] == pytest.approx(0.72)
     assert boundary_summary(res, "drop")["f1"] == pytest.approx(2 * 0.8 * 0.9 / 1.7)
-    assert boundary_summary(res, "mixed")["scenes"] == 0
+    assert b["valid"]["pred"] == 10 and (b["valid"]["precision"], b["valid"]["recall"]) == (1.0, 0.5)
+    assert boundary_summary(res, "mixed")["scenes"] == 0 and "valid" not in boundary_summary(res, "mixed")
     for c in ({"pred": 4, "pred_matched": 3, "true": 6, "true_matched": 3}, {"pred": 0, "pred_matched": 0, "true": 5,
               "true_matched": 0}, {"pred": 3, "pred_matched": 0, "true": 0, "true_matched": 0}):
         assert pooled_prf(c) == boundary_prf(c)
@@ -88,7 +91,7 @@ def test_report_sections_and_results_keys(tmp_path):
                               "0.25 / 0.00 | 0.17 / 0.00 |")
     assert rows[1].startswith("| synthetic | packed | two-cup | refined | 2 | 0.00 / 0.50 |")
     assert rows[1].endswith("| 1.50 / 2.00 |")
-    assert "| synthetic | all | 2 | 0.900 | 0.600 | 0.720 | no |" in report
+    assert "| synthetic | all | 2 | 0.900 | 0.600 | 0.720 | no | 1.000 / 0.500 / 0.667 |" in report
     data = json.loads((tmp_path / "results.json").read_text())
     assert [(r["layout"], r["scenes"]) for r in data["object_counts"]] == [("drop", 2), ("packed", 2), ("all", 4)]
     assert [b["layout"] for b in data["boundary_head"]] == ["drop", "packed", "all"]
@@ -220,8 +223,11 @@ def test_evaluate_scores_a_boundary_map_against_the_segmentation(tmp_path):
     res = evaluate("synthetic", frames, [g], ["paper"], boundary_matches=boundary_matches)
     assert [b["frame"] for b in res.boundary] == [p.stem for p in paths]
     for b, fr in zip(res.boundary, frames, strict=True):
-        valid = fr.observation.depth > 0
-        assert b["pred"] == b["pred_matched"] == b["true"] == b["true_matched"] == int((boundary_labels(fr.segmentation)[valid] > 0.5).sum())
+        label = boundary_labels(fr.segmentation) > 0.5
+        assert b["pred"] == b["pred_matched"] == b["true"] == b["true_matched"] == int(label.sum())
+        v = b["valid"]
+        assert v["pred"] == v["pred_matched"] == v["true"] == v["true_matched"] == int(label[fr.observation.depth > 0].sum())
+        assert 0 < v["true"] < b["true"]  # the scenes have holes
     assert all("objects" in r for r in res.grasps if r["rank"] >= 0)
     assert not evaluate("synthetic", frames, [g], ["paper"]).boundary
 

@@ -78,13 +78,21 @@ def object_summary(res: EvalResult, layout: str, gripper: str, mode: str) -> dic
 
 
 def boundary_summary(res: EvalResult, layout: str) -> dict:
-    """Pooled boundary-head figures of one dataset and layout (NaN when no frame has a boundary map)."""
+    """Pooled boundary-head figures of one dataset and layout (NaN when no frame has a boundary map):
+    counts, ``precision``, ``recall``, ``f1`` over all pixels and the same under ``"valid"`` over the
+    valid-depth pixels (when the records have them)."""
     rows = [b for b in res.boundary if _in_layout(res, b["frame"], layout)]
     keys = ("pred", "pred_matched", "true", "true_matched")
-    counts = {k: int(sum(b[k] for b in rows)) for k in keys}
-    p, r, f1 = pooled_prf(counts) if rows else (float("nan"),) * 3
-    return {"dataset": res.dataset, "layout": layout, "scenes": len(rows), **counts,
-            "precision": p, "recall": r, "f1": f1}
+
+    def pooled(recs: list[dict]) -> dict:
+        counts = {k: int(sum(b[k] for b in recs)) for k in keys}
+        p, r, f1 = pooled_prf(counts) if recs else (float("nan"),) * 3
+        return counts | {"precision": p, "recall": r, "f1": f1}
+
+    out = {"dataset": res.dataset, "layout": layout, "scenes": len(rows), **pooled(rows)}
+    if rows and all("valid" in b for b in rows):
+        out["valid"] = pooled([b["valid"] for b in rows])
+    return out
 
 
 def object_rows(results: list[EvalResult], grippers: list[str], modes: list[str]) -> list[dict]:
@@ -136,13 +144,18 @@ def object_sections(results: list[EvalResult], grippers: list[str], modes: list[
     if brows:
         lines += ["## Boundary head (scenes with a true segmentation)", "",
                   "The affordance source's object-boundary map against the boundary labels of the true "
-                  "segmentation (`multicup.affordance.boundaries.boundary_labels`, 2 px band), over the pixels "
-                  "with valid depth: a predicted pixel (probability > 0.5) is correct within 2 px of a true one, "
-                  "a true one recalled within 2 px of a predicted one (`multicup.training.metrics.boundary_matches`), "
-                  f"counts pooled over the scenes. Issue 14's figure: F1 >= {COUNT_TARGETS['boundary_f1']:.2f}.", "",
-                  "| Dataset | layout | scenes | precision | recall | F1 | F1 reached |", "|---|---|---|---|---|---|---|"]
-        lines += [f"| {b['dataset']} | {b['layout']} | {b['scenes']} | {b['precision']:.3f} | {b['recall']:.3f} | "
-                  f"{b['f1']:.3f} | {'yes' if b['f1'] >= COUNT_TARGETS['boundary_f1'] else 'no'} |" for b in brows]
+                  "segmentation (`multicup.affordance.boundaries.boundary_labels`, 2 px band), over all pixels "
+                  "and over the pixels with valid depth, as the training's validation scores it: a predicted pixel "
+                  "(probability > 0.5) is correct within 2 px of a true one, a true one recalled within 2 px of a "
+                  "predicted one (`multicup.training.metrics.boundary_matches`), counts pooled over the scenes. "
+                  f"Issue 14's figure: F1 >= {COUNT_TARGETS['boundary_f1']:.2f}.", "",
+                  "| Dataset | layout | scenes | precision | recall | F1 | F1 reached | valid depth: precision / recall / F1 |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for b in brows:
+            v = b.get("valid")
+            vs = f"{v['precision']:.3f} / {v['recall']:.3f} / {v['f1']:.3f}" if v else "-"
+            lines.append(f"| {b['dataset']} | {b['layout']} | {b['scenes']} | {b['precision']:.3f} | {b['recall']:.3f} | "
+                         f"{b['f1']:.3f} | {'yes' if b['f1'] >= COUNT_TARGETS['boundary_f1'] else 'no'} | {vs} |")
         lines.append("")
     return lines
 

@@ -103,7 +103,8 @@ class EvalResult:
     cups: list[dict] = field(default_factory=list)
     #: frame -> layout, for the frames that have one (synthetic scenes)
     layouts: dict[str, str] = field(default_factory=dict)
-    #: per frame with a boundary map: ``{"frame", "pred", "pred_matched", "true", "true_matched"}``
+    #: per frame with a boundary map: ``{"frame", "pred", "pred_matched", "true", "true_matched"}`` over all
+    #: pixels, and the same counts over the valid-depth pixels under ``"valid"``
     boundary: list[dict] = field(default_factory=list)
 
     def to_dict(self) -> dict:
@@ -147,7 +148,8 @@ def evaluate(
     ``boundary_matches(pred, label, valid=...) -> {"pred", "pred_matched", "true", "true_matched"}``
     (:func:`multicup.training.metrics.boundary_matches`, passed in by the CLI: ``evaluation`` may not
     import ``training``) scores the boundary map of each frame that has one and a segmentation, against
-    :func:`multicup.affordance.boundaries.boundary_labels` over the valid depth pixels.
+    :func:`multicup.affordance.boundaries.boundary_labels`, over all pixels and over the valid-depth
+    pixels (``"valid"``), as the training's validation does.
     """
     res = EvalResult(dataset)
     for fr in frames:
@@ -163,8 +165,11 @@ def evaluate(
         if fr.segmentation is not None and fr.boundary is not None and boundary_matches is not None:
             from multicup.affordance.boundaries import boundary_labels
 
-            counts = boundary_matches(fr.boundary, boundary_labels(fr.segmentation), valid=fr.observation.depth > 0)
-            res.boundary.append({"frame": fr.name, **{k: int(v) for k, v in counts.items()}})
+            label = boundary_labels(fr.segmentation)
+            every = boundary_matches(fr.boundary, label)
+            valid = boundary_matches(fr.boundary, label, valid=fr.observation.depth > 0)
+            res.boundary.append({"frame": fr.name, **{k: int(v) for k, v in every.items()},
+                                 "valid": {k: int(v) for k, v in valid.items()}})
         cloud = fr.observation.intrinsics.unproject(fr.observation.depth)
         pts = apply_transform(fr.observation.T_world_camera, cloud[fr.region & (fr.observation.depth > 0)])
         tree = cKDTree(pts)
