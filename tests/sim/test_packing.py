@@ -201,14 +201,16 @@ def test_packed_scenes_have_objects_touching_within_3_mm_by_their_poses_and_size
     assert len(np.unique(scene.segmentation[scene.segmentation > 0])) >= 2  # labels per object, as for drops
 
 
-def test_mixed_draws_both_layouts_and_its_drop_scenes_are_the_drop_layouts():
+def test_mixed_draws_both_layouts_each_scene_that_of_the_drop_or_packed_layout():
     cfg = SceneConfig(width=96, height=72, layout="mixed")
     layouts = [generate_scene(3, i, cfg).metadata["layout"] for i in range(8)]
     assert set(layouts) == {"drop", "packed"}
-    i = layouts.index("drop")
-    mixed, drop = generate_scene(3, i, cfg), generate_scene(3, i, SceneConfig(width=96, height=72))
-    assert np.array_equal(mixed.depth, drop.depth) and np.array_equal(mixed.segmentation, drop.segmentation)
-    assert mixed.metadata["objects"] == drop.metadata["objects"]
+    for layout in ("drop", "packed"):
+        i = layouts.index(layout)
+        alone = SceneConfig(width=96, height=72) if layout == "drop" else SceneConfig(width=96, height=72, layout=layout)
+        mixed, same = generate_scene(3, i, cfg), generate_scene(3, i, alone)
+        assert np.array_equal(mixed.depth, same.depth) and np.array_equal(mixed.segmentation, same.segmentation)
+        assert mixed.metadata["objects"] == same.metadata["objects"]
 
 
 def test_drop_layout_files_are_those_of_before_layouts_existed():
