@@ -39,7 +39,6 @@ GAP_BAND_PX = 6
 #: Least pixels of a region's strip for a plane.
 MIN_PLANE_PX = 10
 
-_CROSS = ndimage.generate_binary_structure(2, 1)
 _SQUARE = np.ones((3, 3), bool)
 
 
@@ -74,37 +73,48 @@ def merge_across_gaps(
     if n < 2:
         return labels
     free = ~cut if cut is not None else np.ones(labels.shape, bool)
-    gaps, n_gaps = ndimage.label(missing & ~regions & free, structure=_SQUARE)
+    gaps, n_gaps = ndimage.label(missing & ~regions & free if cut is not None else missing & ~regions, structure=_SQUARE)
     if n_gaps == 0:
         return labels
-    # candidate gaps (a cheap superset): two different region labels within the reach's window of the
-    # gap's pixels
+    # candidate gaps (a cheap superset): two different regions big enough for a plane within the reach's
+    # window of the gap's pixels
     size = 2 * (GAP_REACH_PX + 1) + 1
-    hi = ndimage.maximum_filter(labels, size=size)
-    lo = ndimage.minimum_filter(np.where(regions, labels, n + 1), size=size)
-    ids = np.arange(1, n_gaps + 1)
-    g_hi = np.asarray(ndimage.maximum(hi, gaps, ids))
-    g_lo = np.asarray(ndimage.minimum(lo, gaps, ids))
-    cand = ids[(g_lo < g_hi) & (g_lo <= n)]
+    big = np.bincount(labels.ravel(), minlength=n + 1) >= MIN_PLANE_PX
+    big[0] = False
+    lab_big = np.take(np.where(big, np.arange(n + 1), 0).astype(labels.dtype), labels)
+    hi = ndimage.maximum_filter(lab_big, size=size)
+    lo = ndimage.minimum_filter(np.where(lab_big > 0, lab_big, n + 1), size=size)
+    near = (gaps > 0) & (hi > 0)  # gap pixels with a region in the window
+    g, g_hi, g_lo = gaps[near], np.zeros(n_gaps + 1, labels.dtype), np.full(n_gaps + 1, n + 1, labels.dtype)
+    np.maximum.at(g_hi, g, hi[near])
+    np.minimum.at(g_lo, g, lo[near])
+    cand = np.flatnonzero((g_lo < g_hi) & (g_lo <= n))
     if len(cand) == 0:
         return labels
     pad = GAP_REACH_PX + GAP_BAND_PX + 2
-    boxes = ndimage.find_objects(gaps)
+    boxes = ndimage.find_objects(gaps) if len(cand) > 8 else None
     passable = ~regions & free
     cos_t = np.cos(np.deg2rad(crease_deg))
     merges: list[tuple[float, int, int]] = []
     for g in cand:
-        sl = boxes[g - 1]
-        r0, r1 = max(sl[0].start - pad, 0), min(sl[0].stop + pad, labels.shape[0])
-        c0, c1 = max(sl[1].start - pad, 0), min(sl[1].stop + pad, labels.shape[1])
+        if boxes is not None:
+            sl = boxes[g - 1]
+            (a0, a1), (b0, b1) = (sl[0].start, sl[0].stop), (sl[1].start, sl[1].stop)
+        else:  # few candidates: their boxes alone
+            rows, cols = np.nonzero(gaps == g)
+            (a0, a1), (b0, b1) = (rows.min(), rows.max() + 1), (cols.min(), cols.max() + 1)
+        r0, r1 = max(a0 - pad, 0), min(a1 + pad, labels.shape[0])
+        c0, c1 = max(b0 - pad, 0), min(b1 + pad, labels.shape[1])
         win = (slice(r0, r1), slice(c0, c1))
         lab_w = labels[win]
-        grown = ndimage.binary_dilation(gaps[win] == g, _CROSS, iterations=GAP_REACH_PX, mask=passable[win] | (gaps[win] == g))
-        touch = ndimage.binary_dilation(grown, _CROSS) & regions[win]
-        touching = np.unique(lab_w[touch])
+        seed = gaps[win] == g
+        grown = _grow4(seed, passable[win] | seed, GAP_REACH_PX)
+        touch = _grow4(grown, None, 1) & regions[win]
+        touching = np.unique(lab_big[win][touch])
+        touching = touching[touching > 0]
         if len(touching) < 2:
             continue
-        near = ndimage.binary_dilation(grown, _CROSS, iterations=GAP_BAND_PX, mask=free[win]) & regions[win]
+        near = _grow4(grown, free[win] | grown, GAP_BAND_PX) & regions[win]
         planes = {}
         for a in touching:
             sel = near & (lab_w == a)
@@ -127,6 +137,20 @@ def merge_across_gaps(
     if not merges:
         return labels
     return _union(labels, n, sorted(merges), _touching_pairs(labels))
+
+
+def _grow4(seed: np.ndarray, allowed: np.ndarray | None, steps: int) -> np.ndarray:
+    """``seed`` grown by ``steps`` 4-connected steps into the ``allowed`` pixels (everywhere when None):
+    (h, w) bool (plain slicing: cheaper than a morphology call per step on the planner's side thread)."""
+    g = seed
+    for _ in range(steps):
+        n = g.copy()
+        n[1:] |= g[:-1]
+        n[:-1] |= g[1:]
+        n[:, 1:] |= g[:, :-1]
+        n[:, :-1] |= g[:, 1:]
+        g = n if allowed is None else n & allowed
+    return g
 
 
 def _touching_pairs(labels: np.ndarray) -> set[tuple[int, int]]:

@@ -60,14 +60,19 @@ def validate_instances(instances: object, shape: tuple[int, int], name: str = "i
     return lab.astype(np.int64, copy=False)
 
 
-def missing_pixels(cloud: AffordableCloud, border_px: int) -> np.ndarray:
-    """Pixels without a surface estimate: no valid depth, or no normal (except the ``border_px`` strip
-    along the image border, which has no normal by construction): (H, W) bool."""
-    missing = ~np.isfinite(cloud.normals_cam[..., 0])
+def missing_pixels(cloud: AffordableCloud, border_px: int, region: tuple[int, int, int, int]) -> np.ndarray:
+    """Pixels without a surface estimate in ``region`` (r0, r1, c0, c1): no valid depth, or no normal
+    (except the ``border_px`` strip along the image border, which has no normal by construction):
+    (H, W) bool, False outside ``region``."""
+    r0, r1, c0, c1 = region
+    H, W = cloud.mask.shape
+    missing = np.zeros((H, W), bool)
+    crop = ~np.isfinite(cloud.normals_cam[r0:r1, c0:c1, 0])
     if border_px > 0:
-        inner = np.zeros(missing.shape, bool)
+        inner = np.zeros((H, W), bool)
         inner[border_px:-border_px, border_px:-border_px] = True
-        missing &= inner | ~(cloud.depth > 0)
+        crop &= inner[r0:r1, c0:c1] | ~(cloud.depth[r0:r1, c0:c1] > 0)
+    missing[r0:r1, c0:c1] = crop
     return missing
 
 
@@ -97,8 +102,8 @@ def object_map(cloud: AffordableCloud, config: PlannerConfig | None = None, boun
     if config is not None:
         if boundary is not None and config.boundary_threshold < 1.0:
             cut = boundary > config.boundary_threshold
-        if config.merge_across_gaps:
-            missing = missing_pixels(cloud, config.normal_step_px)
+        if config.merge_across_gaps and region is not None:
+            missing = missing_pixels(cloud, config.normal_step_px, region)
     return cluster_affordable(cloud.mask, cloud_s, cloud.normals_cam, T_world_frame=cloud.T_world_camera,
                               cut=cut, merge_gaps=missing)
 
