@@ -36,7 +36,7 @@ def _records():
     """
     grasps = [_grasp("a", 0, 2, [1, 2], [1, 2]), _grasp("a", 1, 2, [1, 1], [1, 1]),
               _grasp("b", 0, 1, [3, 0], [3, 3]),
-              _grasp("c", 0, 1, [4, 5], [4, 5]),
+              _grasp("c", 0, 1, [4, 5], [4, 5]) | {"plan_mode": "single"},
               _grasp("d", 0, 2, [6, 0], [6, 7])]
     boundary = [{"frame": "a", "pred": 10, "pred_matched": 8, "true": 10, "true_matched": 9,
                  "valid": {"pred": 5, "pred_matched": 5, "true": 5, "true_matched": 5}},
@@ -57,7 +57,7 @@ def test_object_summary_known_answers():
     packed = object_summary(res, "packed", "two-cup", "refined")
     assert packed["agree_best_centre"] == 0.0 and packed["agree_best_footprint"] == 0.5
     assert packed["on2_best_footprint"] == 1.0 and packed["on2_best_centre"] == 0.5
-    assert packed["claimed_best"] == 1.5 and packed["true_best_footprint"] == 2.0
+    assert packed["claimed_best"] == 1.5 and packed["true_best_footprint"] == 2.0 and packed["multi_best"] == 0.5
     everything = object_summary(res, "all", "two-cup", "refined")
     assert everything["scenes"] == 4 and everything["agree_best_footprint"] == 0.75
     assert object_summary(res, "drop", "four-cup", "refined")["grasps"] == 0
@@ -87,9 +87,9 @@ def test_report_sections_and_results_keys(tmp_path):
     section = report[report.index("## Object counts"):report.index("## Boundary head")]
     rows = [ln for ln in section.splitlines() if ln.startswith("| synthetic | ")]
     assert len(rows) == 3  # drop, packed, all
-    assert rows[0].startswith("| synthetic | drop | two-cup | refined | 2 | 1.00 / 1.00 | 0.67 / 0.67 | 0.50 / 0.50 | - | "
+    assert rows[0].startswith("| synthetic | drop | two-cup | refined | 2 | 1.00 | 1.00 / 1.00 | 0.67 / 0.67 | 0.50 / 0.50 | - | "
                               "0.25 / 0.00 | 0.17 / 0.00 |")
-    assert rows[1].startswith("| synthetic | packed | two-cup | refined | 2 | 0.00 / 0.50 |")
+    assert rows[1].startswith("| synthetic | packed | two-cup | refined | 2 | 0.50 | 0.00 / 0.50 |")
     assert rows[1].endswith("| 1.50 / 2.00 |")
     assert "| synthetic | all | 2 | 0.900 | 0.600 | 0.720 | no | 1.000 / 0.500 / 0.667 |" in report
     data = json.loads((tmp_path / "results.json").read_text())

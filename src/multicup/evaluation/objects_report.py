@@ -54,14 +54,16 @@ def object_summary(res: EvalResult, layout: str, gripper: str, mode: str) -> dic
     ``agree_best_r`` / ``agree_top_r`` (fraction of grasps with claimed = true), ``on2_best_r`` /
     ``on3_best_r`` (fraction of best grasps on >= 2 / >= 3 true objects), ``nothing_best_r`` /
     ``nothing_top_r`` (fraction of active cups on no object), ``true_best_r`` (mean true objects of the
-    best grasp); ``claimed_best`` (mean claimed objects of the best grasp) and ``max_active`` (most
+    best grasp); ``multi_best`` (fraction of scenes whose plan is multi-cup: a single-cup best grasp
+    agrees by construction), ``claimed_best`` (mean claimed objects of the best grasp) and ``max_active`` (most
     active cups of any grasp). NaN where there is no grasp.
     """
     rows = [g for g in res.grasps if g["gripper"] == gripper and g["mode"] == mode and g["rank"] >= 0
             and "objects" in g and _in_layout(res, g["frame"], layout)]
     best = [g for g in rows if g["rank"] == 0]
     out = {"dataset": res.dataset, "layout": layout, "gripper": gripper, "mode": mode, "scenes": len(best),
-           "grasps": len(rows), "claimed_best": _mean([g["objects"]["claimed"] for g in best]),
+           "grasps": len(rows), "multi_best": _mean([g["plan_mode"] == "multi" for g in best]),
+           "claimed_best": _mean([g["objects"]["claimed"] for g in best]),
            "max_active": max((g["n_active"] for g in rows), default=0)}
     for r in RULES:
         def frac(gs, r=r):
@@ -121,18 +123,18 @@ def object_sections(results: list[EvalResult], grippers: list[str], modes: list[
                   "pixel, f = the majority label of the cup footprint (the pixels of the noise-free surface "
                   "within one cup radius of the cup centre). A cup on the bin or the background lands on no "
                   "object. Figures are fractions; best = the best grasp of each scene, top 20 = it and its "
-                  "alternatives. Issue 14's figures for the best grasp: claimed = true >= "
+                  "alternatives; a single-cup plan (see multi-cup plans) claims and lands on one object or none. Issue 14's figures for the best grasp: claimed = true >= "
                   f"{COUNT_TARGETS['agree']:.2f} (drop and packed); packed: two-cup on >= 2 objects >= "
                   f"{COUNT_TARGETS['packed_2']:.2f}, four-cup on >= 3 >= {COUNT_TARGETS['packed_3']:.2f}.", "",
-                  "| Dataset | layout | gripper | mode | scenes | best: claimed = true (c / f) | "
+                  "| Dataset | layout | gripper | mode | scenes | multi-cup plans | best: claimed = true (c / f) | "
                   "top 20: claimed = true (c / f) | best on >= 2 objects (c / f) | best on >= 3 objects (c / f) | "
                   "cups on no object, best (c / f) | cups on no object, top 20 (c / f) | "
                   "best: claimed / true objects (f) |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for s in rows:
             on3 = _pair(s["on3_best_centre"], s["on3_best_footprint"]) if s["max_active"] >= 3 else "-"
             lines.append(
-                f"| {s['dataset']} | {s['layout']} | {s['gripper']} | {s['mode']} | {s['scenes']} | "
+                f"| {s['dataset']} | {s['layout']} | {s['gripper']} | {s['mode']} | {s['scenes']} | {s['multi_best']:.2f} | "
                 f"{_pair(s['agree_best_centre'], s['agree_best_footprint'])} | "
                 f"{_pair(s['agree_top_centre'], s['agree_top_footprint'])} | "
                 f"{_pair(s['on2_best_centre'], s['on2_best_footprint'])} | {on3} | "
