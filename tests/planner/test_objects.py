@@ -203,3 +203,14 @@ def test_settings_are_validated():
         make_config(boundary_threshold=1.5)
     with pytest.raises(TypeError):
         multicup.plan(None, None, TWO, None, None, np.zeros((2, 2)))  # keyword-only
+
+
+def test_plot_outlines_the_objects(flush):
+    from multicup.viz import object_outlines, plan_figure_png
+
+    lab = np.array([[-1, 0, 0, 1], [-1, 0, 0, 1]], np.int32)
+    assert object_outlines(lab).tolist() == [[False, True, True, True], [False, True, True, True]]
+    scene, aff, seg = flush
+    plan = multicup.plan(scene.observation, aff, TWO, instances=seg)
+    png = plan_figure_png(plan, aff, scene.observation.intrinsics, show_objects=True)
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and png != plan_figure_png(plan, aff, scene.observation.intrinsics)
