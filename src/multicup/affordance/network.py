@@ -184,8 +184,7 @@ class UNetPlusPlus(nn.Module):
             self.residual = nn.Sequential(*layers, last)
         if config.boundary_head:  # built last, so the other modules draw the same initial weights
             w = BOUNDARY_WIDTH
-            last = nn.Conv2d(w, 1, 1)
-            nn.init.normal_(last.weight, std=0.01)
+            last = nn.Conv2d(w, 1, 1)  # torch's default weights (a smaller start measured slower to learn)
             nn.init.constant_(last.bias, float(np.log(BOUNDARY_PRIOR / (1.0 - BOUNDARY_PRIOR))))
             self.boundary = nn.Sequential(
                 nn.Conv2d(config.in_channels + c_head, w, 3, padding=1, bias=False), nn.BatchNorm2d(w), nn.ReLU(inplace=True),
