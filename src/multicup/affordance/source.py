@@ -8,11 +8,14 @@ cell adds its simulator-side oracle (:mod:`multicup.cell.oracle`) beside these.
 
 Every function returned here maps a depth image ``(H, W) float32, metres, 0 = invalid``, its
 :class:`~multicup.geometry.camera.Intrinsics` and ``T_world_camera`` ((4, 4) or None: the default
-frame) to an ``(H, W) float32`` affordance in [0, 1].
+frame) to an ``(H, W) float32`` affordance in [0, 1] (:func:`affordance_fn`), or to
+:class:`SourceMaps`, the affordance with the object-boundary map of a network that has the boundary head
+(:func:`maps_fn`; the planner cuts its object regions there: ``multicup.plan(..., boundary=)``).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -28,6 +31,26 @@ BACKENDS = ("model", "analytic")
 AffordanceFn = Callable[[np.ndarray, Intrinsics, "np.ndarray | None"], np.ndarray]
 
 
+@dataclass(frozen=True, eq=False)
+class SourceMaps:
+    """What an affordance source gives for one depth image.
+
+    Attributes
+    ----------
+    affordance : (H, W) float32 in [0, 1], zero outside the workspace
+    boundary : (H, W) float32 in [0, 1] or None
+        Probability of an object boundary within 2 px (the network's boundary head); None for sources
+        without one (the analytic backend, a map file, a network without the head).
+    """
+
+    affordance: np.ndarray
+    boundary: np.ndarray | None = None
+
+
+#: ``fn(depth, intrinsics, T_world_camera) -> SourceMaps``.
+MapsFn = Callable[[np.ndarray, Intrinsics, "np.ndarray | None"], SourceMaps]
+
+
 def affordance_fn(
     source: str,
     *,
@@ -35,7 +58,23 @@ def affordance_fn(
     background: np.ndarray | None = None,
     weights: str | Path | None = None,
 ) -> AffordanceFn:
-    """The affordance function of a computed backend; a network is loaded once, here.
+    """The affordance function of a computed backend: :func:`maps_fn` without the boundary map."""
+    fn = maps_fn(source, mask=mask, background=background, weights=weights)
+
+    def affordance(depth, intrinsics, T_world_camera=None):
+        return fn(depth, intrinsics, T_world_camera).affordance
+
+    return affordance
+
+
+def maps_fn(
+    source: str,
+    *,
+    mask: np.ndarray | None = None,
+    background: np.ndarray | None = None,
+    weights: str | Path | None = None,
+) -> MapsFn:
+    """The maps function of a computed backend; a network is loaded once, here.
 
     Parameters
     ----------
@@ -64,7 +103,7 @@ def affordance_fn(
 
         def analytic(depth, intrinsics, T_world_camera=None):
             maps = analytic_affordance(depth, intrinsics, T_world_camera=T_world_camera, mask=mask, background=background)
-            return maps.affordance.astype(np.float32)
+            return SourceMaps(maps.affordance.astype(np.float32))
 
         return analytic
     if source == "model":
@@ -75,7 +114,10 @@ def affordance_fn(
         net = load_model(weights) if weights else load_default_model()
 
         def model(depth, intrinsics, T_world_camera=None):
-            return _in_workspace(predict(net, depth, intrinsics).affordance, depth, mask, background)
+            maps = predict(net, depth, intrinsics)
+            boundary = getattr(maps, "boundary", None)
+            return SourceMaps(_in_workspace(maps.affordance, depth, mask, background),
+                              None if boundary is None else np.asarray(boundary, np.float32))
 
         return model
     raise InputError(f"affordance source must be one of {', '.join(BACKENDS)}, got {source!r}")
@@ -144,7 +186,21 @@ def compute_affordance(
     affordance : (H, W) float32 in [0, 1]
     description : str, what produced it
     """
-    fn = affordance_fn(source, mask=mask, background=background, weights=weights)
+    maps, desc = compute_maps(source, depth, intrinsics, T_world_camera, mask, background, weights)
+    return maps.affordance, desc
+
+
+def compute_maps(
+    source: str,
+    depth: np.ndarray,
+    intrinsics: Intrinsics,
+    T_world_camera: np.ndarray | None = None,
+    mask: np.ndarray | None = None,
+    background: np.ndarray | None = None,
+    weights: str | Path | None = None,
+) -> tuple[SourceMaps, str]:
+    """:func:`compute_affordance` with the boundary map: ``(SourceMaps, description)``."""
+    fn = maps_fn(source, mask=mask, background=background, weights=weights)
     return fn(depth, intrinsics, T_world_camera), describe(source, weights)
 
 

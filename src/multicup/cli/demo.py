@@ -65,7 +65,7 @@ def lifts_distinct_objects(claimed: int, labels: list[int]) -> bool:
 def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
-    from multicup.affordance.source import compute_affordance
+    from multicup.affordance.source import compute_maps
     from multicup.cli.plan import summary_lines, write_plan_outputs
     from multicup.errors import ModelError
     from multicup.geometry.camera import Intrinsics
@@ -95,18 +95,19 @@ def run(args: argparse.Namespace) -> int:
     bin_mask = scene.segmentation >= 0
 
     def analytic():
-        aff, desc = compute_affordance("analytic", obs.depth, intr, obs.T_world_camera, mask=bin_mask)
-        return aff, desc + " (bin workspace mask)"
+        maps, desc = compute_maps("analytic", obs.depth, intr, obs.T_world_camera, mask=bin_mask)
+        return maps, desc + " (bin workspace mask)"
 
     try:
         if args.affordance == "analytic":
-            aff, desc = analytic()
+            maps, desc = analytic()
         else:
-            aff, desc = compute_affordance(args.affordance, obs.depth, intr, obs.T_world_camera)
+            maps, desc = compute_maps(args.affordance, obs.depth, intr, obs.T_world_camera)
     except ModelError as exc:
         console.print(f"[yellow]note:[/] {exc}; using the analytic backend with the bin workspace mask instead")
-        aff, desc = analytic()
-    result = plan(obs, aff, gripper)
+        maps, desc = analytic()
+    aff = maps.affordance
+    result = plan(obs, aff, gripper, boundary=maps.boundary)
     layout = scene.metadata.get("layout", "drop")
     n_scene = len(scene.metadata.get("objects", []))
     labels = true_objects_under_cups(result.best, scene.segmentation, intr, scene.T_world_camera) if result.best else []

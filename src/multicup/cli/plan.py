@@ -17,6 +17,8 @@ def add_planner_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--encoding", choices=("bitmask", "decimal"), default=None, help="cup-ID kernel encoding (default: bitmask; decimal with --paper)")
     p.add_argument("--device", default="cpu", help="torch device of the dense backend (default: cpu)")
     p.add_argument("--affordance-threshold", type=float, default=0.5, help="a pixel is affordable above this (default: 0.5)")
+    p.add_argument("--boundary-threshold", type=float, default=None,
+                   help="object regions are cut where the network's boundary map exceeds this (default: the planner's, 0.5; 1 = never)")
     p.add_argument("--paper", action="store_true", help="paper-faithful settings: decimal encoding, full gamma circle, paper ranking, no disabled-cup check")
 
 
@@ -27,6 +29,8 @@ def planner_config(args: argparse.Namespace):
     kw = dict(backend=args.backend, device=args.device, affordance_threshold=args.affordance_threshold)
     if args.encoding is not None:
         kw["encoding"] = args.encoding
+    if args.boundary_threshold is not None:
+        kw["boundary_threshold"] = args.boundary_threshold
     if getattr(args, "no_merge_across_gaps", False):
         kw["merge_across_gaps"] = False
     return PlannerConfig.paper(**kw) if args.paper else make_config(**kw)
@@ -60,10 +64,11 @@ def load_inputs(args: argparse.Namespace):
 
     Returns
     -------
-    observation, affordance (H, W) float32, description of the affordance source, instances (H, W) int64
-    or None (``--instances``; read before the affordance is computed, so a bad file fails fast)
+    observation, :class:`~multicup.affordance.source.SourceMaps` (affordance and, from a network with the
+    boundary head, the boundary map), description of the affordance source, instances (H, W) int64 or
+    None (``--instances``; read before the affordance is computed, so a bad file fails fast)
     """
-    from multicup.datasets.affordance_source import BACKENDS, compute_affordance
+    from multicup.datasets.affordance_source import BACKENDS, compute_maps
     from multicup.datasets.files import read_camera_pose, read_depth, read_intrinsics, read_workspace
     from multicup.geometry.transforms import default_T_world_camera
     from multicup.types import Observation
@@ -83,8 +88,8 @@ def load_inputs(args: argparse.Namespace):
         raise InputError("--weights applies to --affordance model only")
     if args.affordance not in BACKENDS and not Path(args.affordance).exists():
         raise InputError(f"affordance file not found: {args.affordance} (or use 'model' or 'analytic')")
-    aff, desc = compute_affordance(args.affordance, obs.depth, intr, T, mask, background, args.weights)
-    return obs, aff, desc, instances
+    maps, desc = compute_maps(args.affordance, obs.depth, intr, T, mask, background, args.weights)
+    return obs, maps, desc, instances
 
 
 def write_plan_outputs(out: Path, plan, affordance: np.ndarray, intrinsics, background=None, extra: dict | None = None,
@@ -127,13 +132,14 @@ def run(args: argparse.Namespace) -> int:
 
     gripper = load_gripper(args.gripper)
     cfg = planner_config(args)
-    obs, aff, aff_desc, instances = load_inputs(args)
+    obs, maps, aff_desc, instances = load_inputs(args)
+    aff = maps.affordance
     background = None
     if args.color:
         from multicup.datasets.files import read_color
 
         background = read_color(args.color, obs.shape)
-    result = run_plan(obs, aff, gripper, cfg, instances=instances)
+    result = run_plan(obs, aff, gripper, cfg, boundary=maps.boundary, instances=instances)
     out = Path(args.out)
     write_plan_outputs(out, result, aff, obs.intrinsics, background if background is not None else obs.depth,
                        extra={"affordance_source": aff_desc}, show_objects=args.show_objects)

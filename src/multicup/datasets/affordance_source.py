@@ -12,12 +12,12 @@ from pathlib import Path
 
 import numpy as np
 
-from multicup.affordance.source import BACKENDS, loaded_affordance_fn
-from multicup.affordance.source import compute_affordance as compute_backend_affordance
+from multicup.affordance.source import BACKENDS, SourceMaps, loaded_affordance_fn
+from multicup.affordance.source import compute_maps as compute_backend_maps
 from multicup.datasets.files import read_affordance
 from multicup.geometry.camera import Intrinsics
 
-__all__ = ["BACKENDS", "compute_affordance"]
+__all__ = ["BACKENDS", "SourceMaps", "compute_affordance", "compute_maps"]
 
 
 def compute_affordance(
@@ -47,7 +47,22 @@ def compute_affordance(
     affordance : (H, W) float32 in [0, 1]
     description : str, what produced it
     """
+    maps, desc = compute_maps(source, depth, intrinsics, T_world_camera, mask, background, weights)
+    return maps.affordance, desc
+
+
+def compute_maps(
+    source: str | Path,
+    depth: np.ndarray,
+    intrinsics: Intrinsics,
+    T_world_camera: np.ndarray | None = None,
+    mask: np.ndarray | None = None,
+    background: np.ndarray | None = None,
+    weights: str | Path | None = None,
+) -> tuple[SourceMaps, str]:
+    """:func:`compute_affordance` with the boundary map of a network that has the boundary head (a map
+    file has none): ``(SourceMaps, description)``."""
     if isinstance(source, str) and source in BACKENDS:
-        return compute_backend_affordance(source, depth, intrinsics, T_world_camera, mask, background, weights)
+        return compute_backend_maps(source, depth, intrinsics, T_world_camera, mask, background, weights)
     fn = loaded_affordance_fn(read_affordance(source, depth.shape), mask=mask, background=background)
-    return fn(depth, intrinsics, T_world_camera), f"file {Path(source).name}"
+    return SourceMaps(fn(depth, intrinsics, T_world_camera)), f"file {Path(source).name}"
