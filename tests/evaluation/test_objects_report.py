@@ -127,26 +127,20 @@ def test_noise_free_section(tmp_path):
     assert f"| {NOISE_FREE} | two-cup | 1.00e-04 (0.00e+00) | 0.50 (0.00) | 1.00e-04 (0.00e+00) | 2.88e-03" in report
 
 
-def test_plan_frame_passes_the_boundary_once_the_planner_takes_it(monkeypatch):
+def test_plan_frame_passes_the_frame_boundary_to_the_planner(monkeypatch):
     from multicup.evaluation import table1
 
     seen = {}
 
-    def plan_with_boundary(observation, affordance, gripper, config=None, T_world_tcp_current=None, *, boundary=None):
+    def fake_plan(observation, affordance, gripper, config=None, T_world_tcp_current=None, *, boundary=None):
         seen["boundary"] = boundary
         return "plan"
 
-    def plan_without(observation, affordance, gripper, config=None, T_world_tcp_current=None):
-        seen["boundary"] = "not taken"
-        return "plan"
-
-    fr = table1.EvalFrame("f", None, None, None, None, boundary=np.ones((2, 2), np.float32))
-    for fn, want in ((plan_with_boundary, fr.boundary), (plan_without, "not taken")):
-        monkeypatch.setattr(table1, "plan", fn)
-        table1._plan_takes.cache_clear()
+    monkeypatch.setattr(table1, "plan", fake_plan)
+    for boundary in (np.ones((2, 2), np.float32), None):
+        fr = table1.EvalFrame("f", None, None, None, None, boundary=boundary)
         assert table1.plan_frame(fr, None, None) == "plan"
-        assert seen["boundary"] is want
-    table1._plan_takes.cache_clear()
+        assert seen["boundary"] is boundary
 
 
 def test_synthetic_frames_carry_segmentation_layout_and_the_noise_free_depth(tmp_path):

@@ -10,8 +10,6 @@ matches against the segmentation's boundary labels.
 
 from __future__ import annotations
 
-import functools
-import inspect
 import time
 from dataclasses import dataclass, field
 from typing import Callable, Iterable
@@ -118,20 +116,13 @@ class EvalResult:
         return out
 
 
-@functools.lru_cache(maxsize=None)
-def _plan_takes(name: str) -> bool:
-    return name in inspect.signature(plan).parameters
-
-
 def plan_frame(frame: EvalFrame, gripper: GripperSpec, config: PlannerConfig) -> Plan:
     """The one place the evaluation calls the planner.
 
-    The frame's boundary map goes to the planner as ``boundary=`` once the planner takes one (issue 14
-    item 2); until then, and for frames without a map, the call is today's.
+    The frame's boundary map (None for sources without one) goes to the planner, which cuts its object
+    regions there (``PlannerConfig.boundary_threshold``).
     """
-    if frame.boundary is not None and _plan_takes("boundary"):
-        return plan(frame.observation, frame.affordance, gripper, config, boundary=frame.boundary)
-    return plan(frame.observation, frame.affordance, gripper, config)
+    return plan(frame.observation, frame.affordance, gripper, config, boundary=frame.boundary)
 
 
 def evaluate(
