@@ -86,6 +86,13 @@ class PlannerConfig(BaseModel):
     merge_across_gaps : bool
         Beyond the paper: regions on one plane across a gap of missing depth merge into one object
         (the rule: :func:`multicup.planner.gaps.merge_across_gaps`); off in paper mode.
+    min_object_footprints : float, cup footprints
+        Beyond the paper: a region with fewer affordable pixels than this many cup footprints (the
+        image area of one cup, ``pi (f r / z)^2`` at the region's median depth) is a fragment of a face
+        (sensor noise cut it off), not an object: it joins the nearest larger region within one cup
+        radius, else belongs to no object (:func:`multicup.planner.clustering.absorb_fragments`). Without
+        it a cup on such a speck counts as a second object. 0 = off (paper mode); 1 was chosen on
+        validation scenes (``docs/objects.md``).
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -119,14 +126,16 @@ class PlannerConfig(BaseModel):
     normal_window_px: int = Field(5, ge=1)
     boundary_threshold: float = Field(0.5, ge=0, le=1)
     merge_across_gaps: bool = True
+    min_object_footprints: float = Field(1.0, ge=0, le=10)
 
     @classmethod
     def paper(cls, **overrides) -> "PlannerConfig":
         """The paper-faithful configuration: decimal encoding, full gamma circle, the paper's ranking order,
         no disabled-cup check, no refinement, and the paper's clustering (no boundary cut, no merge
-        across gaps of missing depth)."""
+        across gaps of missing depth, no fragment rule)."""
         base = dict(encoding="decimal", disabled_cup_check=False, exploit_symmetry=False, prefer_more_cups=False,
-                    refine=False, rank_normal_alignment=False, boundary_threshold=1.0, merge_across_gaps=False)
+                    refine=False, rank_normal_alignment=False, boundary_threshold=1.0, merge_across_gaps=False,
+                    min_object_footprints=0.0)
         base.update(overrides)
         return make_config(**base)
 

@@ -214,3 +214,32 @@ def test_plot_outlines_the_objects(flush):
     plan = multicup.plan(scene.observation, aff, TWO, instances=seg)
     png = plan_figure_png(plan, aff, scene.observation.intrinsics, show_objects=True)
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and png != plan_figure_png(plan, aff, scene.observation.intrinsics)
+
+
+# --- fragments: specks of a face are not objects -----------------------------------------------------
+
+
+def test_absorb_fragments_joins_specks_to_the_nearest_object_and_keeps_objects():
+    from multicup.planner.clustering import absorb_fragments
+
+    lab = np.zeros((20, 40), np.int64)
+    lab[:, :15] = 1                      # an object (300 px)
+    lab[:, 25:] = 2                      # another object (300 px)
+    lab[9:11, 16:18] = 3                 # a 4-px speck 1 px beside object 1
+    lab[0:2, 20:22] = 4                  # a 4-px speck 5 px from both objects
+    need = np.full(lab.shape, 50.0)
+    out = absorb_fragments(lab, lab > 0, need, reach_px=3.0)
+    assert set(np.unique(out[lab == 3])) == {1}
+    assert set(np.unique(out[lab == 4])) == {0}
+    assert np.array_equal(out[(lab == 1) | (lab == 2)], lab[(lab == 1) | (lab == 2)])
+    # nothing large enough: unchanged (the single-cup fallback still sees every region)
+    assert absorb_fragments(lab, lab > 0, np.full(lab.shape, 1e4), reach_px=3.0) is lab
+
+
+def test_fragment_rule_is_off_in_paper_mode_and_validated():
+    from multicup.config import PlannerConfig, make_config
+    from multicup.errors import ConfigError
+
+    assert PlannerConfig.paper().min_object_footprints == 0.0 and PlannerConfig().min_object_footprints == 1.0
+    with pytest.raises(ConfigError, match="min_object_footprints"):
+        make_config(min_object_footprints=-1)

@@ -53,6 +53,8 @@ def cluster_affordable(
     *,
     cut: np.ndarray | None = None,
     merge_gaps: np.ndarray | None = None,
+    fragment_px: np.ndarray | None = None,
+    fragment_reach_px: float = 0.0,
 ) -> ObjectMap:
     """Label the affordable pixels by the surface region they lie on.
 
@@ -83,7 +85,11 @@ def cluster_affordable(
         (missing depth or normal); regions on one plane across a gap of them merge (:func:`multicup.planner.gaps.merge_across_gaps`, with ``jump_m`` and
         ``crease_deg`` as its tolerances; never across ``cut`` pixels or between regions that touch).
 
-    With neither ``cut`` nor ``merge_gaps`` the result is the paper's clustering.
+    fragment_px : (H, W) float, optional, beyond the paper: per pixel, the fewest affordable pixels an
+        object needs (a fraction of the cup footprint's image area there); smaller regions are fragments
+        and join the nearest larger region within ``fragment_reach_px`` (:func:`absorb_fragments`).
+
+    With neither ``cut`` nor ``merge_gaps`` nor ``fragment_px`` the result is the paper's clustering.
 
     ``cloud_world`` may instead be just the :func:`mask_region` crop of the cloud, (r1 - r0, c1 - c0, 3)
     (pixels outside it are never read), so that a caller builds the cloud only there.
@@ -130,6 +136,8 @@ def cluster_affordable(
 
         labels = merge_across_gaps(labels, merge_gaps[r0:r1, c0:c1], None if cut is None else cut[r0:r1, c0:c1], cloud_f, normals_f,
                                    jump_m=jump_m, crease_deg=crease_deg)
+    if fragment_px is not None:
+        labels = absorb_fragments(labels, m, fragment_px[r0:r1, c0:c1], fragment_reach_px)
     lab_m = np.where(m, labels, 0)
     used = np.unique(lab_m[lab_m > 0])
     remap = np.zeros(n + 1, np.int32) - 1
@@ -137,6 +145,58 @@ def cluster_affordable(
     label_map = np.full((H, W), -1, np.int32)
     label_map[r0:r1, c0:c1] = np.where(lab_m > 0, remap[lab_m], -1)
     return object_statistics(label_map, region, cloud_crop, normals_world[r0:r1, c0:c1], T_world_frame)
+
+
+def absorb_fragments(labels: np.ndarray, mask: np.ndarray, need_px: np.ndarray, reach_px: float) -> np.ndarray:
+    """Regions with too few affordable pixels are fragments: they join the nearest object region.
+
+    A region whose affordable pixels number fewer than the median of ``need_px`` over them is a
+    fragment (a speck of a face that sensor noise cut off: too small to seat a cup on its own). Each of
+    its affordable pixels takes the label of the nearest affordable pixel of a larger region if that lies
+    within ``reach_px``, else 0 (no object). Larger regions are unchanged; so is everything when no
+    region is larger.
+
+    Parameters
+    ----------
+    labels : (h, w) int, region labels over the surface, 0 = none
+    mask : (h, w) bool, the affordable pixels
+    need_px : (h, w) float, pixels an object needs at each pixel
+    reach_px : float, pixels
+
+    Returns
+    -------
+    (h, w) int labels (a new array when anything changed).
+
+    Examples
+    --------
+    >>> lab = np.zeros((5, 12), int); lab[:, :8] = 1; lab[2, 9] = 2; lab[2, 11] = 3
+    >>> out = absorb_fragments(lab, lab > 0, np.full(lab.shape, 3.0), reach_px=2.0)
+    >>> int(out[2, 9]), int(out[2, 11])   # the speck 2 px from region 1 joins it; the one 4 px away: none
+    (1, 0)
+    """
+    lab_m = np.where(mask, labels, 0)
+    n = int(lab_m.max())
+    if n < 2:
+        return labels
+    counts = np.bincount(lab_m.ravel(), minlength=n + 1)
+    index = np.arange(1, n + 1)
+    need = np.zeros(n + 1)
+    present = counts[1:] > 0
+    need[1:][present] = ndimage.median(need_px, labels=lab_m, index=index[present])
+    small = np.zeros(n + 1, bool)
+    small[1:] = present & (counts[1:] < need[1:])
+    if not small.any():
+        return labels
+    frag = small[lab_m] & (lab_m > 0)
+    keep = (lab_m > 0) & ~frag
+    if not keep.any():
+        return labels
+    dist, (ri, ci) = ndimage.distance_transform_edt(~keep, return_indices=True)
+    out = labels.copy()
+    take = frag & (dist <= reach_px)
+    out[take] = labels[ri[take], ci[take]]
+    out[frag & ~take] = 0
+    return out
 
 
 def _fill_cut(labels: np.ndarray, cut: np.ndarray) -> None:

@@ -77,7 +77,7 @@ def missing_pixels(cloud: AffordableCloud, border_px: int, region: tuple[int, in
 
 
 def object_map(cloud: AffordableCloud, config: PlannerConfig | None = None, boundary: np.ndarray | None = None,
-               instances: np.ndarray | None = None) -> ObjectMap:
+               instances: np.ndarray | None = None, cup_radius_m: float | None = None) -> ObjectMap:
     """The object map of the scene's affordable pixels (``cloud.mask``).
 
     Parameters
@@ -88,6 +88,8 @@ def object_map(cloud: AffordableCloud, config: PlannerConfig | None = None, boun
     boundary : (H, W) float in [0, 1] or None, object-boundary probability (already validated)
     instances : (H, W) int >= 0 or None, instance labels, 0 = no object (already validated); when given
         it defines the objects and ``boundary`` is not used
+    cup_radius_m : float, metres, optional; with ``config.min_object_footprints`` > 0, regions smaller
+        than that many cup footprints are fragments (:func:`multicup.planner.clustering.absorb_fragments`)
 
     Returns
     -------
@@ -99,13 +101,20 @@ def object_map(cloud: AffordableCloud, config: PlannerConfig | None = None, boun
     cloud_s = cloud.intrinsics.unproject(np.nan_to_num(cloud.depth_smoothed), region)
     cut = None
     missing = None
+    fragment_px, reach_px = None, 0.0
+    if config is not None and cup_radius_m and config.min_object_footprints > 0 and region is not None:
+        z = cloud.depth_smoothed
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r_px = np.where(z > 0, cloud.intrinsics.fx * cup_radius_m / z, 0.0)
+        fragment_px = config.min_object_footprints * np.pi * r_px**2
+        reach_px = float(np.median(r_px[cloud.mask])) if cloud.mask.any() else 0.0
     if config is not None:
         if boundary is not None and config.boundary_threshold < 1.0:
             cut = boundary > config.boundary_threshold
         if config.merge_across_gaps and region is not None:
             missing = missing_pixels(cloud, config.normal_step_px, region)
     return cluster_affordable(cloud.mask, cloud_s, cloud.normals_cam, T_world_frame=cloud.T_world_camera,
-                              cut=cut, merge_gaps=missing)
+                              cut=cut, merge_gaps=missing, fragment_px=fragment_px, fragment_reach_px=reach_px)
 
 
 def objects_from_instances(cloud: AffordableCloud, instances: np.ndarray) -> ObjectMap:

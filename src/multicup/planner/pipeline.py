@@ -104,7 +104,8 @@ def plan(
     with ExitStack() as stack:
         # Jobs that only need the front end run on a second thread while the main thread convolves.
         pool = stack.enter_context(ThreadPoolExecutor(1)) if cfg.workers > 1 else None
-        objects = Job(pool, plog, "clustering", object_map, cloud, cfg, bnd, inst) if multi else None
+        objects = Job(pool, plog, "clustering", object_map, cloud, cfg, bnd, inst,
+                                gripper.cup_radius_m) if multi else None
         tree = Job(pool, plog, "kd_tree", cKDTree, cloud.points)
         with plog.stage("voxel_grid"):
             grid = voxelize(cloud.points, cfg.voxel_size_m, cfg.voxel_point_threshold)
