@@ -88,7 +88,7 @@ class PlannerConfig(BaseModel):
         (the rule: :func:`multicup.planner.gaps.merge_across_gaps`); off in paper mode.
     min_object_footprints : float, cup footprints
         Beyond the paper: a region with fewer affordable pixels than this many cup footprints (the
-        image area of one cup, ``pi (f r / z)^2`` at the region's median depth) is a fragment of a face
+        image area of one cup, ``pi (f r / z)^2``, averaged over the region) is a fragment of a face
         (sensor noise cut it off), not an object: it joins the nearest larger region within one cup
         radius, else belongs to no object (:func:`multicup.planner.clustering.absorb_fragments`). Without
         it a cup on such a speck counts as a second object. 0 = off (paper mode); 1 was chosen on

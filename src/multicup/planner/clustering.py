@@ -150,7 +150,7 @@ def cluster_affordable(
 def absorb_fragments(labels: np.ndarray, mask: np.ndarray, need_px: np.ndarray, reach_px: float) -> np.ndarray:
     """Regions with too few affordable pixels are fragments: they join the nearest object region.
 
-    A region whose affordable pixels number fewer than the median of ``need_px`` over them is a
+    A region whose affordable pixels number fewer than the mean of ``need_px`` over them is a
     fragment (a speck of a face that sensor noise cut off: too small to seat a cup on its own). Each of
     its affordable pixels takes the label of the nearest affordable pixel of a larger region if that lies
     within ``reach_px``, else 0 (no object). Larger regions are unchanged; so is everything when no
@@ -178,24 +178,29 @@ def absorb_fragments(labels: np.ndarray, mask: np.ndarray, need_px: np.ndarray, 
     n = int(lab_m.max())
     if n < 2:
         return labels
-    counts = np.bincount(lab_m.ravel(), minlength=n + 1)
-    index = np.arange(1, n + 1)
-    need = np.zeros(n + 1)
-    present = counts[1:] > 0
-    need[1:][present] = ndimage.median(need_px, labels=lab_m, index=index[present])
-    small = np.zeros(n + 1, bool)
-    small[1:] = present & (counts[1:] < need[1:])
+    flat = lab_m.ravel()
+    counts = np.bincount(flat, minlength=n + 1)
+    need = np.bincount(flat, weights=np.asarray(need_px, np.float64).ravel(), minlength=n + 1) / np.maximum(counts, 1)
+    small = (counts < need) & (counts > 0)
+    small[0] = False
     if not small.any():
         return labels
-    frag = small[lab_m] & (lab_m > 0)
+    frag = small[lab_m]
     keep = (lab_m > 0) & ~frag
     if not keep.any():
         return labels
-    dist, (ri, ci) = ndimage.distance_transform_edt(~keep, return_indices=True)
+    # the nearest object pixel within reach lies in the fragments' bounding box grown by the reach
+    rows, cols = np.nonzero(frag)
+    g = int(np.ceil(reach_px)) + 1
+    r0, r1 = max(rows.min() - g, 0), min(rows.max() + g + 1, lab_m.shape[0])
+    c0, c1 = max(cols.min() - g, 0), min(cols.max() + g + 1, lab_m.shape[1])
+    dist, (ri, ci) = ndimage.distance_transform_edt(~keep[r0:r1, c0:c1], return_indices=True)
     out = labels.copy()
-    take = frag & (dist <= reach_px)
-    out[take] = labels[ri[take], ci[take]]
-    out[frag & ~take] = 0
+    f = frag[r0:r1, c0:c1]
+    take = f & (dist <= reach_px)
+    win = out[r0:r1, c0:c1]
+    win[take] = labels[r0:r1, c0:c1][ri[take], ci[take]]
+    win[f & ~take] = 0
     return out
 
 
