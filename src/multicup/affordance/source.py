@@ -157,7 +157,7 @@ def describe(source: str, weights: str | Path | None = None) -> str:
     return f"network {Path(weights).name}" if weights else "shipped SG-U-Net++ network"
 
 
-def compute_affordance(
+def compute_maps(
     source: str,
     depth: np.ndarray,
     intrinsics: Intrinsics,
@@ -165,10 +165,10 @@ def compute_affordance(
     mask: np.ndarray | None = None,
     background: np.ndarray | None = None,
     weights: str | Path | None = None,
-) -> tuple[np.ndarray, str]:
-    """Single-cup affordance of one depth image from a computed backend (:func:`affordance_fn`).
+) -> tuple[SourceMaps, str]:
+    """Single-cup affordance (and boundary map) of one depth image from a computed backend (:func:`maps_fn`).
 
-    A map file as the source: :func:`multicup.datasets.affordance_source.compute_affordance`.
+    A map file as the source: :func:`multicup.datasets.affordance_source.compute_maps`.
 
     Parameters
     ----------
@@ -183,25 +183,17 @@ def compute_affordance(
 
     Returns
     -------
-    affordance : (H, W) float32 in [0, 1]
+    maps : SourceMaps, the (H, W) float32 affordance in [0, 1] and the boundary map or None
     description : str, what produced it
     """
-    maps, desc = compute_maps(source, depth, intrinsics, T_world_camera, mask, background, weights)
-    return maps.affordance, desc
-
-
-def compute_maps(
-    source: str,
-    depth: np.ndarray,
-    intrinsics: Intrinsics,
-    T_world_camera: np.ndarray | None = None,
-    mask: np.ndarray | None = None,
-    background: np.ndarray | None = None,
-    weights: str | Path | None = None,
-) -> tuple[SourceMaps, str]:
-    """:func:`compute_affordance` with the boundary map: ``(SourceMaps, description)``."""
     fn = maps_fn(source, mask=mask, background=background, weights=weights)
     return fn(depth, intrinsics, T_world_camera), describe(source, weights)
+
+
+def compute_affordance(source: str, depth: np.ndarray, intrinsics: Intrinsics, *args, **kwargs) -> tuple[np.ndarray, str]:
+    """:func:`compute_maps` without the boundary map: ``(affordance (H, W) float32, description)``."""
+    maps, desc = compute_maps(source, depth, intrinsics, *args, **kwargs)
+    return maps.affordance, desc
 
 
 def _in_workspace(aff: np.ndarray, depth: np.ndarray, mask: np.ndarray | None,

@@ -17,10 +17,10 @@ from multicup.affordance.source import compute_maps as compute_backend_maps
 from multicup.datasets.files import read_affordance
 from multicup.geometry.camera import Intrinsics
 
-__all__ = ["BACKENDS", "SourceMaps", "compute_affordance", "compute_maps"]
+__all__ = ["BACKENDS", "SourceMaps", "compute_maps"]
 
 
-def compute_affordance(
+def compute_maps(
     source: str | Path,
     depth: np.ndarray,
     intrinsics: Intrinsics,
@@ -28,8 +28,9 @@ def compute_affordance(
     mask: np.ndarray | None = None,
     background: np.ndarray | None = None,
     weights: str | Path | None = None,
-) -> tuple[np.ndarray, str]:
-    """Single-cup affordance of a depth image from ``source``.
+) -> tuple[SourceMaps, str]:
+    """Single-cup affordance (and, from a network with the boundary head, the boundary map) of a depth image
+    from ``source``; a map file has no boundary map.
 
     Parameters
     ----------
@@ -44,24 +45,9 @@ def compute_affordance(
 
     Returns
     -------
-    affordance : (H, W) float32 in [0, 1]
+    maps : SourceMaps (``affordance`` (H, W) float32 in [0, 1], ``boundary`` or None)
     description : str, what produced it
     """
-    maps, desc = compute_maps(source, depth, intrinsics, T_world_camera, mask, background, weights)
-    return maps.affordance, desc
-
-
-def compute_maps(
-    source: str | Path,
-    depth: np.ndarray,
-    intrinsics: Intrinsics,
-    T_world_camera: np.ndarray | None = None,
-    mask: np.ndarray | None = None,
-    background: np.ndarray | None = None,
-    weights: str | Path | None = None,
-) -> tuple[SourceMaps, str]:
-    """:func:`compute_affordance` with the boundary map of a network that has the boundary head (a map
-    file has none): ``(SourceMaps, description)``."""
     if isinstance(source, str) and source in BACKENDS:
         return compute_backend_maps(source, depth, intrinsics, T_world_camera, mask, background, weights)
     fn = loaded_affordance_fn(read_affordance(source, depth.shape), mask=mask, background=background)
