@@ -103,11 +103,14 @@ def object_map(cloud: AffordableCloud, config: PlannerConfig | None = None, boun
     missing = None
     fragment_px, reach_px = None, 0.0
     if config is not None and cup_radius_m and config.min_object_footprints > 0 and region is not None:
-        z = cloud.depth_smoothed
+        # the cup radius in pixels, computed only where the clustering looks (the mask's region)
+        r0, r1, c0, c1 = region
+        z = cloud.depth_smoothed[r0:r1, c0:c1]
         with np.errstate(divide="ignore", invalid="ignore"):
             r_px = np.where(z > 0, cloud.intrinsics.fx * cup_radius_m / z, 0.0)
-        fragment_px = config.min_object_footprints * np.pi * r_px**2
-        reach_px = float(np.median(r_px[cloud.mask])) if cloud.mask.any() else 0.0
+        fragment_px = np.zeros(cloud.mask.shape)
+        fragment_px[r0:r1, c0:c1] = config.min_object_footprints * np.pi * r_px**2
+        reach_px = float(np.median(r_px[cloud.mask[r0:r1, c0:c1]]))
     if config is not None:
         if boundary is not None and config.boundary_threshold < 1.0:
             cut = boundary > config.boundary_threshold
