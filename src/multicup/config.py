@@ -86,6 +86,11 @@ class PlannerConfig(BaseModel):
     merge_across_gaps : bool
         Beyond the paper: regions on one plane across a gap of missing depth merge into one object
         (the rule: :func:`multicup.planner.gaps.merge_across_gaps`); off in paper mode.
+    leak_cup_radii : float, cup radii
+        Beyond the paper, with a boundary map: regions that the boundary cut separates except through
+        leaks narrower than twice this many cup radii (in pixels at the regions' depth) are split, so that
+        a seam found along most of its length still separates two objects (:mod:`multicup.planner.leaks`);
+        0 = never; off in paper mode.
     min_object_footprints : float, cup footprints
         Beyond the paper: a region with fewer affordable pixels than this many cup footprints (the
         image area of one cup, ``pi (f r / z)^2``, averaged over the region) is a fragment of a face
@@ -127,6 +132,7 @@ class PlannerConfig(BaseModel):
     boundary_threshold: float = Field(0.5, ge=0, le=1)
     merge_across_gaps: bool = True
     min_object_footprints: float = Field(1.0, ge=0, le=10)
+    leak_cup_radii: float = Field(1.0, ge=0, le=10)
 
     @classmethod
     def paper(cls, **overrides) -> "PlannerConfig":
@@ -135,7 +141,7 @@ class PlannerConfig(BaseModel):
         across gaps of missing depth, no fragment rule)."""
         base = dict(encoding="decimal", disabled_cup_check=False, exploit_symmetry=False, prefer_more_cups=False,
                     refine=False, rank_normal_alignment=False, boundary_threshold=1.0, merge_across_gaps=False,
-                    min_object_footprints=0.0)
+                    min_object_footprints=0.0, leak_cup_radii=0.0)
         base.update(overrides)
         return make_config(**base)
 

@@ -56,6 +56,24 @@ def test_flush_boxes_split_by_the_boundary_map_one_cup_on_each(flush):
     assert weak.objects.n_objects == 1
 
 
+def test_a_seam_found_with_a_leak_still_splits_the_boxes(flush):
+    """The boundary map finds the seam except over 10 px (under one cup diameter, 33 px here): the leak split
+    keeps the two boxes apart; without it the regions run through the leak and the boxes read as one."""
+    scene, aff, seg = flush
+    boundary = boundary_labels(seg).astype(np.float32)
+    rows = np.flatnonzero((seg[:, :-1] != seg[:, 1:]).any(axis=1) & (seg[:, :-1] > 0).any(axis=1))
+    seam_cols = np.flatnonzero(((seg[:, :-1] == 1) & (seg[:, 1:] == 2)).any(axis=0))
+    assert len(seam_cols) == 1 and len(rows) > 40
+    v = int(np.median(rows))
+    boundary[v - 5:v + 5, seam_cols[0] - 3:seam_cols[0] + 5] = 0.0  # the leak: 10 rows across the band
+    leaky = multicup.plan(scene.observation, aff, TWO, boundary=boundary)
+    assert leaky.objects.n_objects == 2 and leaky.best.n_objects == 2
+    assert _cup_boxes(leaky, scene, seg) == [1, 2]
+    off = multicup.plan(scene.observation, aff, TWO, PlannerConfig(leak_cup_radii=0.0), boundary=boundary)
+    assert off.objects.n_objects == 1
+    assert PlannerConfig.paper().leak_cup_radii == 0.0
+
+
 def test_paper_mode_ignores_the_boundary_map(flush):
     scene, aff, seg = flush
     cfg = PlannerConfig.paper()

@@ -55,6 +55,7 @@ def cluster_affordable(
     merge_gaps: np.ndarray | None = None,
     fragment_px: np.ndarray | None = None,
     fragment_reach_px: float = 0.0,
+    leak_px: float = 0.0,
 ) -> ObjectMap:
     """Label the affordable pixels by the surface region they lie on.
 
@@ -88,6 +89,8 @@ def cluster_affordable(
     fragment_px : (H, W) float, optional, beyond the paper: per pixel, the fewest affordable pixels an
         object needs (a fraction of the cup footprint's image area there); smaller regions are fragments
         and join the nearest larger region within ``fragment_reach_px`` (:func:`absorb_fragments`).
+    leak_px : float, pixels, beyond the paper, with ``cut``: regions that the cut separates except through
+        leaks narrower than twice this are split (:func:`multicup.planner.leaks.split_at_leaks`); 0 = never.
 
     With neither ``cut`` nor ``merge_gaps`` nor ``fragment_px`` the result is the paper's clustering.
 
@@ -121,7 +124,12 @@ def cluster_affordable(
             crease = (na[..., 0] * nb[..., 0] + na[..., 1] * nb[..., 1] + na[..., 2] * nb[..., 2]) < cos_t
         mark_pairs(boundary, both & (gap | crease), a, b)
     cut_c = None if cut is None else cut[r0:r1, c0:c1] & surf
-    labels, n = ndimage.label(surf & ~boundary if cut_c is None else surf & ~boundary & ~cut_c)
+    core = surf & ~boundary if cut_c is None else surf & ~boundary & ~cut_c
+    labels, n = ndimage.label(core)
+    if cut_c is not None and leak_px > 0 and n > 0:
+        from multicup.planner.leaks import split_at_leaks
+
+        labels, n = split_at_leaks(labels, core, cut_c, leak_px)
     # boundary pixels join an adjacent region (two 3x3 growth steps); the rest stay unlabelled
     for _ in range(2):
         fill = surf & (labels == 0)

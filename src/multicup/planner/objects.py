@@ -101,23 +101,28 @@ def object_map(cloud: AffordableCloud, config: PlannerConfig | None = None, boun
     cloud_s = cloud.intrinsics.unproject(np.nan_to_num(cloud.depth_smoothed), region)
     cut = None
     missing = None
-    fragment_px, reach_px = None, 0.0
-    if config is not None and cup_radius_m and config.min_object_footprints > 0 and region is not None:
+    fragment_px, reach_px, leak_px = None, 0.0, 0.0
+    if config is not None and cup_radius_m and region is not None and (
+            config.min_object_footprints > 0 or config.leak_cup_radii > 0):
         # the cup radius in pixels, computed only where the clustering looks (the mask's region)
         r0, r1, c0, c1 = region
         z = cloud.depth_smoothed[r0:r1, c0:c1]
         with np.errstate(divide="ignore", invalid="ignore"):
             r_px = np.where(z > 0, cloud.intrinsics.fx * cup_radius_m / z, 0.0)
-        fragment_px = np.zeros(cloud.mask.shape)
-        fragment_px[r0:r1, c0:c1] = config.min_object_footprints * np.pi * r_px**2
-        reach_px = float(np.median(r_px[cloud.mask[r0:r1, c0:c1]]))
+        median_r_px = float(np.median(r_px[cloud.mask[r0:r1, c0:c1]]))
+        if config.min_object_footprints > 0:
+            fragment_px = np.zeros(cloud.mask.shape)
+            fragment_px[r0:r1, c0:c1] = config.min_object_footprints * np.pi * r_px**2
+            reach_px = median_r_px
+        leak_px = config.leak_cup_radii * median_r_px
     if config is not None:
         if boundary is not None and config.boundary_threshold < 1.0:
             cut = boundary > config.boundary_threshold
         if config.merge_across_gaps and region is not None:
             missing = missing_pixels(cloud, config.normal_step_px, region)
     return cluster_affordable(cloud.mask, cloud_s, cloud.normals_cam, T_world_frame=cloud.T_world_camera,
-                              cut=cut, merge_gaps=missing, fragment_px=fragment_px, fragment_reach_px=reach_px)
+                              cut=cut, merge_gaps=missing, fragment_px=fragment_px, fragment_reach_px=reach_px,
+                              leak_px=leak_px if cut is not None else 0.0)
 
 
 def objects_from_instances(cloud: AffordableCloud, instances: np.ndarray) -> ObjectMap:
