@@ -3,6 +3,9 @@ depth and the user's instances; the paper's clustering unchanged; bad inputs ref
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy import ndimage
 
 import multicup
 from multicup.affordance.boundaries import boundary_labels
@@ -11,6 +14,7 @@ from multicup.datasets import procedural as P
 from multicup.errors import ConfigError, InputError
 from multicup.planner.clustering import cluster_affordable
 from multicup.planner.gaps import merge_across_gaps
+from multicup.planner.leaks import split_at_leaks
 from multicup.types import ObjectMap
 
 TWO = multicup.load_gripper("two-cup")
@@ -261,3 +265,23 @@ def test_fragment_rule_is_off_in_paper_mode_and_validated():
     assert PlannerConfig.paper().min_object_footprints == 0.0 and PlannerConfig().min_object_footprints == 1.0
     with pytest.raises(ConfigError, match="min_object_footprints"):
         make_config(min_object_footprints=-1)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.floats(0.0, 8.0))
+def test_the_leak_split_only_refines_the_regions(seed, radius):
+    """Random cuts on a random surface: every new region lies inside one old region (the split never joins
+    two), the labels are 1..n, and the pixels that had a label keep one."""
+    rng = np.random.default_rng(seed)
+    core = rng.random((40, 50)) < 0.9
+    cut = np.zeros_like(core)
+    for _ in range(3):
+        r = int(rng.integers(0, 40))
+        cut[r, :] = rng.random(50) < 0.8
+    core &= ~cut
+    lab, n = ndimage.label(core)
+    new, m = split_at_leaks(lab, core, cut, radius)
+    assert m >= n and set(np.unique(new[new > 0])) == set(range(1, m + 1))
+    assert np.array_equal(new > 0, lab > 0)
+    for j in range(1, m + 1):
+        assert len(np.unique(lab[new == j])) == 1
