@@ -25,3 +25,9 @@ class EncodingError(ConfigError):
 
 class ModelError(MulticupError):
     """A model weights file is missing, corrupt or incompatible."""
+
+
+class OutputError(InputError):
+    """An output path cannot be written: empty, a file where a folder is wanted (or the reverse), the
+    wrong suffix, a virtual file system, no write permission, or a write that failed. (An
+    :class:`InputError`: the path is an input of the run.)"""

@@ -10,7 +10,7 @@ import json
 import os
 import tempfile
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Mapping, Sequence
 
 
 def _umask() -> int:
@@ -53,3 +53,165 @@ def atomic_write_with(path: str | os.PathLike, writer: Callable[[Any], Any]) -> 
             pass
         raise
     return path
+
+
+# --- output paths checked before any work, and output sets committed together ----------------------
+
+#: Where no output may go: the kernel's virtual file systems (writes there fail late or do odd things).
+_VIRTUAL_ROOTS = (Path("/proc"), Path("/sys"), Path("/dev"))
+
+
+def _refuse(message: str) -> None:
+    from multicup.errors import OutputError
+
+    raise OutputError(message)
+
+
+def _under_virtual(path: Path) -> Path | None:
+    resolved = path.resolve()
+    for root in _VIRTUAL_ROOTS:
+        if resolved == root or root in resolved.parents:
+            return root
+    return None
+
+
+def _check_creatable(folder: Path, what: str, shown: Path) -> None:
+    """``folder`` exists as a writable folder, or its nearest existing ancestor is one (nothing is created)."""
+    p = folder
+    while not p.exists() and p.parent != p:
+        p = p.parent
+    if not p.is_dir():
+        _refuse(f"{what} {shown}: {p} is a file, not a folder")
+    if not os.access(p, os.W_OK | os.X_OK):
+        _refuse(f"{what} {shown}: no permission to write in {p}")
+
+
+def check_output_folder(folder: str | os.PathLike, names: Sequence[str] = (), *, what: str = "--out") -> Path:
+    """Check, before any work, that output files ``names`` can be written into ``folder``.
+
+    Refuses an empty path, a path that is a file, a folder under ``/proc``, ``/sys`` or ``/dev``, a folder
+    whose parent is a file, one that cannot be written, and a ``names`` entry that exists as a folder.
+    Nothing is created or written.
+
+    Parameters
+    ----------
+    folder : path of the output folder
+    names : file names the run will write into it
+    what : how the messages name the path (the CLI option)
+
+    Returns
+    -------
+    Path of the folder.
+
+    Raises
+    ------
+    multicup.errors.OutputError
+        One line naming the path and the problem.
+
+    Examples
+    --------
+    >>> check_output_folder("")
+    Traceback (most recent call last):
+    ...
+    multicup.errors.OutputError: --out must not be empty
+    """
+    if str(folder).strip() == "":
+        _refuse(f"{what} must not be empty")
+    p = Path(folder).expanduser()
+    root = _under_virtual(p)
+    if root is not None:
+        _refuse(f"{what} {p} lies under {root}, a virtual file system: choose a real folder")
+    if p.exists() and not p.is_dir():
+        _refuse(f"{what} must be a folder, got a file: {p}")
+    for name in names:
+        if (p / name).is_dir():
+            _refuse(f"{what} {p}: {name} there is a folder; remove it or choose another folder")
+    _check_creatable(p, what, p)
+    return p
+
+
+def check_output_file(path: str | os.PathLike, suffixes: Sequence[str], *, what: str = "--out") -> Path:
+    """Check, before any work, that the output file ``path`` (one of ``suffixes``) can be written.
+
+    Refuses an empty path, another suffix (``--out x.jpg`` for a PNG writer), an existing folder, a path
+    under ``/proc``, ``/sys`` or ``/dev``, and a parent that is a file or cannot be written. Nothing is
+    created or written.
+
+    Examples
+    --------
+    >>> check_output_file("aff.jpg", (".png",))
+    Traceback (most recent call last):
+    ...
+    multicup.errors.OutputError: --out aff.jpg must end with .png (the file is written in that format)
+    """
+    if str(path).strip() == "":
+        _refuse(f"{what} must not be empty")
+    p = Path(path).expanduser()
+    if p.suffix.lower() not in tuple(s.lower() for s in suffixes):
+        _refuse(f"{what} {p} must end with {' or '.join(suffixes)} (the file is written in that format)")
+    root = _under_virtual(p)
+    if root is not None:
+        _refuse(f"{what} {p} lies under {root}, a virtual file system: choose a real folder")
+    if p.is_dir():
+        _refuse(f"{what} {p} is a folder, not a file")
+    _check_creatable(p.parent, what, p)
+    return p
+
+
+def write_output_set(files: Mapping[str | os.PathLike, Callable[[Any], Any]]) -> list[Path]:
+    """Write several files as one set: every file to a temporary name beside it first, then all renamed.
+
+    A failure while writing (a full disk, an exception in a writer, Ctrl-C) removes the temporaries and
+    leaves every file of the previous set as it was; only the renames, each atomic, come after the last
+    byte is written and synced.
+
+    Parameters
+    ----------
+    files : mapping of destination path -> ``writer(binary_file)``; written in this order, renamed in
+        this order (put the file that marks a set complete, e.g. ``plan.json``, last)
+
+    Returns
+    -------
+    The destination paths.
+
+    Raises
+    ------
+    multicup.errors.OutputError
+        A file could not be written or renamed (the message names it and the system's reason).
+    """
+    staged: list[tuple[str, Path]] = []
+    dest = Path()
+    try:
+        for dest, writer in files.items():
+            dest = Path(dest)
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)
+            staged.append((tmp, dest))
+            os.fchmod(fd, 0o666 & ~_umask())
+            with os.fdopen(fd, "wb") as f:
+                writer(f)
+                f.flush()
+                os.fsync(f.fileno())
+        for tmp, dest in staged:
+            os.replace(tmp, dest)
+    except BaseException as exc:
+        for tmp, _ in staged:
+            try:
+                os.unlink(tmp)
+            except FileNotFoundError:
+                pass
+        if isinstance(exc, OSError):
+            _refuse(f"cannot write {dest}: {exc.strerror or exc}")
+        raise
+    return [d for _, d in staged]
+
+
+def bytes_writer(data: bytes) -> Callable[[Any], Any]:
+    """A :func:`write_output_set` writer of fixed bytes."""
+    return lambda f: f.write(data)
+
+
+def json_writer(obj: Any) -> Callable[[Any], Any]:
+    """A :func:`write_output_set` writer of ``obj`` as indented JSON (the form of :func:`atomic_write_json`)."""
+    data = (json.dumps(obj, indent=2) + "\n").encode("utf-8")
+    return lambda f: f.write(data)

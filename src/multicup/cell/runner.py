@@ -21,8 +21,13 @@ from multicup.cell.config import PLANNERS, CellConfig
 from multicup.cell.report import RUN_FORMAT, append_jsonl, prepare_resume, write_report
 from multicup.cell.trial import TrialSpec, run_trial
 from multicup.errors import InputError
+from multicup.outputs import check_output_folder
 
 log = logging.getLogger(__name__)
+
+
+#: The files of a run folder (checked before any work: none of them may be a folder).
+RUN_FILES = ("run.json", "attempts.jsonl", "trials.jsonl", "report.md")
 
 
 @dataclass
@@ -111,13 +116,13 @@ def run_benchmark(
     bad = [p for p in planners if p not in PLANNERS]
     if bad or not planners:
         raise InputError(f"planners must be some of {PLANNERS}, got {list(planners)}")
+    out = check_output_folder(out_dir, RUN_FILES, what="out_dir")
     first = next(iter(configs.values()))
     first.load_gripper()  # fail early on a bad gripper
     if any(c.affordance == "model" for c in configs.values()):
         from multicup.affordance.source import affordance_fn
 
         affordance_fn("model")  # fail early if the network or its weights are missing
-    out = Path(out_dir)
     done = prepare_resume(out, {"format": RUN_FORMAT, "seed": seed, "settings": run_settings(configs)})
     jobs = build_jobs(configs, planners, trials, seed, done)
     if on_start is not None:

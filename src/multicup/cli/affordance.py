@@ -9,7 +9,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -228,10 +227,12 @@ def run_affordance(args: argparse.Namespace) -> int:
 
     from multicup.affordance.analytic import AffordanceMaps, AnalyticParams, analytic_affordance, workspace_keep
     from multicup.datasets.files import read_camera_pose, read_depth, read_intrinsics, read_workspace
-    from multicup.outputs import atomic_write_with
+    from multicup.outputs import check_output_file, write_output_set
 
     if args.backend == "analytic" and args.weights:
         raise InputError("--weights applies to --backend model only")
+    out = check_output_file(args.out, (".png",))
+    save_maps = check_output_file(args.save_maps, (".npz",), what="--save-maps") if args.save_maps is not None else None
     depth = read_depth(args.depth, args.depth_scale)
     H, W = depth.shape
     intrinsics = read_intrinsics(args.intrinsics, W, H)
@@ -258,13 +259,13 @@ def run_affordance(args: argparse.Namespace) -> int:
 
     aff = maps.affordance
     png = np.round(np.clip(aff, 0.0, 1.0) * 255.0).astype(np.uint8)
-    out = Path(args.out)
-    atomic_write_with(out, lambda f: Image.fromarray(png).save(f, format="PNG"))
-    if args.save_maps:
+    files = {out: lambda f: Image.fromarray(png).save(f, format="PNG")}
+    if save_maps is not None:
         arrays = {"quality": maps.quality, "approachability": maps.approachability, "affordance": aff}
         if maps.boundary is not None:
             arrays["boundary"] = maps.boundary
-        atomic_write_with(Path(args.save_maps), lambda f: np.savez_compressed(f, **arrays))
+        files[save_maps] = lambda f: np.savez_compressed(f, **arrays)
+    write_output_set(files)  # the PNG and the maps as one set: a failure leaves the earlier pair intact
     share = float(np.mean(aff > 0)) * 100.0
     print(f"wrote {out} ({W}x{H}, backend {args.backend}, {share:.1f}% of pixels affordable, max {float(aff.max()):.3f}, {seconds * 1000:.0f} ms)")
     return 0

@@ -12,7 +12,6 @@ cups on two different boxes.
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 import numpy as np
 
@@ -66,11 +65,11 @@ def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
     from multicup.affordance.source import compute_maps
-    from multicup.cli.plan import summary_lines, write_plan_outputs
+    from multicup.cli.plan import PLAN_FILES, plan_output_files, summary_lines
     from multicup.errors import ModelError
     from multicup.geometry.camera import Intrinsics
     from multicup.gripper import load_gripper
-    from multicup.outputs import atomic_write_bytes, atomic_write_with
+    from multicup.outputs import bytes_writer, check_output_folder, write_output_set
     from multicup.planner.pipeline import plan
     from multicup.sim.scene import LAYOUTS, SceneConfig, generate_scene
     from multicup.types import Observation
@@ -80,6 +79,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--layout must be one of {', '.join(LAYOUTS)}, got {args.layout!r}")
     if args.seed < 0:
         raise InputError(f"--seed must be >= 0, got {args.seed}")
+    out = check_output_folder(args.out, ("scene.npz", "affordance.png") + PLAN_FILES)
     console = Console()
     gripper = load_gripper(args.gripper)
     # the drop layout's configuration is the one the demo always used (the same scene for a seed)
@@ -113,18 +113,18 @@ def run(args: argparse.Namespace) -> int:
     labels = true_objects_under_cups(result.best, scene.segmentation, intr, scene.T_world_camera) if result.best else []
     claimed = result.best.n_objects if result.best else 0
     ok = lifts_distinct_objects(claimed, labels)
-    out = Path(args.out)
-    atomic_write_with(out / "scene.npz", lambda f: np.savez_compressed(
-        f, depth=scene.depth, depth_clean=scene.depth_clean, segmentation=scene.segmentation,
-        intrinsics=scene.intrinsics, T_world_camera=scene.T_world_camera))
-    atomic_write_bytes(out / "affordance.png", affordance_png(aff))
     scene_info = {"source": "multicup.sim.scene.generate_scene", "seed": args.seed, "index": 0, "layout": layout,
                   "objects": n_scene}
     if scene.metadata.get("packing"):
         scene_info["packing_kind"] = scene.metadata["packing"]["kind"]
-    write_plan_outputs(out, result, aff, intr, obs.depth,
-                       extra={"scene": scene_info, "affordance_source": desc,
-                              "best_true_objects": {"labels": labels, "distinct_objects": ok}})
+    files = {out / "scene.npz": lambda f: np.savez_compressed(
+        f, depth=scene.depth, depth_clean=scene.depth_clean, segmentation=scene.segmentation,
+        intrinsics=scene.intrinsics, T_world_camera=scene.T_world_camera),
+        out / "affordance.png": bytes_writer(affordance_png(aff))}
+    files.update(plan_output_files(out, result, aff, intr, obs.depth,
+                                   extra={"scene": scene_info, "affordance_source": desc,
+                                          "best_true_objects": {"labels": labels, "distinct_objects": ok}}))
+    write_output_set(files)  # the four files as one set: a failure leaves the previous demo's intact
     console.print(f"multicup demo: synthetic tote (seed {args.seed}, {layout} layout, {n_scene} objects, {W}x{H}), "
                   f"affordance: {desc}, gripper: {gripper.name}", highlight=False)
     for line in summary_lines(result):

@@ -40,7 +40,9 @@ def register(sub) -> None:
     p = sub.add_parser(
         "plan",
         help="plan a multi-cup grasp on a depth image",
-        description="Plan a multi-cup grasp (single-cup fallback) on one depth image; writes DIR/plan.json and DIR/plan.png.",
+        description=("Plan a multi-cup grasp (single-cup fallback) on one depth image; writes DIR/plan.json and DIR/plan.png. "
+                     "Exit code 0 when a plan was written, also one that found no grasp (mode 'none' in plan.json); "
+                     "2 for bad input (one line on stderr, nothing written)."),
     )
     p.add_argument("--depth", required=True, help="depth image: 16-bit PNG (with --depth-scale) or .npy in metres")
     p.add_argument("--depth-scale", type=float, default=None, help="metres per depth unit of a 16-bit PNG (e.g. 0.0001 Suction FCN, 0.001 RealSense)")
@@ -92,11 +94,15 @@ def load_inputs(args: argparse.Namespace):
     return obs, maps, desc, instances
 
 
-def write_plan_outputs(out: Path, plan, affordance: np.ndarray, intrinsics, background=None, extra: dict | None = None,
-                       *, show_objects: bool = False) -> None:
-    """Write plan.json and plan.png atomically (a failure leaves earlier files untouched); with
+#: The files of one plan output set, in the order they are renamed into place (``plan.json`` last).
+PLAN_FILES = ("plan.png", "plan.json")
+
+
+def plan_output_files(out: Path, plan, affordance: np.ndarray, intrinsics, background=None, extra: dict | None = None,
+                      *, show_objects: bool = False) -> dict:
+    """The writers of ``plan.png`` and ``plan.json`` for :func:`multicup.outputs.write_output_set`; with
     ``show_objects`` the plot outlines the plan's object map."""
-    from multicup.outputs import atomic_write_bytes, atomic_write_json
+    from multicup.outputs import bytes_writer, json_writer
     from multicup.viz import plan_figure_png
 
     png = plan_figure_png(plan, affordance, intrinsics, background, show_objects=show_objects)
@@ -105,8 +111,16 @@ def write_plan_outputs(out: Path, plan, affordance: np.ndarray, intrinsics, back
     if extra:
         data.update(extra)
     data["objects"] = objects  # last: the keys before it are those of plan.json before the object map
-    atomic_write_bytes(out / "plan.png", png)
-    atomic_write_json(out / "plan.json", data)
+    return {out / "plan.png": bytes_writer(png), out / "plan.json": json_writer(data)}
+
+
+def write_plan_outputs(out: Path, plan, affordance: np.ndarray, intrinsics, background=None, extra: dict | None = None,
+                       *, show_objects: bool = False) -> None:
+    """Write plan.json and plan.png as one set (both to temporary names, then renamed: a failure leaves
+    the earlier pair untouched)."""
+    from multicup.outputs import write_output_set
+
+    write_output_set(plan_output_files(out, plan, affordance, intrinsics, background, extra, show_objects=show_objects))
 
 
 def summary_lines(plan) -> list[str]:
@@ -128,8 +142,10 @@ def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
     from multicup.gripper import load_gripper
+    from multicup.outputs import check_output_folder
     from multicup.planner.pipeline import plan as run_plan
 
+    out = check_output_folder(args.out, PLAN_FILES)
     gripper = load_gripper(args.gripper)
     cfg = planner_config(args)
     obs, maps, aff_desc, instances = load_inputs(args)
@@ -140,7 +156,6 @@ def run(args: argparse.Namespace) -> int:
 
         background = read_color(args.color, obs.shape)
     result = run_plan(obs, aff, gripper, cfg, boundary=maps.boundary, instances=instances)
-    out = Path(args.out)
     write_plan_outputs(out, result, aff, obs.intrinsics, background if background is not None else obs.depth,
                        extra={"affordance_source": aff_desc}, show_objects=args.show_objects)
     console = Console(stderr=False)

@@ -34,7 +34,7 @@ def register(subparsers) -> None:
         description="Generate scenes 0..N-1 into OUT; scenes already complete there are skipped.",
     )
     g.add_argument("--n", type=int, required=True, help="number of scenes (indices 0..N-1)")
-    g.add_argument("--out", type=Path, required=True, help="output folder")
+    g.add_argument("--out", required=True, help="output folder")
     g.add_argument("--seed", type=int, default=0, help="dataset seed (>= 0), default 0")
     g.add_argument("--width", type=int, default=320, help="image width in pixels (default 320)")
     g.add_argument("--height", type=int, default=240, help="image height in pixels (default 240)")
@@ -154,6 +154,7 @@ def run_generate(args: argparse.Namespace) -> int:
         TimeRemainingColumn,
     )
 
+    from multicup.outputs import check_output_folder
     from multicup.sim.dataset import generate_dataset
 
     for name in ("n", "workers"):
@@ -162,6 +163,7 @@ def run_generate(args: argparse.Namespace) -> int:
     if args.seed < 0:
         raise InputError(f"--seed must be >= 0, got {args.seed}")
     config = config_from_args(args)
+    check_output_folder(args.out, ("manifest.json",))
     console = Console(stderr=True)
     # Refreshed by hand between scenes: PyBullet's output is silenced at file-descriptor level while it
     # runs, and a background refresh during that time would be lost.

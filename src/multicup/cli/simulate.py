@@ -88,7 +88,8 @@ def run(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from multicup.cell.runner import run_benchmark
+    from multicup.cell.runner import RUN_FILES, run_benchmark
+    from multicup.outputs import check_output_folder
 
     for name in ("trials", "workers"):
         if getattr(args, name) < 1:
@@ -98,6 +99,7 @@ def run(args: argparse.Namespace) -> int:
     if args.objects_dir and not Path(args.objects_dir).is_dir():
         raise InputError(f"--objects-dir not found: {args.objects_dir}")
     configs = cell_configs(args)
+    check_output_folder(args.out, RUN_FILES)
     console = Console(stderr=True)
     stats = {"attempts": 0, "picked": 0}
     progress = Progress(TextColumn("simulate"), BarColumn(), MofNCompleteColumn(), TextColumn("trials"),

@@ -17,6 +17,7 @@ from typing import Callable, Sequence
 
 from multicup.datasets.synthetic import ensure_manifest, missing_indices, write_scene
 from multicup.errors import InputError
+from multicup.outputs import check_output_folder
 from multicup.sim.objects import load_ycb_catalog
 from multicup.sim.scene import SceneConfig, generate_scene
 
@@ -83,9 +84,7 @@ def generate_dataset(
     for name, value, low in (("n", n, 1), ("seed", seed, 0), ("workers", workers, 1)):
         if isinstance(value, bool) or not isinstance(value, int) or value < low:
             raise InputError(f"{name} must be an integer >= {low}, got {value!r}")
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"out_dir must be a folder, got a file: {out}")
+    out = check_output_folder(out_dir, ("manifest.json",), what="out_dir")
     catalog: Sequence = load_ycb_catalog(config.objects_dir) if "ycb" in config.families else ()
     out.mkdir(parents=True, exist_ok=True)
     ensure_manifest(out, {"seed": seed, "config": config.model_dump(mode="json")})
