@@ -226,3 +226,399 @@ def test_affordance_png_and_maps_are_one_set(inputs, tmp_path, capsys):
     assert rc == 0, err
     assert (tmp_path / "aff.png").read_bytes()[:4] == b"\x89PNG"
     assert set(np.load(tmp_path / "m.npz")) >= {"quality", "approachability", "affordance"}
+
+
+# --- category 0: bad files and arguments that were already refused (kept so that they stay so) -----------
+
+GOOD_GRIPPER = "name: g\ncup_radius_m: 0.01\ncups_m: [[0.025, 0, 0], [-0.025, 0, 0]]\n"
+
+FILE_CASES: list[Case] = [
+    ("depth-missing", lambda g, d: plan_args(g, d, depth=d / "missing.npy"), "not found"),
+    ("depth-is-dir", lambda g, d: plan_args(g, d, depth=d), "not a file"),
+    ("depth-png-no-scale", lambda g, d: plan_args(g, d, depth=g / "depth.png"), "depth scale"),
+    ("depth-scale-zero", lambda g, d: plan_args(g, d, depth=g / "depth.png", depth_scale=0), "depth scale must be > 0"),
+    ("depth-scale-negative", lambda g, d: plan_args(g, d, depth=g / "depth.png", depth_scale=-1e-3), "depth scale must be > 0"),
+    ("depth-scale-nan", lambda g, d: plan_args(g, d, depth=g / "depth.png", depth_scale="nan"), "depth scale must be > 0"),
+    ("depth-scale-inf", lambda g, d: plan_args(g, d, depth=g / "depth.png", depth_scale="inf"), "depth scale must be > 0"),
+    ("depth-scale-word", lambda g, d: plan_args(g, d, depth_scale="abc"), "invalid float"),
+    ("depth-inf", lambda g, d: plan_args(g, d, depth=_npy(d / "i.npy", np.full((480, 640), np.inf, np.float32))), "infinite"),
+    ("depth-negative", lambda g, d: plan_args(g, d, depth=_npy(d / "n.npy", np.full((480, 640), -0.5, np.float32))), "negative"),
+    ("depth-zero", lambda g, d: plan_args(g, d, depth=_npy(d / "z.npy", np.zeros((480, 640), np.float32))), "no valid pixel"),
+    ("depth-all-nan", lambda g, d: plan_args(g, d, depth=_npy(d / "z.npy", np.full((480, 640), np.nan, np.float32))), "no valid pixel"),
+    ("depth-3d", lambda g, d: plan_args(g, d, depth=_npy(d / "b.npy", np.zeros((3, 480, 640), np.float32))), "2-D"),
+    ("depth-hw3", lambda g, d: plan_args(g, d, depth=_npy(d / "b.npy", np.ones((480, 640, 3), np.float32))), "2-D"),
+    ("depth-1d", lambda g, d: plan_args(g, d, depth=_npy(d / "b.npy", np.ones(640, np.float32))), "2-D"),
+    ("depth-empty", lambda g, d: plan_args(g, d, depth=_npy(d / "b.npy", np.ones((0, 640), np.float32))), "empty"),
+    ("depth-junk-npy", lambda g, d: plan_args(g, d, depth=_text(d / "j.npy", "junk")), "cannot read"),
+    ("depth-empty-npy", lambda g, d: plan_args(g, d, depth=_text(d / "j.npy", "")), "cannot read"),
+    ("depth-junk-png", lambda g, d: plan_args(g, d, depth=_text(d / "j.png", "junk"), depth_scale=1e-3), "cannot read"),
+    ("depth-8bit-png", lambda g, d: plan_args(g, d, depth=[Image.fromarray(np.ones((480, 640), np.uint8)).save(d / "e.png"), d / "e.png"][1],
+                                              depth_scale=1e-3), "8-bit"),
+    ("depth-rgb-png", lambda g, d: plan_args(g, d, depth=[Image.fromarray(np.ones((480, 640, 3), np.uint8)).save(d / "e.png"), d / "e.png"][1],
+                                             depth_scale=1e-3), "8-bit|single-channel"),
+    ("depth-suffix", lambda g, d: plan_args(g, d, depth=_text(d / "d.csv", "1,2")), "unsupported file type"),
+    ("depth-object-npy", lambda g, d: plan_args(g, d, depth=_npy(d / "o.npy", np.array([{"a": 1}], dtype=object))), "cannot read"),
+    ("depth-int-no-scale", lambda g, d: plan_args(g, d, depth=_npy(d / "i.npy", np.ones((480, 640), np.uint16))), "holds integers"),
+    ("depth-bool", lambda g, d: plan_args(g, d, depth=_npy(d / "b.npy", np.ones((480, 640), bool))), "float array|dtype"),
+    ("intr-missing", lambda g, d: plan_args(g, d, intrinsics=d / "K.txt"), "not found"),
+    ("intr-2x2", lambda g, d: plan_args(g, d, intrinsics=_text(d / "K.txt", "1 2\n3 4\n")), "3x3"),
+    ("intr-negative-focal", lambda g, d: plan_args(g, d, intrinsics=_text(d / "K.txt", "-5 0 320\n0 600 240\n0 0 1\n")), "focal"),
+    ("intr-zero-focal", lambda g, d: plan_args(g, d, intrinsics=_text(d / "K.txt", "0 0 320\n0 600 240\n0 0 1\n")), "focal"),
+    ("intr-nan", lambda g, d: plan_args(g, d, intrinsics=_text(d / "K.txt", "nan 0 320\n0 600 240\n0 0 1\n")), "non-finite"),
+    ("intr-bottom-row", lambda g, d: plan_args(g, d, intrinsics=_text(d / "K.txt", "600 0 320\n0 600 240\n0 0 2\n")), "must look like"),
+    ("intr-principal-outside", lambda g, d: plan_args(g, d, intrinsics=_text(d / "K.txt", "600 0 3200\n0 600 240\n0 0 1\n")), "principal point"),
+    ("intr-text-junk", lambda g, d: plan_args(g, d, intrinsics=_text(d / "K.txt", "a b c\n")), "cannot read"),
+    ("intr-text-ragged", lambda g, d: plan_args(g, d, intrinsics=_text(d / "K.txt", "600 0 320\n0 600\n0 0 1\n")), "cannot read"),
+    ("intr-npy-shape", lambda g, d: plan_args(g, d, intrinsics=_npy(d / "K.npy", np.eye(4))), "3x3"),
+    ("intr-json-invalid", lambda g, d: plan_args(g, d, intrinsics=_text(d / "K.json", "{fx: 1")), "cannot read"),
+    ("intr-json-keys", lambda g, d: plan_args(g, d, intrinsics=_json(d / "K.json", {"f": 600})), "must hold 'K'"),
+    ("intr-json-list", lambda g, d: plan_args(g, d, intrinsics=_json(d / "K.json", [1, 2, 3])), "must hold 'K'"),
+    ("pose-missing", lambda g, d: plan_args(g, d, camera_pose=d / "p.txt"), "not found"),
+    ("pose-scaled", lambda g, d: plan_args(g, d, camera_pose=_text(d / "p.txt", "1 0 0 0\n0 1 0 0\n0 0 2 0\n0 0 0 1\n")), "rotation"),
+    ("pose-reflection", lambda g, d: plan_args(g, d, camera_pose=_text(d / "p.txt", "-1 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n")), "rotation"),
+    ("pose-last-row", lambda g, d: plan_args(g, d, camera_pose=_text(d / "p.txt", "1 0 0 0\n0 1 0 0\n0 0 1 0\n1 0 0 1\n")), "last row"),
+    ("pose-3x3", lambda g, d: plan_args(g, d, camera_pose=_text(d / "p.txt", "1 0 0\n0 1 0\n0 0 1\n")), r"\(4, 4\)"),
+    ("pose-nan", lambda g, d: plan_args(g, d, camera_pose=_text(d / "p.txt", "1 0 0 nan\n0 1 0 0\n0 0 1 0\n0 0 0 1\n")), "non-finite"),
+    ("aff-range", lambda g, d: plan_args(g, d, affordance=_npy(d / "a.npy", np.full((480, 640), 2.0, np.float32))), r"\[0, 1\]"),
+    ("aff-negative", lambda g, d: plan_args(g, d, affordance=_npy(d / "a.npy", np.full((480, 640), -0.5, np.float32))), r"\[0, 1\]"),
+    ("aff-aspect", lambda g, d: plan_args(g, d, affordance=_npy(d / "a.npy", np.zeros((100, 640), np.float32))), "aspect"),
+    ("aff-ratio", lambda g, d: plan_args(g, d, affordance=_npy(d / "a.npy", np.zeros((192, 256), np.float32))), "not an integer ratio"),
+    ("aff-nan", lambda g, d: plan_args(g, d, affordance=_npy(d / "a.npy", np.full((480, 640), np.nan, np.float32))), "non-finite"),
+    ("aff-int", lambda g, d: plan_args(g, d, affordance=_npy(d / "a.npy", np.ones((480, 640), np.int32))), "float array"),
+    ("aff-3d", lambda g, d: plan_args(g, d, affordance=_npy(d / "a.npy", np.ones((2, 480, 640), np.float32))), "2-D"),
+    ("aff-missing", lambda g, d: plan_args(g, d, affordance=d / "a.npy"), "not found"),
+    ("aff-suffix", lambda g, d: plan_args(g, d, affordance=_text(d / "a.txt", "1")), "unsupported file type"),
+    ("aff-h5-junk", lambda g, d: plan_args(g, d, affordance=_text(d / "a.h5", "junk")), "cannot read"),
+    ("aff-rgb-png", lambda g, d: plan_args(g, d, affordance=[Image.fromarray(np.ones((480, 640, 3), np.uint8)).save(d / "a.png"), d / "a.png"][1]),
+     "greyscale"),
+    ("weights-without-model", lambda g, d: plan_args(g, d, weights=g / "aff.npy"), "--weights applies"),
+    ("mask-shape", lambda g, d: plan_args(g, d, mask=_npy(d / "m.npy", np.ones((10, 10), bool))), "mask"),
+    ("mask-missing", lambda g, d: plan_args(g, d, mask=d / "m.npy"), "not found"),
+    ("background-shape", lambda g, d: plan_args(g, d, background=_npy(d / "b.npy", np.ones((10, 10), np.float32))), "background"),
+    ("color-shape", lambda g, d: plan_args(g, d, color=[Image.fromarray(np.ones((10, 10, 3), np.uint8)).save(d / "c.png"), d / "c.png"][1]),
+     "colour image"),
+    ("instances-float", lambda g, d: plan_args(g, d, instances=_npy(d / "i.npy", np.ones((480, 640), np.float32))), "integer labels"),
+    ("instances-negative", lambda g, d: plan_args(g, d, instances=_npy(d / "i.npy", -np.ones((480, 640), np.int32))), "negative"),
+    ("instances-shape", lambda g, d: plan_args(g, d, instances=_npy(d / "i.npy", np.ones((48, 64), np.int32))), "the depth is"),
+    ("gripper-unknown", lambda g, d: plan_args(g, d, gripper="seven-cup"), "unknown gripper"),
+    ("gripper-missing-file", lambda g, d: plan_args(g, d, gripper=d / "g.yaml"), "cannot read"),
+    ("gripper-bad-yaml", lambda g, d: plan_args(g, d, gripper=_text(d / "g.yaml", "name: [unclosed\n")), "not valid YAML"),
+    ("gripper-list-yaml", lambda g, d: plan_args(g, d, gripper=_text(d / "g.yaml", "- 1\n- 2\n")), "must hold a mapping"),
+    ("gripper-one-cup", lambda g, d: plan_args(g, d, gripper=_text(d / "g.yaml", "name: g\ncup_radius_m: 0.01\ncups_m: [[0.02, 0, 0]]\n")),
+     "at least 2 cups"),
+    ("gripper-typo", lambda g, d: plan_args(g, d, gripper=_text(d / "g.yaml", GOOD_GRIPPER + "colour: red\n")), "colour"),
+    ("gripper-off-plane", lambda g, d: plan_args(g, d, gripper=_text(d / "g.yaml", "name: g\ncup_radius_m: 0.01\ncups_m: [[0.025, 0, 0.01], [-0.025, 0, 0]]\n")),
+     "coplanar"),
+    ("gripper-at-tcp", lambda g, d: plan_args(g, d, gripper=_text(d / "g.yaml", "name: g\ncup_radius_m: 0.01\ncups_m: [[0, 0, 0], [0.025, 0, 0]]\n")),
+     "sits at the TCP"),
+    ("gripper-duplicates", lambda g, d: plan_args(g, d, gripper=_text(d / "g.yaml", "name: g\ncup_radius_m: 0.01\ncups_m: [[0.025, 0, 0], [0.025, 0, 0]]\n")),
+     "duplicates"),
+    ("threshold-one", lambda g, d: plan_args(g, d, affordance_threshold=1.0), "affordance_threshold"),
+    ("threshold-negative", lambda g, d: plan_args(g, d, affordance_threshold=-0.1), "affordance_threshold"),
+    ("boundary-threshold", lambda g, d: plan_args(g, d, boundary_threshold=2), "boundary_threshold"),
+    ("backend-choice", lambda g, d: plan_args(g, d, backend="fast"), "invalid choice"),
+    ("encoding-choice", lambda g, d: plan_args(g, d, encoding="octal"), "invalid choice"),
+    ("aff-cmd-weights-analytic", lambda g, d: aff_args(g, d, weights=g / "aff.npy"), "--weights applies"),
+    ("aff-cmd-cup-radius", lambda g, d: aff_args(g, d, cup_radius=-1), "cup_radius"),
+    ("aff-cmd-stride", lambda g, d: aff_args(g, d, stride=0), "stride"),
+    ("aff-cmd-depth-missing", lambda g, d: aff_args(g, d, depth=d / "x.npy"), "not found"),
+    ("scenes-n-zero", lambda g, d: ["scenes", "generate", "--n", 0, "--out", d / "s"], "--n must be >= 1"),
+    ("scenes-seed-negative", lambda g, d: ["scenes", "generate", "--n", 1, "--seed", -1, "--out", d / "s"], "--seed must be >= 0"),
+    ("scenes-workers-zero", lambda g, d: ["scenes", "generate", "--n", 1, "--workers", 0, "--out", d / "s"], "--workers must be >= 1"),
+    ("scenes-layout", lambda g, d: ["scenes", "generate", "--n", 1, "--layout", "heap", "--out", d / "s"], "--layout must be one of"),
+    ("scenes-range", lambda g, d: ["scenes", "generate", "--n", 1, "--wall-slant", "5", "--out", d / "s"], "LO,HI"),
+    ("scenes-objects-dir", lambda g, d: ["scenes", "generate", "--n", 1, "--objects-dir", d / "ycb", "--out", d / "s"], "--objects-dir not found"),
+    ("scenes-packed-p", lambda g, d: ["scenes", "generate", "--n", 1, "--layout", "mixed", "--packed-probability", 2, "--out", d / "s"],
+     "--packed-probability"),
+    ("simulate-trials-zero", lambda g, d: ["simulate", "--trials", 0, "--out", d / "sim"], "--trials must be >= 1"),
+    ("simulate-workers-zero", lambda g, d: ["simulate", "--workers", 0, "--out", d / "sim"], "--workers must be >= 1"),
+    ("simulate-seed-negative", lambda g, d: ["simulate", "--seed", -1, "--out", d / "sim"], "--seed must be >= 0"),
+    ("simulate-mass", lambda g, d: ["simulate", "--max-object-mass", "heavy", "--out", d / "sim"], "--max-object-mass"),
+    ("simulate-mass-zero", lambda g, d: ["simulate", "--max-object-mass", "0", "--out", d / "sim"], "--max-object-mass must be > 0"),
+    ("simulate-objects-dir", lambda g, d: ["simulate", "--objects-dir", d / "ycb", "--out", d / "sim"], "--objects-dir not found"),
+    ("simulate-objects-choice", lambda g, d: ["simulate", "--objects", "toys", "--out", d / "sim"], "invalid choice"),
+    ("demo-layout", lambda g, d: ["demo", "--layout", "heap", "--out", d / "demo"], "--layout must be one of"),
+    ("demo-seed", lambda g, d: ["demo", "--seed", -3, "--out", d / "demo"], "--seed must be >= 0"),
+    ("no-command", lambda g, d: [], "required"),
+    ("plan-no-out", lambda g, d: plan_args(g, d, out=None), "required"),
+]
+
+
+@pytest.mark.parametrize("case", FILE_CASES, ids=_ids(FILE_CASES))
+def test_bad_files_and_arguments(case, inputs, tmp_path, capsys):
+    _, build, pattern = case
+    argv = build(inputs, tmp_path)
+    before = snapshot(tmp_path)
+    rc, err = run_bad(capsys, tmp_path, argv)
+    if "required" in pattern or "invalid choice" in pattern or "invalid float" in pattern or "LO,HI" in pattern:
+        assert rc == 2 and "Traceback" not in err and re.search(pattern, err), err  # argparse: usage + one error line
+    else:
+        assert_clean_refusal(rc, err, pattern)
+    assert snapshot(tmp_path) == before
+
+
+# --- category 1: unbounded work from the extent of the points --------------------------------------------
+
+
+def _far_patch(g: Path, d: Path, z: float) -> Path:
+    depth = np.load(g / "depth.npy").copy()
+    depth[400:460, 20:80] = z
+    aff = np.load(g / "aff.npy").copy()
+    aff[400:460, 20:80] = 1.0
+    np.save(d / "aff_far.npy", aff)
+    return _npy(d / "depth_far.npy", depth)
+
+
+EXTENT_CASES: list[Case] = [
+    ("depth-millimetres", lambda g, d: plan_args(g, d, depth=_npy(d / "mm.npy", np.load(g / "depth.npy") * 1000)),
+     "is the depth in millimetres.*--depth-scale 0.001"),
+    ("depth-png-scale-as-metres", lambda g, d: plan_args(g, d, depth=g / "depth.png", depth_scale=1.0), "is the depth in millimetres"),
+    ("depth-png-scale-mm-for-dmm", lambda g, d: plan_args(g, d, depth=g / "depth.png", depth_scale=0.1), "is the depth in millimetres"),
+    ("depth-npy-scale-1000", lambda g, d: plan_args(g, d, depth_scale=1000), "is the depth in millimetres"),
+    ("focal-tiny", lambda g, d: plan_args(g, d, intrinsics=_text(d / "K.txt", "1e-3 0 320\n0 1e-3 240\n0 0 1\n")),
+     "focal length .* tiny"),
+    ("focal-json-tiny", lambda g, d: plan_args(g, d, intrinsics=_json(d / "K.json", {"fx": 0.5, "fy": 0.5, "cx": 320, "cy": 240})),
+     "focal length .* tiny"),
+    ("far-patch-5m", lambda g, d: plan_args(g, d, depth=_far_patch(g, d, 5.0), affordance=d / "aff_far.npy"), "give a workspace"),
+    ("far-patch-10m", lambda g, d: plan_args(g, d, depth=_far_patch(g, d, 10.0), affordance=d / "aff_far.npy"), "give a workspace"),
+    ("far-patch-19m", lambda g, d: plan_args(g, d, depth=_far_patch(g, d, 19.0), affordance=d / "aff_far.npy"), "give a workspace"),
+    ("gripper-cups-metres-apart", lambda g, d: plan_args(g, d, gripper=_text(d / "g.yaml", "name: g\ncup_radius_m: 0.01\ncups_m: [[2, 0, 0], [-2, 0, 0]]\n")),
+     "from the TCP"),
+]
+
+
+@pytest.mark.parametrize("case", EXTENT_CASES, ids=_ids(EXTENT_CASES))
+def test_unbounded_work_is_refused_before_allocation(case, inputs, tmp_path, capsys):
+    import resource
+
+    _, build, pattern = case
+    argv = build(inputs, tmp_path)
+    before = snapshot(tmp_path)
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # kB
+    rc, err = run_bad(capsys, tmp_path, argv)
+    assert_clean_refusal(rc, err, pattern)
+    assert snapshot(tmp_path) == before
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss0 < 500_000  # no GB allocation on the way
+
+
+def test_voxelize_refuses_a_huge_grid_before_allocating():
+    from multicup.errors import InputError
+    from multicup.geometry.voxels import voxelize
+
+    pts = np.array([[0.0, 0.0, 0.0], [100.0, 100.0, 100.0]])
+    with pytest.raises(InputError, match="voxel grid of 8.*cells"):
+        voxelize(pts, 0.005)
+    assert voxelize(pts[:1], 0.005).shape == (1, 1, 1)
+
+
+def test_a_bin_sized_scene_is_not_refused(inputs):
+    import multicup
+
+    s = P.bin_scene(seed=0, n_objects=6)
+    p = multicup.plan(s.observation, s.affordance, "two-cup")
+    assert p.mode in ("multi", "single")
+
+
+# --- category 3: value types in JSON / YAML inputs ---------------------------------------------------------
+
+_FX = {"fx": 600.0, "fy": 600.0, "cx": 320.0, "cy": 240.0}
+_K = [[600.0, 0, 320.0], [0, 600.0, 240.0], [0, 0, 1]]
+_T = [[1, 0, 0, 0], [0, -1, 0, 0], [0, 0, -1, 0.6], [0, 0, 0, 1]]
+
+
+def _intr_json(**change):
+    return lambda g, d: plan_args(g, d, intrinsics=_json(d / "K.json", {**_FX, **change}))
+
+
+def _k_json(K):
+    return lambda g, d: plan_args(g, d, intrinsics=_json(d / "K.json", {"K": K}))
+
+
+def _pose_json(T, wrap=True):
+    return lambda g, d: plan_args(g, d, camera_pose=_json(d / "p.json", {"T_world_camera": T} if wrap else T))
+
+
+def _gripper_yaml(text):
+    return lambda g, d: plan_args(g, d, gripper=_text(d / "g.yaml", text))
+
+
+TYPE_CASES: list[Case] = [
+    ("fx-string", _intr_json(fx="abc"), "'fx' must be a number"),
+    ("fx-numeric-string", _intr_json(fx="600"), "'fx' must be a number"),
+    ("fx-true", _intr_json(fx=True), "'fx' must be a number, got true"),
+    ("fy-false", _intr_json(fy=False), "'fy' must be a number, got false"),
+    ("cx-null", _intr_json(cx=None), "'cx' must be a number, got null"),
+    ("cy-list", _intr_json(cy=[240]), "'cy' must be a number"),
+    ("cy-object", _intr_json(cy={"v": 240}), "'cy' must be a number"),
+    ("K-ragged", _k_json([[600.0, 0, 320.0], [0, 600.0], [0, 0, 1]]), "row 1 must hold 3 numbers"),
+    ("K-two-rows", _k_json([[600.0, 0, 320.0], [0, 600.0, 240.0]]), "3x3 list of rows, got 2 rows"),
+    ("K-bool-entry", _k_json([[True, 0, 320.0], [0, 600.0, 240.0], [0, 0, 1]]), r"entry \[0\]\[0\] must be a number, got true"),
+    ("K-string-entry", _k_json([[600.0, 0, "320"], [0, 600.0, 240.0], [0, 0, 1]]), r"entry \[0\]\[2\] must be a number"),
+    ("K-null-entry", _k_json([[600.0, 0, 320.0], [0, None, 240.0], [0, 0, 1]]), r"entry \[1\]\[1\] must be a number, got null"),
+    ("K-flat", _k_json([600.0, 0, 320.0, 0, 600.0, 240.0, 0, 0, 1]), "3x3 list of rows, got 9 rows"),
+    ("K-scalar", _k_json(600.0), "3x3 list of rows"),
+    ("K-string", _k_json("eye"), "3x3 list of rows"),
+    ("K-row-scalar", _k_json([[600.0, 0, 320.0], 5, [0, 0, 1]]), "row 1 must hold 3 numbers"),
+    ("K-nested-deeper", _k_json([[[600.0], 0, 320.0], [0, 600.0, 240.0], [0, 0, 1]]), r"entry \[0\]\[0\] must be a number"),
+    ("K-npy-bool", lambda g, d: plan_args(g, d, intrinsics=_npy(d / "K.npy", np.eye(3, dtype=bool))), "must hold real numbers"),
+    ("K-npy-complex", lambda g, d: plan_args(g, d, intrinsics=_npy(d / "K.npy", np.eye(3, dtype=complex))), "must hold real numbers"),
+    ("K-npy-string", lambda g, d: plan_args(g, d, intrinsics=_npy(d / "K.npy", np.array([["1"] * 3] * 3))), "must hold real numbers"),
+    ("pose-ragged", _pose_json([[1, 0, 0, 0], [0, -1, 0], [0, 0, -1, 0.6], [0, 0, 0, 1]]), "row 1 must hold 4 numbers"),
+    ("pose-ragged-unwrapped", _pose_json([[1, 0, 0, 0], [0, -1, 0, 0, 9], [0, 0, -1, 0.6], [0, 0, 0, 1]], wrap=False),
+     "row 1 must hold 4 numbers"),
+    ("pose-bool", _pose_json([[True, 0, 0, 0], [0, -1, 0, 0], [0, 0, -1, 0.6], [0, 0, 0, 1]]), r"entry \[0\]\[0\] must be a number, got true"),
+    ("pose-string", _pose_json([[1, 0, 0, "0"], [0, -1, 0, 0], [0, 0, -1, 0.6], [0, 0, 0, 1]]), r"entry \[0\]\[3\] must be a number"),
+    ("pose-null", _pose_json(None), "4x4 list of rows"),
+    ("pose-3-rows", _pose_json(_T[:3]), "4x4 list of rows, got 3 rows"),
+    ("pose-missing-key", lambda g, d: plan_args(g, d, camera_pose=_json(d / "p.json", {"T": _T})), "must hold 'T_world_camera'"),
+    ("pose-invalid-json", lambda g, d: plan_args(g, d, camera_pose=_text(d / "p.json", "[[1, 0")), "cannot read"),
+    ("pose-npy-bool", lambda g, d: plan_args(g, d, camera_pose=_npy(d / "p.npy", np.eye(4, dtype=bool))), "must hold real numbers"),
+    ("gripper-radius-true", _gripper_yaml("name: g\ncup_radius_m: true\ncups_m: [[0.025, 0, 0], [-0.025, 0, 0]]\n"),
+     "cup_radius_m: Input should be a valid number"),
+    ("gripper-radius-string", _gripper_yaml("name: g\ncup_radius_m: '0.01'\ncups_m: [[0.025, 0, 0], [-0.025, 0, 0]]\n"),
+     "cup_radius_m: Input should be a valid number"),
+    ("gripper-cup-bool", _gripper_yaml("name: g\ncup_radius_m: 0.01\ncups_m: [[0.025, true, 0], [-0.025, 0, 0]]\n"),
+     r"cups_m\.0\.1: Input should be a valid number"),
+    ("gripper-cup-string", _gripper_yaml("name: g\ncup_radius_m: 0.01\ncups_m: [['0.025', 0, 0], [-0.025, 0, 0]]\n"),
+     r"cups_m\.0\.0: Input should be a valid number"),
+    ("gripper-cup-ragged", _gripper_yaml("name: g\ncup_radius_m: 0.01\ncups_m: [[0.025, 0], [-0.025, 0, 0]]\n"), r"cups_m\.0\.2"),
+    ("gripper-cup-long", _gripper_yaml("name: g\ncup_radius_m: 0.01\ncups_m: [[0.025, 0, 0, 0], [-0.025, 0, 0]]\n"), r"cups_m\.0"),
+    ("gripper-cups-scalar", _gripper_yaml("name: g\ncup_radius_m: 0.01\ncups_m: 3\n"), "cups_m: Input should be a valid list"),
+    ("gripper-pressure-bool", _gripper_yaml(GOOD_GRIPPER + "vacuum_pressure_pa: yes\n"), "vacuum_pressure_pa: Input should be a valid number"),
+    ("gripper-body-bool", _gripper_yaml(GOOD_GRIPPER + "body: {mass_kg: true}\n"), r"body\.mass_kg: Input should be a valid number"),
+    ("gripper-body-string", _gripper_yaml(GOOD_GRIPPER + "body: {wrist_length_m: long}\n"), r"body\.wrist_length_m"),
+    ("gripper-name-missing", _gripper_yaml("cup_radius_m: 0.01\ncups_m: [[0.025, 0, 0], [-0.025, 0, 0]]\n"), "name: Field required"),
+    ("gripper-empty-file", _gripper_yaml(""), "must hold a mapping"),
+]
+
+
+# --- category 4: impossible grippers -------------------------------------------------------------------------
+
+PHYSICAL_CASES: list[Case] = [
+    ("cups-overlap", _gripper_yaml("name: g\ncup_radius_m: 0.01\ncups_m: [[0.005, 0, 0], [-0.005, 0, 0]]\n"),
+     "cups 0 and 1 overlap"),
+    ("cups-overlap-four", _gripper_yaml("name: g\ncup_radius_m: 0.03\ncups_m: [[0.025, 0.025, 0], [-0.025, 0.025, 0], "
+                                        "[0.025, -0.025, 0], [-0.025, -0.025, 0]]\n"), "overlap"),
+    ("cups-overlap-third", _gripper_yaml("name: g\ncup_radius_m: 0.01\ncups_m: [[0.03, 0, 0], [-0.03, 0, 0], [0.035, 0.01, 0]]\n"),
+     "cups 0 and 2 overlap"),
+    ("radius-5m", _gripper_yaml("name: g\ncup_radius_m: 5\ncups_m: [[0.025, 0, 0], [-0.025, 0, 0]]\n"), r"cup_radius_m must lie in"),
+    ("radius-mm-as-m", _gripper_yaml("name: g\ncup_radius_m: 10\ncups_m: [[25, 0, 0], [-25, 0, 0]]\n"), r"cup_radius_m must lie in"),
+    ("radius-micro", _gripper_yaml("name: g\ncup_radius_m: 0.0001\ncups_m: [[0.025, 0, 0], [-0.025, 0, 0]]\n"), r"cup_radius_m must lie in"),
+    ("radius-zero", _gripper_yaml("name: g\ncup_radius_m: 0\ncups_m: [[0.025, 0, 0], [-0.025, 0, 0]]\n"), r"cup_radius_m must be > 0"),
+    ("radius-nan", _gripper_yaml("name: g\ncup_radius_m: .nan\ncups_m: [[0.025, 0, 0], [-0.025, 0, 0]]\n"), r"cup_radius_m must be > 0"),
+    ("radius-inf", _gripper_yaml("name: g\ncup_radius_m: .inf\ncups_m: [[0.025, 0, 0], [-0.025, 0, 0]]\n"), r"cup_radius_m must be > 0"),
+    ("cups-far", _gripper_yaml("name: g\ncup_radius_m: 0.01\ncups_m: [[0.8, 0, 0], [-0.025, 0, 0]]\n"), "cups 0 lie 0.8 m from the TCP"),
+    ("cups-mm-as-m", _gripper_yaml("name: g\ncup_radius_m: 0.01\ncups_m: [[25, 0, 0], [-25, 0, 0]]\n"), "cups 0, 1 lie 25 m from the TCP"),
+    ("cups-inf", _gripper_yaml("name: g\ncup_radius_m: 0.01\ncups_m: [[.inf, 0, 0], [-0.025, 0, 0]]\n"), "non-finite"),
+    ("pressure-two-atmospheres", _gripper_yaml(GOOD_GRIPPER + "vacuum_pressure_pa: 200000\n"), "one atmosphere at most"),
+    ("pressure-negative", _gripper_yaml(GOOD_GRIPPER + "vacuum_pressure_pa: -1\n"), "vacuum_pressure_pa must lie in"),
+    ("body-negative-mass", _gripper_yaml(GOOD_GRIPPER + "body: {mass_kg: -1}\n"), "mass_kg must be > 0"),
+    ("simulate-gripper-overlap", lambda g, d: ["simulate", "--gripper",
+                                               _text(d / "g.yaml", "name: g\ncup_radius_m: 0.01\ncups_m: [[0.005, 0, 0], [-0.005, 0, 0]]\n"),
+                                               "--out", d / "sim"], "overlap"),
+]
+
+
+# --- category 5: devices ---------------------------------------------------------------------------------
+
+DEVICE_CASES: list[Case] = [
+    ("device-banana", lambda g, d: plan_args(g, d, device="banana"), "device must be 'cpu', 'cuda', 'cuda:N' or 'mps'"),
+    ("device-empty", lambda g, d: plan_args(g, d, device=""), "device must be"),
+    ("device-cuda-word", lambda g, d: plan_args(g, d, device="cuda:first"), "device must be"),
+    ("device-gpu", lambda g, d: plan_args(g, d, device="gpu"), "device must be"),
+    ("device-upper", lambda g, d: plan_args(g, d, device="CPU"), "device must be"),
+    ("device-cuda-7-dense", lambda g, d: plan_args(g, d, device="cuda:7", backend="dense"), "device 'cuda:7'"),
+    ("device-cuda-99-dense", lambda g, d: plan_args(g, d, device="cuda:99", backend="dense"), "device 'cuda:99'"),
+]
+
+
+@pytest.mark.parametrize("case", TYPE_CASES + PHYSICAL_CASES + DEVICE_CASES, ids=_ids(TYPE_CASES + PHYSICAL_CASES + DEVICE_CASES))
+def test_bad_values_one_line_exit_2(case, inputs, tmp_path, capsys):
+    _, build, pattern = case
+    argv = build(inputs, tmp_path)
+    before = snapshot(tmp_path)
+    rc, err = run_bad(capsys, tmp_path, argv)
+    assert_clean_refusal(rc, err, pattern)
+    assert snapshot(tmp_path) == before
+
+
+def test_bundled_and_touching_grippers_stay_valid():
+    from multicup.gripper import bundled_grippers, gripper_from_dict, load_gripper
+
+    for name in bundled_grippers():
+        load_gripper(name)
+    touching = gripper_from_dict({"name": "t", "cup_radius_m": 0.01, "cups_m": [[0.01, 0, 0], [-0.01, 0, 0]]})
+    assert touching.n_cups == 2  # cups that touch (centres two radii apart) do not overlap
+
+
+def test_integer_values_are_numbers():
+    from multicup.gripper import gripper_from_dict
+
+    g = gripper_from_dict({"name": "i", "cup_radius_m": 0.01, "cups_m": [[0, 0.03, 0], [0, -0.03, 0]], "vacuum_pressure_pa": 50000})
+    assert g.vacuum_pressure_pa == 50000.0 and g.cups[0, 1] == 0.03
+
+
+def test_plan_on_a_device_that_exists_still_works(inputs, tmp_path, capsys):
+    rc, err = run_bad(capsys, tmp_path, plan_args(inputs, tmp_path, device="cpu", backend="dense"))
+    assert rc == 0, err
+
+
+# --- category 8: the small ones ----------------------------------------------------------------------------
+
+
+def test_hw1_depth_is_squeezed(inputs, tmp_path, capsys):
+    depth = np.load(inputs / "depth.npy")[..., None]
+    rc, err = run_bad(capsys, tmp_path, plan_args(inputs, tmp_path, depth=_npy(tmp_path / "d.npy", depth)))
+    assert rc == 0, err
+    assert json.loads((tmp_path / "out" / "plan.json").read_text())["mode"] == "multi"
+
+
+def test_api_plan_takes_a_gripper_name():
+    import multicup
+
+    s = P.two_boxes_scene()
+    by_name = multicup.plan(s.observation, s.affordance, "two-cup")
+    by_spec = multicup.plan(s.observation, s.affordance, multicup.load_gripper("two-cup"))
+    assert by_name.mode == by_spec.mode == "multi"
+    np.testing.assert_allclose(by_name.best.position, by_spec.best.position)
+
+
+@pytest.mark.parametrize("bad, error", [(3, "ConfigError"), (None, "ConfigError"), ("seven-cup", "ConfigError")])
+def test_api_plan_refuses_other_grippers(bad, error):
+    import multicup
+
+    s = P.two_boxes_scene()
+    with pytest.raises(getattr(multicup, error), match="gripper"):
+        multicup.plan(s.observation, s.affordance, bad)
+
+
+def test_api_plan_refuses_a_wrong_config_or_observation():
+    import multicup
+
+    s = P.two_boxes_scene()
+    with pytest.raises(multicup.ConfigError, match="PlannerConfig"):
+        multicup.plan(s.observation, s.affordance, "two-cup", {"voxel_size_m": 0.005})
+    with pytest.raises(multicup.InputError, match="Observation"):
+        multicup.plan(s.observation.depth, s.affordance, "two-cup")
+
+
+def test_tiny_frame_plans_without_a_warning(tmp_path, capsys):
+    import warnings
+
+    _npy(tmp_path / "d.npy", np.full((1, 1), 0.5, np.float32))
+    _npy(tmp_path / "a.npy", np.ones((1, 1), np.float32))
+    _text(tmp_path / "K.txt", "500 0 0\n0 500 0\n0 0 1\n")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        rc, err = run_bad(capsys, tmp_path, ["plan", "--depth", tmp_path / "d.npy", "--intrinsics", tmp_path / "K.txt",
+                                             "--affordance", tmp_path / "a.npy", "--out", tmp_path / "o"])
+    assert rc == 0 and err == ""
+    assert json.loads((tmp_path / "o" / "plan.json").read_text())["mode"] == "none"
+
+
+def test_no_grasp_exits_0_with_mode_none(inputs, tmp_path, capsys):
+    """Documented (docs/robustness.md): a plan that finds no grasp is a result, not an error."""
+    _npy(tmp_path / "a.npy", np.zeros((480, 640), np.float32))
+    rc, err = run_bad(capsys, tmp_path, plan_args(inputs, tmp_path, affordance=tmp_path / "a.npy"))
+    assert rc == 0, err
+    assert json.loads((tmp_path / "out" / "plan.json").read_text())["mode"] == "none"

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from multicup.errors import ConfigError
 
@@ -134,6 +134,17 @@ class PlannerConfig(BaseModel):
     min_object_footprints: float = Field(1.0, ge=0, le=10)
     leak_cup_radii: float = Field(1.0, ge=0, le=10)
 
+    @field_validator("device")
+    @classmethod
+    def _device_name(cls, v: str) -> str:
+        """A torch device name: ``cpu``, ``cuda``, ``cuda:N`` or ``mps`` (whether it exists is checked
+        where the dense backend starts, :func:`multicup.planner.convolution.check_device`)."""
+        import re
+
+        if not re.fullmatch(r"cpu|cuda(:[0-9]+)?|mps", v):
+            raise ValueError(f"device must be 'cpu', 'cuda', 'cuda:N' or 'mps', got {v!r}")
+        return v
+
     @classmethod
     def paper(cls, **overrides) -> "PlannerConfig":
         """The paper-faithful configuration: decimal encoding, full gamma circle, the paper's ranking order,
@@ -153,4 +164,6 @@ def make_config(**kwargs) -> PlannerConfig:
     except ValidationError as exc:
         err = exc.errors()[0]
         loc = ".".join(str(x) for x in err["loc"]) or "config"
-        raise ConfigError(f"invalid planner setting {loc}: {err['msg']} (got {err.get('input')!r})") from None
+        msg = err["msg"].removeprefix("Value error, ")
+        got = "" if err.get("type") == "value_error" else f" (got {err.get('input')!r})"
+        raise ConfigError(f"invalid planner setting {loc}: {msg}{got}") from None

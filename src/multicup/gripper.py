@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from importlib import resources
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
 import yaml
@@ -25,6 +26,17 @@ from multicup.errors import ConfigError
 _MIN_SEPARATION_M = 1e-4
 #: Largest allowed distance of a cup centre from the TCP plane (metres).
 _PLANE_TOLERANCE_M = 1e-6
+#: Range of a cup's radius (metres): from micro cups to the largest bellows cups.
+CUP_RADIUS_RANGE_M = (0.0005, 0.1)
+#: Farthest a cup centre may lie from the TCP (metres). Beyond it the planner's kernels (and the
+#: reach it searches around each point) grow with the cube of the distance; no multi-cup gripper of the
+#: kind the paper plans for is that wide.
+MAX_CUP_DISTANCE_M = 0.5
+#: Largest vacuum pressure difference (pascals): a perfect vacuum against one atmosphere.
+MAX_VACUUM_PRESSURE_PA = 101_325.0
+
+#: A number in a gripper file: int or float, never a bool or a string (``true`` is not 1).
+Number = Annotated[float, Field(strict=True)]
 
 
 class GripperBodySpec(BaseModel):
@@ -43,12 +55,12 @@ class GripperBodySpec(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    cup_length_m: float = 0.02
-    plate_thickness_m: float = 0.01
-    plate_margin_m: float = 0.012
-    wrist_radius_m: float = 0.035
-    wrist_length_m: float = 0.12
-    mass_kg: float = 1.0
+    cup_length_m: Number = 0.02
+    plate_thickness_m: Number = 0.01
+    plate_margin_m: Number = 0.012
+    wrist_radius_m: Number = 0.035
+    wrist_length_m: Number = 0.12
+    mass_kg: Number = 1.0
 
     @field_validator("cup_length_m", "plate_thickness_m", "wrist_radius_m", "wrist_length_m", "mass_kg")
     @classmethod
@@ -85,9 +97,9 @@ class GripperSpec(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     name: str = Field(min_length=1)
-    cups_m: list[tuple[float, float, float]]
-    cup_radius_m: float
-    vacuum_pressure_pa: float = 60_000.0
+    cups_m: list[tuple[Number, Number, Number]]
+    cup_radius_m: Number
+    vacuum_pressure_pa: Number = 60_000.0
     body: GripperBodySpec = GripperBodySpec()
     description: str = ""
 
@@ -96,13 +108,17 @@ class GripperSpec(BaseModel):
     def _radius_positive(cls, v: float) -> float:
         if not np.isfinite(v) or v <= 0:
             raise ValueError(f"cup_radius_m must be > 0, got {v}")
+        lo, hi = CUP_RADIUS_RANGE_M
+        if not lo <= v <= hi:
+            raise ValueError(f"cup_radius_m must lie in [{lo}, {hi}] m, got {v} (radii are in metres)")
         return v
 
     @field_validator("vacuum_pressure_pa")
     @classmethod
     def _pressure_positive(cls, v: float) -> float:
-        if not np.isfinite(v) or v <= 0:
-            raise ValueError(f"vacuum_pressure_pa must be > 0, got {v}")
+        if not np.isfinite(v) or v <= 0 or v > MAX_VACUUM_PRESSURE_PA:
+            raise ValueError(f"vacuum_pressure_pa must lie in (0, {MAX_VACUUM_PRESSURE_PA:.0f}] Pa "
+                             f"(one atmosphere at most), got {v}")
         return v
 
     @model_validator(mode="after")
@@ -127,6 +143,19 @@ class GripperSpec(BaseModel):
         i, j = np.nonzero(np.triu(dist < _MIN_SEPARATION_M, k=1))
         if len(i):
             raise ValueError(f"cups {int(i[0])} and {int(j[0])} are duplicates (same centre)")
+        far = d_tcp > MAX_CUP_DISTANCE_M
+        if np.any(far):
+            bad = np.flatnonzero(far)
+            raise ValueError(
+                f"cups {', '.join(map(str, bad.tolist()))} lie {d_tcp[bad].max():.3g} m from the TCP, more than "
+                f"{MAX_CUP_DISTANCE_M} m (cup centres are in metres)")
+        overlap = np.triu(dist < 2 * self.cup_radius_m - 1e-9, k=1)
+        i, j = np.nonzero(overlap)
+        if len(i):
+            pairs = ", ".join(f"{int(a)} and {int(b)}" for a, b in zip(i[:3], j[:3], strict=True))
+            raise ValueError(
+                f"cups {pairs} overlap: centres {dist[i[0], j[0]]:.4g} m apart, less than two cup radii "
+                f"({2 * self.cup_radius_m:.4g} m)")
         return self
 
     @property
@@ -208,6 +237,8 @@ def gripper_from_dict(data: dict, source: str = "gripper") -> GripperSpec:
         return GripperSpec.model_validate(data)
     except ValidationError as exc:
         err = exc.errors()[0]
-        loc = ".".join(str(x) for x in err["loc"]) or "gripper"
+        loc = ".".join(str(x) for x in err["loc"])
         msg = err["msg"].removeprefix("Value error, ")
-        raise ConfigError(f"invalid gripper {source}: {loc}: {msg}") from None
+        if err.get("type") != "value_error" and "input" in err and not isinstance(err["input"], dict):
+            msg += f" (got {str(repr(err['input']))[:60]})"
+        raise ConfigError(f"invalid gripper {source}: {loc + ': ' if loc else ''}{msg}") from None

@@ -26,7 +26,7 @@ def validate_depth(depth: object, name: str = "depth", *, strict: bool = True) -
 
     Parameters
     ----------
-    depth : (H, W) float array, metres, 0 or NaN = invalid
+    depth : (H, W) float array, metres, 0 or NaN = invalid; (H, W, 1) is taken as (H, W)
     name : str
         How the error messages name the array.
     strict : bool
@@ -35,7 +35,7 @@ def validate_depth(depth: object, name: str = "depth", *, strict: bool = True) -
     Raises
     ------
     InputError
-        Not a numpy array, not 2-D, empty, not of a floating dtype (a raw uint16 image must be scaled to
+        Not a numpy array, not 2-D (nor (H, W, 1)), empty, not of a floating dtype (a raw uint16 image must be scaled to
         metres first, e.g. with :func:`multicup.datasets.files.read_depth`); with ``strict``, also
         infinite or negative values or no valid pixel.
 
@@ -43,6 +43,8 @@ def validate_depth(depth: object, name: str = "depth", *, strict: bool = True) -
     --------
     >>> validate_depth(np.array([[0.5, np.nan]])).tolist()
     [[0.5, 0.0]]
+    >>> validate_depth(np.full((2, 3, 1), 0.5)).shape
+    (2, 3)
     >>> validate_depth(np.zeros((2, 2), np.uint16))
     Traceback (most recent call last):
     ...
@@ -52,6 +54,8 @@ def validate_depth(depth: object, name: str = "depth", *, strict: bool = True) -
         depth = np.asarray(depth)
     if not isinstance(depth, np.ndarray):
         raise InputError(f"{name} must be a numpy array, got {type(depth).__name__}")
+    if depth.ndim == 3 and depth.shape[2] == 1:  # (H, W, 1): one channel, e.g. autolab's DepthImage layout
+        depth = depth[..., 0]
     if depth.ndim != 2:
         raise InputError(f"{name} must be a 2-D (H, W) image, got shape {depth.shape}")
     if depth.shape[0] < 1 or depth.shape[1] < 1:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import warnings
 
 import numpy as np
 
@@ -42,7 +43,8 @@ def plan_figure_png(
     import matplotlib.pyplot as plt
 
     H, W = affordance.shape
-    fig, ax = plt.subplots(figsize=(W / 100, H / 100), dpi=100)
+    # one pixel per image pixel; tiny frames (a 1x1 test image) get at least 1 inch so the title fits
+    fig, ax = plt.subplots(figsize=(max(W, 100) / 100, max(H, 100) / 100), dpi=100)
     if background is not None:
         bg = np.asarray(background)
         if bg.ndim == 2:
@@ -77,7 +79,9 @@ def plan_figure_png(
     ax.set_xlim(0, W)
     ax.set_ylim(H, 0)
     ax.axis("off")
-    fig.tight_layout(pad=0.2)
+    with warnings.catch_warnings():  # matplotlib warns when a small frame leaves no room for the margins
+        warnings.simplefilter("ignore", UserWarning)
+        fig.tight_layout(pad=0.2)
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
     plt.close(fig)

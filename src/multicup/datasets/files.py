@@ -78,6 +78,48 @@ def _read_matrix_text(p: Path, what: str) -> np.ndarray:
         raise InputError(f"cannot read {what} matrix {p}: {exc}") from None
 
 
+def _is_number(v: object) -> bool:
+    """A JSON number: int or float, never a bool (``true`` is not 1)."""
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _json_number(data: dict, key: str, what: str, p: Path) -> float:
+    v = data[key]
+    if not _is_number(v):
+        raise InputError(f"{what} {p}: {key!r} must be a number, got {json.dumps(v)}")
+    return float(v)
+
+
+def _json_matrix(value: object, shape: tuple[int, int], what: str, p: Path) -> np.ndarray:
+    """A JSON list of ``shape[0]`` rows of ``shape[1]`` numbers (no bools, strings, nulls or ragged rows)."""
+    n, m = shape
+    if not isinstance(value, list) or len(value) != n:
+        got = f"{len(value)} rows" if isinstance(value, list) else json.dumps(value)[:40]
+        raise InputError(f"{what} {p} must be a {n}x{m} list of rows, got {got}")
+    for i, row in enumerate(value):
+        if not isinstance(row, list) or len(row) != m:
+            got = f"{len(row)} values" if isinstance(row, list) else json.dumps(row)[:40]
+            raise InputError(f"{what} {p}: row {i} must hold {m} numbers, got {got}")
+        for j, v in enumerate(row):
+            if not _is_number(v):
+                raise InputError(f"{what} {p}: entry [{i}][{j}] must be a number, got {json.dumps(v)[:40]}")
+    return np.asarray(value, dtype=np.float64)
+
+
+def _read_json(p: Path, what: str):
+    try:
+        return json.loads(p.read_text())
+    except (ValueError, OSError) as exc:
+        raise InputError(f"cannot read {what} {p}: {exc}") from None
+
+
+def _numeric_array(arr: np.ndarray, what: str, p: Path) -> np.ndarray:
+    """An .npy matrix must hold numbers (not bools, strings or complex values)."""
+    if arr.dtype == bool or not (np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)):
+        raise InputError(f"{what} {p} must hold real numbers, got dtype {arr.dtype}")
+    return arr.astype(np.float64)
+
+
 def read_depth(path: str | Path, depth_scale: float | None = None) -> np.ndarray:
     """Read a depth image as (H, W) float32 metres, 0 = invalid.
 
@@ -121,18 +163,16 @@ def read_intrinsics(path: str | Path, width: int, height: int) -> Intrinsics:
     p = _existing(path, "intrinsics")
     suffix = p.suffix.lower()
     if suffix == ".json":
-        try:
-            data = json.loads(p.read_text())
-        except (ValueError, OSError) as exc:
-            raise InputError(f"cannot read intrinsics {p}: {exc}") from None
+        data = _read_json(p, "intrinsics")
         if isinstance(data, dict) and "K" in data:
-            K = np.asarray(data["K"], dtype=np.float64)
+            K = _json_matrix(data["K"], (3, 3), "intrinsics", p)
         elif isinstance(data, dict) and all(k in data for k in ("fx", "fy", "cx", "cy")):
-            K = np.array([[data["fx"], 0, data["cx"]], [0, data["fy"], data["cy"]], [0, 0, 1]], dtype=np.float64)
+            fx, fy, cx, cy = (_json_number(data, k, "intrinsics", p) for k in ("fx", "fy", "cx", "cy"))
+            K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]], dtype=np.float64)
         else:
             raise InputError(f"intrinsics {p} must hold 'K' (3x3) or 'fx', 'fy', 'cx', 'cy'")
     elif suffix == ".npy":
-        K = _read_npy(p, "intrinsics").astype(np.float64)
+        K = _numeric_array(_read_npy(p, "intrinsics"), "intrinsics", p)
     else:
         K = _read_matrix_text(p, "intrinsics")
     if K.shape != (3, 3):
@@ -151,13 +191,12 @@ def read_camera_pose(path: str | Path) -> np.ndarray:
     p = _existing(path, "camera pose")
     suffix = p.suffix.lower()
     if suffix == ".json":
-        try:
-            data = json.loads(p.read_text())
-        except (ValueError, OSError) as exc:
-            raise InputError(f"cannot read camera pose {p}: {exc}") from None
-        T = np.asarray(data.get("T_world_camera") if isinstance(data, dict) else data, dtype=np.float64)
+        data = _read_json(p, "camera pose")
+        if isinstance(data, dict) and "T_world_camera" not in data:
+            raise InputError(f"camera pose {p} must hold 'T_world_camera' (4x4) or be a 4x4 list of rows")
+        T = _json_matrix(data["T_world_camera"] if isinstance(data, dict) else data, (4, 4), "camera pose", p)
     elif suffix == ".npy":
-        T = _read_npy(p, "camera pose")
+        T = _numeric_array(_read_npy(p, "camera pose"), "camera pose", p)
     else:
         T = _read_matrix_text(p, "camera pose")
     return validate_transform(T, name=f"camera pose {p.name}")

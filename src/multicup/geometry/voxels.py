@@ -9,6 +9,10 @@ import numpy as np
 
 from multicup.errors import InputError
 
+#: Most cells a dense voxel grid may have: about 0.4 GB for its counts, occupancy and cell ids together
+#: (a 640x480 bin scene at l = 5 mm has about 0.6 million; a 1.2 m x 1 m x 1 m pallet 10 million).
+MAX_GRID_CELLS = 20_000_000
+
 
 @dataclass(frozen=True)
 class VoxelGrid:
@@ -60,7 +64,8 @@ class VoxelGrid:
         return np.asarray(idx, np.float64) * self.voxel_size + self.origin
 
 
-def voxelize(points: np.ndarray, voxel_size: float, point_threshold: int = 10) -> VoxelGrid:
+def voxelize(points: np.ndarray, voxel_size: float, point_threshold: int = 10,
+             max_cells: int = MAX_GRID_CELLS) -> VoxelGrid:
     """Voxel-downsample points into a binary grid.
 
     The grid spans the points' bounding box: ``B_min = min(points)`` and
@@ -73,10 +78,17 @@ def voxelize(points: np.ndarray, voxel_size: float, point_threshold: int = 10) -
     voxel_size : float, metres, > 0 (``l``)
     point_threshold : int
         A cell is occupied when it holds *more than* this many points (paper: 10).
+    max_cells : int
+        Refuse a grid of more cells than this before allocating it (:data:`MAX_GRID_CELLS`).
 
     Returns
     -------
     VoxelGrid
+
+    Raises
+    ------
+    InputError
+        Bad points or cell size, or a grid of more than ``max_cells`` cells (the message gives the span).
     """
     points = np.asarray(points, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 3:
@@ -88,6 +100,12 @@ def voxelize(points: np.ndarray, voxel_size: float, point_threshold: int = 10) -
     if not voxel_size > 0:
         raise InputError(f"voxel_size must be > 0, got {voxel_size}")
     origin = points.min(axis=0)
+    span = points.max(axis=0) - origin
+    n_axis = np.floor(span / voxel_size) + 1
+    if float(np.prod(n_axis)) > max_cells:
+        raise InputError(
+            f"the points span {span[0]:.3g} x {span[1]:.3g} x {span[2]:.3g} m: a voxel grid of "
+            f"{float(np.prod(n_axis)):.3g} cells at {voxel_size} m, more than {max_cells}")
     idx = np.floor((points - origin) / voxel_size).astype(np.int64)
     shape = tuple(int(s) for s in idx.max(axis=0) + 1)
     lin = np.ravel_multi_index((idx[:, 0], idx[:, 1], idx[:, 2]), shape)

@@ -19,6 +19,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from multicup.errors import ConfigError
 from multicup.geometry.voxels import VoxelGrid
 from multicup.planner.kernels import KernelSet, decode, dense_kernels
 
@@ -186,6 +187,32 @@ def sparse_convolution(grid: VoxelGrid, kernels: KernelSet, voxel_ok: np.ndarray
     return ConvHits(u_idx.astype(np.int64), cell, res, active, "kernel", np.where(active, ids, -1))
 
 
+def check_device(device: str) -> None:
+    """Check that the torch ``device`` of the dense backend exists here.
+
+    Raises
+    ------
+    ConfigError
+        A malformed name, no CUDA (or MPS) on this machine, or a CUDA index beyond the GPUs present.
+    """
+    import torch
+
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError, ValueError):
+        raise ConfigError(f"device must be 'cpu', 'cuda', 'cuda:N' or 'mps', got {device!r}") from None
+    if dev.type == "cuda":
+        n = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if n == 0:
+            raise ConfigError(f"device {device!r}: CUDA is not available on this machine (use --device cpu)")
+        if dev.index is not None and dev.index >= n:
+            raise ConfigError(f"device {device!r}: this machine has {n} CUDA device(s), cuda:0 to cuda:{n - 1}")
+    elif dev.type == "mps" and not (getattr(torch.backends, "mps", None) and torch.backends.mps.is_available()):
+        raise ConfigError(f"device {device!r}: MPS is not available on this machine (use --device cpu)")
+    elif dev.type not in ("cpu", "cuda", "mps"):
+        raise ConfigError(f"device must be 'cpu', 'cuda', 'cuda:N' or 'mps', got {device!r}")
+
+
 def dense_convolution(
     grid: VoxelGrid,
     kernels: KernelSet,
@@ -210,6 +237,7 @@ def dense_convolution(
     import torch
     import torch.nn.functional as F
 
+    check_device(device)
     K = kernels.offsets.shape[1]
     if orientation_idx is None:
         orientation_idx = np.arange(len(kernels.orientation_kernel))

@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import os
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import ExitStack
 
@@ -19,23 +20,34 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from multicup.config import PlannerConfig
+from multicup.errors import ConfigError, InputError
 from multicup.geometry.voxels import voxelize
-from multicup.gripper import GripperSpec
+from multicup.gripper import GripperSpec, load_gripper
 from multicup.images import validate_affordance
 from multicup.planner.checks import SceneSurface
+from multicup.planner.convolution import check_device
 from multicup.planner.finish import final_grasps
 from multicup.planner.multi_cup import plan_multi
 from multicup.planner.objects import object_map, validate_boundary, validate_instances
-from multicup.planner.scene import PlanScene, affordable_cloud, scene_surface
+from multicup.planner.scene import PlanScene, affordable_cloud, check_extent, scene_surface
 from multicup.planner.single_cup import SingleCupSettings, default_current_pose, plan_single_cup
 from multicup.planner.stages import Job, Lazy, PlanLog
 from multicup.types import Grasp, ObjectMap, Observation, Plan
 
 
+def _as_gripper(gripper: GripperSpec | str | os.PathLike) -> GripperSpec:
+    """A :class:`GripperSpec` as given, or the bundled preset / YAML file it names."""
+    if isinstance(gripper, GripperSpec):
+        return gripper
+    if isinstance(gripper, (str, os.PathLike)):
+        return load_gripper(gripper)
+    raise ConfigError(f"gripper must be a GripperSpec, a preset name or a YAML path, got {type(gripper).__name__}")
+
+
 def plan(
     observation: Observation,
     affordance: np.ndarray,
-    gripper: GripperSpec,
+    gripper: GripperSpec | str | os.PathLike,
     config: PlannerConfig | None = None,
     T_world_tcp_current: np.ndarray | None = None,
     *,
@@ -48,7 +60,7 @@ def plan(
     ----------
     observation : Observation (depth in metres, intrinsics, T_world_camera)
     affordance : (H, W) float in [0, 1], single-cup affordance at the depth's resolution
-    gripper : GripperSpec
+    gripper : GripperSpec, or the name of a bundled preset (``"two-cup"``) or a YAML path
     config : PlannerConfig, defaults to the paper's values
     T_world_tcp_current : (4, 4) float, optional; the gripper's pose before the grasp
         (default: at the camera, axis up), used to choose the cup of a single-cup grasp
@@ -78,7 +90,14 @@ def plan(
     >>> p.mode, p.best.n_objects
     ('multi', 2)
     """
-    cfg = config or PlannerConfig()
+    gripper = _as_gripper(gripper)
+    cfg = PlannerConfig() if config is None else config
+    if not isinstance(cfg, PlannerConfig):
+        raise ConfigError(f"config must be a PlannerConfig, got {type(cfg).__name__}")
+    if not isinstance(observation, Observation):
+        raise InputError(f"observation must be an Observation, got {type(observation).__name__}")
+    if cfg.backend == "dense":
+        check_device(cfg.device)
     aff = validate_affordance(affordance, observation.shape)
     bnd = None if boundary is None else validate_boundary(boundary, observation.shape)
     inst = None if instances is None else validate_instances(instances, observation.shape)
@@ -99,6 +118,7 @@ def plan(
 
     if counts["affordable_points"] == 0:
         return result("none", [], None, None)
+    check_extent(cloud, cfg)  # before any grid is allocated: a one-line error naming the likely cause
 
     multi = not cfg.single_cup_only
     with ExitStack() as stack:

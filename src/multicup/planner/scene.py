@@ -12,10 +12,11 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from multicup.config import PlannerConfig
+from multicup.errors import InputError
 from multicup.geometry.camera import Intrinsics
 from multicup.geometry.normals import normals_from_depth, smooth_depth
 from multicup.geometry.transforms import apply_rotation, apply_transform
-from multicup.geometry.voxels import VoxelGrid
+from multicup.geometry.voxels import MAX_GRID_CELLS, VoxelGrid
 from multicup.planner.checks import SceneSurface
 from multicup.planner.clustering import CLUSTER_MARGIN_PX, mask_region
 from multicup.planner.stages import Deferred
@@ -95,6 +96,44 @@ def affordable_cloud(observation: Observation, affordance: np.ndarray, cfg: Plan
     surface_pts = K.unproject_pixels(depth, vv, uu)
     return AffordableCloud(depth, K, T, region, normals_cam, mask, depth_s,
                            apply_transform(T, surface_pts), apply_rotation(T, normals_cam[vv, uu]))
+
+
+#: Depth (metres) beyond which a bin-picking frame is taken to be in millimetres, not metres.
+MILLIMETRE_DEPTH_M = 20.0
+
+
+def check_extent(cloud: AffordableCloud, cfg: PlannerConfig, max_cells: int = MAX_GRID_CELLS) -> None:
+    """Refuse affordable points whose voxel grid would be too large, before it is allocated, naming the
+    likely cause: depth in millimetres, a focal length not in pixels, or far patches outside the bin.
+
+    Parameters
+    ----------
+    cloud : AffordableCloud with at least one point
+    cfg : PlannerConfig (``voxel_size_m``)
+    max_cells : int, the grid's cell budget (:data:`multicup.geometry.voxels.MAX_GRID_CELLS`)
+
+    Raises
+    ------
+    InputError
+        One line with the span and the likely cause.
+    """
+    pts = cloud.points
+    span = pts.max(axis=0) - pts.min(axis=0)
+    cells = float(np.prod(np.floor(span / cfg.voxel_size_m) + 1))
+    if cells <= max_cells:
+        return
+    what = f"affordable points span {float(span.max()):.3g} m ({cells:.3g} voxels of {cfg.voxel_size_m} m)"
+    z = cloud.depth[cloud.mask]
+    K = cloud.intrinsics
+    if float(np.median(z)) > MILLIMETRE_DEPTH_M:
+        hint = (f"the median depth is {float(np.median(z)):.4g} m: is the depth in millimetres? "
+                "use --depth-scale 0.001 (or divide a .npy by 1000)")
+    elif min(K.fx, K.fy) < 0.05 * max(K.width, K.height):
+        hint = f"the focal length fx = {K.fx:.4g}, fy = {K.fy:.4g} is tiny: the intrinsics must be in pixels"
+    else:
+        hint = (f"affordable depth from {float(z.min()):.3g} to {float(z.max()):.3g} m: give a workspace "
+                "(--mask, --background) so that only the bin is planned")
+    raise InputError(f"{what}: {hint}")
 
 
 def scene_surface(cloud: AffordableCloud, tree: cKDTree | None = None) -> SceneSurface:
