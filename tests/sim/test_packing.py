@@ -244,3 +244,32 @@ def test_cli_layout_option_reaches_the_scene_and_a_bad_one_is_a_one_line_error(t
     assert not (tmp_path / "bad").exists()
     assert main(["scenes", "generate", "--n", "1", "--out", str(tmp_path / "bad"), "--layout", "mixed",
                  "--packed-probability", "1.5"]) == 2
+
+
+def test_bevelled_box_mesh_is_the_chamfered_cuboid():
+    """The hull's volume is the cuboid's less the chamfers (prismatoid formula for each chamfered slab),
+    every triangle faces outwards, and too large a chamfer is refused."""
+    from scipy.spatial import ConvexHull
+
+    from multicup.errors import InputError
+    from multicup.sim.objects import bevelled_box_mesh
+
+    size, b = (0.08, 0.05, 0.04), 0.003
+    v, f = bevelled_box_mesh(size, b)
+    X, Y, Z = size
+    slab = b / 6 * ((X - 2 * b) * (Y - 2 * b) + 4 * (X - b) * (Y - b) + X * Y)
+    assert ConvexHull(v).volume == pytest.approx(2 * slab + X * Y * (Z - 2 * b), rel=1e-9)
+    assert np.abs(v).max(axis=0) == pytest.approx(np.array(size) / 2)
+    tri = v[f.reshape(-1, 3)]
+    outward = np.einsum("ij,ij->i", np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), tri.mean(axis=1))
+    assert (outward > 0).all()
+    with pytest.raises(InputError, match="bevel_m"):
+        bevelled_box_mesh(size, 0.03)
+
+
+def test_packed_boxes_are_bevelled():
+    cfg = PackingConfig(fruit_probability=0.0)
+    plan = plan_packing(np.random.default_rng(5), BIN, cfg)
+    bevels = {s.bevel_m for s in plan.specs}
+    assert all(cfg.box_bevel_range_m[0] <= b <= cfg.box_bevel_range_m[1] for b in bevels)
+    assert all("bevel_m" in v for v in plan.params["varieties"])

@@ -15,7 +15,7 @@ import numpy as np
 from multicup.errors import InputError
 from multicup.geometry.rotations import rotation_to_quaternion_xyzw
 from multicup.sim.client import SimClient
-from multicup.sim.objects import ObjectSpec, mesh_to_obj, unit_sphere_mesh
+from multicup.sim.objects import ObjectSpec, bevelled_box_mesh, mesh_to_obj, unit_sphere_mesh
 
 #: Shapes built from a compound of boxes on a disc (:func:`vessel_parts`).
 VESSEL_SHAPES = ("mug", "bowl")
@@ -40,7 +40,13 @@ def create_object_body(client: SimClient, spec: ObjectSpec, position, quaternion
         p.changeDynamics(body, -1, mass=spec.mass_kg, physicsClientId=cid)
     else:
         rgba = list(spec.rgba)
-        if spec.shape == "box":
+        if spec.shape == "box" and spec.bevel_m > 0:
+            # a mesh per body, as for the ellipsoid (the EGL renderer caches meshes by file name)
+            verts, idx = bevelled_box_mesh(spec.size_m, spec.bevel_m)
+            obj = client.mesh_file(mesh_to_obj(verts, idx))
+            col = p.createCollisionShape(p.GEOM_MESH, vertices=verts.tolist(), physicsClientId=cid)
+            vis = p.createVisualShape(p.GEOM_MESH, fileName=obj, rgbaColor=rgba, physicsClientId=cid)
+        elif spec.shape == "box":
             half = [sx / 2, sy / 2, sz / 2]
             col = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=cid)
             vis = p.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=rgba, physicsClientId=cid)

@@ -113,6 +113,10 @@ class ObjectSpec:
         ``model.urdf`` of a ``ycb`` object.
     mass_source : str
         ``density`` (sampled density x volume), ``ycb`` (published mass) or ``estimate``.
+    bevel_m : float, metres
+        ``box`` only: the top and bottom edges are chamfered by this much (:func:`bevelled_box_mesh`),
+        as the rounded edges of real cartons and packs are; 0 = a sharp cuboid. The mass stays the
+        cuboid's.
     """
 
     family: str
@@ -125,6 +129,7 @@ class ObjectSpec:
     rgba: tuple[float, float, float, float]
     urdf_path: str | None = None
     mass_source: str = "density"
+    bevel_m: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -287,6 +292,43 @@ def unit_sphere_mesh(n_lat: int = 12, n_lon: int = 24) -> tuple[np.ndarray, np.n
     for j in range(n_lon):
         idx += [last, ring + (j + 1) % n_lon, ring + j]
     return np.array(verts, dtype=np.float64), np.array(idx, dtype=np.int32)
+
+
+def bevelled_box_mesh(size_m: tuple[float, float, float], bevel_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """A cuboid centred on its origin whose four top and four bottom edges are chamfered at 45 deg.
+
+    Two flush boxes of this shape meet in a V-groove ``bevel_m`` deep and ``2 bevel_m`` wide, which a
+    depth camera can see (sharp cuboids meet without any trace in the depth).
+
+    Parameters
+    ----------
+    size_m : (3,) float, metres, full extents x, y, z
+    bevel_m : float, metres, > 0 and less than half of every extent
+
+    Returns
+    -------
+    vertices : (16, 3) float64 ; indices : (F * 3,) int32, counter-clockwise triangles seen from outside
+
+    Examples
+    --------
+    >>> v, f = bevelled_box_mesh((0.06, 0.04, 0.03), 0.002)
+    >>> v.shape, len(f) // 3, float(v[:, 2].max()), round(float(np.abs(v[v[:, 2] == v[:, 2].max(), 0]).max()), 6)
+    ((16, 3), 28, 0.015, 0.028)
+    """
+    from scipy.spatial import ConvexHull
+
+    hx, hy, hz = (float(s) / 2 for s in size_m)
+    b = float(bevel_m)
+    if not (0 < b < min(hx, hy, hz)):
+        raise InputError(f"bevel_m must be > 0 and below half of every box extent {tuple(size_m)}, got {bevel_m}")
+    rings = [(hx - b, hy - b, hz), (hx, hy, hz - b), (hx, hy, -hz + b), (hx - b, hy - b, -hz)]
+    verts = np.array([(sx * x, sy * y, z) for x, y, z in rings for sx, sy in ((1, 1), (-1, 1), (-1, -1), (1, -1))])
+    tri = ConvexHull(verts).simplices.copy()
+    # orient every triangle outwards (counter-clockwise seen from outside)
+    a, bb, c = verts[tri[:, 0]], verts[tri[:, 1]], verts[tri[:, 2]]
+    flip = np.einsum("ij,ij->i", np.cross(bb - a, c - a), (a + bb + c) / 3) < 0
+    tri[flip] = tri[flip][:, ::-1]
+    return verts, tri.ravel().astype(np.int32)
 
 
 def mesh_to_obj(vertices: np.ndarray, indices: np.ndarray) -> str:

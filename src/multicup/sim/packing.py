@@ -50,7 +50,9 @@ class PackingConfig(BaseModel):
     ``yaw_jitter_deg``: largest yaw of a box (uniform in +-); ``shift_probability``: per column, shifted
     along y by up to half a box; ``two_layer_probability``: per box strip, a second layer over its
     first 1..n columns (where two boxes fit under the rim); ``fill_range``: share of the last strip's
-    columns that are filled (a partly picked tote); ``fruit_size_spread``: each fruit is its variety's size
+    columns that are filled (a partly picked tote); ``box_bevel_range_m``: per SKU, the chamfer of
+    its boxes' top and bottom edges (``ObjectSpec.bevel_m``: real cartons have rounded edges, and flush
+    sharp cuboids would meet without any trace in the depth); ``fruit_size_spread``: each fruit is its variety's size
     times a factor in ``[1 - spread, 1]``.
     """
 
@@ -62,6 +64,7 @@ class PackingConfig(BaseModel):
     box_width_range_m: Range = (0.04, 0.14)
     box_height_range_m: Range = (0.03, 0.12)
     box_density_range: Range = (150.0, 400.0)
+    box_bevel_range_m: Range = (0.0015, 0.004)
     gap_range_m: Range = (0.0, 0.003)
     yaw_jitter_deg: float = Field(1.0, ge=0, le=5)
     shift_probability: float = Field(0.3, ge=0, le=1)
@@ -81,7 +84,7 @@ class PackingConfig(BaseModel):
             lo, hi = getattr(self, name)
             if not 1 <= lo <= hi <= 6:
                 raise ValueError(f"{name} must be (min, max) with 1 <= min <= max <= 6, got {(lo, hi)}")
-        ranges = ["box_length_range_m", "box_width_range_m", "box_height_range_m", "box_density_range",
+        ranges = ["box_length_range_m", "box_width_range_m", "box_height_range_m", "box_density_range", "box_bevel_range_m",
                   "gap_range_m", "fill_range", "sphere_diameter_range_m", "fruit_density_range", "fruit_gap_range_m"]
         for name in ranges:
             a, b = getattr(self, name)
@@ -124,6 +127,7 @@ class _Variety:
     pattern: Literal["grid", "hex"]
     yaw_jitter_rad: float
     spread: float = 0.0  # fruit: each object is scaled by a factor in [1 - spread, 1]
+    bevel_m: float = 0.0  # boxes: the chamfer of the top and bottom edges (ObjectSpec.bevel_m)
 
     @property
     def footprint(self) -> tuple[float, float]:
@@ -157,7 +161,7 @@ def _spec(v: _Variety, size: tuple[float, float, float], rng: np.random.Generato
     return ObjectSpec(
         family=v.family, name=v.family, shape=shape, size_m=size, mass_kg=max(volume * v.density, 0.01),
         bounding_radius_m=float(np.linalg.norm(size) / 2) if shape == "box" else max(size) / 2,
-        friction=random_friction(rng), rgba=random_colour(rng),
+        friction=random_friction(rng), rgba=random_colour(rng), bevel_m=v.bevel_m if shape == "box" else 0.0,
     )
 
 
@@ -176,8 +180,11 @@ def _box_varieties(rng: np.random.Generator, cfg: PackingConfig, wall_h: float) 
         height = min(height, wall_h)
         along_x = bool(rng.random() < 0.5)
         size = (length, width, height) if along_x else (width, length, height)
+        # the chamfer from a child generator, so the layout draws are those without it
+        bevel = float(rng.spawn(1)[0].uniform(*cfg.box_bevel_range_m))
+        bevel = min(bevel, 0.45 * min(size))
         out.append(_Variety("box", size, float(rng.uniform(*cfg.box_density_range)), "grid",
-                            math.radians(cfg.yaw_jitter_deg)))
+                            math.radians(cfg.yaw_jitter_deg), bevel_m=bevel))
     return out
 
 
@@ -393,7 +400,8 @@ def plan_packing(rng: np.random.Generator, bin_spec: BinSpec, config: PackingCon
                     positions.append((xc, y, z))
                     quats.append(_yaw_quaternion(yaw))
         records.append({"family": v.family, "size_m": list(v.size_m), "pattern": v.pattern, "columns": keep,
-                        "objects": len(specs) - n_before, "second_layer_columns": upper})
+                        "objects": len(specs) - n_before, "second_layer_columns": upper}
+                       | ({"bevel_m": v.bevel_m} if v.bevel_m > 0 else {}))
         ends = [xc + _rectangle(v.size_m, yaw)[:, 0].max() for column in columns for xc, _, yaw in column]
         x = (max(ends) if ends else x + v.strip_width(n_cols, gap)) + gap
     params = {"kind": "fruit" if fruit else "boxes", "gap_m": gap,

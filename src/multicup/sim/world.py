@@ -278,6 +278,7 @@ class BinWorld:
                     "position": pos.tolist(),
                     "quaternion_xyzw": quat.tolist(),
                 }
+                | ({"bevel_m": o.spec.bevel_m} if o.spec.bevel_m > 0 else {})
             )
         return out
 
