@@ -6,11 +6,12 @@ Files are written to a temporary name in the destination folder and renamed into
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import tempfile
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Callable, Iterator, Mapping, Sequence
 
 
 def _umask() -> int:
@@ -215,3 +216,61 @@ def json_writer(obj: Any) -> Callable[[Any], Any]:
     """A :func:`write_output_set` writer of ``obj`` as indented JSON (the form of :func:`atomic_write_json`)."""
     data = (json.dumps(obj, indent=2) + "\n").encode("utf-8")
     return lambda f: f.write(data)
+
+
+# --- resumable run folders: one writer at a time, no stale temporaries ------------------------------------
+
+#: The lock file of a run folder (held while a run writes into it).
+LOCK_NAME = ".multicup.lock"
+
+
+@contextlib.contextmanager
+def run_lock(folder: str | os.PathLike, what: str = "run") -> Iterator[Path]:
+    """Hold an exclusive lock on ``folder`` (created if needed) while a resumable run writes into it.
+
+    A second run into the same folder, in this or another process, fails at once with a one-line
+    :class:`multicup.errors.OutputError` instead of appending to the same records. The lock is an
+    ``flock`` on ``folder/.multicup.lock``: the system releases it when the process ends, however it ends
+    (a SIGKILL leaves no stale lock).
+
+    Yields
+    ------
+    The folder's path.
+    """
+    import fcntl
+
+    p = Path(folder)
+    p.mkdir(parents=True, exist_ok=True)
+    fd = os.open(p / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o666 & ~_umask())
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            _refuse(f"another {what} is writing into {p} (it holds {p / LOCK_NAME}); wait for it or use another folder")
+        yield p
+    finally:
+        os.close(fd)  # closing the descriptor releases the lock
+
+
+def remove_stale_temporaries(folder: str | os.PathLike) -> list[Path]:
+    """Remove the temporaries that writers killed mid-write left in ``folder`` (not recursive).
+
+    They are the hidden ``.NAME.XXXX.tmp`` files of :func:`atomic_write_with` and :func:`write_output_set`
+    and ``NAME.tmp`` files. Call it only while holding :func:`run_lock` (no writer is active then).
+
+    Returns
+    -------
+    The paths removed.
+    """
+    p = Path(folder)
+    removed = []
+    if not p.is_dir():
+        return removed
+    for f in p.iterdir():
+        if f.name.endswith(".tmp") and f.is_file():
+            try:
+                f.unlink()
+                removed.append(f)
+            except FileNotFoundError:
+                pass
+    return sorted(removed)

@@ -11,6 +11,10 @@ Layout of a run folder::
 Attempt keys (at least): ``objects, planner, trial, seed, attempt, success, objects_picked,
 active_cups, mode, failure, sim_time_s, compute_time_s`` (see ``docs/simulation.md`` for all).
 
+Records are crash-safe: ``run.json`` and ``report.md`` are written atomically, a record is never glued to
+a line cut off by a crash (:func:`append_jsonl`), and resuming repairs a torn tail with a warning
+(:func:`repair_jsonl`) and removes the temporaries of killed writers.
+
 Resuming (:func:`prepare_resume`) keeps the attempts of finished trials, drops those of unfinished ones
 (the trial is re-run from its start; it is deterministic, so the totals are those of an uninterrupted
 run, except the measured compute and wall times).
@@ -19,6 +23,7 @@ run, except the measured compute and wall times).
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 from collections import Counter, defaultdict
@@ -28,9 +33,12 @@ from typing import Any, Iterable
 import numpy as np
 
 from multicup.errors import InputError
+from multicup.outputs import atomic_write_json, atomic_write_text, remove_stale_temporaries
+
+log = logging.getLogger(__name__)
 
 __all__ = [
-    "PAPER_TABLE2", "PAPER_COUNTS", "append_jsonl", "paper_decomposition", "ratio_decomposition", "read_jsonl", "prepare_resume", "summarise", "write_report", "RUN_FORMAT",
+    "PAPER_TABLE2", "PAPER_COUNTS", "append_jsonl", "paper_decomposition", "ratio_decomposition", "read_jsonl", "repair_jsonl", "prepare_resume", "summarise", "write_report", "RUN_FORMAT",
 ]
 
 RUN_FORMAT = "multicup-simulate/1"
@@ -49,29 +57,67 @@ _METHOD = {"single": "Single-object grasping", "multi": "Multiple-object graspin
 
 
 def append_jsonl(path: str | Path, record: dict) -> None:
-    """Append one JSON line and flush it to disk (so an interrupted run loses at most that line)."""
-    with open(path, "a", encoding="utf-8") as f:
-        f.write(json.dumps(record, sort_keys=True) + "\n")
+    """Append one JSON line and flush it to disk (so an interrupted run loses at most that line).
+
+    A file whose last line was cut off (no final newline: what a crash mid-append leaves) gets a newline
+    first, so the new record is never glued to the torn one; :func:`repair_jsonl` removes the torn line on
+    resume."""
+    line = json.dumps(record, sort_keys=True) + "\n"
+    with open(path, "a+b") as f:
+        if f.tell() > 0:
+            f.seek(-1, os.SEEK_END)
+            if f.read(1) != b"\n":
+                line = "\n" + line
+        f.seek(0, os.SEEK_END)
+        f.write(line.encode("utf-8"))
         f.flush()
         os.fsync(f.fileno())
 
 
 def read_jsonl(path: str | Path) -> list[dict]:
-    """All complete JSON lines of a file ([] if it does not exist); a cut-off last line is skipped."""
+    """All complete JSON lines of a file ([] if it does not exist); a cut-off or garbled line is skipped."""
+    return _parse_jsonl(path)[0]
+
+
+def _parse_jsonl(path: str | Path) -> tuple[list[dict], int]:
+    """(records, number of lines that are not a JSON object)."""
     path = Path(path)
     if not path.exists():
-        return []
-    out = []
-    with open(path, encoding="utf-8") as f:
+        return [], 0
+    out, bad = [], 0
+    with open(path, encoding="utf-8", errors="replace") as f:
         for line in f:
             line = line.strip()
             if not line:
                 continue
             try:
-                out.append(json.loads(line))
+                rec = json.loads(line)
             except json.JSONDecodeError:
+                bad += 1
                 continue
-    return out
+            if isinstance(rec, dict):
+                out.append(rec)
+            else:
+                bad += 1
+    return out, bad
+
+
+def repair_jsonl(path: str | Path) -> int:
+    """Drop the lines of a JSONL record file that are not whole JSON objects (a torn last line after a
+    crash mid-append, or garbage), rewriting it atomically with a warning; returns how many were dropped.
+
+    Run it before appending to a file again (:func:`prepare_resume` does), so a torn line is never glued
+    to the next record.
+    """
+    path = Path(path)
+    records, bad = _parse_jsonl(path)
+    torn_tail = path.exists() and path.stat().st_size > 0 and not path.read_bytes().endswith(b"\n")
+    if bad or torn_tail:
+        atomic_write_text(path, "".join(json.dumps(r, sort_keys=True) + "\n" for r in records))
+        if bad:
+            log.warning("%s: dropped %d cut-off or unreadable line(s) (a crash mid-append); "
+                        "their trials run again", path, bad)
+    return bad
 
 
 def _key(rec: dict) -> tuple[str, str, int]:
@@ -87,23 +133,38 @@ def prepare_resume(out_dir: str | Path, run: dict) -> set[tuple[str, str, int]]:
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    for p in remove_stale_temporaries(out):
+        log.warning("removed %s, left by an interrupted run", p.name)
     run_path = out / "run.json"
-    if run_path.exists():
-        old = json.loads(run_path.read_text(encoding="utf-8"))
+    old = _read_run(run_path, out) if run_path.exists() else None
+    if old is not None:
         if old.get("settings") != run.get("settings") or old.get("seed") != run.get("seed"):
             raise InputError(f"{out} holds a run with other settings (seed or cell config); use another --out")
     else:
-        run_path.write_text(json.dumps(run, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+        atomic_write_json(run_path, json.loads(json.dumps(run, sort_keys=True)))
+    repair_jsonl(out / "trials.jsonl")
     done = {_key(t) for t in read_jsonl(out / "trials.jsonl")}
     attempts = read_jsonl(out / "attempts.jsonl")
     keep = [a for a in attempts if _key(a) in done]
     if len(keep) != len(attempts) or (out / "attempts.jsonl").exists():
-        tmp = out / "attempts.jsonl.tmp"
-        with open(tmp, "w", encoding="utf-8") as f:
-            for a in keep:
-                f.write(json.dumps(a, sort_keys=True) + "\n")
-        os.replace(tmp, out / "attempts.jsonl")
+        atomic_write_text(out / "attempts.jsonl", "".join(json.dumps(a, sort_keys=True) + "\n" for a in keep))
     return done
+
+
+def _read_run(run_path: Path, out: Path) -> dict | None:
+    """The settings in ``run.json``; None for an empty or cut-off one when no trial has finished yet (it
+    is written again), an :class:`InputError` when trials are recorded under it."""
+    try:
+        data = json.loads(run_path.read_text(encoding="utf-8"))
+        if isinstance(data, dict):
+            return data
+        problem = f"holds {type(data).__name__}, not an object"
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        problem = f"is unreadable ({exc})"
+    if not read_jsonl(out / "trials.jsonl"):
+        log.warning("%s %s and no trial has finished: writing it again", run_path, problem)
+        return None
+    raise InputError(f"{run_path} {problem}, but trials are recorded in {out}: restore it or use another --out")
 
 
 def _mean_sd(values: Iterable[float]) -> tuple[float, float]:
@@ -274,7 +335,7 @@ def write_report(out_dir: str | Path, title_note: str = "") -> Path:
             L.append(f"![{p.stem}](frames/{p.name})")
     L.append("")
     path = out / "report.md"
-    path.write_text("\n".join(L), encoding="utf-8")
+    atomic_write_text(path, "\n".join(L))
     return path
 
 

@@ -21,7 +21,8 @@ from multicup.cell.config import PLANNERS, CellConfig
 from multicup.cell.report import RUN_FORMAT, append_jsonl, prepare_resume, write_report
 from multicup.cell.trial import TrialSpec, run_trial
 from multicup.errors import InputError
-from multicup.outputs import check_output_folder
+from multicup.outputs import check_output_folder, run_lock
+from multicup.sim.dataset import stop_pool
 
 log = logging.getLogger(__name__)
 
@@ -123,31 +124,32 @@ def run_benchmark(
         from multicup.affordance.source import affordance_fn
 
         affordance_fn("model")  # fail early if the network or its weights are missing
-    done = prepare_resume(out, {"format": RUN_FORMAT, "seed": seed, "settings": run_settings(configs)})
-    jobs = build_jobs(configs, planners, trials, seed, done)
-    if on_start is not None:
-        on_start(len(done), len(jobs))
-    attempts_path, trials_path = out / "attempts.jsonl", out / "trials.jsonl"
+    with run_lock(out, "simulate run"):
+        done = prepare_resume(out, {"format": RUN_FORMAT, "seed": seed, "settings": run_settings(configs)})
+        jobs = build_jobs(configs, planners, trials, seed, done)
+        if on_start is not None:
+            on_start(len(done), len(jobs))
+        attempts_path, trials_path = out / "attempts.jsonl", out / "trials.jsonl"
 
-    def attempt_done(rec: dict) -> None:
-        append_jsonl(attempts_path, rec)
-        if on_attempt is not None:
-            on_attempt(rec)
+        def attempt_done(rec: dict) -> None:
+            append_jsonl(attempts_path, rec)
+            if on_attempt is not None:
+                on_attempt(rec)
 
-    def trial_done(summary: dict) -> None:
-        append_jsonl(trials_path, summary)
-        if on_trial is not None:
-            on_trial(summary)
+        def trial_done(summary: dict) -> None:
+            append_jsonl(trials_path, summary)
+            if on_trial is not None:
+                on_trial(summary)
 
-    if use_ray:
-        _run_ray(jobs, out, workers, attempt_done, trial_done)
-    elif workers == 1 or len(jobs) <= 1:
-        for spec in jobs:
-            res = run_trial(spec, attempt_done, frames_dir=_frames_dir(spec, out))
-            trial_done(res.summary())
-    else:
-        _run_pool(jobs, out, workers, attempt_done, trial_done)
-    return RunSummary(out, write_report(out), len(done), len(jobs))
+        if use_ray:
+            _run_ray(jobs, out, workers, attempt_done, trial_done)
+        elif workers == 1 or len(jobs) <= 1:
+            for spec in jobs:
+                res = run_trial(spec, attempt_done, frames_dir=_frames_dir(spec, out))
+                trial_done(res.summary())
+        else:
+            _run_pool(jobs, out, workers, attempt_done, trial_done)
+        return RunSummary(out, write_report(out), len(done), len(jobs))
 
 
 def _frames_dir(spec: TrialSpec, out: Path) -> str | None:
@@ -190,13 +192,19 @@ def _run_pool(jobs, out, workers, on_attempt, on_trial) -> None:
         with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_limit_threads,
                                  initargs=(threads,)) as pool:
             pending = {pool.submit(_run_streaming, spec, out, q) for spec in jobs}
-            while pending:
-                finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
-                _drain(q, on_attempt, queue_mod)
-                for f in finished:
+            try:
+                while pending:
+                    finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
                     _drain(q, on_attempt, queue_mod)
-                    on_trial(f.result())
-            _drain(q, on_attempt, queue_mod)
+                    for f in finished:
+                        _drain(q, on_attempt, queue_mod)
+                        on_trial(f.result())
+                _drain(q, on_attempt, queue_mod)
+            except BaseException:
+                # Ctrl-C (or an error) in the parent: stop the trial processes now; their unfinished
+                # trials have no trials.jsonl line and run again on resume
+                stop_pool(pool)
+                raise
 
 
 def _drain(q, on_attempt, queue_mod) -> None:

@@ -286,6 +286,34 @@ def missing_indices(directory: str | Path, n: int) -> list[int]:
     return [i for i in range(n) if i not in done]
 
 
+def scene_is_intact(directory: str | Path, index: int) -> bool:
+    """True when both files of scene ``index`` exist and are whole: the ``.npz`` is a zip with its
+    central directory (a file cut off anywhere loses it, since it is written last) holding every array
+    of :data:`ARRAY_KEYS`, and the ``.json`` parses as a JSON object. Cheap: no array is decompressed."""
+    npz, js = scene_paths(directory, index)
+    try:
+        with zipfile.ZipFile(npz) as z:
+            names = set(z.namelist())
+        meta = json.loads(js.read_text(encoding="utf-8"))
+    except (OSError, zipfile.BadZipFile, UnicodeDecodeError, json.JSONDecodeError, ValueError):
+        return False
+    return isinstance(meta, dict) and all(f"{k}.npy" in names for k in ARRAY_KEYS)
+
+
+def damaged_indices(directory: str | Path, n: int) -> list[int]:
+    """Indices in ``range(n)`` whose two files both exist but are not whole (:func:`scene_is_intact`):
+    what a truncated copy, a full disk or a crash of the file system leaves. A resumed run regenerates them."""
+    d = Path(directory)
+    if not d.is_dir():
+        return []
+    out = []
+    for p in list_scenes(d):
+        i = int(_SCENE_RE.match(p.name).group(1))
+        if i < n and not scene_is_intact(d, i):
+            out.append(i)
+    return out
+
+
 def ensure_manifest(directory: str | Path, manifest: dict[str, Any]) -> Path:
     """Write ``DIR/manifest.json`` or check that the one there matches ``manifest``.
 

@@ -1,13 +1,16 @@
 """A seeded, resumable synthetic bin-scene dataset: scenes ``0..n-1`` of a seed written to a folder.
 
 Scene ``i`` depends only on ``(seed, i, settings)`` (:func:`multicup.sim.scene.generate_scene`), so an
-interrupted run resumes where it stopped (scenes whose ``.npz`` and ``.json`` both exist are skipped) and
-any number of worker processes gives the same files. The format is described in
+interrupted run resumes where it stopped (scenes whose ``.npz`` and ``.json`` both exist and are whole are
+skipped; cut-off ones and the temporaries of killed writers are removed first, with a warning) and any
+number of worker processes gives the same files. One run at a time writes into a folder (a lock); Ctrl-C
+stops the workers at once. The format is described in
 :mod:`multicup.datasets.synthetic` and ``docs/scenes.md``; ``multicup scenes generate`` runs this.
 """
 
 from __future__ import annotations
 
+import logging
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
@@ -15,11 +18,13 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Callable, Sequence
 
-from multicup.datasets.synthetic import ensure_manifest, missing_indices, write_scene
+from multicup.datasets.synthetic import damaged_indices, ensure_manifest, missing_indices, scene_paths, write_scene
 from multicup.errors import InputError
-from multicup.outputs import check_output_folder
+from multicup.outputs import check_output_folder, remove_stale_temporaries, run_lock
 from multicup.sim.objects import load_ycb_catalog
 from multicup.sim.scene import SceneConfig, generate_scene
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -86,8 +91,27 @@ def generate_dataset(
             raise InputError(f"{name} must be an integer >= {low}, got {value!r}")
     out = check_output_folder(out_dir, ("manifest.json",), what="out_dir")
     catalog: Sequence = load_ycb_catalog(config.objects_dir) if "ycb" in config.families else ()
-    out.mkdir(parents=True, exist_ok=True)
-    ensure_manifest(out, {"seed": seed, "config": config.model_dump(mode="json")})
+    with run_lock(out, "scenes generate"):
+        ensure_manifest(out, {"seed": seed, "config": config.model_dump(mode="json")})
+        summary = _generate_locked(out, n, seed, config, catalog, workers, on_scene, on_start)
+    summary.generated.sort()
+    return summary
+
+
+def _repair(out: Path, n: int) -> None:
+    """Before a resume (under the run lock): remove the temporaries of killed writers and the scenes whose
+    files are not whole, so that they are generated again."""
+    for p in remove_stale_temporaries(out):
+        log.warning("removed %s, left by an interrupted run", p.name)
+    for i in damaged_indices(out, n):
+        for p in scene_paths(out, i):
+            p.unlink(missing_ok=True)
+        log.warning("scene %d in %s was damaged (cut-off or unreadable file); generating it again", i, out)
+
+
+def _generate_locked(out: Path, n: int, seed: int, config: SceneConfig, catalog, workers: int,
+                     on_scene, on_start) -> GenerateSummary:
+    _repair(out, n)
     todo = missing_indices(out, n)
     summary = GenerateSummary(out_dir=out, n=n, skipped=n - len(todo))
     if on_start is not None:
@@ -110,7 +134,23 @@ def generate_dataset(
             finished, pending = wait(pending, return_when=FIRST_COMPLETED)
             for f in finished:
                 done(*f.result())
+    except BaseException:
+        # Ctrl-C (or an error) in the parent: stop the workers now instead of letting them finish the queue;
+        # a worker killed mid-write leaves only a temporary, removed by the next run
+        stop_pool(pool)
+        raise
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
     summary.generated.sort()
     return summary
+
+
+def stop_pool(pool: ProcessPoolExecutor) -> None:
+    """Cancel what a process pool has not started and terminate its workers at once."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())  # shutdown() forgets them
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in procs:
+        if proc.is_alive():
+            proc.terminate()
+    for proc in procs:
+        proc.join(timeout=5)

@@ -1,0 +1,195 @@
+"""Crash-safe records (issue 16, category 6): torn JSONL tails, run.json, stale temporaries, damaged
+scenes, the run lock, and a scene run killed at a random point that resumes to the same files."""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from multicup.cell.report import append_jsonl, prepare_resume, read_jsonl, repair_jsonl
+from multicup.errors import InputError, OutputError
+from multicup.outputs import LOCK_NAME, remove_stale_temporaries, run_lock
+
+RUN = {"format": "multicup-simulate/1", "seed": 0, "settings": {"gripper": "two-cup"}}
+
+
+def _trial(t: int) -> dict:
+    return {"objects": "boxes", "planner": "multi", "trial": t, "picked": 3}
+
+
+def test_a_record_is_never_glued_to_a_torn_line(tmp_path):
+    p = tmp_path / "trials.jsonl"
+    append_jsonl(p, _trial(0))
+    with open(p, "a") as f:
+        f.write('{"objects": "boxes", "planner": "multi", "tri')  # a crash mid-append
+    append_jsonl(p, _trial(1))
+    assert [r["trial"] for r in read_jsonl(p)] == [0, 1]  # trial 1 is not lost with the torn line
+
+
+def test_repair_drops_the_torn_tail_with_a_warning(tmp_path, caplog):
+    p = tmp_path / "trials.jsonl"
+    append_jsonl(p, _trial(0))
+    with open(p, "a") as f:
+        f.write('{"objects": "boxes", "pla')
+    with caplog.at_level(logging.WARNING):
+        assert repair_jsonl(p) == 1
+    assert "cut-off" in caplog.text
+    assert p.read_text() == json.dumps(_trial(0), sort_keys=True) + "\n"
+    assert repair_jsonl(p) == 0
+
+
+def test_repair_drops_garbage_lines_and_non_objects(tmp_path):
+    p = tmp_path / "a.jsonl"
+    p.write_text('{"trial": 0}\n\x00\x00garbage\n[1, 2]\n{"trial": 1}\n')
+    assert repair_jsonl(p) == 2
+    assert [r["trial"] for r in read_jsonl(p)] == [0, 1]
+
+
+def test_resume_reruns_the_trial_of_a_torn_line(tmp_path):
+    prepare_resume(tmp_path, RUN)
+    append_jsonl(tmp_path / "trials.jsonl", _trial(0))
+    with open(tmp_path / "trials.jsonl", "a") as f:
+        f.write(json.dumps(_trial(1))[:20])
+    append_jsonl(tmp_path / "attempts.jsonl", _trial(0) | {"attempt": 0})
+    append_jsonl(tmp_path / "attempts.jsonl", _trial(1) | {"attempt": 0})
+    done = prepare_resume(tmp_path, RUN)
+    assert done == {("boxes", "multi", 0)}
+    assert [a["trial"] for a in read_jsonl(tmp_path / "attempts.jsonl")] == [0]  # trial 1 starts over
+    assert (tmp_path / "trials.jsonl").read_bytes().endswith(b"\n")
+
+
+@pytest.mark.parametrize("content", ["", "{", "[]", "\x00\x00"])
+def test_a_damaged_run_json_without_trials_is_written_again(tmp_path, content):
+    (tmp_path / "run.json").write_text(content)
+    assert prepare_resume(tmp_path, RUN) == set()
+    assert json.loads((tmp_path / "run.json").read_text()) == RUN
+
+
+def test_a_damaged_run_json_with_trials_is_refused_in_one_line(tmp_path):
+    (tmp_path / "run.json").write_text("")
+    append_jsonl(tmp_path / "trials.jsonl", _trial(0))
+    with pytest.raises(InputError, match="run.json is unreadable.*trials are recorded"):
+        prepare_resume(tmp_path, RUN)
+
+
+def test_run_json_is_written_atomically_and_matches_the_old_layout(tmp_path):
+    prepare_resume(tmp_path, RUN)
+    assert (tmp_path / "run.json").read_text() == json.dumps(RUN, indent=2, sort_keys=True) + "\n"
+    assert [p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp")] == []
+
+
+def test_stale_temporaries_are_removed_on_resume(tmp_path, caplog):
+    (tmp_path / ".trials.jsonl.abc123.tmp").write_text("half")
+    (tmp_path / "attempts.jsonl.tmp").write_text("half")
+    (tmp_path / "keep.txt").write_text("mine")
+    with caplog.at_level(logging.WARNING):
+        prepare_resume(tmp_path, RUN)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.txt", "run.json"]
+    assert "interrupted run" in caplog.text
+    assert remove_stale_temporaries(tmp_path / "missing") == []
+
+
+def test_a_second_run_into_a_locked_folder_is_refused(tmp_path):
+    with run_lock(tmp_path, "simulate run"):
+        with pytest.raises(OutputError, match="another simulate run is writing into"):
+            with run_lock(tmp_path, "simulate run"):
+                pass
+    with run_lock(tmp_path):  # released at the end of the block
+        assert (tmp_path / LOCK_NAME).exists()
+
+
+def test_a_killed_holder_leaves_no_stale_lock(tmp_path):
+    code = ("import time, sys; from multicup.outputs import run_lock\n"
+            f"with run_lock({str(tmp_path)!r}):\n    print('locked', flush=True); time.sleep(60)\n")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "locked"
+        with pytest.raises(OutputError):
+            with run_lock(tmp_path):
+                pass
+    finally:
+        proc.kill()
+        proc.wait()
+    with run_lock(tmp_path):
+        pass
+
+
+# --- scene datasets ---------------------------------------------------------------------------------------
+
+pybullet = pytest.importorskip("pybullet", reason="needs pybullet (pip install multicup[sim])")
+
+
+def _small_config():
+    from multicup.sim.scene import SceneConfig
+
+    return SceneConfig(width=96, height=72, n_objects=(2, 4))
+
+
+def test_a_truncated_scene_is_generated_again(tmp_path, caplog):
+    from multicup.datasets.synthetic import scene_is_intact, scene_paths
+    from multicup.sim.dataset import generate_dataset
+
+    cfg = _small_config()
+    generate_dataset(tmp_path, 3, 4, cfg)
+    good = {p.name: p.read_bytes() for p in tmp_path.glob("scene_*")}
+    npz, js = scene_paths(tmp_path, 1)
+    npz.write_bytes(npz.read_bytes()[: npz.stat().st_size // 2])  # a cut-off copy
+    scene_paths(tmp_path, 2)[1].write_text('{"format": ')  # a cut-off metadata file
+    (tmp_path / ".scene_00000.npz.x1y2.tmp").write_bytes(b"half")  # a SIGKILL mid-write
+    assert not scene_is_intact(tmp_path, 1) and not scene_is_intact(tmp_path, 2) and scene_is_intact(tmp_path, 0)
+    with caplog.at_level(logging.WARNING):
+        again = generate_dataset(tmp_path, 3, 4, cfg)
+    assert again.generated == [1, 2]
+    assert "damaged" in caplog.text
+    assert {p.name: p.read_bytes() for p in tmp_path.glob("scene_*")} == good
+    assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_scenes_killed_at_a_random_point_resume_to_the_same_files(tmp_path):
+    """SIGKILL the generator at a random moment, resume, and compare with an uninterrupted run."""
+    args = ["scenes", "generate", "--n", "4", "--seed", "3", "--width", "96", "--height", "72",
+            "--min-objects", "2", "--max-objects", "3"]
+
+    def cli(out, *extra):
+        return [sys.executable, "-m", "multicup.cli", *args, "--out", str(out), *extra]
+
+    subprocess.run(cli(tmp_path / "ref"), check=True, capture_output=True)
+    rng = random.Random(os.getpid())
+    proc = subprocess.Popen(cli(tmp_path / "cut"), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    time.sleep(rng.uniform(1.0, 4.0))  # start-up takes about 1-2 s, a scene a fraction of a second
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    r = subprocess.run(cli(tmp_path / "cut"), capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    ref = {p.name: p.read_bytes() for p in (tmp_path / "ref").iterdir()}
+    cut = {p.name: p.read_bytes() for p in (tmp_path / "cut").iterdir()}
+    assert cut == ref
+
+
+def test_sigint_stops_the_workers(tmp_path):
+    """With --workers 2, SIGINT to the parent alone ends the run soon, without finishing every scene."""
+    out = tmp_path / "s"
+    cmd = [sys.executable, "-m", "multicup.cli", "scenes", "generate", "--n", "200", "--workers", "2",
+           "--width", "96", "--height", "72", "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.time() + 60
+    while time.time() < deadline and len(list(out.glob("scene_*.json"))) < 2:
+        time.sleep(0.2)
+    os.kill(proc.pid, signal.SIGINT)  # the parent only (its own session: the workers get no signal)
+    try:
+        rc = proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert rc == 130, proc.stderr.read()
+    n_after = len(list(out.glob("scene_*.json")))
+    time.sleep(2)
+    assert len(list(out.glob("scene_*.json"))) == n_after < 200  # no worker goes on writing
