@@ -11,6 +11,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -193,3 +194,33 @@ def test_sigint_stops_the_workers(tmp_path):
     n_after = len(list(out.glob("scene_*.json")))
     time.sleep(2)
     assert len(list(out.glob("scene_*.json"))) == n_after < 200  # no worker goes on writing
+
+
+# --- category 7: the report is a function of the records' deterministic part -----------------------------
+
+
+def _records(dir_: Path, compute: float, wall: float) -> None:
+    prepare_resume(dir_, RUN)
+    for planner, picked, sim in (("single", 8, 100.0), ("multi", 10, 90.0)):
+        for a in range(4):
+            append_jsonl(dir_ / "attempts.jsonl", {
+                "objects": "boxes", "planner": planner, "trial": 0, "attempt": a + 1, "executed": True,
+                "success": a < 3, "objects_picked": 2 if a < 3 else 0, "failure": None if a < 3 else "no_seal",
+                "mode": planner, "planned_objects": 2, "sim_time_s": sim / 4, "compute_time_s": compute * (a + 1)})
+        append_jsonl(dir_ / "trials.jsonl", {
+            "objects": "boxes", "planner": planner, "trial": 0, "count": 10, "picked": picked, "attempts": 4,
+            "successes": 3, "cleared": picked == 10, "stop_reason": "cleared", "sim_time_s": sim,
+            "compute_time_s": compute * 10, "wall_time_s": wall, "no_grasp": 0})
+
+
+def test_report_is_the_same_for_records_that_differ_in_measured_times(tmp_path):
+    from multicup.cell.report import write_report
+
+    _records(tmp_path / "a", compute=0.11, wall=312.0)
+    _records(tmp_path / "b", compute=0.47, wall=1045.0)
+    ra = write_report(tmp_path / "a").read_text()
+    rb = write_report(tmp_path / "b").read_text()
+    assert ra == rb
+    assert "Wall" not in ra and "Compute s" not in ra and "| 288 |" in ra  # 3600 x 8 / 100 s simulated
+    ta, tb = ((tmp_path / d / "timing.md").read_text() for d in ("a", "b"))
+    assert ta != tb and "Wall s / trial" in ta and "312" in ta

@@ -5,7 +5,9 @@ Layout of a run folder::
     DIR/run.json          settings of the run (a resumed run must match them)
     DIR/attempts.jsonl    one line per attempt, appended as it happens
     DIR/trials.jsonl      one line per finished trial (its summary); a trial without a line is redone
-    DIR/report.md         Table 2 layout beside the paper's numbers, ratios, breakdowns, frames
+    DIR/report.md         Table 2 layout beside the paper's numbers, ratios, breakdowns, frames (a
+                          function of the records' deterministic part: the same for the same seed)
+    DIR/timing.md         what was measured: compute time per attempt, PPH with it, wall time
     DIR/frames/*.png      overview renders of trial 0 of each object set and planner
 
 Attempt keys (at least): ``objects, planner, trial, seed, attempt, success, objects_picked,
@@ -38,7 +40,7 @@ from multicup.outputs import atomic_write_json, atomic_write_text, remove_stale_
 log = logging.getLogger(__name__)
 
 __all__ = [
-    "PAPER_TABLE2", "PAPER_COUNTS", "append_jsonl", "paper_decomposition", "ratio_decomposition", "read_jsonl", "repair_jsonl", "prepare_resume", "summarise", "write_report", "RUN_FORMAT",
+    "PAPER_TABLE2", "PAPER_COUNTS", "append_jsonl", "paper_decomposition", "ratio_decomposition", "read_jsonl", "repair_jsonl", "prepare_resume", "summarise", "write_report", "write_timing", "RUN_FORMAT",
 ]
 
 RUN_FORMAT = "multicup-simulate/1"
@@ -245,7 +247,13 @@ def _fmt(ms: tuple[float, float], digits: int = 0, pct: bool = False) -> str:
 
 
 def write_report(out_dir: str | Path, title_note: str = "") -> Path:
-    """Write ``DIR/report.md`` from the run's records; returns its path."""
+    """Write ``DIR/report.md`` from the run's records; returns its path.
+
+    The report is a function of the deterministic part of the records only: its picks per hour come from
+    simulated time (motion, vacuum, capture), so two runs of the same settings and seed give the same
+    ``report.md`` on any machine. What was measured on this machine (perception and planning time, the
+    PPH that includes it, wall time) goes to ``DIR/timing.md`` (:func:`write_timing`).
+    """
     out = Path(out_dir)
     trials = read_jsonl(out / "trials.jsonl")
     attempts = read_jsonl(out / "attempts.jsonl")
@@ -259,7 +267,8 @@ def write_report(out_dir: str | Path, title_note: str = "") -> Path:
         f"Run: seed {run.get('seed')}, gripper `{s.get('gripper')}`, affordance `{s.get('affordance')}`, "
         f"planner camera {s.get('width')}x{s.get('height')}, depth noise {s.get('noise')}. "
         f"{len(trials)} finished trials. Means over trials with the SD in brackets; PPH = 3600 x objects "
-        "delivered / (simulated motion time + measured perception and planning time on this machine).",
+        "delivered / simulated time (motion, vacuum, capture). The measured perception and planning time, and "
+        "the PPH that includes it, are in [timing.md](timing.md): they depend on the machine, this report does not.",
         "",
         "| Object set | Method | Trials (cleared) | Total attempts | Successful attempts | Success rate | PPH "
         "| Paper: attempts | Paper: successful | Paper: rate | Paper: PPH |",
@@ -275,7 +284,7 @@ def write_report(out_dir: str | Path, title_note: str = "") -> Path:
             L.append(
                 f"| {_SET_TITLE[objects]} | {_METHOD[planner]} | {st['trials']} ({st['cleared']}) | "
                 f"{_fmt(st['attempts_trial'], 1)} | {_fmt(st['successes_trial'], 1)} | "
-                f"{_fmt(st['success_rate_trial'], 0, pct=True)} | {_fmt(st['pph_trial'], 0)} | {paper} |"
+                f"{_fmt(st['success_rate_trial'], 0, pct=True)} | {_fmt(st['pph_motion_trial'], 0)} | {paper} |"
             )
     # the sets with both planners measured, for the two ratio tables
     pairs = [(o, stats[(o, "single")], stats[(o, "multi")]) for o in ("boxes", "fruits", "daily")
@@ -284,33 +293,32 @@ def write_report(out_dir: str | Path, title_note: str = "") -> Path:
           "| Object set | PPH single | PPH multi | Ratio (pooled) | Ratio (mean of per-trial ratios) | Paper ratio |",
           "| --- | --- | --- | --- | --- | --- |"]
     for objects, a, b in pairs:
-        paired = _paired_ratios(trials, objects)
+        paired = _paired_ratios(trials, objects, with_compute=False)
         pr = PAPER_TABLE2[(objects, "multi")][3] / PAPER_TABLE2[(objects, "single")][3]
-        L.append(f"| {_SET_TITLE[objects]} | {a['pph']:.0f} | {b['pph']:.0f} | {b['pph'] / a['pph']:.2f} | "
-                 f"{_fmt(_mean_sd(paired), 2)} | {pr:.2f} |")
+        L.append(f"| {_SET_TITLE[objects]} | {a['pph_motion']:.0f} | {b['pph_motion']:.0f} | "
+                 f"{b['pph_motion'] / a['pph_motion']:.2f} | {_fmt(_mean_sd(paired), 2)} | {pr:.2f} |")
     L += ["", "## Where the ratio comes from", "",
           "PPH = 3600 x (objects delivered / attempt) / (seconds / attempt), so the ratio is the product of "
           "the two columns marked x; the paper's values follow from its Table 2 (it cleared every set: "
           f"objects = {' / '.join(str(PAPER_COUNTS[o]) for o in ('boxes', 'fruits', 'daily'))}, "
           "seconds / attempt = 3600 x objects / (PPH x attempts)). Our seconds / attempt "
-          "are the trials' whole simulated and compute time over the executed attempts, captures that found no "
-          "grasp included (so a little more than motion + compute per attempt in the details below).", "",
+          "are the trials' whole simulated time over the executed attempts, captures that found no "
+          "grasp included (so a little more than the motion per attempt in the details below).", "",
           "| Object set | Delivered / attempt: single, multi | x multi / single | s / attempt: single, multi "
           "| x single / multi | = ratio | Paper: delivered / attempt | Paper: x | Paper: s / attempt | Paper: x | Paper: ratio |",
           "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for objects, a, b in pairs:
-        L.append(f"| {_SET_TITLE[objects]} | {_split_cells(ratio_decomposition(a, b))} | "
+        L.append(f"| {_SET_TITLE[objects]} | {_split_cells(ratio_decomposition(a, b, with_compute=False))} | "
                  f"{_split_cells(paper_decomposition(objects))} |")
     L += ["", "## Details per object set and method", "",
-          "| Object set | Method | Delivered / objects | Delivered / attempt | Motion s / attempt | Compute s / attempt "
-          "| PPH motion only | Wall s / trial | No grasp | Returned to bin | Stuck waves | Stop reasons |",
-          "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+          "| Object set | Method | Delivered / objects | Delivered / attempt | Motion s / attempt "
+          "| No grasp | Returned to bin | Stuck waves | Stop reasons |",
+          "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for (objects, planner), st in stats.items():
         stops = ", ".join(f"{k} {v}" for k, v in sorted(st["stop_reasons"].items()))
         L.append(
             f"| {_SET_TITLE[objects]} | {planner} | {st['picked']} / {st['count']} | {st['objects_per_attempt']:.2f} | "
-            f"{st['sim_time_per_attempt_s']:.2f} | {st['compute_time_per_attempt_s']:.3f} | "
-            f"{_fmt(st['pph_motion_trial'], 0)} | {_fmt(st['wall_time_trial_s'], 0)} | {st['no_grasp']} | "
+            f"{st['sim_time_per_attempt_s']:.2f} | {st['no_grasp']} | "
             f"{st['returned']} | {st['stuck_waves']} | {stops} |"
         )
     L += ["", "## Objects per successful attempt", "",
@@ -336,6 +344,36 @@ def write_report(out_dir: str | Path, title_note: str = "") -> Path:
     L.append("")
     path = out / "report.md"
     atomic_write_text(path, "\n".join(L))
+    write_timing(out, stats, trials)
+    return path
+
+
+def write_timing(out_dir: str | Path, stats: dict | None = None, trials: list[dict] | None = None) -> Path:
+    """Write ``DIR/timing.md``: what the run measured on this machine (perception and planning time per
+    attempt, PPH with that time added to the simulated time, as the paper counts it, and wall time per
+    trial). It differs between runs of the same seed; ``report.md`` does not."""
+    out = Path(out_dir)
+    if trials is None:
+        trials = read_jsonl(out / "trials.jsonl")
+    if stats is None:
+        stats = summarise(trials, read_jsonl(out / "attempts.jsonl"))
+    L = ["# Simulated picking: measured times", "",
+         "Measured on the machine that ran the trials (not reproducible: `report.md` is). PPH here = 3600 x "
+         "objects delivered / (simulated time + measured perception and planning time), the paper's count.", "",
+         "| Object set | Method | Compute s / attempt | PPH | Wall s / trial |", "| --- | --- | --- | --- | --- |"]
+    for (objects, planner), st in stats.items():
+        L.append(f"| {_SET_TITLE[objects]} | {planner} | {st['compute_time_per_attempt_s']:.3f} | "
+                 f"{_fmt(st['pph_trial'], 0)} | {_fmt(st['wall_time_trial_s'], 0)} |")
+    L += ["", "| Object set | PPH single | PPH multi | Ratio (pooled) | Ratio (mean of per-trial ratios) |",
+          "| --- | --- | --- | --- | --- |"]
+    for o in ("boxes", "fruits", "daily"):
+        a, b = stats.get((o, "single")), stats.get((o, "multi"))
+        if a and b:
+            L.append(f"| {_SET_TITLE[o]} | {a['pph']:.0f} | {b['pph']:.0f} | {b['pph'] / a['pph']:.2f} | "
+                     f"{_fmt(_mean_sd(_paired_ratios(trials, o)), 2)} |")
+    L.append("")
+    path = out / "timing.md"
+    atomic_write_text(path, "\n".join(L))
     return path
 
 
@@ -355,17 +393,19 @@ def _decomposition(per_attempt: tuple[float, float], seconds: tuple[float, float
             "time_factor": time_factor, "ratio": objects_factor * time_factor}
 
 
-def ratio_decomposition(single: dict[str, Any], multi: dict[str, Any]) -> dict[str, Any]:
+def ratio_decomposition(single: dict[str, Any], multi: dict[str, Any], *, with_compute: bool = True) -> dict[str, Any]:
     """The pooled multi / single PPH ratio of two :func:`summarise` entries as a product of two factors.
 
     PPH = 3600 x picked / (sim + compute) = 3600 x (picked / attempts) / ((sim + compute) / attempts), so
     ``ratio = objects_factor x time_factor`` exactly, with ``objects_factor`` = multi / single objects
     delivered per attempt and ``time_factor`` = single / multi seconds (simulated + compute) per attempt.
+    With ``with_compute=False`` the seconds are simulated only (the PPH of ``report.md``).
     """
     if single["attempts"] <= 0 or multi["attempts"] <= 0 or single["picked"] <= 0:
         return _decomposition((math.nan, math.nan), (math.nan, math.nan))
     per = (single["picked"] / single["attempts"], multi["picked"] / multi["attempts"])
-    sec = tuple((st["sim_time_s"] + st["compute_time_s"]) / st["attempts"] for st in (single, multi))
+    sec = tuple((st["sim_time_s"] + (st["compute_time_s"] if with_compute else 0.0)) / st["attempts"]
+                for st in (single, multi))
     return _decomposition(per, sec)  # type: ignore[arg-type]
 
 
@@ -382,10 +422,11 @@ def paper_decomposition(objects: str) -> dict[str, Any]:
     return _decomposition(per, sec)  # type: ignore[arg-type]
 
 
-def _paired_ratios(trials: list[dict], objects: str) -> list[float]:
+def _paired_ratios(trials: list[dict], objects: str, *, with_compute: bool = True) -> list[float]:
     """multi/single PPH of the same trial index (same seed, same bins) for one object set."""
     pph = {}
     for t in trials:
         if t["objects"] == objects:
-            pph[(t["planner"], t["trial"])] = 3600.0 * t["picked"] / max(t["sim_time_s"] + t["compute_time_s"], 1e-9)
+            secs = t["sim_time_s"] + (t["compute_time_s"] if with_compute else 0.0)
+            pph[(t["planner"], t["trial"])] = 3600.0 * t["picked"] / max(secs, 1e-9)
     return [pph[("multi", k)] / pph[("single", k)] for (pl, k) in pph if pl == "single" and ("multi", k) in pph and pph[("single", k)] > 0]

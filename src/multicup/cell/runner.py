@@ -28,7 +28,7 @@ log = logging.getLogger(__name__)
 
 
 #: The files of a run folder (checked before any work: none of them may be a folder).
-RUN_FILES = ("run.json", "attempts.jsonl", "trials.jsonl", "report.md")
+RUN_FILES = ("run.json", "attempts.jsonl", "trials.jsonl", "report.md", "timing.md")
 
 
 @dataclass
