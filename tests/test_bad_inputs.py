@@ -142,6 +142,17 @@ OUTPUT_CASES: list[Case] = [
                                             ["simulate", "--out", d / "sim"]][1], "run.json there is a folder"),
     ("simulate-report-dir", lambda g, d: [(d / "sim" / "report.md").mkdir(parents=True),
                                           ["simulate", "--out", d / "sim"]][1], "report.md there is a folder"),
+    ("evaluate-out-file", lambda g, d: ["evaluate", "--dataset", "synthetic", "--path", d, "--out", _text(d / "f.txt", "x")],
+     "must be a folder, got a file"),
+    ("evaluate-out-proc", lambda g, d: ["evaluate", "--dataset", "synthetic", "--path", d, "--out", "/proc/ev"], "virtual file system"),
+    ("evaluate-out-empty", lambda g, d: ["evaluate", "--dataset", "synthetic", "--path", d, "--out", ""], "must not be empty"),
+    ("evaluate-report-dir", lambda g, d: [(d / "ev" / "report.md").mkdir(parents=True),
+                                          ["evaluate", "--dataset", "synthetic", "--path", d, "--out", d / "ev"]][1],
+     "report.md there is a folder"),
+    ("evaluate-model-out-txt", lambda g, d: ["evaluate-model", "--out", d / "r.txt"], r"must end with \.json"),
+    ("evaluate-model-out-empty", lambda g, d: ["evaluate-model", "--out", ""], "must not be empty"),
+    ("evaluate-model-out-proc", lambda g, d: ["evaluate-model", "--out", "/proc/r.json"], "virtual file system"),
+    ("evaluate-model-out-dir", lambda g, d: [(d / "r.json").mkdir(), ["evaluate-model", "--out", d / "r.json"]][1], "is a folder"),
     ("demo-out-empty", lambda g, d: ["demo", "--out", ""], "must not be empty"),
     ("demo-out-file", lambda g, d: ["demo", "--out", _text(d / "f.txt", "x")], "is a file|must be a folder, got a file"),
     ("demo-out-proc", lambda g, d: ["demo", "--out", "/proc/demo"], "virtual file system"),
@@ -622,3 +633,86 @@ def test_no_grasp_exits_0_with_mode_none(inputs, tmp_path, capsys):
     rc, err = run_bad(capsys, tmp_path, plan_args(inputs, tmp_path, affordance=tmp_path / "a.npy"))
     assert rc == 0, err
     assert json.loads((tmp_path / "out" / "plan.json").read_text())["mode"] == "none"
+
+
+# --- property tests: whatever the values, a result or a one-line domain error, never another exception -------
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_json_scalars = st.one_of(st.none(), st.booleans(), st.integers(-10**6, 10**6), st.floats(allow_nan=True, allow_infinity=True),
+                          st.text(max_size=5))
+_json_values = st.recursive(_json_scalars, lambda inner: st.lists(inner, max_size=5), max_leaves=20)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(fx=_json_values, K=_json_values, use_k=st.booleans())
+def test_any_json_intrinsics_give_intrinsics_or_an_input_error(tmp_path, fx, K, use_k):
+    from multicup.datasets.files import read_intrinsics
+    from multicup.errors import InputError
+
+    data = {"K": K} if use_k else {"fx": fx, "fy": 600.0, "cx": 320.0, "cy": 240.0}
+    p = tmp_path / "K.json"
+    p.write_text(json.dumps(data))
+    try:
+        intr = read_intrinsics(p, 640, 480)
+    except InputError as exc:
+        assert "\n" not in str(exc)
+    else:
+        assert intr.fx > 0 and (use_k or not isinstance(fx, bool))
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(T=_json_values)
+def test_any_json_pose_gives_a_transform_or_an_input_error(tmp_path, T):
+    from multicup.datasets.files import read_camera_pose
+    from multicup.errors import InputError
+
+    p = tmp_path / "p.json"
+    p.write_text(json.dumps({"T_world_camera": T}))
+    try:
+        read_camera_pose(p)
+    except InputError as exc:
+        assert "\n" not in str(exc)
+
+
+_coord = st.one_of(st.floats(-2, 2, allow_nan=False), st.integers(-1, 1), st.booleans(), st.just("0.1"), st.none())
+
+
+@settings(max_examples=80, deadline=None)
+@given(cups=st.lists(st.lists(_coord, min_size=2, max_size=4), min_size=0, max_size=5),
+       radius=st.one_of(st.floats(-1, 10), st.just(float("nan")), st.sampled_from([0.01, 0.005, 0.02]), st.booleans(), st.text(max_size=3)))
+def test_any_gripper_is_a_spec_or_a_config_error(cups, radius):
+    from multicup.errors import ConfigError
+    from multicup.gripper import gripper_from_dict
+
+    try:
+        g = gripper_from_dict({"name": "h", "cups_m": cups, "cup_radius_m": radius})
+    except ConfigError as exc:
+        assert "\n" not in str(exc)
+    else:  # what is accepted is physical: cups apart by two radii at least, within reach, a sane radius
+        c = g.cups
+        d = np.linalg.norm(c[:, None] - c[None], axis=-1) + np.eye(len(c)) * 1e9
+        assert d.min() >= 2 * g.cup_radius_m - 1e-9 and np.linalg.norm(c, axis=1).max() <= 0.5
+        assert 0.0005 <= g.cup_radius_m <= 0.1
+
+
+@settings(max_examples=60, deadline=None)
+@given(shape=st.lists(st.integers(0, 4), min_size=0, max_size=4),
+       dtype=st.sampled_from([np.float32, np.float64, np.uint16, np.int32, bool, np.complex64]),
+       fill=st.sampled_from([0.0, 0.5, -1.0, np.nan, np.inf]))
+def test_any_depth_array_is_valid_or_an_input_error(shape, dtype, fill):
+    import warnings
+
+    from multicup.errors import InputError
+    from multicup.images import validate_depth
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        arr = np.full(shape, fill).astype(dtype)
+    try:
+        d = validate_depth(arr)
+    except InputError as exc:
+        assert "\n" not in str(exc)
+    else:
+        assert d.ndim == 2 and d.dtype == np.float32 and np.all(np.isfinite(d)) and (d > 0).any()

@@ -41,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
     from multicup.evaluation.report import write_report
     from multicup.evaluation.table1 import NOISE_FREE, evaluate
     from multicup.gripper import load_gripper
-    from multicup.outputs import atomic_write_bytes
+    from multicup.outputs import atomic_write_bytes, check_output_folder
     from multicup.viz import plan_figure_png
 
     if len(args.dataset) != len(args.path):
@@ -54,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
     if args.no_refine and args.refine_search:
         raise InputError("--refine-search needs the refinement: drop --no-refine")
     modes = ["paper"] if args.no_refine else ["paper", "refined"] + (["search"] if args.refine_search else [])
-    out = Path(args.out)
+    out = check_output_folder(args.out, ("report.md", "results.json", "errors.png"))
     loaded = []
     synthetic_maps = None
     boundary_matches = None

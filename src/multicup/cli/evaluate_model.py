@@ -59,9 +59,11 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from multicup.affordance.network import default_model_path, load_default_model, load_model
-    from multicup.outputs import atomic_write_json
+    from multicup.outputs import atomic_write_json, check_output_file
     from multicup.training.heldout import FIGURES, evaluate_model
 
+    if args.out is not None:
+        check_output_file(args.out, (".json",))
     if args.threads < 1:
         raise ConfigError(f"--threads must be >= 1, got {args.threads}")
     figures = set(FIGURES) - _skip(args.skip)
