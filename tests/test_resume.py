@@ -224,3 +224,37 @@ def test_report_is_the_same_for_records_that_differ_in_measured_times(tmp_path):
     assert "Wall" not in ra and "Compute s" not in ra and "| 288 |" in ra  # 3600 x 8 / 100 s simulated
     ta, tb = ((tmp_path / d / "timing.md").read_text() for d in ("a", "b"))
     assert ta != tb and "Wall s / trial" in ta and "312" in ta
+
+
+def _measured(key: str) -> bool:
+    """The records' measured times (compute, affordance, planning, wall): every ``*_time_s`` but the simulated."""
+    return key.endswith("_time_s") and "sim_time" not in key
+
+
+def _deterministic(path: Path) -> list[dict]:
+    recs = [{k: v for k, v in r.items() if not _measured(k)} for r in read_jsonl(path)]
+    return sorted(recs, key=lambda r: json.dumps(r, sort_keys=True))
+
+
+def test_simulate_killed_at_a_random_point_loses_no_record(tmp_path):
+    """SIGKILL `multicup simulate` at a random moment, resume: the records (less the measured times) and
+    report.md equal those of an uninterrupted run."""
+    args = ["simulate", "--objects", "boxes", "--count", "3", "--planner", "single", "multi", "--trials", "2",
+            "--affordance", "oracle", "--width", "320", "--height", "240", "--frames", "0"]
+
+    def cli(out):
+        return [sys.executable, "-m", "multicup.cli", *args, "--out", str(out)]
+
+    t0 = time.time()
+    subprocess.run(cli(tmp_path / "ref"), check=True, capture_output=True)
+    full = time.time() - t0
+    proc = subprocess.Popen(cli(tmp_path / "cut"), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    time.sleep(random.Random(os.getpid()).uniform(0.3, 0.9) * full)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    r = subprocess.run(cli(tmp_path / "cut"), capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    for name in ("trials.jsonl", "attempts.jsonl"):
+        assert _deterministic(tmp_path / "cut" / name) == _deterministic(tmp_path / "ref" / name), name
+    assert (tmp_path / "cut" / "report.md").read_text() == (tmp_path / "ref" / "report.md").read_text()
+    assert not list((tmp_path / "cut").glob("*.tmp"))
