@@ -131,10 +131,11 @@ def check_output_folder(folder: str | os.PathLike, names: Sequence[str] = (), *,
     return p
 
 
-def check_output_file(path: str | os.PathLike, suffixes: Sequence[str], *, what: str = "--out") -> Path:
+def check_output_file(path: str | os.PathLike, suffixes: Sequence[str] | None, *, what: str = "--out") -> Path:
     """Check, before any work, that the output file ``path`` (one of ``suffixes``) can be written.
 
-    Refuses an empty path, another suffix (``--out x.jpg`` for a PNG writer), an existing folder, a path
+    Refuses an empty path, another suffix than ``suffixes`` (``--out x.jpg`` for a PNG writer; None: any
+    suffix), an existing folder, a path
     under ``/proc``, ``/sys`` or ``/dev``, and a parent that is a file or cannot be written. Nothing is
     created or written.
 
@@ -148,7 +149,7 @@ def check_output_file(path: str | os.PathLike, suffixes: Sequence[str], *, what:
     if str(path).strip() == "":
         _refuse(f"{what} must not be empty")
     p = Path(path).expanduser()
-    if p.suffix.lower() not in tuple(s.lower() for s in suffixes):
+    if suffixes is not None and p.suffix.lower() not in tuple(s.lower() for s in suffixes):
         _refuse(f"{what} {p} must end with {' or '.join(suffixes)} (the file is written in that format)")
     root = _under_virtual(p)
     if root is not None:

@@ -121,9 +121,11 @@ def run_train(args: argparse.Namespace) -> int:
     )
     from rich.table import Table
 
+    from multicup.outputs import check_output_file
     from multicup.training import TrainEvent, train
 
     config = _train_config(args)
+    check_output_file(args.out, None)
     if args.threads is not None:
         if args.threads < 1:
             raise ConfigError(f"--threads must be >= 1, got {args.threads}")
