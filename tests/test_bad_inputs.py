@@ -70,6 +70,14 @@ def _npy(p: Path, arr) -> Path:
     return p
 
 
+def _npy_header(p: Path, shape: tuple, descr: str = "<f4") -> Path:
+    """An .npy file whose header claims ``shape`` but that holds 16 bytes of data (crafted or cut off)."""
+    with open(p, "wb") as f:
+        np.lib.format.write_array_header_1_0(f, {"descr": descr, "fortran_order": False, "shape": shape})
+        f.write(b"\0" * 16)
+    return p
+
+
 def _text(p: Path, s: str) -> Path:
     p.parent.mkdir(parents=True, exist_ok=True)
     p.write_text(s)
@@ -272,6 +280,16 @@ FILE_CASES: list[Case] = [
     ("depth-rgb-png", lambda g, d: plan_args(g, d, depth=[Image.fromarray(np.ones((480, 640, 3), np.uint8)).save(d / "e.png"), d / "e.png"][1],
                                              depth_scale=1e-3), "8-bit|single-channel"),
     ("depth-suffix", lambda g, d: plan_args(g, d, depth=_text(d / "d.csv", "1,2")), "unsupported file type"),
+    ("depth-npy-header-40GB", lambda g, d: plan_args(g, d, depth=_npy_header(d / "b.npy", (100000, 100000))), "more than 50000000 elements|shorter than its header says"),
+    ("depth-npy-cut-off", lambda g, d: plan_args(g, d, depth=_npy_header(d / "b.npy", (480, 640))), "shorter than its header says"),
+    ("depth-npy-header-int-huge", lambda g, d: plan_args(g, d, depth=_npy_header(d / "b.npy", (2**40, 2**20), "<u2"),
+                                                          depth_scale=1e-3), "more than 50000000 elements|shorter than its header says"),
+    ("depth-png-huge", lambda g, d: plan_args(g, d, depth=[Image.new("I;16", (10000, 6000)).save(d / "h.png"), d / "h.png"][1],
+                                              depth_scale=1e-3), "10000x6000: more than 50000000 pixels"),
+    ("aff-npy-header-huge", lambda g, d: plan_args(g, d, affordance=_npy_header(d / "a.npy", (100000, 100000))), "more than 50000000|shorter than its header"),
+    ("mask-npy-header-huge", lambda g, d: plan_args(g, d, mask=_npy_header(d / "m.npy", (100000, 100000), "|b1")), "more than 50000000|shorter than its header"),
+    ("intr-npy-header-huge", lambda g, d: plan_args(g, d, intrinsics=_npy_header(d / "K.npy", (100000, 100000), "<f8")), "more than 50000000|shorter than its header"),
+    ("instances-npy-cut-off", lambda g, d: plan_args(g, d, instances=_npy_header(d / "i.npy", (480, 640), "<i4")), "shorter than its header"),
     ("depth-object-npy", lambda g, d: plan_args(g, d, depth=_npy(d / "o.npy", np.array([{"a": 1}], dtype=object))), "cannot read"),
     ("depth-int-no-scale", lambda g, d: plan_args(g, d, depth=_npy(d / "i.npy", np.ones((480, 640), np.uint16))), "holds integers"),
     ("depth-bool", lambda g, d: plan_args(g, d, depth=_npy(d / "b.npy", np.ones((480, 640), bool))), "float array|dtype"),

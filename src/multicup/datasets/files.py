@@ -54,20 +54,40 @@ def _read_image(p: Path, what: str) -> np.ndarray:
 
     try:
         with Image.open(p) as im:
+            if im.width * im.height > MAX_INPUT_PIXELS:
+                raise InputError(f"{what} image {p} is {im.width}x{im.height}: more than {MAX_INPUT_PIXELS} pixels")
             im.load()
             mode = im.mode
             arr = np.array(im)
-    except (UnidentifiedImageError, OSError, ValueError) as exc:
+    except InputError:
+        raise
+    except (UnidentifiedImageError, OSError, ValueError, Image.DecompressionBombError, MemoryError) as exc:
         raise InputError(f"cannot read {what} image {p}: {exc}") from None
     if mode in ("I;16", "I;16B", "I;16L"):
         arr = arr.astype(np.uint16)
     return arr
 
 
+#: Most pixels (elements) an input image or array may have: 50 million, e.g. 8000 x 6000. Larger files,
+#: or an .npy header that claims more (a crafted or damaged file), are refused before anything is allocated.
+MAX_INPUT_PIXELS = 50_000_000
+
+
 def _read_npy(p: Path, what: str) -> np.ndarray:
     try:
-        return np.load(p, allow_pickle=False)
+        # memory-mapped first: the header's shape is checked before anything is read or allocated, and a
+        # file too short for that shape (cut off, or a crafted header) fails here
+        mapped = np.load(p, mmap_mode="r", allow_pickle=False)
     except (ValueError, OSError, EOFError) as exc:
+        why = "the file is shorter than its header says (cut off?)" if "mmap length" in str(exc) else str(exc)
+        raise InputError(f"cannot read {what} array {p}: {why}") from None
+    if not isinstance(mapped, np.ndarray):
+        raise InputError(f"cannot read {what} array {p}: not a single .npy array")
+    if mapped.size > MAX_INPUT_PIXELS:
+        raise InputError(f"{what} array {p} has shape {mapped.shape}: more than {MAX_INPUT_PIXELS} elements")
+    try:
+        return np.array(mapped)
+    except (ValueError, OSError, MemoryError) as exc:
         raise InputError(f"cannot read {what} array {p}: {exc}") from None
 
 
