@@ -78,6 +78,19 @@ def _npy_header(p: Path, shape: tuple, descr: str = "<f4") -> Path:
     return p
 
 
+def _h5(p: Path, *, group: bool = False, name: str = "results", shape=None, data=None) -> Path:
+    import h5py
+
+    with h5py.File(p, "w") as f:
+        if group:
+            f.create_group(name)
+        elif shape is not None:
+            f.create_dataset(name, shape=shape, dtype="f4", chunks=(1, 1, 100, 100))
+        else:
+            f.create_dataset(name, data=np.zeros((60, 80), np.float32) if data is None else data)
+    return p
+
+
 def _text(p: Path, s: str) -> Path:
     p.parent.mkdir(parents=True, exist_ok=True)
     p.write_text(s)
@@ -322,6 +335,11 @@ FILE_CASES: list[Case] = [
     ("aff-missing", lambda g, d: plan_args(g, d, affordance=d / "a.npy"), "not found"),
     ("aff-suffix", lambda g, d: plan_args(g, d, affordance=_text(d / "a.txt", "1")), "unsupported file type"),
     ("aff-h5-junk", lambda g, d: plan_args(g, d, affordance=_text(d / "a.h5", "junk")), "cannot read"),
+    ("aff-h5-group", lambda g, d: plan_args(g, d, affordance=_h5(d / "a.h5", group=True)), "no dataset 'results'"),
+    ("aff-h5-missing", lambda g, d: plan_args(g, d, affordance=_h5(d / "a.h5", name="other")), "no dataset 'results'"),
+    ("aff-h5-huge", lambda g, d: plan_args(g, d, affordance=_h5(d / "a.h5", shape=(1, 3, 100000, 100000))), "more than 50000000"),
+    ("aff-h5-strings", lambda g, d: plan_args(g, d, affordance=_h5(d / "a.h5", data=np.array([b"ab", b"cd"]))), "must hold numbers"),
+    ("aff-h5-3d", lambda g, d: plan_args(g, d, affordance=_h5(d / "a.h5", data=np.zeros((3, 60, 80), np.float32))), "must be"),
     ("aff-rgb-png", lambda g, d: plan_args(g, d, affordance=[Image.fromarray(np.ones((480, 640, 3), np.uint8)).save(d / "a.png"), d / "a.png"][1]),
      "greyscale"),
     ("weights-without-model", lambda g, d: plan_args(g, d, weights=g / "aff.npy"), "--weights applies"),

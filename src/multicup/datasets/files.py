@@ -248,9 +248,15 @@ def read_affordance(path: str | Path, shape: tuple[int, int]) -> np.ndarray:
 
         try:
             with h5py.File(p, "r") as f:
-                if "results" not in f:
+                if "results" not in f or not isinstance(f["results"], h5py.Dataset):
                     raise InputError(f"affordance {p} has no dataset 'results' (the Suction FCN layout)")
-                data = np.asarray(f["results"])
+                ds = f["results"]
+                if ds.size > MAX_INPUT_PIXELS:
+                    raise InputError(f"affordance {p}: dataset 'results' has shape {ds.shape}: more than "
+                                     f"{MAX_INPUT_PIXELS} elements")
+                if ds.dtype.kind not in "fiub":
+                    raise InputError(f"affordance {p}: dataset 'results' must hold numbers, got dtype {ds.dtype}")
+                data = np.asarray(ds)
         except OSError as exc:
             raise InputError(f"cannot read affordance {p}: {exc}") from None
         if data.ndim == 4 and data.shape[0] == 1 and data.shape[1] >= 2:
