@@ -258,3 +258,29 @@ def test_simulate_killed_at_a_random_point_loses_no_record(tmp_path):
         assert _deterministic(tmp_path / "cut" / name) == _deterministic(tmp_path / "ref" / name), name
     assert (tmp_path / "cut" / "report.md").read_text() == (tmp_path / "ref" / "report.md").read_text()
     assert not list((tmp_path / "cut").glob("*.tmp"))
+
+
+def test_sigint_stops_the_trial_workers(tmp_path):
+    """multicup simulate --workers 2: SIGINT to the parent alone ends the run; no worker goes on recording."""
+    out = tmp_path / "sim"
+    cmd = [sys.executable, "-m", "multicup.cli", "simulate", "--objects", "boxes", "--count", "3", "--planner", "single",
+           "multi", "--trials", "20", "--workers", "2", "--affordance", "oracle", "--width", "320", "--height", "240",
+           "--frames", "0", "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and len(read_jsonl(out / "trials.jsonl")) < 1:
+        time.sleep(0.2)
+    os.kill(proc.pid, signal.SIGINT)
+    t0 = time.time()
+    try:
+        rc = proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert rc == 130, proc.stderr.read()
+    # the 40 trials take about 30 s on two workers: a pool left to finish its queue would keep the parent
+    assert time.time() - t0 < 10
+    n_trials, size = len(read_jsonl(out / "trials.jsonl")), (out / "attempts.jsonl").stat().st_size
+    time.sleep(3)
+    assert len(read_jsonl(out / "trials.jsonl")) == n_trials < 40
+    assert (out / "attempts.jsonl").stat().st_size == size
