@@ -242,8 +242,10 @@ def test_plan_writes_both_files_of_a_set_and_replaces_an_old_set(inputs, tmp_pat
     (out / "plan.png").write_bytes(b"old")
     rc, err = run_bad(capsys, tmp_path, plan_args(inputs, tmp_path))
     assert rc == 0, err
-    assert json.loads((out / "plan.json").read_text())["mode"] == "multi"
+    data = json.loads((out / "plan.json").read_text())
+    assert data["mode"] == "multi"
     assert (out / "plan.png").read_bytes()[:4] == b"\x89PNG"
+    assert data["plan_png_sha256"] == hashlib.sha256((out / "plan.png").read_bytes()).hexdigest()  # the pair's seal
     assert sorted(p.name for p in out.iterdir()) == ["plan.json", "plan.png"]
 
 

@@ -102,12 +102,16 @@ def plan_output_files(out: Path, plan, affordance: np.ndarray, intrinsics, backg
                       *, show_objects: bool = False) -> dict:
     """The writers of ``plan.png`` and ``plan.json`` for :func:`multicup.outputs.write_output_set`; with
     ``show_objects`` the plot outlines the plan's object map."""
+    import hashlib
+
     from multicup.outputs import bytes_writer, json_writer
     from multicup.viz import plan_figure_png
 
     png = plan_figure_png(plan, affordance, intrinsics, background, show_objects=show_objects)
     data = plan.to_dict()
     objects = data.pop("objects")
+    # the pair's seal: a reader can tell a plan.png of another run (a kill between the two renames)
+    data["plan_png_sha256"] = hashlib.sha256(png).hexdigest()
     if extra:
         data.update(extra)
     data["objects"] = objects  # last: the keys before it are those of plan.json before the object map
