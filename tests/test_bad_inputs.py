@@ -91,6 +91,14 @@ def _h5(p: Path, *, group: bool = False, name: str = "results", shape=None, data
     return p
 
 
+def _flip(p: Path, at: int) -> Path:
+    """Damage one byte of a file (the PNG's first chunk type at 37: PIL then reports a SyntaxError)."""
+    b = bytearray(p.read_bytes())
+    b[at] ^= 0xA5
+    p.write_bytes(bytes(b))
+    return p
+
+
 def _text(p: Path, s: str) -> Path:
     p.parent.mkdir(parents=True, exist_ok=True)
     p.write_text(s)
@@ -355,6 +363,10 @@ FILE_CASES: list[Case] = [
     ("instances-shape", lambda g, d: plan_args(g, d, instances=_npy(d / "i.npy", np.ones((48, 64), np.int32))), "the depth is"),
     ("gripper-unknown", lambda g, d: plan_args(g, d, gripper="seven-cup"), "unknown gripper"),
     ("gripper-missing-file", lambda g, d: plan_args(g, d, gripper=d / "g.yaml"), "cannot read"),
+    ("gripper-not-utf8", lambda g, d: plan_args(g, d, gripper=[(d / "g.yaml").write_bytes(b"name: \xd1\x8c\xff\n"), d / "g.yaml"][1]),
+     "not UTF-8 text"),
+    ("aff-png-broken-chunk", lambda g, d: plan_args(g, d, affordance=[Image.fromarray(np.zeros((480, 640), np.uint8)).save(d / "a.png"),
+                                                                      _flip(d / "a.png", 37), d / "a.png"][2]), "cannot read"),
     ("gripper-bad-yaml", lambda g, d: plan_args(g, d, gripper=_text(d / "g.yaml", "name: [unclosed\n")), "not valid YAML"),
     ("gripper-list-yaml", lambda g, d: plan_args(g, d, gripper=_text(d / "g.yaml", "- 1\n- 2\n")), "must hold a mapping"),
     ("gripper-one-cup", lambda g, d: plan_args(g, d, gripper=_text(d / "g.yaml", "name: g\ncup_radius_m: 0.01\ncups_m: [[0.02, 0, 0]]\n")),
@@ -777,3 +789,64 @@ def test_any_depth_array_is_valid_or_an_input_error(shape, dtype, fill):
         assert "\n" not in str(exc)
     else:
         assert d.ndim == 2 and d.dtype == np.float32 and np.all(np.isfinite(d)) and (d > 0).any()
+
+
+# --- damaged files: seeded mutations of good files give a domain error or a result, never another exception --
+
+
+def _mutations(data: bytes, rng, n: int):
+    for _ in range(n):
+        b, k = bytearray(data), rng.randrange(4)
+        if k == 0:
+            yield bytes(b[: rng.randrange(len(b) + 1)])  # cut off
+        elif k == 1:
+            for _ in range(rng.randrange(1, 20)):
+                b[rng.randrange(len(b))] = rng.randrange(256)  # flipped bytes
+            yield bytes(b)
+        elif k == 2:
+            yield bytes(b[: rng.randrange(len(b))]) + bytes(rng.randrange(256) for _ in range(rng.randrange(50)))
+        else:
+            yield bytes(rng.randrange(256) for _ in range(rng.randrange(200)))  # noise
+
+
+@pytest.mark.parametrize("suffix", [".npy", ".png", ".json", ".txt", ".yaml", ".h5"])
+def test_damaged_files_give_domain_errors(suffix, inputs, tmp_path):
+    import random
+    import warnings
+
+    import h5py
+
+    from multicup.datasets import files as F
+    from multicup.errors import MulticupError
+    from multicup.gripper import load_gripper
+
+    depth = np.load(inputs / "depth.npy")
+    if suffix == ".png":
+        Image.fromarray(np.rint(depth * 10000).astype(np.uint16)).save(tmp_path / "g.png")
+    elif suffix == ".h5":
+        with h5py.File(tmp_path / "g.h5", "w") as f:
+            f.create_dataset("results", data=np.zeros((1, 3, 60, 80), np.float32))
+    good = {".npy": (inputs / "depth.npy").read_bytes(), ".txt": (inputs / "K.txt").read_bytes(),
+            ".json": json.dumps(_FX).encode(), ".yaml": GOOD_GRIPPER.encode()}.get(suffix) or (tmp_path / f"g{suffix}").read_bytes()
+    shape = (480, 640)
+    readers = {
+        ".npy": [F.read_depth, lambda p: F.read_affordance(p, shape), lambda p: F.read_mask(p, shape),
+                 lambda p: F.read_instances(p, shape), lambda p: F.read_intrinsics(p, 640, 480), F.read_camera_pose],
+        ".png": [lambda p: F.read_depth(p, 1e-4), lambda p: F.read_affordance(p, shape), lambda p: F.read_mask(p, shape),
+                 lambda p: F.read_color(p, shape), lambda p: F.read_instances(p, shape)],
+        ".json": [lambda p: F.read_intrinsics(p, 640, 480), F.read_camera_pose],
+        ".txt": [lambda p: F.read_intrinsics(p, 640, 480), F.read_camera_pose],
+        ".yaml": [load_gripper],
+        ".h5": [lambda p: F.read_affordance(p, shape)],
+    }[suffix]
+    rng = random.Random(16)
+    p = tmp_path / f"m{suffix}"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for data in _mutations(good, rng, 60):
+            p.write_bytes(data)
+            for read in readers:
+                try:
+                    read(p)
+                except MulticupError as exc:
+                    assert "\n" not in str(exc)

@@ -219,9 +219,11 @@ def load_gripper(name_or_path: str | Path) -> GripperSpec:
         if not path.suffix:
             raise ConfigError(f"unknown gripper {source!r}: bundled presets are {bundled_grippers()}, or give a .yaml file")
         try:
-            text = path.read_text()
+            text = path.read_text(encoding="utf-8")
         except OSError as exc:
             raise ConfigError(f"cannot read gripper file {source}: {exc.strerror or exc}") from None
+        except UnicodeDecodeError as exc:
+            raise ConfigError(f"gripper file {source} is not UTF-8 text (byte {exc.start}): a YAML file is expected") from None
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:

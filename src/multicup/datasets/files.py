@@ -30,6 +30,7 @@ instances
 from __future__ import annotations
 
 import json
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -61,7 +62,8 @@ def _read_image(p: Path, what: str) -> np.ndarray:
             arr = np.array(im)
     except InputError:
         raise
-    except (UnidentifiedImageError, OSError, ValueError, Image.DecompressionBombError, MemoryError) as exc:
+    except (UnidentifiedImageError, OSError, ValueError, SyntaxError, EOFError, struct.error, Image.DecompressionBombError,
+            MemoryError) as exc:  # PIL reports a damaged PNG chunk as a SyntaxError
         raise InputError(f"cannot read {what} image {p}: {exc}") from None
     if mode in ("I;16", "I;16B", "I;16L"):
         arr = arr.astype(np.uint16)
@@ -257,7 +259,9 @@ def read_affordance(path: str | Path, shape: tuple[int, int]) -> np.ndarray:
                 if ds.dtype.kind not in "fiub":
                     raise InputError(f"affordance {p}: dataset 'results' must hold numbers, got dtype {ds.dtype}")
                 data = np.asarray(ds)
-        except OSError as exc:
+        except InputError:
+            raise
+        except (OSError, RuntimeError, KeyError, ValueError, TypeError) as exc:  # h5py's errors for damaged files
             raise InputError(f"cannot read affordance {p}: {exc}") from None
         if data.ndim == 4 and data.shape[0] == 1 and data.shape[1] >= 2:
             arr = data[0, 1]
