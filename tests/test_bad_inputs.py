@@ -169,6 +169,8 @@ OUTPUT_CASES: list[Case] = [
     ("simulate-out-parent-file", lambda g, d: ["simulate", "--out", _text(d / "f.txt", "x") / "sim"], "is a file|must be a folder, got a file"),
     ("simulate-run-json-dir", lambda g, d: [(d / "sim" / "run.json").mkdir(parents=True),
                                             ["simulate", "--out", d / "sim"]][1], "run.json there is a folder"),
+    ("simulate-frames-file", lambda g, d: [_text(d / "sim" / "frames", "x"), ["simulate", "--out", d / "sim"]][1],
+     "frames there is a file"),
     ("simulate-report-dir", lambda g, d: [(d / "sim" / "report.md").mkdir(parents=True),
                                           ["simulate", "--out", d / "sim"]][1], "report.md there is a folder"),
     ("evaluate-out-file", lambda g, d: ["evaluate", "--dataset", "synthetic", "--path", d, "--out", _text(d / "f.txt", "x")],

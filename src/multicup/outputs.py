@@ -87,7 +87,8 @@ def _check_creatable(folder: Path, what: str, shown: Path) -> None:
         _refuse(f"{what} {shown}: no permission to write in {p}")
 
 
-def check_output_folder(folder: str | os.PathLike, names: Sequence[str] = (), *, what: str = "--out") -> Path:
+def check_output_folder(folder: str | os.PathLike, names: Sequence[str] = (), *, what: str = "--out",
+                        folders: Sequence[str] = ()) -> Path:
     """Check, before any work, that output files ``names`` can be written into ``folder``.
 
     Refuses an empty path, a path that is a file, a folder under ``/proc``, ``/sys`` or ``/dev``, a folder
@@ -99,6 +100,7 @@ def check_output_folder(folder: str | os.PathLike, names: Sequence[str] = (), *,
     folder : path of the output folder
     names : file names the run will write into it
     what : how the messages name the path (the CLI option)
+    folders : sub-folder names the run will write into (each must not exist as a file)
 
     Returns
     -------
@@ -127,6 +129,9 @@ def check_output_folder(folder: str | os.PathLike, names: Sequence[str] = (), *,
     for name in names:
         if (p / name).is_dir():
             _refuse(f"{what} {p}: {name} there is a folder; remove it or choose another folder")
+    for name in folders:
+        if (p / name).exists() and not (p / name).is_dir():
+            _refuse(f"{what} {p}: {name} there is a file, not a folder; remove it or choose another folder")
     _check_creatable(p, what, p)
     return p
 

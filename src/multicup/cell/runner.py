@@ -117,7 +117,7 @@ def run_benchmark(
     bad = [p for p in planners if p not in PLANNERS]
     if bad or not planners:
         raise InputError(f"planners must be some of {PLANNERS}, got {list(planners)}")
-    out = check_output_folder(out_dir, RUN_FILES, what="out_dir")
+    out = check_output_folder(out_dir, RUN_FILES, what="out_dir", folders=("frames",))
     first = next(iter(configs.values()))
     first.load_gripper()  # fail early on a bad gripper
     if any(c.affordance == "model" for c in configs.values()):

@@ -99,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
     if args.objects_dir and not Path(args.objects_dir).is_dir():
         raise InputError(f"--objects-dir not found: {args.objects_dir}")
     configs = cell_configs(args)
-    check_output_folder(args.out, RUN_FILES)
+    check_output_folder(args.out, RUN_FILES, folders=("frames",))
     console = Console(stderr=True)
     stats = {"attempts": 0, "picked": 0}
     progress = Progress(TextColumn("simulate"), BarColumn(), MofNCompleteColumn(), TextColumn("trials"),
