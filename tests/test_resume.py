@@ -284,3 +284,17 @@ def test_sigint_stops_the_trial_workers(tmp_path):
     time.sleep(3)
     assert len(read_jsonl(out / "trials.jsonl")) == n_trials < 40
     assert (out / "attempts.jsonl").stat().st_size == size
+
+
+@pytest.mark.parametrize("argv", [["scenes", "generate", "--n", "1", "--width", "96", "--height", "72"],
+                                  ["simulate", "--affordance", "oracle", "--count", "2", "--frames", "0"]])
+def test_a_second_command_into_a_busy_folder_exits_2_in_one_line(tmp_path, capsys, argv):
+    from multicup.cli import main
+
+    out = tmp_path / "busy"
+    with run_lock(out):
+        before = sorted(p.name for p in out.iterdir())
+        rc = main([*argv, "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "is writing into" in err[0], err
+    assert sorted(p.name for p in out.iterdir()) == before  # nothing written
