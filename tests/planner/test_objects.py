@@ -285,3 +285,12 @@ def test_the_leak_split_only_refines_the_regions(seed, radius):
     assert np.array_equal(new > 0, lab > 0)
     for j in range(1, m + 1):
         assert len(np.unique(lab[new == j])) == 1
+
+
+def test_object_statistics_of_no_object_is_empty():
+    """A label map without any object (e.g. every affordable pixel a fragment) gives an empty object map
+    (numpy's bincount of no pixels is an int array; this once failed on an in-place float divide)."""
+    from multicup.planner.clustering import object_statistics
+
+    om = object_statistics(np.full((10, 10), -1, np.int32), (0, 10, 0, 10), np.zeros((10, 10, 3)), np.zeros((10, 10, 3)))
+    assert om.n_objects == 0 and om.centres.shape == (0, 3) and om.axes.shape == (0, 3)

@@ -245,8 +245,10 @@ def object_statistics(label_map: np.ndarray, region: tuple[int, int, int, int], 
     pts = cloud_crop[sel]
     nrm = normals_crop[sel]
     sizes = np.bincount(lab, minlength=L)
-    centres = np.stack([np.bincount(lab, weights=pts[:, c], minlength=L) for c in range(3)], axis=1) / np.maximum(sizes, 1)[:, None]
-    mean_n = np.stack([np.bincount(lab, weights=nrm[:, c], minlength=L) for c in range(3)], axis=1)
+    # (float64 throughout: numpy's bincount of no pixels is an int64 array)
+    centres = np.stack([np.bincount(lab, weights=pts[:, c], minlength=L) for c in range(3)], axis=1).astype(np.float64)
+    centres /= np.maximum(sizes, 1)[:, None]
+    mean_n = np.stack([np.bincount(lab, weights=nrm[:, c], minlength=L) for c in range(3)], axis=1).astype(np.float64)
     mean_n /= np.maximum(np.linalg.norm(mean_n, axis=1, keepdims=True), 1e-12)
     rel = pts - centres[lab]
     cov = np.zeros((L, 3, 3))
