@@ -147,8 +147,9 @@ def test_arbitrary_pickle_is_refused(tmp_path):
     path = tmp_path / "evil.pt"
     with open(path, "wb") as f:
         torch.save({"format": network.WEIGHTS_FORMAT, "version": 1, "payload": _Evil()}, f, pickle_module=pickle)
-    with pytest.raises(ModelError, match="cannot read"):
+    with pytest.raises(ModelError, match="cannot read") as err:
         load_model(path)
+    assert "weights_only" not in str(err.value)  # never torch's advice to load it unsafely
 
 
 def test_foreign_or_mismatched_files(tmp_path):

@@ -16,6 +16,7 @@ arbitrary objects, so a weights file cannot run code.
 from __future__ import annotations
 
 import os
+import pickle
 from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
@@ -341,8 +342,12 @@ def _read_weights_file(path: Path) -> dict[str, Any]:
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # corrupt zip, truncated file, a pickle with arbitrary objects, ...
-        first_line = str(exc).splitlines()[0] if str(exc) else ""
-        raise ModelError(f"cannot read weights file {str(path)!r} ({type(exc).__name__}: {first_line})") from exc
+        if isinstance(exc, pickle.UnpicklingError):
+            # (not torch's advice to load with weights_only=False: that would run whatever the file holds)
+            reason = "not a weights file, or one that holds objects other than tensors, which are never loaded"
+        else:
+            reason = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+        raise ModelError(f"cannot read weights file {str(path)!r} ({reason})") from exc
     if not isinstance(obj, dict) or obj.get("format") not in (WEIGHTS_FORMAT, CHECKPOINT_FORMAT):
         raise ModelError(f"{str(path)!r} is not a multicup SG-U-Net++ weights file (no format {WEIGHTS_FORMAT!r})")
     if obj.get("version") != WEIGHTS_VERSION:
