@@ -81,8 +81,8 @@ class PlannerConfig(BaseModel):
     boundary_threshold : float in [0, 1]
         Beyond the paper: with an object-boundary map given to the planner (``plan(..., boundary=)``,
         the network's boundary head), the clustering also cuts its regions where the boundary
-        probability exceeds this. 1.0 never cuts (paper mode). Default 0.5 until chosen on validation
-        scenes.
+        probability exceeds this. 1.0 never cuts (paper mode). 0.7 was chosen on validation scenes
+        (``docs/objects.md``).
     merge_across_gaps : bool
         Beyond the paper: regions on one plane across a gap of missing depth merge into one object
         (the rule: :func:`multicup.planner.gaps.merge_across_gaps`); off in paper mode.
@@ -129,7 +129,7 @@ class PlannerConfig(BaseModel):
     rank_normal_alignment: bool = True
     normal_step_px: int = Field(2, ge=1)
     normal_window_px: int = Field(5, ge=1)
-    boundary_threshold: float = Field(0.5, ge=0, le=1)
+    boundary_threshold: float = Field(0.7, ge=0, le=1)
     merge_across_gaps: bool = True
     min_object_footprints: float = Field(1.0, ge=0, le=10)
     leak_cup_radii: float = Field(1.0, ge=0, le=10)

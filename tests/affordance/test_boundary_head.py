@@ -96,20 +96,19 @@ def test_save_load_round_trip_with_the_head(tmp_path):
 
 
 @pytest.mark.skipif(not default_model_path().is_file(), reason="no bundled model")
-def test_shipped_weights_load_without_the_head_and_with_it_stay_small(tmp_path):
-    """The shipped file predates the setting: it loads as a model without the head. Widened to one with
-    the head, the affordance is bit-identical and the file stays far under 10 MB."""
-    from multicup.training.warm_start import widened_state
-
+def test_shipped_weights_have_the_head_and_their_affordance_is_the_trunks():
+    """The shipped model has the boundary head (stage 11: the head alone trained on the stage-10 trunk):
+    without the head's weights it is a model without the head whose affordance is bit-identical (the head
+    feeds nothing back); predict returns a boundary map in [0, 1]; the file stays far under 10 MB."""
     shipped = load_default_model()
-    assert shipped.config.boundary_head is False
-    wide = UNetPlusPlus(shipped.config.model_copy(update={"boundary_head": True}))
-    wide.load_state_dict(widened_state(shipped.state_dict(), wide.state_dict()))
+    assert shipped.config.boundary_head is True
+    plain = UNetPlusPlus(shipped.config.model_copy(update={"boundary_head": False})).eval()
+    plain.load_state_dict({k: v for k, v in shipped.state_dict().items() if not k.startswith("boundary.")})
     d = _depth(96, 128)
     K = Intrinsics(120.0, 120.0, 63.5, 47.5, 128, 96)
-    a, b = predict(shipped, d, K), predict(wide, d, K)
+    a, b = predict(shipped, d, K), predict(plain, d, K)
     np.testing.assert_array_equal(a.quality, b.quality)
     np.testing.assert_array_equal(a.approachability, b.approachability)
-    size = save_model(wide, tmp_path / "wide.pt").stat().st_size
-    assert size <= 10 * 2**20
-    assert size - default_model_path().stat().st_size < 50_000  # the head adds ~1.4 k parameters
+    assert b.boundary is None and a.boundary.shape == d.shape
+    assert 0.0 <= float(a.boundary.min()) and float(a.boundary.max()) <= 1.0
+    assert default_model_path().stat().st_size <= 10 * 2**20

@@ -18,7 +18,7 @@ def add_planner_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", default="cpu", help="torch device of the dense backend (default: cpu)")
     p.add_argument("--affordance-threshold", type=float, default=0.5, help="a pixel is affordable above this (default: 0.5)")
     p.add_argument("--boundary-threshold", type=float, default=None,
-                   help="object regions are cut where the network's boundary map exceeds this (default: the planner's, 0.5; 1 = never)")
+                   help="object regions are cut where the network's boundary map exceeds this (default: the planner's, 0.7; 1 = never)")
     p.add_argument("--paper", action="store_true", help="paper-faithful settings: decimal encoding, full gamma circle, paper ranking, no disabled-cup check")
 
 
