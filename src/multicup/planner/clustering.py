@@ -242,19 +242,20 @@ def object_statistics(label_map: np.ndarray, region: tuple[int, int, int, int], 
     crop = label_map[r0:r1, c0:c1]
     sel = crop >= 0
     lab = crop[sel]
-    pts = cloud_crop[sel]
-    nrm = normals_crop[sel]
+    # one contiguous array per coordinate (boolean indexing of the (h, w, 3) crops is several times slower)
+    pts = [np.asarray(cloud_crop[..., c][sel], np.float64) for c in range(3)]
+    nrm = [normals_crop[..., c][sel] for c in range(3)]
     sizes = np.bincount(lab, minlength=L)
     # (float64 throughout: numpy's bincount of no pixels is an int64 array)
-    centres = np.stack([np.bincount(lab, weights=pts[:, c], minlength=L) for c in range(3)], axis=1).astype(np.float64)
+    centres = np.stack([np.bincount(lab, weights=pts[c], minlength=L) for c in range(3)], axis=1).astype(np.float64)
     centres /= np.maximum(sizes, 1)[:, None]
-    mean_n = np.stack([np.bincount(lab, weights=nrm[:, c], minlength=L) for c in range(3)], axis=1).astype(np.float64)
+    mean_n = np.stack([np.bincount(lab, weights=nrm[c], minlength=L) for c in range(3)], axis=1).astype(np.float64)
     mean_n /= np.maximum(np.linalg.norm(mean_n, axis=1, keepdims=True), 1e-12)
-    rel = pts - centres[lab]
+    rel = [pts[c] - centres[lab, c] for c in range(3)]
     cov = np.zeros((L, 3, 3))
     for i in range(3):
         for j in range(i, 3):
-            cov[:, i, j] = cov[:, j, i] = np.bincount(lab, weights=rel[:, i] * rel[:, j], minlength=L)
+            cov[:, i, j] = cov[:, j, i] = np.bincount(lab, weights=rel[i] * rel[j], minlength=L)
     # project onto the plane perpendicular to the mean normal, then take the principal direction
     Pn = np.eye(3)[None] - mean_n[:, :, None] * mean_n[:, None, :]
     cov_t = Pn @ cov @ Pn
