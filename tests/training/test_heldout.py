@@ -129,6 +129,10 @@ def test_errors_name_the_setting(folders, model, tmp_path):
         latency(model, runs=0)
     with pytest.raises(InputError, match="record"):
         validation_figures(tmp_path / "missing.json")
+    for text in ("[1, 2]", '"a record"', '{"best_epoch": 0, "history": [3]}'):  # valid JSON, not a record
+        (tmp_path / "odd.json").write_text(text)
+        with pytest.raises(InputError, match="not a readable training record"):
+            validation_figures(tmp_path / "odd.json")
     with pytest.raises(InputError, match="demo_dir"):
         suction_fcn_check(model, tmp_path)
 

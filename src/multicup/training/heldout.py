@@ -320,7 +320,7 @@ def validation_figures(record_path: str | os.PathLike) -> dict[str, Any] | None:
             **h,
             "iou_pred_threshold": rec["config"].get("pred_threshold", 0.25),
         }
-    except (OSError, ValueError, KeyError, TypeError) as exc:
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:  # (a JSON list, a string, ...)
         raise InputError(f"record {str(path)!r} is not a readable training record ({type(exc).__name__}: {exc})") from None
 
 
