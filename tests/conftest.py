@@ -17,3 +17,20 @@ def fcn_dir() -> Path:
     if not (d / "test-image.depth.png").exists():
         pytest.skip(f"Suction FCN demo data not found at {d} (set MULTICUP_SHARED_DATA)")
     return d
+
+
+def write_frame_files(d: Path) -> Path:
+    """A good 640x480 frame (two boxes) as the CLI reads it, written into ``d``: depth ``depth.npy`` (metres)
+    and ``depth.png`` (16-bit, 0.1 mm), intrinsics ``K.txt``, camera pose ``pose.txt``, affordance ``aff.npy``."""
+    import numpy as np
+    from PIL import Image
+
+    import multicup.datasets.procedural as P
+
+    s = P.two_boxes_scene()
+    np.save(d / "depth.npy", s.observation.depth)
+    Image.fromarray(np.rint(s.observation.depth * 10000).astype(np.uint16)).save(d / "depth.png")
+    np.savetxt(d / "K.txt", s.observation.intrinsics.matrix)
+    np.savetxt(d / "pose.txt", s.observation.T_world_camera)
+    np.save(d / "aff.npy", s.affordance)
+    return d

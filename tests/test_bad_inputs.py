@@ -21,19 +21,13 @@ from PIL import Image
 
 import multicup.datasets.procedural as P
 from multicup.cli import main
+from tests.conftest import write_frame_files
 
 
 @pytest.fixture(scope="module")
 def inputs(tmp_path_factory) -> Path:
     """A good 640x480 frame (two boxes): depth .npy / .png, intrinsics .txt / .json, pose, affordance."""
-    d = tmp_path_factory.mktemp("good")
-    s = P.two_boxes_scene()
-    np.save(d / "depth.npy", s.observation.depth)
-    Image.fromarray(np.rint(s.observation.depth * 10000).astype(np.uint16)).save(d / "depth.png")
-    np.savetxt(d / "K.txt", s.observation.intrinsics.matrix)
-    np.savetxt(d / "pose.txt", s.observation.T_world_camera)
-    np.save(d / "aff.npy", s.affordance)
-    return d
+    return write_frame_files(tmp_path_factory.mktemp("good"))
 
 
 def snapshot(root: Path) -> dict[str, str]:

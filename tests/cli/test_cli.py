@@ -11,6 +11,7 @@ from PIL import Image
 
 import multicup.datasets.procedural as P
 from multicup.cli import main
+from tests.conftest import write_frame_files
 
 KEYS = {"mode", "frame", "T_world_camera", "gripper", "best", "alternatives", "counts", "timing_ms"}
 BEST_KEYS = {"position", "rotation", "quaternion_xyzw", "cup_centers", "active_cups", "n_objects", "contact_labels", "score", "scores"}
@@ -18,13 +19,8 @@ BEST_KEYS = {"position", "rotation", "quaternion_xyzw", "cup_centers", "active_c
 
 @pytest.fixture(scope="module")
 def files(tmp_path_factory):
-    d = tmp_path_factory.mktemp("in")
+    d = write_frame_files(tmp_path_factory.mktemp("in"))
     s = P.two_boxes_scene()
-    np.save(d / "depth.npy", s.observation.depth)
-    Image.fromarray(np.rint(s.observation.depth * 10000).astype(np.uint16)).save(d / "depth.png")
-    np.savetxt(d / "K.txt", s.observation.intrinsics.matrix)
-    np.savetxt(d / "pose.txt", s.observation.T_world_camera)
-    np.save(d / "aff.npy", s.affordance)
     Image.fromarray((s.affordance[::8, ::8] * 255).astype(np.uint8)).save(d / "aff_small.png")
     return d
 
