@@ -194,14 +194,19 @@ def _ids(cases):
     return [c[0] for c in cases]
 
 
-@pytest.mark.parametrize("case", OUTPUT_CASES, ids=_ids(OUTPUT_CASES))
-def test_output_paths(case, inputs, tmp_path, capsys):
+def refused_cleanly(case, inputs, tmp_path, capsys) -> None:
+    """Run one table case: a one-line refusal with exit code 2, and the case's folder unchanged."""
     _, build, pattern = case
     argv = build(inputs, tmp_path)
     before = snapshot(tmp_path)
     rc, err = run_bad(capsys, tmp_path, argv)
     assert_clean_refusal(rc, err, pattern)
     assert snapshot(tmp_path) == before
+
+
+@pytest.mark.parametrize("case", OUTPUT_CASES, ids=_ids(OUTPUT_CASES))
+def test_output_paths(case, inputs, tmp_path, capsys):
+    refused_cleanly(case, inputs, tmp_path, capsys)
 
 
 # --- output sets: all or nothing ------------------------------------------------------------------------
@@ -614,12 +619,7 @@ DEVICE_CASES: list[Case] = [
 
 @pytest.mark.parametrize("case", TYPE_CASES + PHYSICAL_CASES + DEVICE_CASES, ids=_ids(TYPE_CASES + PHYSICAL_CASES + DEVICE_CASES))
 def test_bad_values_one_line_exit_2(case, inputs, tmp_path, capsys):
-    _, build, pattern = case
-    argv = build(inputs, tmp_path)
-    before = snapshot(tmp_path)
-    rc, err = run_bad(capsys, tmp_path, argv)
-    assert_clean_refusal(rc, err, pattern)
-    assert snapshot(tmp_path) == before
+    refused_cleanly(case, inputs, tmp_path, capsys)
 
 
 def test_bundled_and_touching_grippers_stay_valid():

@@ -175,22 +175,31 @@ def test_scenes_killed_at_a_random_point_resume_to_the_same_files(tmp_path):
     assert cut == ref
 
 
+def interrupt_when(cmd: list[str], ready, ready_s: float, wait_s: float) -> tuple[int, str, float]:
+    """Start ``cmd`` in its own session, send SIGINT to its parent process alone (the workers get no signal)
+    once ``ready()`` is true (or after ``ready_s``), and wait up to ``wait_s`` for it to exit (then kill the
+    whole session). Returns (exit code, stderr, seconds from the signal to the exit)."""
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.time() + ready_s
+    while time.time() < deadline and not ready():
+        time.sleep(0.2)
+    os.kill(proc.pid, signal.SIGINT)
+    t0 = time.time()
+    try:
+        rc = proc.wait(timeout=wait_s)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    return rc, proc.stderr.read(), time.time() - t0
+
+
 def test_sigint_stops_the_workers(tmp_path):
     """With --workers 2, SIGINT to the parent alone ends the run soon, without finishing every scene."""
     out = tmp_path / "s"
     cmd = [sys.executable, "-m", "multicup.cli", "scenes", "generate", "--n", "200", "--workers", "2",
            "--width", "96", "--height", "72", "--out", str(out)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
-    deadline = time.time() + 60
-    while time.time() < deadline and len(list(out.glob("scene_*.json"))) < 2:
-        time.sleep(0.2)
-    os.kill(proc.pid, signal.SIGINT)  # the parent only (its own session: the workers get no signal)
-    try:
-        rc = proc.wait(timeout=30)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-    assert rc == 130, proc.stderr.read()
+    rc, err, _ = interrupt_when(cmd, lambda: len(list(out.glob("scene_*.json"))) >= 2, ready_s=60, wait_s=30)
+    assert rc == 130, err
     n_after = len(list(out.glob("scene_*.json")))
     time.sleep(2)
     assert len(list(out.glob("scene_*.json"))) == n_after < 200  # no worker goes on writing
@@ -266,20 +275,10 @@ def test_sigint_stops_the_trial_workers(tmp_path):
     cmd = [sys.executable, "-m", "multicup.cli", "simulate", "--objects", "boxes", "--count", "3", "--planner", "single",
            "multi", "--trials", "20", "--workers", "2", "--affordance", "oracle", "--width", "320", "--height", "240",
            "--frames", "0", "--out", str(out)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
-    deadline = time.time() + 120
-    while time.time() < deadline and len(read_jsonl(out / "trials.jsonl")) < 1:
-        time.sleep(0.2)
-    os.kill(proc.pid, signal.SIGINT)
-    t0 = time.time()
-    try:
-        rc = proc.wait(timeout=60)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-    assert rc == 130, proc.stderr.read()
+    rc, err, stop_s = interrupt_when(cmd, lambda: len(read_jsonl(out / "trials.jsonl")) >= 1, ready_s=120, wait_s=60)
+    assert rc == 130, err
     # the 40 trials take about 30 s on two workers: a pool left to finish its queue would keep the parent
-    assert time.time() - t0 < 10
+    assert stop_s < 10
     n_trials, size = len(read_jsonl(out / "trials.jsonl")), (out / "attempts.jsonl").stat().st_size
     time.sleep(3)
     assert len(read_jsonl(out / "trials.jsonl")) == n_trials < 40
