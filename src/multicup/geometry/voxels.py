@@ -64,6 +64,13 @@ class VoxelGrid:
         return np.asarray(idx, np.float64) * self.voxel_size + self.origin
 
 
+def grid_cells(points: np.ndarray, voxel_size: float) -> tuple[np.ndarray, float]:
+    """The span (3,) of ``points`` (N, 3), metres, and the cells of the dense grid that
+    :func:`voxelize` would allocate over it at ``voxel_size`` (metres), without allocating it."""
+    span = points.max(axis=0) - points.min(axis=0)
+    return span, float(np.prod(np.floor(span / voxel_size) + 1))
+
+
 def voxelize(points: np.ndarray, voxel_size: float, point_threshold: int = 10,
              max_cells: int = MAX_GRID_CELLS) -> VoxelGrid:
     """Voxel-downsample points into a binary grid.
@@ -100,12 +107,11 @@ def voxelize(points: np.ndarray, voxel_size: float, point_threshold: int = 10,
     if not voxel_size > 0:
         raise InputError(f"voxel_size must be > 0, got {voxel_size}")
     origin = points.min(axis=0)
-    span = points.max(axis=0) - origin
-    n_axis = np.floor(span / voxel_size) + 1
-    if float(np.prod(n_axis)) > max_cells:
+    span, cells = grid_cells(points, voxel_size)
+    if cells > max_cells:
         raise InputError(
             f"the points span {span[0]:.3g} x {span[1]:.3g} x {span[2]:.3g} m: a voxel grid of "
-            f"{float(np.prod(n_axis)):.3g} cells at {voxel_size} m, more than {max_cells}")
+            f"{cells:.3g} cells at {voxel_size} m, more than {max_cells}")
     idx = np.floor((points - origin) / voxel_size).astype(np.int64)
     shape = tuple(int(s) for s in idx.max(axis=0) + 1)
     lin = np.ravel_multi_index((idx[:, 0], idx[:, 1], idx[:, 2]), shape)

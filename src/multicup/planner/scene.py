@@ -16,7 +16,7 @@ from multicup.errors import InputError
 from multicup.geometry.camera import Intrinsics
 from multicup.geometry.normals import normals_from_depth, smooth_depth
 from multicup.geometry.transforms import apply_rotation, apply_transform
-from multicup.geometry.voxels import MAX_GRID_CELLS, VoxelGrid
+from multicup.geometry.voxels import MAX_GRID_CELLS, VoxelGrid, grid_cells
 from multicup.planner.checks import SceneSurface
 from multicup.planner.clustering import CLUSTER_MARGIN_PX, mask_region
 from multicup.planner.stages import Deferred
@@ -117,9 +117,7 @@ def check_extent(cloud: AffordableCloud, cfg: PlannerConfig, max_cells: int = MA
     InputError
         One line with the span and the likely cause.
     """
-    pts = cloud.points
-    span = pts.max(axis=0) - pts.min(axis=0)
-    cells = float(np.prod(np.floor(span / cfg.voxel_size_m) + 1))
+    span, cells = grid_cells(cloud.points, cfg.voxel_size_m)
     if cells <= max_cells:
         return
     what = f"affordable points span {float(span.max()):.3g} m ({cells:.3g} voxels of {cfg.voxel_size_m} m)"
