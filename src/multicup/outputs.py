@@ -22,7 +22,7 @@ def _umask() -> int:
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
     """Write ``data`` to ``path`` atomically; create parent folders. Returns the path."""
-    return atomic_write_with(path, lambda f: f.write(data))
+    return atomic_write_with(path, bytes_writer(data))
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
@@ -32,28 +32,41 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
 
 def atomic_write_json(path: str | os.PathLike, obj: Any) -> Path:
     """Write ``obj`` as indented JSON to ``path`` atomically."""
-    return atomic_write_text(path, json.dumps(obj, indent=2) + "\n")
+    return atomic_write_with(path, json_writer(obj))
 
 
 def atomic_write_with(path: str | os.PathLike, writer: Callable[[Any], Any]) -> Path:
     """Call ``writer(binary_file)`` on a temporary file next to ``path``, then rename it into place."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    staged: list[str] = []
     try:
-        os.fchmod(fd, 0o666 & ~_umask())  # mkstemp makes 0600; give the file the usual permissions
-        with os.fdopen(fd, "wb") as f:
-            writer(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
+        _stage(path, writer, staged)
+        os.replace(staged[0], path)
     except BaseException:
+        _unlink_all(staged)
+        raise
+    return path
+
+
+def _stage(dest: Path, writer: Callable[[Any], Any], staged: list[str]) -> None:
+    """Write ``writer(binary_file)`` to a new temporary file beside ``dest`` (created folders included),
+    synced to disk; its name is appended to ``staged`` as soon as it exists."""
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)
+    staged.append(tmp)
+    os.fchmod(fd, 0o666 & ~_umask())  # mkstemp makes 0600; give the file the usual permissions
+    with os.fdopen(fd, "wb") as f:
+        writer(f)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _unlink_all(paths: Sequence[str]) -> None:
+    for tmp in paths:
         try:
             os.unlink(tmp)
         except FileNotFoundError:
             pass
-        raise
-    return path
 
 
 # --- output paths checked before any work, and output sets committed together ----------------------
@@ -186,31 +199,22 @@ def write_output_set(files: Mapping[str | os.PathLike, Callable[[Any], Any]]) ->
     multicup.errors.OutputError
         A file could not be written or renamed (the message names it and the system's reason).
     """
-    staged: list[tuple[str, Path]] = []
+    staged: list[str] = []
+    dests: list[Path] = []
     dest = Path()
     try:
         for dest, writer in files.items():
             dest = Path(dest)
-            dest.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)
-            staged.append((tmp, dest))
-            os.fchmod(fd, 0o666 & ~_umask())
-            with os.fdopen(fd, "wb") as f:
-                writer(f)
-                f.flush()
-                os.fsync(f.fileno())
-        for tmp, dest in staged:
+            _stage(dest, writer, staged)
+            dests.append(dest)
+        for tmp, dest in zip(staged, dests, strict=True):
             os.replace(tmp, dest)
     except BaseException as exc:
-        for tmp, _ in staged:
-            try:
-                os.unlink(tmp)
-            except FileNotFoundError:
-                pass
+        _unlink_all(staged)
         if isinstance(exc, OSError):
             _refuse(f"cannot write {dest}: {exc.strerror or exc}")
         raise
-    return [d for _, d in staged]
+    return dests
 
 
 def bytes_writer(data: bytes) -> Callable[[Any], Any]:
