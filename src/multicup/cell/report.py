@@ -54,7 +54,10 @@ PAPER_TABLE2 = {
     ("daily", "single"): (56, 51, 0.91, 502),
     ("daily", "multi"): (53, 40, 0.75, 583),
 }
-_SET_TITLE = {"boxes": "Boxes", "fruits": "Fruits", "daily": "Daily necessities"}
+_SET_TITLE = {"boxes": "Boxes", "fruits": "Fruits", "daily": "Daily necessities", "packed-boxes": "Packed boxes"}
+#: The object sets in report order; ``packed-boxes`` is not in the paper ("–" in its columns).
+_SETS = ("boxes", "fruits", "daily", "packed-boxes")
+_NO_PAPER = "–"
 _METHOD = {"single": "Single-object grasping", "multi": "Multiple-object grasping"}
 
 
@@ -274,11 +277,11 @@ def write_report(out_dir: str | Path, title_note: str = "") -> Path:
         "| Paper: attempts | Paper: successful | Paper: rate | Paper: PPH |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
-    for objects in ("boxes", "fruits", "daily"):
+    for objects in _SETS:
         for planner in ("single", "multi"):
             st = stats.get((objects, planner))
-            pa = PAPER_TABLE2[(objects, planner)]
-            paper = f"{pa[0]} | {pa[1]} | {100 * pa[2]:.0f}% | {pa[3]}"
+            pa = PAPER_TABLE2.get((objects, planner))
+            paper = f"{pa[0]} | {pa[1]} | {100 * pa[2]:.0f}% | {pa[3]}" if pa else " | ".join([_NO_PAPER] * 4)
             if st is None:
                 continue
             L.append(
@@ -287,16 +290,17 @@ def write_report(out_dir: str | Path, title_note: str = "") -> Path:
                 f"{_fmt(st['success_rate_trial'], 0, pct=True)} | {_fmt(st['pph_motion_trial'], 0)} | {paper} |"
             )
     # the sets with both planners measured, for the two ratio tables
-    pairs = [(o, stats[(o, "single")], stats[(o, "multi")]) for o in ("boxes", "fruits", "daily")
+    pairs = [(o, stats[(o, "single")], stats[(o, "multi")]) for o in _SETS
              if stats.get((o, "single")) and stats.get((o, "multi"))]
     L += ["", "## Multi / single PPH ratio", "",
           "| Object set | PPH single | PPH multi | Ratio (pooled) | Ratio (mean of per-trial ratios) | Paper ratio |",
           "| --- | --- | --- | --- | --- | --- |"]
     for objects, a, b in pairs:
         paired = _paired_ratios(trials, objects, with_compute=False)
-        pr = PAPER_TABLE2[(objects, "multi")][3] / PAPER_TABLE2[(objects, "single")][3]
+        pr = (f"{PAPER_TABLE2[(objects, 'multi')][3] / PAPER_TABLE2[(objects, 'single')][3]:.2f}"
+              if objects in PAPER_COUNTS else _NO_PAPER)
         L.append(f"| {_SET_TITLE[objects]} | {a['pph_motion']:.0f} | {b['pph_motion']:.0f} | "
-                 f"{b['pph_motion'] / a['pph_motion']:.2f} | {_fmt(_mean_sd(paired), 2)} | {pr:.2f} |")
+                 f"{b['pph_motion'] / a['pph_motion']:.2f} | {_fmt(_mean_sd(paired), 2)} | {pr} |")
     L += ["", "## Where the ratio comes from", "",
           "PPH = 3600 x (objects delivered / attempt) / (seconds / attempt), so the ratio is the product of "
           "the two columns marked x; the paper's values follow from its Table 2 (it cleared every set: "
@@ -308,8 +312,9 @@ def write_report(out_dir: str | Path, title_note: str = "") -> Path:
           "| x single / multi | = ratio | Paper: delivered / attempt | Paper: x | Paper: s / attempt | Paper: x | Paper: ratio |",
           "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for objects, a, b in pairs:
+        theirs = _split_cells(paper_decomposition(objects)) if objects in PAPER_COUNTS else " | ".join([_NO_PAPER] * 5)
         L.append(f"| {_SET_TITLE[objects]} | {_split_cells(ratio_decomposition(a, b, with_compute=False))} | "
-                 f"{_split_cells(paper_decomposition(objects))} |")
+                 f"{theirs} |")
     L += ["", "## Details per object set and method", "",
           "| Object set | Method | Delivered / objects | Delivered / attempt | Motion s / attempt "
           "| No grasp | Returned to bin | Stuck waves | Stop reasons |",
@@ -366,7 +371,7 @@ def write_timing(out_dir: str | Path, stats: dict | None = None, trials: list[di
                  f"{_fmt(st['pph_trial'], 0)} | {_fmt(st['wall_time_trial_s'], 0)} |")
     L += ["", "| Object set | PPH single | PPH multi | Ratio (pooled) | Ratio (mean of per-trial ratios) |",
           "| --- | --- | --- | --- | --- |"]
-    for o in ("boxes", "fruits", "daily"):
+    for o in _SETS:
         a, b = stats.get((o, "single")), stats.get((o, "multi"))
         if a and b:
             L.append(f"| {_SET_TITLE[o]} | {a['pph']:.0f} | {b['pph']:.0f} | {b['pph'] / a['pph']:.2f} | "
