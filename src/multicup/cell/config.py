@@ -16,14 +16,17 @@ from multicup.cell.timing import MotionTiming
 from multicup.config import PlannerConfig
 from multicup.gripper import GripperSpec, load_gripper
 
-ObjectSet = Literal["boxes", "fruits", "daily"]
+ObjectSet = Literal["boxes", "fruits", "daily", "packed-boxes"]
 PlannerName = Literal["single", "multi"]
 AffordanceSource = Literal["oracle", "model", "analytic"]
 
-OBJECT_SETS: tuple[str, ...] = ("boxes", "fruits", "daily")
+#: The object sets; a trial's random streams use the set's index here (:func:`multicup.cell.trial.trial_rng`),
+#: so a new set goes last and the records of the others stay as they were. ``packed-boxes`` is ours, not
+#: the paper's: identical retail boxes flush in the bin (:mod:`multicup.cell.trial`).
+OBJECT_SETS: tuple[str, ...] = ("boxes", "fruits", "daily", "packed-boxes")
 PLANNERS: tuple[str, ...] = ("single", "multi")
-#: Objects per trial in the paper: 50 boxes, 50 fruits, 51 daily necessities.
-DEFAULT_COUNTS = {"boxes": 50, "fruits": 50, "daily": 51}
+#: Objects per trial in the paper: 50 boxes, 50 fruits, 51 daily necessities (and 50 packed boxes).
+DEFAULT_COUNTS = {"boxes": 50, "fruits": 50, "daily": 51, "packed-boxes": 50}
 
 
 class CellConfig(BaseModel):
@@ -33,9 +36,11 @@ class CellConfig(BaseModel):
 
     Attributes
     ----------
-    objects : "boxes" | "fruits" | "daily"
+    objects : "boxes" | "fruits" | "daily" | "packed-boxes"
+        ``packed-boxes``: packed bins of boxes placed flush, one after the other (see
+        :mod:`multicup.cell.trial`); procedural only (no ``objects_dir``).
     count : int or None
-        Objects per trial (default :data:`DEFAULT_COUNTS`: 50 / 50 / 51).
+        Objects per trial (default :data:`DEFAULT_COUNTS`: 50 / 50 / 51 / 50).
     objects_dir : path or None
         A folder of ``*/model.urdf`` (e.g. the shared ``ycb`` folder): use its models instead of the
         procedural shapes. Read at run time, never copied.

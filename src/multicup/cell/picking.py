@@ -174,6 +174,38 @@ class PickingCell:
             steps += settle(self.client, [o.body_id for o in self.objects], max_steps=self.config.settle_steps)[0]
         return steps
 
+    def place(self, specs: Sequence[ObjectSpec], indices: Sequence[int], positions_world: np.ndarray,
+              quaternions_xyzw: np.ndarray) -> int:
+        """Create objects at given poses (a packing plan's, :func:`multicup.sim.packing.plan_packing`) and
+        settle them with what is already in the cell; an object that ends outside the bin is put back in
+        as in an attempt (:meth:`_tidy`).
+
+        Parameters
+        ----------
+        specs : sequence of ObjectSpec, length M
+        indices : sequence of int, length M
+            The objects' indices in the trial's list (their labels are ``index + 1``).
+        positions_world : (M, 3) float, world, metres
+            Bounding-box centres (for the procedural shapes: the body origins).
+        quaternions_xyzw : (M, 4) float
+
+        Returns
+        -------
+        int
+            Physics steps taken (not counted as picking time).
+        """
+        m = len(specs)
+        pos = np.asarray(positions_world, dtype=np.float64)
+        quat = np.asarray(quaternions_xyzw, dtype=np.float64)
+        if len(indices) != m or pos.shape != (m, 3) or quat.shape != (m, 4):
+            raise ValueError(f"place needs M specs and indices, positions_world (M, 3) and quaternions_xyzw (M, 4); "
+                             f"got {m} specs, {len(indices)} indices, {pos.shape} and {quat.shape}")
+        for i, sp, x, q in zip(indices, specs, pos, quat, strict=True):
+            self.objects.append(PlacedObject(int(i) + 1, create_object_body(self.client, sp, x, q), sp))
+        steps, _, _ = settle(self.client, [o.body_id for o in self.objects], max_steps=self.config.settle_steps)
+        self._tidy()
+        return steps
+
     def add_object(self, spec: ObjectSpec, position, quaternion_xyzw=(0.0, 0.0, 0.0, 1.0),
                    index: int | None = None) -> int:
         """Put one object into the cell at a pose (for hand-built scenes); returns its body id."""

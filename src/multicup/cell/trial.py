@@ -12,6 +12,15 @@ Stop rules: all objects delivered (``cleared``), ``max_attempts`` executed attem
 ``max_consecutive_failures`` failed attempts in a row, or ``max_no_grasp`` captures in a row with no
 executable grasp. The last two end only the last wave: an earlier wave that gets stuck keeps what is
 left and the next wave is dropped on top (``stuck_waves`` counts it).
+
+``packed-boxes`` (:data:`multicup.sim.object_sets.PACKED_SETS`) is not dropped: a wave is one packed bin,
+a plan of :func:`multicup.sim.object_sets.plan_packed_boxes` for the cell's bin (wave ``w`` from stream
+``(2, w)``; a plan with a box over the mass limit is drawn again), truncated to what is left of the count
+(and to ``wave_size``, if set). Its boxes are created at the planned poses, flush, and settled
+(:meth:`multicup.cell.picking.PickingCell.place`); the next bin is placed when this one is empty. So a
+trial of 50 boxes is about two bins (a plan holds 3-112 boxes, median 28). Stuck rule: a packed layer
+cannot be laid on a pile, so a packed wave that gets stuck ends the trial with the stop reason of the
+rule that fired (``consecutive_failures`` or ``no_grasp``, ``cleared`` false); ``stuck_waves`` stays 0.
 """
 
 from __future__ import annotations
@@ -31,8 +40,10 @@ from multicup.cell.picking import PickingCell
 from multicup.cell.policy import choose_grasp, make_affordance_fns
 from multicup.errors import InputError
 from multicup.sim.client import SimClient
-from multicup.sim.object_sets import sample_set_object, set_catalog
+from multicup.sim.object_sets import PACKED_SETS, plan_packed_boxes, sample_set_object, set_catalog
+from multicup.sim.packing import PackingPlan
 from multicup.sim.sensor import SensorNoiseConfig, sample_sensor_params
+from multicup.sim.world import BinSpec
 
 _SET_INDEX = {name: i for i, name in enumerate(OBJECT_SETS)}
 
@@ -92,6 +103,47 @@ def trial_rng(seed: int, trial: int, objects: str, *stream: int) -> np.random.Ge
     return np.random.default_rng([int(seed), int(trial), _SET_INDEX[objects], *stream])
 
 
+def packed_waves(seed: int, trial: int, objects: str, bin_spec: BinSpec, count: int, *,
+                 wave_size: int | None = None, max_mass_kg: float | None = None) -> list[PackingPlan]:
+    """The packed bins of a trial of a packed set, in order: ``count`` objects in all.
+
+    Bin ``w`` is :func:`multicup.sim.object_sets.plan_packed_boxes` from :func:`trial_rng` stream
+    ``(2, w)``, cut to its first ``min(len(plan), objects left, wave_size)`` boxes (a prefix keeps every
+    upper-layer box on its support). Pure: the same arguments give the same plans.
+
+    Parameters
+    ----------
+    seed, trial : int
+    objects : str
+        A set of :data:`multicup.sim.object_sets.PACKED_SETS`.
+    bin_spec : BinSpec
+        The cell's bin (``PickingCell.bin``).
+    count : int
+        Objects in the trial, >= 1.
+    wave_size, max_mass_kg : int or None, float or None, keyword-only
+        Most boxes per bin; the mass limit of a box, kilograms.
+
+    Returns
+    -------
+    list of PackingPlan
+        ``positions (M, 3)`` world metres, ``quaternions_xyzw (M, 4)``; the box of trial index ``i`` is
+        the ``i``-th over the plans in order.
+    """
+    if objects not in PACKED_SETS:
+        raise InputError(f"objects must be one of {PACKED_SETS}, got {objects!r}")
+    if count < 1:
+        raise InputError(f"count must be >= 1, got {count}")
+    plans: list[PackingPlan] = []
+    left = count
+    while left > 0:
+        plan = plan_packed_boxes(trial_rng(seed, trial, objects, 2, len(plans)), bin_spec, max_mass_kg=max_mass_kg)
+        k = min(len(plan.specs), left, wave_size or left)
+        plans.append(dataclasses.replace(plan, specs=list(plan.specs[:k]), positions=plan.positions[:k],
+                                         quaternions_xyzw=plan.quaternions_xyzw[:k]))
+        left -= k
+    return plans
+
+
 def run_trial(
     spec: TrialSpec,
     on_attempt: Callable[[dict], None] | None = None,
@@ -122,12 +174,18 @@ def run_trial(
     gripper = cfg.load_gripper()
     catalog = set_catalog(cfg.objects, cfg.objects_dir)
     n = cfg.n_objects
-    rng_objects = trial_rng(spec.seed, spec.trial, cfg.objects, 0)
     limit = cfg.mass_limit_kg(gripper)
-    specs = [sample_set_object(cfg.objects, rng_objects, catalog, max_mass_kg=limit) for _ in range(n)]
+    packed = cfg.objects in PACKED_SETS
+    plans: list[PackingPlan] = []
+    if packed:  # the plans need the cell's bin: drawn below
+        specs: list = []
+        waves: list[list[int]] = []
+    else:
+        rng_objects = trial_rng(spec.seed, spec.trial, cfg.objects, 0)
+        specs = [sample_set_object(cfg.objects, rng_objects, catalog, max_mass_kg=limit) for _ in range(n)]
+        wave = cfg.wave_size or n
+        waves = [list(range(s, min(s + wave, n))) for s in range(0, n, wave)]
     sensor = sample_sensor_params(trial_rng(spec.seed, spec.trial, cfg.objects, 1), SensorNoiseConfig(), cfg.width)
-    wave = cfg.wave_size or n
-    waves = [list(range(s, min(s + wave, n))) for s in range(0, n, wave)]
     frames = Path(frames_dir) if frames_dir is not None else None
     if frames is not None:
         frames.mkdir(parents=True, exist_ok=True)
@@ -138,6 +196,12 @@ def run_trial(
     stop = "cleared"
     with SimClient() as client:
         cell = PickingCell(client, cfg, gripper, visual=frames is not None)
+        if packed:
+            plans = packed_waves(spec.seed, spec.trial, cfg.objects, cell.bin, n, wave_size=cfg.wave_size,
+                                 max_mass_kg=limit)
+            for plan in plans:
+                waves.append(list(range(len(specs), len(specs) + len(plan.specs))))
+                specs += plan.specs
         holder: dict = {}
         aff_fns = [affordance_fn] if affordance_fn is not None else make_affordance_fns(cell, cfg.affordance, holder)
         state = {"attempt": 0}
@@ -149,7 +213,10 @@ def run_trial(
         stuck_waves = 0
         memory: list[tuple[int, np.ndarray]] = []  # (attempt number it expires after, failed cup centres)
         for w, idx in enumerate(waves):
-            cell.fill([specs[i] for i in idx], idx, trial_rng(spec.seed, spec.trial, cfg.objects, 2, w))
+            if packed:
+                cell.place(plans[w].specs, idx, plans[w].positions, plans[w].quaternions_xyzw)
+            else:
+                cell.fill([specs[i] for i in idx], idx, trial_rng(spec.seed, spec.trial, cfg.objects, 2, w))
             if frames is not None and w == 0:
                 save_frame(cell, frames / f"{cfg.objects}_{spec.planner}_t{spec.trial}_start.png")
             consecutive = no_grasp_run = 0
@@ -159,7 +226,7 @@ def run_trial(
                     ended = "max_attempts"
                     break
                 if consecutive >= cfg.max_consecutive_failures or no_grasp_run >= cfg.max_no_grasp:
-                    if w + 1 < len(waves):  # stuck: leave what is left and drop the next wave on top
+                    if w + 1 < len(waves) and not packed:  # stuck: leave what is left, drop the next wave on top
                         stuck_waves += 1
                     else:
                         ended = "consecutive_failures" if consecutive >= cfg.max_consecutive_failures else "no_grasp"

@@ -22,12 +22,13 @@ def register(sub) -> None:
     """Add the ``simulate`` parser to ``sub`` (an argparse sub-parsers object)."""
     p = sub.add_parser("simulate", help="picking trials in the simulated cell (Table 2)", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--objects", nargs="+", default=["boxes"], choices=["boxes", "fruits", "daily"],
-                   help="object sets (default: boxes)")
+    p.add_argument("--objects", nargs="+", default=["boxes"], choices=["boxes", "fruits", "daily", "packed-boxes"],
+                   help="object sets (default: boxes); packed-boxes: bins of boxes placed flush, refilled "
+                        "when empty (not in the paper)")
     p.add_argument("--planner", nargs="+", default=["single", "multi"], choices=["single", "multi"],
                    help="planners (default: single multi)")
     p.add_argument("--gripper", default="two-cup", help="bundled gripper (two-cup, two-cup-wide, four-cup) or YAML file (default: two-cup)")
-    p.add_argument("--count", type=int, default=None, help="objects per trial (default: 50 / 50 / 51)")
+    p.add_argument("--count", type=int, default=None, help="objects per trial (default: 50 / 50 / 51 / 50)")
     p.add_argument("--trials", type=int, default=1, help="trials per object set and planner (default: 1)")
     p.add_argument("--seed", type=int, default=0, help="run seed (default: 0); trial t uses (seed, t, set)")
     p.add_argument("--workers", type=int, default=1, help="parallel trial processes (default: 1)")

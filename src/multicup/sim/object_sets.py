@@ -18,6 +18,11 @@ ellipsoidal fruits +-8 %, balls uniform in their diameter range):
 ``daily``
     cans and bottles (cylinders of :func:`multicup.sim.objects.sample_cylinder`) 40 %, packages
     (:data:`RETAIL_BOXES`) 30 %, mugs 15 % (open shell with a handle), bowls 15 %.
+``packed-boxes`` (ours, not the paper's)
+    whole packed bins of the scene generator's packed layout (:func:`multicup.sim.packing.plan_packing`,
+    boxes only: :data:`PACKED_BOXES_PACKING`): one to three SKUs of identical boxes per bin, flush in
+    grids (gaps 0-3 mm, yaw jitter +-1 deg, chamfered edges), in one or two layers. Drawn a bin at a
+    time with :func:`plan_packed_boxes`, never one object at a time.
 
 An earlier version drew boxes with every edge uniform in 3-20 cm and fruits as balls of 5-10 cm and
 ellipsoids of 6-12 cm (the families of :mod:`multicup.sim.objects`, which the affordance network is
@@ -37,6 +42,8 @@ import numpy as np
 
 from multicup.errors import InputError
 from multicup.sim.objects import ObjectSpec, load_ycb_catalog, random_colour, random_friction, sample_object
+from multicup.sim.packing import PackingConfig, PackingPlan, plan_packing
+from multicup.sim.world import BinSpec
 
 
 @dataclass(frozen=True)
@@ -92,6 +99,10 @@ PROCEDURAL_MIX = {
     "fruits": (("fruit", 1.0),),
     "daily": (("cylinder", 0.4), ("retail_box", 0.3), ("mug", 0.15), ("bowl", 0.15)),
 }
+#: Object sets whose bins are filled by placing a packing plan (:func:`plan_packed_boxes`), not by drops.
+PACKED_SETS = ("packed-boxes",)
+#: The packed layout of ``packed-boxes``: the scene generator's boxes (its defaults), never fruit.
+PACKED_BOXES_PACKING = PackingConfig(fruit_probability=0.0)
 # YCB/OCRTOC models of the shared ycb folder by set (daily: every model that is not a fruit).
 _YCB_BOXES = ("cracker_box", "sugar_box", "pudding_box", "gelatin_box", "lipton_tea", "orion_pie", "soap", "toothpaste_1")
 _YCB_FRUIT_WORDS = ("apple", "banana", "lemon", "orange", "peach", "pear", "plum", "strawberry")
@@ -151,6 +162,8 @@ def sample_set_object(objects: str, rng: np.random.Generator, catalog: Sequence 
     :func:`set_catalog`) one of its models, uniformly. With ``max_mass_kg`` heavier draws are drawn
     again (from the same generator).
     """
+    if objects in PACKED_SETS:
+        raise InputError(f"objects {objects!r} come a packed bin at a time: use plan_packed_boxes")
     if objects not in PROCEDURAL_MIX:
         raise InputError(f"objects must be one of {', '.join(PROCEDURAL_MIX)}, got {objects!r}")
     for _ in range(max_draws):
@@ -174,10 +187,55 @@ def _draw_set_object(objects: str, rng: np.random.Generator, catalog: Sequence):
     return sample_object(kind, rng)
 
 
+def plan_packed_boxes(rng: np.random.Generator, bin_spec: BinSpec, *, max_mass_kg: float | None = None,
+                      max_draws: int = 100) -> PackingPlan:
+    """One packed bin of the ``packed-boxes`` set: :func:`multicup.sim.packing.plan_packing` with
+    :data:`PACKED_BOXES_PACKING` (boxes only).
+
+    Parameters
+    ----------
+    rng : np.random.Generator
+    bin_spec : BinSpec
+        The bin to pack (its floor top at z = 0).
+    max_mass_kg : float or None, keyword-only
+        A plan with a box heavier than this (kilograms) is drawn again, whole, from the same generator
+        (a packed layout has no gap to leave where a box was dropped). About 1 in 1000 default plans has
+        a box over the 0.96 kg of the bundled grippers' ``auto`` limit (the largest SKU, 20 x 14 x 12 cm
+        at 400 kg/m^3, is 1.34 kg).
+    max_draws : int, keyword-only
+        Plans drawn before giving up.
+
+    Returns
+    -------
+    PackingPlan
+        ``specs``, ``positions (M, 3)`` world metres (box centres, 0.5 mm above their support),
+        ``quaternions_xyzw (M, 4)``, ``params``; in placement order (each strip's lower layer, then its
+        upper one), so any prefix of the plan keeps every upper box on a lower one.
+
+    Examples
+    --------
+    >>> plan = plan_packed_boxes(np.random.default_rng(0), BinSpec(), max_mass_kg=0.96)
+    >>> plan.params["kind"], max(s.mass_kg for s in plan.specs) <= 0.96
+    ('boxes', True)
+    """
+    if max_mass_kg is not None and not max_mass_kg > 0:
+        raise InputError(f"max_mass_kg must be > 0 or None, got {max_mass_kg!r}")
+    if max_draws < 1:
+        raise InputError(f"max_draws must be >= 1, got {max_draws!r}")
+    for _ in range(max_draws):
+        plan = plan_packing(rng, bin_spec, PACKED_BOXES_PACKING)
+        if max_mass_kg is None or max(s.mass_kg for s in plan.specs) <= max_mass_kg:
+            return plan
+    raise InputError(f"no packed bin with every box at most {max_mass_kg:.3f} kg in {max_draws} draws "
+                     "(raise max_object_mass_kg)")
+
+
 def set_catalog(objects: str, objects_dir: Path | None) -> tuple:
     """The models of ``objects_dir`` that belong to an object set (empty without a folder)."""
     if objects_dir is None:
         return ()
+    if objects in PACKED_SETS:
+        raise InputError(f"the {objects!r} set is procedural: objects_dir does not apply, got {objects_dir}")
     models = load_ycb_catalog(objects_dir)
     is_fruit = lambda n: any(w in n for w in _YCB_FRUIT_WORDS)  # noqa: E731
     if objects == "boxes":
