@@ -98,6 +98,34 @@ class PlannerConfig(BaseModel):
         radius, else belongs to no object (:func:`multicup.planner.clustering.absorb_fragments`). Without
         it a cup on such a speck counts as a second object. 0 = off (paper mode); 1 was chosen on
         validation scenes (``docs/objects.md``).
+    seal_check : bool
+        Beyond the paper: check every active cup's rim on the sensed depth (:mod:`multicup.planner.seal`)
+        and switch off the cups that fail; a multi-cup grasp left with fewer than two cups is dropped
+        (:mod:`multicup.planner.expected`). Off in paper mode.
+    rank_expected_objects : bool
+        Beyond the paper: rank multi-cup grasps by the expected number of objects delivered (from the
+        calibrated seal probabilities), near-ties toward the safer grasp, then as before. Off in paper
+        mode (``maxObj`` first).
+    seal_rim_fraction : float
+        Radius of the checked ring as a fraction of the cup radius (the lip's contact line; the cell's
+        suction model uses 0.9).
+    seal_ring_points : int
+        Points on the ring.
+    seal_max_deformation_m : float, metres
+        SuctionNet's ``D_max``: the ring's RMS deformation at which the seal score reaches 0.
+    seal_max_offset_m : float, metres
+        The lip's stroke: a ring point farther than this above or below the cup centre along the axis
+        fails the check (``partial_rim``; the cell's ``reach_m``).
+    seal_max_tilt_deg : float, degrees
+        Largest angle between the ring's fitted plane and the gripper axis (the cell's tilt tolerance).
+    seal_min_score : float in [0, 1]
+        Cups with a lower seal score fail (``weak``); chosen on validation seeds of the cell
+        (``docs/sealing.md``).
+    seal_logit_intercept, seal_logit_slope : float
+        The calibration of the seal score ``s`` to a probability of sealing in the cell,
+        ``1 / (1 + exp(-(a + b s)))``, fitted on validation seeds (``docs/sealing.md``).
+    expected_tie : float, objects
+        Expected-object counts (and the probability of holding anything) are compared rounded to this.
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -133,6 +161,17 @@ class PlannerConfig(BaseModel):
     merge_across_gaps: bool = True
     min_object_footprints: float = Field(1.0, ge=0, le=10)
     leak_cup_radii: float = Field(1.0, ge=0, le=10)
+    seal_check: bool = True
+    rank_expected_objects: bool = True
+    seal_rim_fraction: float = Field(0.9, gt=0, le=1.5)
+    seal_ring_points: int = Field(24, ge=3, le=360)
+    seal_max_deformation_m: float = Field(0.002, gt=0)
+    seal_max_offset_m: float = Field(0.006, gt=0)
+    seal_max_tilt_deg: float = Field(15.0, gt=0, le=90)
+    seal_min_score: float = Field(0.0, ge=0, le=1)
+    seal_logit_intercept: float = 0.0
+    seal_logit_slope: float = Field(4.0, ge=0)
+    expected_tie: float = Field(0.05, gt=0, le=1)
 
     @field_validator("device")
     @classmethod
@@ -148,11 +187,13 @@ class PlannerConfig(BaseModel):
     @classmethod
     def paper(cls, **overrides) -> "PlannerConfig":
         """The paper-faithful configuration: decimal encoding, full gamma circle, the paper's ranking order,
-        no disabled-cup check, no refinement, and the paper's clustering (no boundary cut, no merge
-        across gaps of missing depth, no fragment rule)."""
+        no disabled-cup check, no refinement, the paper's clustering (no boundary cut, no merge across
+        gaps of missing depth, no fragment rule), and the paper's checks and ranking only (no seal check,
+        ``maxObj`` before ``J``)."""
         base = dict(encoding="decimal", disabled_cup_check=False, exploit_symmetry=False, prefer_more_cups=False,
                     refine=False, rank_normal_alignment=False, boundary_threshold=1.0, merge_across_gaps=False,
-                    min_object_footprints=0.0, leak_cup_radii=0.0)
+                    min_object_footprints=0.0, leak_cup_radii=0.0, seal_check=False,
+                    rank_expected_objects=False)
         base.update(overrides)
         return make_config(**base)
 

@@ -219,6 +219,38 @@ class CheckDiagnostics:
 
 
 @dataclass(frozen=True)
+class SealReport:
+    """The per-cup seal check of a grasp (:mod:`multicup.planner.seal`, :mod:`multicup.planner.expected`).
+
+    Attributes
+    ----------
+    scores : tuple of K float in [0, 1], the seal score of each cup the planner had active (NaN for the
+        cups it never activated)
+    reasons : tuple of K str, one of :data:`multicup.planner.seal.SEAL_REASONS` per checked cup,
+        ``disabled`` for the others
+    probabilities : tuple of K float, calibrated probability that each cup seals (0 for a cup that
+        failed the check or was never active)
+    expected_objects : float, ``E``, the expected number of objects held (over the cups left active)
+    p_any : float, the probability that at least one cup left active seals
+    switched_off : tuple of int, the cups the check switched off (indices into the gripper's cups)
+    """
+
+    scores: tuple[float, ...]
+    reasons: tuple[str, ...]
+    probabilities: tuple[float, ...]
+    expected_objects: float
+    p_any: float
+    switched_off: tuple[int, ...] = ()
+
+    def to_dict(self) -> dict:
+        """The ``seal`` object of ``plan.json`` (NaN scores as null)."""
+        return {"scores": [None if x != x else float(x) for x in self.scores], "reasons": list(self.reasons),
+                "probabilities": [float(x) for x in self.probabilities],
+                "expected_objects": float(self.expected_objects), "p_any": float(self.p_any),
+                "switched_off": [int(x) for x in self.switched_off]}
+
+
+@dataclass(frozen=True)
 class Grasp:
     """One planned grasp (world frame, metres).
 
@@ -236,6 +268,7 @@ class Grasp:
     diagnostics : CheckDiagnostics or None, the exact checks' errors of the returned pose (None for an
         unrefined single-cup grasp, which the exact checks do not see)
     refined : bool, the pose is the sub-voxel refinement's (:mod:`multicup.planner.refine`)
+    seal : SealReport or None, the per-cup seal check (None where it did not run, e.g. paper mode)
 
     ``dataclasses.replace(grasp, position=..., rotation=..., cup_centers=...)`` moves a grasp and keeps
     its scores.
@@ -252,6 +285,7 @@ class Grasp:
     terms: ScoreTerms | SingleCupTerms | None = None
     diagnostics: CheckDiagnostics | None = None
     refined: bool = False
+    seal: SealReport | None = None
 
     def __post_init__(self) -> None:
         if self.terms is not None and not isinstance(self.terms, (ScoreTerms, SingleCupTerms)):
@@ -290,7 +324,7 @@ class Grasp:
             "contact_labels": [int(x) for x in self.contact_labels],
             "score": float(self.score),
             "scores": self.scores_dict(),
-        }
+        } | ({"seal": self.seal.to_dict()} if self.seal is not None else {})
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,8 @@ from scipy.ndimage import gaussian_filter
 
 from multicup.errors import InputError
 from multicup.geometry.camera import Intrinsics
-from multicup.geometry.normals import normals_from_depth, tangent_basis
+from multicup.geometry.normals import normals_from_depth
+from multicup.geometry.ring import fit_ring
 
 
 def seal_score_map(
@@ -63,31 +64,14 @@ def seal_score_map(
         sel &= np.asarray(mask, bool)
     vs, us = np.nonzero(sel)
     scores = np.zeros(len(vs))
-    ang = np.linspace(0, 2 * np.pi, n_ring, endpoint=False)
-    ca, sa = np.cos(ang), np.sin(ang)
+
+    def surface_at(vv: np.ndarray, uu: np.ndarray) -> np.ndarray:
+        return cloud[vv, uu]
+
     for c0 in range(0, len(vs), chunk):
         v, u = vs[c0 : c0 + chunk], us[c0 : c0 + chunk]
-        p = cloud[v, u]
-        n = normals[v, u].astype(np.float64)
-        t1, t2 = tangent_basis(n)  # float64, as n
-        ring = p[:, None, :] + cupring(t1, t2, ca, sa, cup_radius)  # (M, R, 3)
-        vu = intrinsics.project(ring)
-        rv, ru = np.rint(vu[..., 0]), np.rint(vu[..., 1])
-        inside = (rv >= 0) & (rv < H) & (ru >= 0) & (ru < W)
-        rv = np.where(inside, rv, 0).astype(np.int64)
-        ru = np.where(inside, ru, 0).astype(np.int64)
-        surf = cloud[rv, ru]
-        ok = inside & np.isfinite(surf[..., 2])
-        h = np.einsum("mrc,mc->mr", surf - p[:, None, :], n)  # displacement along the normal
-        displaced = ring + (h - np.einsum("mrc,mc->mr", ring - p[:, None, :], n))[..., None] * n[:, None, :]
-        mean = np.nanmean(np.where(ok[..., None], displaced, np.nan), axis=1)
-        rel = np.where(ok[..., None], displaced - mean[:, None, :], 0.0)
-        cov = np.einsum("mri,mrj->mij", rel, rel) / np.maximum(ok.sum(axis=1), 1)[:, None, None]
-        w, _ = np.linalg.eigh(cov)
-        deform = np.sqrt(np.maximum(w[:, 0], 0.0))
-        s = np.clip(1.0 - deform / max_deformation, 0.0, 1.0)
-        s[~ok.all(axis=1) | (np.nanmax(np.abs(np.where(ok, h, 0.0)), axis=1) > cup_radius)] = 0.0
-        scores[c0 : c0 + chunk] = s
+        fit = fit_ring(surface_at, intrinsics, cloud[v, u], normals[v, u].astype(np.float64), cup_radius, n_ring)
+        scores[c0 : c0 + chunk] = fit.score(max_deformation, cup_radius)
     img = np.zeros((H, W))
     wgt = np.zeros((H, W))
     img[vs, us] = scores
@@ -99,8 +83,3 @@ def seal_score_map(
     if mask is not None:
         out[~np.asarray(mask, bool)] = 0.0
     return np.clip(out, 0, 1).astype(np.float32)
-
-
-def cupring(t1: np.ndarray, t2: np.ndarray, ca: np.ndarray, sa: np.ndarray, radius: float) -> np.ndarray:
-    """Ring offsets ``radius (cos a t1 + sin a t2)``: (M, 3), (M, 3), (R,), (R,) -> (M, R, 3)."""
-    return radius * (ca[None, :, None] * t1[:, None, :] + sa[None, :, None] * t2[:, None, :])

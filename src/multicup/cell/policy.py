@@ -3,9 +3,14 @@
 One capture (:func:`choose_grasp`): capture depth at home -> affordance (the sources of
 :func:`make_affordance_fns`, tried in turn) -> suppress the regions where recent attempts failed ->
 plan (``single``: the single-cup baseline; ``multi``: the multi-cup planner, then its single-cup
-fallback) -> take the first ranked grasp that passes the cell's pre-checks (reach, collision along the
-approach), trying the pose variants of :mod:`multicup.cell.variants` for a single-cup grasp that
-collides. Frames: world (z up); metres, seconds.
+fallback; ``multi-paper``: the same with the paper's checks and ranking only, no seal check and
+``maxObj`` first) -> take the first ranked grasp that passes the cell's pre-checks (reach, collision
+along the approach), trying the pose variants of :mod:`multicup.cell.variants` for a single-cup grasp
+that collides. A network with the boundary head gives the planner its boundary map as well.
+
+Whatever the planner, the chosen grasp's per-cup seal check (:mod:`multicup.planner.seal`, the
+default settings) goes into the attempt record, so that the cell's outcomes calibrate the seal score
+(:mod:`multicup.cell.calibration`). Frames: world (z up); metres, seconds.
 """
 
 from __future__ import annotations
@@ -17,15 +22,17 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from multicup.affordance.source import AffordanceFn, affordance_fn
+from multicup.affordance.source import AffordanceFn, SourceMaps, maps_fn
 from multicup.cell.oracle import oracle_affordance
 from multicup.cell.variants import single_cup_variants
 from multicup.config import PlannerConfig
 from multicup.geometry.transforms import apply_transform
 from multicup.gripper import GripperSpec
+from multicup.planner.expected import seal_grasps
 from multicup.planner.pipeline import plan
+from multicup.planner.scene import depth_surface
 from multicup.sim.sensor import apply_sensor_model
-from multicup.types import Grasp, Observation
+from multicup.types import Grasp, ObjectMap, Observation
 
 if TYPE_CHECKING:
     from multicup.cell.picking import PickingCell
@@ -36,8 +43,9 @@ def make_affordance_fns(cell: PickingCell, source: str, holder: dict) -> list[Af
 
     ``oracle``: one per tilt limit (``oracle_max_tilt_deg``, then ``oracle_relax_tilts_deg``), reading
     the clean render and segmentation that :func:`choose_grasp` leaves in ``holder``. ``model`` and
-    ``analytic``: one each, from :func:`multicup.affordance.source.affordance_fn` (the analytic one with
-    the empty bin's depth as background, so call this before the bin is filled).
+    ``analytic``: one each, from :func:`multicup.affordance.source.maps_fn` (their functions return
+    :class:`~multicup.affordance.source.SourceMaps`, the network's with its boundary map; the analytic
+    one with the empty bin's depth as background, so call this before the bin is filled).
     """
     if source == "oracle":
         radius = cell.gripper.cup_radius_m
@@ -53,9 +61,9 @@ def make_affordance_fns(cell: PickingCell, source: str, holder: dict) -> list[Af
 
         return [make(t) for t in (cell.config.oracle_max_tilt_deg, *cell.config.oracle_relax_tilts_deg)]
     if source == "model":
-        return [affordance_fn("model")]
+        return [maps_fn("model")]
     background, _ = cell.capture()
-    return [affordance_fn("analytic", background=background)]
+    return [maps_fn("analytic", background=background)]
 
 
 def choose_grasp(cell: PickingCell, planner: str, affordance_fns: AffordanceFn | Sequence[AffordanceFn], holder: dict,
@@ -68,9 +76,10 @@ def choose_grasp(cell: PickingCell, planner: str, affordance_fns: AffordanceFn |
     Parameters
     ----------
     cell : PickingCell, with the gripper at home
-    planner : "single" | "multi"
-    affordance_fns : callable ``(depth, intrinsics, T_world_camera) -> (H, W)``, or a list of them
-        tried in turn until one gives an executable grasp (:func:`make_affordance_fns`)
+    planner : "single" | "multi" | "multi-paper"
+    affordance_fns : callable ``(depth, intrinsics, T_world_camera) -> (H, W)`` or ``-> SourceMaps``
+        (with a boundary map), or a list of them tried in turn until one gives an executable grasp
+        (:func:`make_affordance_fns`)
     holder : dict
         Receives the clean render (``clean``) and segmentation (``seg``) for the oracle.
     sensor : SensorParams or None
@@ -85,8 +94,9 @@ def choose_grasp(cell: PickingCell, planner: str, affordance_fns: AffordanceFn |
     -------
     record : dict
         Timing and candidate counts of this capture (``affordance_time_s``, ``planning_time_s``,
-        ``compute_time_s``, ``candidates``, ``candidates_tried``, ``skipped``, ``objects_in_bin``) and
-        ``_sim0``, the simulated time before the capture.
+        ``compute_time_s``, ``candidates``, ``candidates_tried``, ``skipped``, ``objects_in_bin``),
+        ``_sim0``, the simulated time before the capture, and the chosen grasp's seal check
+        (``planned_seal``: :meth:`multicup.types.SealReport.to_dict`, None without a grasp).
     grasp : Grasp or None
     """
     cfg = cell.config
@@ -100,15 +110,17 @@ def choose_grasp(cell: PickingCell, planner: str, affordance_fns: AffordanceFn |
     obs = Observation(depth, cell.intrinsics, cell.T_world_camera)
     fns = [affordance_fns] if callable(affordance_fns) else list(affordance_fns)
     t_aff = t_plan = 0.0
-    chosen, tried, skipped, n_cand, level = None, 0, {}, 0, 0
+    chosen, tried, skipped, n_cand, level, objects = None, 0, {}, 0, 0, None
     for level, fn in enumerate(fns):  # noqa: B007  (the last level tried is recorded)
         c0 = time.perf_counter()
-        affordance = np.asarray(fn(depth, cell.intrinsics, cell.T_world_camera), dtype=np.float32)
+        maps = fn(depth, cell.intrinsics, cell.T_world_camera)
+        boundary = maps.boundary if isinstance(maps, SourceMaps) else None
+        affordance = np.asarray(maps.affordance if isinstance(maps, SourceMaps) else maps, dtype=np.float32)
         if avoid_world is not None and len(avoid_world):
             affordance = _suppress_near(affordance, obs, np.asarray(avoid_world, np.float64), cfg.retry_exclusion_m,
                                         threshold=cfg.planner.affordance_threshold)
         c1 = time.perf_counter()
-        chosen, n, t, sk = _first_executable(cell, planner, obs, affordance)
+        chosen, n, t, sk, objects = _first_executable(cell, planner, obs, affordance, boundary)
         t_aff += c1 - c0
         t_plan += time.perf_counter() - c1
         n_cand, tried = n_cand + n, tried + t
@@ -120,8 +132,20 @@ def choose_grasp(cell: PickingCell, planner: str, affordance_fns: AffordanceFn |
         "objects_in_bin": len(cell.objects), "affordance_time_s": t_aff, "planning_time_s": t_plan,
         "compute_time_s": t_aff + t_plan, "candidates": n_cand, "candidates_tried": tried, "skipped": skipped,
         "affordance_level": level, "_sim0": sim0,
+        "planned_seal": planned_seal(obs, chosen, objects, cell).to_dict() if chosen is not None else None,
     }
     return record, chosen
+
+
+def planned_seal(obs: Observation, grasp: Grasp, objects: ObjectMap | None, cell: PickingCell):
+    """The seal report of ``grasp`` on ``obs`` (:class:`~multicup.types.SealReport`): the planner's own
+    for a multi-cup grasp where it made one (``multi``: its scores cover the cups it switched off too),
+    else the check under the cell's seal settings with no cup switched off (``multi-paper``, and every
+    single-cup grasp: the cell's pose variants move the gripper after planning)."""
+    if grasp.mode == "multi" and grasp.seal is not None:
+        return grasp.seal
+    cfg = cell.config.planner.model_copy(update={"seal_check": False})
+    return seal_grasps([grasp], depth_surface(obs), objects, cfg, cell.gripper, multi=False)[0].seal
 
 
 def _suppress_near(affordance: np.ndarray, obs: Observation, points_world: np.ndarray, radius_m: float, *,
@@ -146,10 +170,12 @@ def _suppress_near(affordance: np.ndarray, obs: Observation, points_world: np.nd
     return out
 
 
-def _first_executable(cell: PickingCell, planner: str, obs: Observation, affordance: np.ndarray):
-    """Plan and walk the ranking; returns (grasp or None, candidates, tried, skipped counts)."""
+def _first_executable(cell: PickingCell, planner: str, obs: Observation, affordance: np.ndarray,
+                      boundary: np.ndarray | None = None):
+    """Plan and walk the ranking; returns (grasp or None, candidates, tried, skipped counts, the plan's
+    object map)."""
     gripper, cfg = cell.gripper, cell.config
-    candidates, plan_mode = _plan(planner, obs, affordance, gripper, cfg.planner, cell.T_home)
+    candidates, plan_mode, objects = _plan(planner, obs, affordance, gripper, cfg.planner, cell.T_home, boundary)
     chosen, tried, skipped = None, 0, {}
     fallback_done = plan_mode != "multi"
     k = 0
@@ -173,7 +199,7 @@ def _first_executable(cell: PickingCell, planner: str, obs: Observation, afforda
             # the rest of the gripper clear (of a wall, say)
             chosen = next((v for v in single_cup_variants(g, gripper.cups, cfg.approach_tilt_deg)
                            if cell.precheck(v) is None), None)
-    return chosen, len(candidates), tried, skipped
+    return chosen, len(candidates), tried, skipped, objects
 
 
 def plan_single(observation: Observation, affordance: np.ndarray, gripper: GripperSpec, config: PlannerConfig,
@@ -190,10 +216,18 @@ def plan_single(observation: Observation, affordance: np.ndarray, gripper: Gripp
     return ([result.best] if result.best is not None else []) + list(result.alternatives)
 
 
+def planner_config(planner: str, config: PlannerConfig) -> PlannerConfig:
+    """The planner settings of a cell planner: ``multi-paper`` is ``config`` with the paper's checks and
+    ranking (no seal check, no expected-object ranking); the others use ``config`` as it is."""
+    if planner == "multi-paper":
+        return config.model_copy(update={"seal_check": False, "rank_expected_objects": False})
+    return config
+
+
 def _plan(planner: str, obs: Observation, affordance: np.ndarray, gripper: GripperSpec, config: PlannerConfig,
-          T_home: np.ndarray) -> tuple[list[Grasp], str]:
+          T_home: np.ndarray, boundary: np.ndarray | None = None) -> tuple[list[Grasp], str, ObjectMap | None]:
     if planner == "single":
-        return plan_single(obs, affordance, gripper, config, T_home), "single"
-    result = plan(obs, affordance, gripper, config, T_home)
+        return plan_single(obs, affordance, gripper, config, T_home), "single", None
+    result = plan(obs, affordance, gripper, planner_config(planner, config), T_home, boundary=boundary)
     grasps = ([result.best] if result.best is not None else []) + list(result.alternatives)
-    return grasps, result.mode
+    return grasps, result.mode, result.objects

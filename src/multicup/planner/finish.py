@@ -1,5 +1,7 @@
-"""The planner's last step (beyond the paper where refinement is on): refine the collected grasps, re-rank
-a multi-cup pool by its footprint fit, and keep the best grasp and ``max_alternatives`` alternatives.
+"""The planner's last step (beyond the paper where refinement, the seal check or the expected-object
+ranking is on): refine the collected grasps, re-rank a multi-cup pool by its footprint fit, check every
+cup's seal (switching off those that would leak) and rank by the expected objects, and keep the best
+grasp and ``max_alternatives`` alternatives.
 """
 
 from __future__ import annotations
@@ -9,20 +11,26 @@ import numpy as np
 from multicup.config import PlannerConfig
 from multicup.gripper import GripperSpec
 from multicup.planner.checks import SceneSurface
+from multicup.planner.expected import rank_by_expected, seal_grasps
 from multicup.planner.ranking import primary_key
 from multicup.planner.refine import Refined, RefineSettings, refine_grasps
 from multicup.planner.stages import PlanLog
-from multicup.types import Grasp, ScoreTerms
+from multicup.types import Grasp, ObjectMap, ScoreTerms
 
 
 def final_grasps(grasps: list[Grasp], surface: SceneSurface | None, config: PlannerConfig, gripper: GripperSpec,
-                 log: PlanLog, *, multi: bool) -> list[Grasp]:
+                 log: PlanLog, *, multi: bool, objects: ObjectMap | None = None) -> list[Grasp]:
     """The returned grasps, best first: at most ``1 + max_alternatives`` of ``grasps``.
 
     With ``config.refine``, every grasp is refined first (:func:`refine_grasps`; counted as ``refined``
     among the returned number); a multi-cup pool (``multi``) is then re-ranked by
-    :func:`rerank_by_footprint`, a single-cup list keeps its order. ``surface`` may be None only when
-    ``grasps`` is empty.
+    :func:`rerank_by_footprint`, a single-cup list keeps its order. With ``config.seal_check`` or
+    ``config.rank_expected_objects``, every grasp then gets its seal report (failing cups switched off
+    with ``seal_check``; a multi-cup grasp left with one cup is dropped, so the list may come back
+    empty: the caller falls back to a single cup), and with ``rank_expected_objects`` a multi-cup pool
+    is ranked by its expected objects (:mod:`multicup.planner.expected`; counted as ``sealed``, the
+    grasps left). ``surface`` may be None only when ``grasps`` is empty; ``objects`` is the map the
+    grasps' ``contact_labels`` refer to.
     """
     want = 1 + config.max_alternatives
     if config.refine and grasps:
@@ -30,6 +38,12 @@ def final_grasps(grasps: list[Grasp], surface: SceneSurface | None, config: Plan
             refined = refine_grasps(grasps, surface, RefineSettings.from_config(config, gripper))
             log.counts["refined"] = sum(int(r.refined) for r in refined[:want])
             grasps = rerank_by_footprint(refined, config) if multi else [r.grasp for r in refined]
+    if (config.seal_check or config.rank_expected_objects) and grasps:
+        with log.stage("seal_check"):
+            grasps = seal_grasps(grasps, surface, objects, config, gripper, multi=multi)
+            if multi and config.rank_expected_objects:
+                grasps = rank_by_expected(grasps, config.expected_tie)
+        log.counts["sealed" if multi else "sealed_single"] = len(grasps)
     return grasps[:want]
 
 

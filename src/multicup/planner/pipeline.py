@@ -7,7 +7,8 @@
 3. the multi-cup stage: orientations, kernels, 3D convolution, decoding, normal check, ranking and the
    exact checks (:mod:`.multi_cup`, :mod:`.selection`);
 4. where no multi-cup grasp survives, the single-cup fallback (:mod:`.single_cup`);
-5. refinement and the final re-ranking, the best grasp and the alternatives (:mod:`.finish`).
+5. refinement, the per-cup seal check and the final re-ranking, the best grasp and the alternatives
+   (:mod:`.finish`); a multi-cup pool that the seal check empties falls back to step 4.
 """
 
 from __future__ import annotations
@@ -24,7 +25,6 @@ from multicup.errors import ConfigError, InputError
 from multicup.geometry.voxels import voxelize
 from multicup.gripper import GripperSpec, load_gripper
 from multicup.images import validate_affordance
-from multicup.planner.checks import SceneSurface
 from multicup.planner.convolution import check_device
 from multicup.planner.finish import final_grasps
 from multicup.planner.multi_cup import plan_multi
@@ -109,15 +109,14 @@ def plan(
         cloud = affordable_cloud(observation, aff, cfg)
     counts["affordable_points"] = int(cloud.mask.sum())
 
-    def result(mode: str, grasps: list[Grasp], surface: SceneSurface | None, objects: ObjectMap | None) -> Plan:
-        grasps = final_grasps(grasps, surface, cfg, gripper, plog, multi=mode == "multi")
+    def result(mode: str, grasps: list[Grasp], objects: ObjectMap | None) -> Plan:
         counts["returned"] = len(grasps)
         best = grasps[0] if grasps else None
         return Plan(mode if best else "none", best, grasps[1:], counts, plog.timing_ms(), gripper.name,
                     observation.T_world_camera.copy(), objects=objects)
 
     if counts["affordable_points"] == 0:
-        return result("none", [], None, None)
+        return result("none", [], None)
     check_extent(cloud, cfg)  # before any grid is allocated: a one-line error naming the likely cause
 
     multi = not cfg.single_cup_only
@@ -137,7 +136,9 @@ def plan(
         surface = surface_job.result()
         omap = objects.result() if objects is not None else None
     if grasps:
-        return result("multi", grasps, surface, omap)
+        grasps = final_grasps(grasps, surface, cfg, gripper, plog, multi=True, objects=omap)
+        if grasps:  # (none left when the seal check switched every grasp down to one cup)
+            return result("multi", grasps, omap)
     with plog.stage("single_cup"):
         single = plan_single_cup(aff, cloud, surface, current, SingleCupSettings.from_config(cfg, gripper))
-    return result("single", single, surface, omap)
+    return result("single", final_grasps(single, surface, cfg, gripper, plog, multi=False, objects=omap), omap)

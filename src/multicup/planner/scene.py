@@ -141,6 +141,14 @@ def scene_surface(cloud: AffordableCloud, tree: cKDTree | None = None) -> SceneS
                         cloud.intrinsics, cloud.T_world_camera)
 
 
+def depth_surface(observation: Observation) -> SceneSurface:
+    """A :class:`SceneSurface` of the depth image alone (no affordable points, no k-d tree): enough for
+    the checks that read the image, such as the per-cup seal check (:mod:`multicup.planner.seal`)."""
+    empty = np.zeros((0, 3))
+    return SceneSurface(empty, empty, None, np.asarray(observation.depth, np.float64), observation.intrinsics,
+                        np.asarray(observation.T_world_camera, np.float64))
+
+
 @dataclass(frozen=True, eq=False)
 class PlanScene:
     """The inputs of the multi-cup stage (:func:`multicup.planner.multi_cup.plan_multi`).

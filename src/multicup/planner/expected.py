@@ -1,0 +1,124 @@
+"""What the planner does with the per-cup seal check (beyond the paper): switch off the cups that would
+leak, and rank the grasps by the objects they are expected to deliver.
+
+**Switching off** (``PlannerConfig.seal_check``). Every active cup of every collected grasp is checked
+(:func:`multicup.planner.seal.cup_seals`); a cup that fails is switched off. A multi-cup grasp keeps
+its place only while it still meets the multi-cup condition (Algorithm 4: at least two active cups);
+its ``contact_labels``, ``n_objects`` and ``J``'s terms ``J_dist``, ``J_var`` and ``J_orient`` are
+computed again for the cups left (``J_align`` is kept: it is a mean over the active cups and moves
+little). When no multi-cup grasp is left, the planner falls back to the single-cup planner. A
+single-cup grasp gets its seal report but keeps its cup and its place (it is the single-cup planner's
+choice; the cell tries the next one when the seal fails).
+
+**Expected objects** (``PlannerConfig.rank_expected_objects``). With per-cup probabilities ``p_i`` of a
+seal (:meth:`~multicup.planner.seal.SealSettings.probability` of the score; 0 for a cup that failed
+the check), the expected number of objects held is
+
+    E = sum over the grasp's objects o of  1 - prod over its cups i on o of (1 - p_i),
+
+and the probability that the pick holds anything at all is ``P_any = 1 - prod_i (1 - p_i)``. Multi-cup
+grasps are ranked by ``E`` rounded to ``expected_tie`` objects, then by ``P_any`` rounded likewise
+(near-ties go to the safer grasp), then in the order they came (the footprint re-ranking: ``maxObj``,
+refinement, ``J``). A risky grasp on two objects therefore loses to a sure one on one object unless it
+is expected to deliver more; a grasp never wins on its object count alone.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from multicup.config import PlannerConfig
+from multicup.gripper import GripperSpec
+from multicup.planner.checks import SceneSurface
+from multicup.planner.ranking import score
+from multicup.planner.seal import SealSettings, cup_seals
+from multicup.types import Grasp, ObjectMap, ScoreTerms, SealReport
+
+
+def expected_objects(labels: np.ndarray, probabilities: np.ndarray) -> tuple[float, float]:
+    """``(E, P_any)`` of one grasp from its active cups' object labels (M,) and seal probabilities (M,).
+
+    Cups with label -1 belong to no object and add nothing to ``E`` (but do to ``P_any``).
+
+    >>> expected_objects(np.array([0, 1]), np.array([0.5, 0.5]))
+    (1.0, 0.75)
+    >>> expected_objects(np.array([0, 0]), np.array([0.9, 0.9]))
+    (0.99, 0.99)
+    """
+    labels = np.asarray(labels)
+    q = 1.0 - np.asarray(probabilities, np.float64)
+    E = sum(1.0 - float(np.prod(q[labels == o])) for o in np.unique(labels[labels >= 0]))
+    return round(E, 12), round(1.0 - float(np.prod(q)), 12)
+
+
+def seal_grasps(grasps: list[Grasp], surface: SceneSurface, objects: ObjectMap | None, config: PlannerConfig,
+                gripper: GripperSpec, *, multi: bool) -> list[Grasp]:
+    """The grasps with their seal reports, failing cups switched off (``config.seal_check``, multi-cup
+    grasps only), in the same order; multi-cup grasps left with fewer than two active cups are dropped.
+
+    Parameters
+    ----------
+    grasps : list of Grasp, in rank order
+    surface : SceneSurface
+    objects : ObjectMap or None, the map ``contact_labels`` refer to (its labels enable the
+        ``several_objects`` test)
+    config : PlannerConfig ; gripper : GripperSpec
+    multi : bool, the grasps are the multi-cup planner's
+    """
+    settings = SealSettings.from_config(config, gripper)
+    label_image = objects.labels if objects is not None else None
+    scale = float(gripper.cup_distances.max()) if gripper.n_cups > 1 else 1.0
+    out = []
+    for g in grasps:
+        act = np.flatnonzero(g.active_cups)
+        labels = np.asarray(g.contact_labels, np.int64) if len(g.contact_labels) == len(act) else np.full(len(act), -1)
+        seals = cup_seals(surface, g.cup_centers[act], np.repeat(g.axis[None], len(act), axis=0), settings,
+                          contact_labels=labels, label_image=label_image)
+        prob = np.where(seals.passed, settings.probability(seals.scores), 0.0)
+        keep = seals.passed if (config.seal_check and multi) else np.ones(len(act), bool)
+        if multi and keep.sum() < 2:
+            continue
+        K = len(g.active_cups)
+        scores_k = np.full(K, np.nan)
+        scores_k[act] = seals.scores
+        reasons_k = ["disabled"] * K
+        prob_k = np.zeros(K)
+        for j, k in enumerate(act):
+            reasons_k[k] = seals.reasons[j]
+            prob_k[k] = prob[j]
+        E, p_any = expected_objects(labels[keep], prob[keep])
+        off = tuple(int(k) for k in act[~keep])
+        report = SealReport(tuple(float(x) for x in scores_k), tuple(reasons_k), tuple(float(x) for x in prob_k),
+                            E, p_any, off)
+        if off:
+            g = _switch_off(g, act[~keep], labels[keep], objects, scale)
+        out.append(dataclasses.replace(g, seal=report))
+    return out
+
+
+def rank_by_expected(grasps: list[Grasp], tie: float) -> list[Grasp]:
+    """Multi-cup grasps (each with a seal report) ordered by ``E`` rounded to ``tie`` objects, then
+    ``P_any`` rounded to ``tie``, both descending, then their given order (a stable sort)."""
+    def key(i: int) -> tuple[float, float, int]:
+        s = grasps[i].seal
+        return (-round(s.expected_objects / tie), -round(s.p_any / tie), i)
+
+    return [grasps[i] for i in sorted(range(len(grasps)), key=key)]
+
+
+def _switch_off(g: Grasp, cups: np.ndarray, kept_labels: np.ndarray, objects: ObjectMap | None, scale: float) -> Grasp:
+    """``g`` with ``cups`` switched off: labels, ``n_objects`` and ``J``'s terms of the cups left."""
+    active = g.active_cups.copy()
+    active[cups] = False
+    n_obj = int(len(np.unique(kept_labels[kept_labels >= 0])))
+    new = dataclasses.replace(g, active_cups=active, contact_labels=tuple(int(x) for x in kept_labels), n_objects=n_obj)
+    if objects is None or objects.n_objects == 0 or not isinstance(g.terms, ScoreTerms):
+        return new
+    lab = np.full(len(active), -1, np.int64)
+    lab[active] = kept_labels
+    s = score(lab[None], active[None], g.cup_centers[None], objects.centres, objects.axes, scale)
+    align = g.terms.J_align
+    terms = ScoreTerms(float(s.J_dist[0]), float(s.J_var[0]), float(s.J_orient[0]), align)
+    return dataclasses.replace(new, terms=terms, score=float(s.J[0]) + (align or 0.0), n_objects=int(s.max_obj[0]))
