@@ -107,23 +107,26 @@ class PlannerConfig(BaseModel):
         calibrated seal probabilities), near-ties toward the safer grasp, then as before. Off in paper
         mode (``maxObj`` first).
     seal_rim_fraction : float
-        Radius of the checked ring as a fraction of the cup radius (the lip's contact line; the cell's
-        suction model uses 0.9).
+        Radius of the checked ring as a fraction of the cup radius (the lip's contact line; chosen on
+        validation seeds of the cell among 0.9-1.25).
     seal_ring_points : int
         Points on the ring.
     seal_max_deformation_m : float, metres
         SuctionNet's ``D_max``: the ring's RMS deformation at which the seal score reaches 0.
     seal_max_offset_m : float, metres
         The lip's stroke: a ring point farther than this above or below the cup centre along the axis
-        fails the check (``partial_rim``; the cell's ``reach_m``).
+        fails the check (``partial_rim``). Chosen on validation seeds of the cell (``docs/sealing.md``).
     seal_max_tilt_deg : float, degrees
-        Largest angle between the ring's fitted plane and the gripper axis (the cell's tilt tolerance).
+        Largest angle between the ring's fitted plane and the gripper axis (``tilted``). Chosen on
+        validation seeds of the cell: 7.5 deg on the sensed depth, where the cell's suction model allows
+        15 deg on the true surface (``docs/sealing.md``).
     seal_min_score : float in [0, 1]
         Cups with a lower seal score fail (``weak``); chosen on validation seeds of the cell
         (``docs/sealing.md``).
-    seal_logit_intercept, seal_logit_slope : float
-        The calibration of the seal score ``s`` to a probability of sealing in the cell,
-        ``1 / (1 + exp(-(a + b s)))``, fitted on validation seeds (``docs/sealing.md``).
+    seal_logit_intercept, seal_logit_slope, seal_logit_tilt : float
+        The calibration of a passing cup's seal score ``s`` and rim tilt ``t`` (degrees) to a probability
+        of sealing in the cell, ``1 / (1 + exp(-(a + b s + c t)))``, fitted on validation seeds
+        (``docs/sealing.md``).
     expected_tie : float, objects
         Expected-object counts (and the probability of holding anything) are compared rounded to this.
     """
@@ -166,11 +169,12 @@ class PlannerConfig(BaseModel):
     seal_rim_fraction: float = Field(0.9, gt=0, le=1.5)
     seal_ring_points: int = Field(24, ge=3, le=360)
     seal_max_deformation_m: float = Field(0.002, gt=0)
-    seal_max_offset_m: float = Field(0.006, gt=0)
-    seal_max_tilt_deg: float = Field(15.0, gt=0, le=90)
+    seal_max_offset_m: float = Field(0.008, gt=0)
+    seal_max_tilt_deg: float = Field(7.5, gt=0, le=90)
     seal_min_score: float = Field(0.0, ge=0, le=1)
-    seal_logit_intercept: float = 0.0
-    seal_logit_slope: float = Field(4.0, ge=0)
+    seal_logit_intercept: float = 4.3476
+    seal_logit_slope: float = Field(0.0, ge=0)
+    seal_logit_tilt: float = Field(-0.3116, le=0)
     expected_tie: float = Field(0.05, gt=0, le=1)
 
     @field_validator("device")

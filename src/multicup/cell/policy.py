@@ -31,6 +31,7 @@ from multicup.gripper import GripperSpec
 from multicup.planner.expected import seal_grasps
 from multicup.planner.pipeline import plan
 from multicup.planner.scene import depth_surface
+from multicup.planner.seal import measure_cups
 from multicup.sim.sensor import apply_sensor_model
 from multicup.types import Grasp, ObjectMap, Observation
 
@@ -133,6 +134,7 @@ def choose_grasp(cell: PickingCell, planner: str, affordance_fns: AffordanceFn |
         "compute_time_s": t_aff + t_plan, "candidates": n_cand, "candidates_tried": tried, "skipped": skipped,
         "affordance_level": level, "_sim0": sim0,
         "planned_seal": planned_seal(obs, chosen, objects, cell).to_dict() if chosen is not None else None,
+        "seal_probe": seal_probe(obs, chosen, objects, cell) if chosen is not None else None,
     }
     return record, chosen
 
@@ -146,6 +148,31 @@ def planned_seal(obs: Observation, grasp: Grasp, objects: ObjectMap | None, cell
         return grasp.seal
     cfg = cell.config.planner.model_copy(update={"seal_check": False})
     return seal_grasps([grasp], depth_surface(obs), objects, cfg, cell.gripper, multi=False)[0].seal
+
+
+#: Ring radii (fractions of the cup radius) at which :func:`seal_probe` measures the executed cups.
+PROBE_RIM_FRACTIONS = (0.9, 1.0, 1.1, 1.25)
+
+
+def seal_probe(obs: Observation, grasp: Grasp, objects: ObjectMap | None, cell: PickingCell) -> dict:
+    """The raw ring measurements (:class:`multicup.planner.seal.CupMeasures`) of ``grasp``'s active cups at
+    the ring radii :data:`PROBE_RIM_FRACTIONS`, so that the seal check's tolerances can be chosen offline
+    on validation runs (:mod:`multicup.cell.calibration`): ``{fraction: {"score", "complete",
+    "other_object", "max_offset_m", "tilt_deg"}}``, each a list over the active cups in cup order."""
+    act = np.flatnonzero(grasp.active_cups)
+    labels = np.asarray(grasp.contact_labels, np.int64) if len(grasp.contact_labels) == len(act) else np.full(len(act), -1)
+    cfg, surface = cell.config.planner, depth_surface(obs)
+    axes = np.repeat(grasp.axis[None], len(act), axis=0)
+    out = {}
+    for f in PROBE_RIM_FRACTIONS:
+        m = measure_cups(surface, grasp.cup_centers[act], axes, f * cell.gripper.cup_radius_m, cfg.seal_ring_points,
+                         cfg.seal_max_deformation_m, contact_labels=labels,
+                         label_image=objects.labels if objects is not None else None)
+        out[f"{f:g}"] = {"score": [round(float(x), 4) for x in m.scores], "complete": [bool(x) for x in m.complete],
+                         "other_object": [bool(x) for x in m.other_object],
+                         "max_offset_m": [round(float(x), 5) for x in m.max_offset_m],
+                         "tilt_deg": [round(float(x), 2) for x in m.tilt_deg]}
+    return out
 
 
 def _suppress_near(affordance: np.ndarray, obs: Observation, points_world: np.ndarray, radius_m: float, *,

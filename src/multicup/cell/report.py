@@ -58,7 +58,11 @@ _SET_TITLE = {"boxes": "Boxes", "fruits": "Fruits", "daily": "Daily necessities"
 #: The object sets in report order; ``packed-boxes`` is not in the paper ("–" in its columns).
 _SETS = ("boxes", "fruits", "daily", "packed-boxes")
 _NO_PAPER = "–"
-_METHOD = {"single": "Single-object grasping", "multi": "Multiple-object grasping"}
+_METHOD = {"single": "Single-object grasping", "multi": "Multiple-object grasping",
+           "multi-paper": "Multiple-object, paper ranking"}
+#: The planners in report order; the paper's multi-object row stands beside both multi-cup rows.
+_PLANNERS = ("single", "multi", "multi-paper")
+_PAPER_ROW = {"single": "single", "multi": "multi", "multi-paper": "multi"}
 
 
 def append_jsonl(path: str | Path, record: dict) -> None:
@@ -232,12 +236,32 @@ def summarise(trials: list[dict], attempts: list[dict]) -> dict[tuple[str, str],
             "modes": dict(Counter(a["mode"] for a in executed)),
             "objects_per_pick": dict(Counter(int(a["objects_picked"]) for a in succ_recs)),
             "planned_multi_object": sum(int(a.get("planned_objects", 1)) >= 2 for a in executed),
+            **_promised(executed),
             "no_grasp": sum(t.get("no_grasp", 0) for t in ts),
             "returned": sum(t.get("returned", 0) for t in ts),
             "stuck_waves": sum(t.get("stuck_waves", 0) for t in ts),
             "stop_reasons": dict(Counter(t["stop_reason"] for t in ts)),
         }
     return out
+
+
+def _promised(executed: list[dict]) -> dict[str, Any]:
+    """What the plans promised against what the cell delivered, over executed attempts: the multi-object
+    conversion (planned for >= 2 objects -> delivered >= 2), the multi-cup grasps' success, and the mean
+    expected (the planner's seal check, ``planned_seal``) and delivered objects per attempt."""
+    planned2 = [a for a in executed if int(a.get("planned_objects", 1)) >= 2]
+    multi = [a for a in executed if a.get("mode") == "multi"]
+    with_e = [a for a in executed if a.get("planned_seal")]
+    return {
+        "converted_multi_object": sum(int(a["objects_picked"]) >= 2 for a in planned2),
+        "multi_mode_attempts": len(multi),
+        "multi_mode_successes": sum(bool(a["success"]) for a in multi),
+        "expected_per_attempt": (sum(float(a["planned_seal"]["expected_objects"]) for a in with_e) / len(with_e)
+                                 if with_e else math.nan),
+        "delivered_per_executed": (sum(int(a["objects_picked"]) for a in executed) / len(executed)
+                                   if executed else math.nan),
+        "attempts_with_expected": len(with_e),
+    }
 
 
 def _fmt(ms: tuple[float, float], digits: int = 0, pct: bool = False) -> str:
@@ -278,9 +302,9 @@ def write_report(out_dir: str | Path, title_note: str = "") -> Path:
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for objects in _SETS:
-        for planner in ("single", "multi"):
+        for planner in _PLANNERS:
             st = stats.get((objects, planner))
-            pa = PAPER_TABLE2.get((objects, planner))
+            pa = PAPER_TABLE2.get((objects, _PAPER_ROW[planner]))
             paper = f"{pa[0]} | {pa[1]} | {100 * pa[2]:.0f}% | {pa[3]}" if pa else " | ".join([_NO_PAPER] * 4)
             if st is None:
                 continue
@@ -293,14 +317,35 @@ def write_report(out_dir: str | Path, title_note: str = "") -> Path:
     pairs = [(o, stats[(o, "single")], stats[(o, "multi")]) for o in _SETS
              if stats.get((o, "single")) and stats.get((o, "multi"))]
     L += ["", "## Multi / single PPH ratio", "",
-          "| Object set | PPH single | PPH multi | Ratio (pooled) | Ratio (mean of per-trial ratios) | Paper ratio |",
-          "| --- | --- | --- | --- | --- | --- |"]
+          "| Object set | PPH single | PPH multi | Ratio (pooled) | Ratio (mean of per-trial ratios) "
+          "| PPH multi, paper ranking | Its ratio (pooled) | Paper ratio |",
+          "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for objects, a, b in pairs:
         paired = _paired_ratios(trials, objects, with_compute=False)
         pr = (f"{PAPER_TABLE2[(objects, 'multi')][3] / PAPER_TABLE2[(objects, 'single')][3]:.2f}"
               if objects in PAPER_COUNTS else _NO_PAPER)
+        c = stats.get((objects, "multi-paper"))
+        theirs = f"{c['pph_motion']:.0f} | {c['pph_motion'] / a['pph_motion']:.2f}" if c else "- | -"
         L.append(f"| {_SET_TITLE[objects]} | {a['pph_motion']:.0f} | {b['pph_motion']:.0f} | "
-                 f"{b['pph_motion'] / a['pph_motion']:.2f} | {_fmt(_mean_sd(paired), 2)} | {pr} |")
+                 f"{b['pph_motion'] / a['pph_motion']:.2f} | {_fmt(_mean_sd(paired), 2)} | {theirs} | {pr} |")
+    L += ["", "## Promised and delivered", "",
+          "Over executed attempts. Conversion: attempts planned for >= 2 objects that delivered >= 2. "
+          "Multi-cup success: attempts that executed a multi-cup grasp and delivered at least one object. "
+          "Expected objects: the planner's seal check of the executed grasp (`planned_seal`, the calibrated "
+          "per-cup seal probabilities; computed for every planner, so the single-cup row has it too).", "",
+          "| Object set | Method | Planned >= 2 -> delivered >= 2 | Conversion | Multi-cup success "
+          "| Expected objects / attempt | Delivered / attempt |",
+          "| --- | --- | --- | --- | --- | --- | --- |"]
+    for objects in _SETS:
+        for planner in _PLANNERS:
+            st = stats.get((objects, planner))
+            if st is None:
+                continue
+            n2, c2 = st["planned_multi_object"], st["converted_multi_object"]
+            nm, sm = st["multi_mode_attempts"], st["multi_mode_successes"]
+            L.append(f"| {_SET_TITLE[objects]} | {planner} | {c2} of {n2} | {_pct(c2, n2)} | "
+                     f"{sm} of {nm} ({_pct(sm, nm)}) | {_num(st['expected_per_attempt'])} | "
+                     f"{_num(st['delivered_per_executed'])} |")
     L += ["", "## Where the ratio comes from", "",
           "PPH = 3600 x (objects delivered / attempt) / (seconds / attempt), so the ratio is the product of "
           "the two columns marked x; the paper's values follow from its Table 2 (it cleared every set: "
@@ -380,6 +425,14 @@ def write_timing(out_dir: str | Path, stats: dict | None = None, trials: list[di
     path = out / "timing.md"
     atomic_write_text(path, "\n".join(L))
     return path
+
+
+def _pct(k: int, n: int) -> str:
+    return f"{100 * k / n:.0f}%" if n else "-"
+
+
+def _num(x: float) -> str:
+    return "-" if math.isnan(x) else f"{x:.2f}"
 
 
 def _split_cells(d: dict[str, Any]) -> str:

@@ -1,4 +1,4 @@
-"""``multicup simulate``: picking trials in the simulated cell (paper Table 2) for both planners.
+"""``multicup simulate``: picking trials in the simulated cell (paper Table 2) for each planner.
 
 Every attempt is appended to ``DIR/attempts.jsonl`` as it ends and every finished trial to
 ``DIR/trials.jsonl``; running the same command again resumes (unfinished trials start over).
@@ -13,6 +13,7 @@ import logging
 import time
 from pathlib import Path
 
+from multicup.cell.config import PLANNERS
 from multicup.errors import ConfigError, InputError
 
 log = logging.getLogger(__name__)
@@ -25,8 +26,10 @@ def register(sub) -> None:
     p.add_argument("--objects", nargs="+", default=["boxes"], choices=["boxes", "fruits", "daily", "packed-boxes"],
                    help="object sets (default: boxes); packed-boxes: bins of boxes placed flush, refilled "
                         "when empty (not in the paper)")
-    p.add_argument("--planner", nargs="+", default=["single", "multi"], choices=["single", "multi"],
-                   help="planners (default: single multi)")
+    p.add_argument("--planner", nargs="+", default=list(PLANNERS), choices=list(PLANNERS),
+                   help="planners (default: all three): single, the single-cup baseline; multi, the multi-cup "
+                        "planner (seal check, expected-object ranking); multi-paper, the same with the paper's "
+                        "checks and ranking only")
     p.add_argument("--gripper", default="two-cup", help="bundled gripper (two-cup, two-cup-wide, four-cup) or YAML file (default: two-cup)")
     p.add_argument("--count", type=int, default=None, help="objects per trial (default: 50 / 50 / 51 / 50)")
     p.add_argument("--trials", type=int, default=1, help="trials per object set and planner (default: 1)")
@@ -122,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
     def on_trial(summary: dict) -> None:
         progress.advance(task)
         console.print(
-            f"{summary['objects']:>6} {summary['planner']:>6} trial {summary['trial']}: {summary['picked']}/"
+            f"{summary['objects']:>12} {summary['planner']:>11} trial {summary['trial']}: {summary['picked']}/"
             f"{summary['count']} picked in {summary['attempts']} attempts ({summary['successes']} ok), "
             f"{summary['stop_reason']}, sim {summary['sim_time_s']:.0f} s, wall {summary['wall_time_s']:.0f} s",
             highlight=False)

@@ -11,8 +11,8 @@ single-cup grasp gets its seal report but keeps its cup and its place (it is the
 choice; the cell tries the next one when the seal fails).
 
 **Expected objects** (``PlannerConfig.rank_expected_objects``). With per-cup probabilities ``p_i`` of a
-seal (:meth:`~multicup.planner.seal.SealSettings.probability` of the score; 0 for a cup that failed
-the check), the expected number of objects held is
+seal (:meth:`~multicup.planner.seal.SealSettings.probability` of the score and the rim's tilt; 0 for a
+cup that failed the check), the expected number of objects held is
 
     E = sum over the grasp's objects o of  1 - prod over its cups i on o of (1 - p_i),
 
@@ -76,7 +76,7 @@ def seal_grasps(grasps: list[Grasp], surface: SceneSurface, objects: ObjectMap |
         labels = np.asarray(g.contact_labels, np.int64) if len(g.contact_labels) == len(act) else np.full(len(act), -1)
         seals = cup_seals(surface, g.cup_centers[act], np.repeat(g.axis[None], len(act), axis=0), settings,
                           contact_labels=labels, label_image=label_image)
-        prob = np.where(seals.passed, settings.probability(seals.scores), 0.0)
+        prob = np.where(seals.passed, settings.probability(seals.scores, seals.tilt_deg), 0.0)
         keep = seals.passed if (config.seal_check and multi) else np.ones(len(act), bool)
         if multi and keep.sum() < 2:
             continue

@@ -23,10 +23,10 @@ model (:func:`multicup.geometry.ring.fit_ring`, SuctionNet's ring):
      deformation of the ring) is below ``min_score``;
    - else ``sealed``.
 
-The gates' defaults are the simulated cell's suction model (a 6 mm lip stroke, a 15 deg tilt
-tolerance); ``min_score`` and the calibration of the score to a probability
-(:meth:`SealSettings.probability`) come from the cell's outcomes on validation seeds
-(``docs/sealing.md``). What the planner does with the result: :mod:`multicup.planner.expected`.
+The gates, ``min_score`` and the calibration of the score and the tilt to a probability
+(:meth:`SealSettings.probability`) were chosen on the cell's outcomes on validation seeds
+(``docs/sealing.md``, :mod:`multicup.cell.calibration`): the sensed tilt of the rim plane is what
+separates the cups that seal from those that leak, the SuctionNet score on noisy depth hardly at all. What the planner does with the result: :mod:`multicup.planner.expected`.
 Frames: the grasp and its cups in the world frame, the depth image in the camera frame; metres.
 """
 
@@ -57,7 +57,8 @@ class SealSettings:
     max_offset_m : float, metres, the lip's stroke
     max_tilt_deg : float, degrees
     min_score : float in [0, 1]
-    logit_intercept, logit_slope : float, the calibration ``p = 1 / (1 + exp(-(a + b s)))``
+    logit_intercept, logit_slope, logit_tilt : float, the calibration
+        ``p = 1 / (1 + exp(-(a + b s + c tilt_deg)))``
     """
 
     rim_radius_m: float
@@ -68,18 +69,22 @@ class SealSettings:
     min_score: float
     logit_intercept: float
     logit_slope: float
+    logit_tilt: float
 
     @classmethod
     def from_config(cls, config: PlannerConfig, gripper: GripperSpec) -> "SealSettings":
         """The settings of ``config`` for ``gripper``'s cups."""
         return cls(config.seal_rim_fraction * gripper.cup_radius_m, config.seal_ring_points,
                    config.seal_max_deformation_m, config.seal_max_offset_m, config.seal_max_tilt_deg,
-                   config.seal_min_score, config.seal_logit_intercept, config.seal_logit_slope)
+                   config.seal_min_score, config.seal_logit_intercept, config.seal_logit_slope,
+                   config.seal_logit_tilt)
 
-    def probability(self, score: np.ndarray) -> np.ndarray:
-        """Calibrated probability that a cup with seal score ``score`` (any shape, in [0, 1]) seals in
-        the cell: the logistic curve fitted on validation seeds (``docs/sealing.md``)."""
-        z = self.logit_intercept + self.logit_slope * np.asarray(score, np.float64)
+    def probability(self, score: np.ndarray, tilt_deg: np.ndarray) -> np.ndarray:
+        """Calibrated probability that a cup that passed the check seals in the cell, from its seal score
+        ``score`` (in [0, 1]) and the tilt of its rim plane ``tilt_deg`` (degrees; equal shapes): the
+        logistic curve fitted on validation seeds (``docs/sealing.md``)."""
+        z = (self.logit_intercept + self.logit_slope * np.asarray(score, np.float64)
+             + self.logit_tilt * np.asarray(tilt_deg, np.float64))
         return 1.0 / (1.0 + np.exp(-z))
 
 
@@ -105,6 +110,78 @@ class CupSeals:
         return np.array([r == "sealed" for r in self.reasons], bool)
 
 
+@dataclass(frozen=True)
+class CupMeasures:
+    """What the ring of M cups reads on the sensed surface, before any tolerance is applied.
+
+    Attributes
+    ----------
+    scores : (M,) float64 in [0, 1], SuctionNet's seal score (0 where a ring point has no surface)
+    complete : (M,) bool, every ring point has a surface
+    other_object : (M,) bool, a ring pixel is labelled with another object than the cup's contact
+    max_offset_m : (M,) float64, metres, the largest ring-point offset from the centre along the axis
+    tilt_deg : (M,) float64, degrees, angle between the ring's fitted plane and the gripper axis
+    """
+
+    scores: np.ndarray
+    complete: np.ndarray
+    other_object: np.ndarray
+    max_offset_m: np.ndarray
+    tilt_deg: np.ndarray
+
+
+def measure_cups(surface: SceneSurface, centres: np.ndarray, axes: np.ndarray, rim_radius_m: float, ring_points: int,
+                 max_deformation_m: float, *, contact_labels: np.ndarray | None = None,
+                 label_image: np.ndarray | None = None) -> CupMeasures:
+    """Steps 1-2 of the module docstring for M cups: (M, 3) world centres and unit axes; see
+    :func:`cup_seals` for the keyword arguments."""
+    centres = np.asarray(centres, np.float64).reshape(-1, 3)
+    axes = np.asarray(axes, np.float64).reshape(-1, 3)
+    M = len(centres)
+    if M == 0:
+        z = np.zeros(0)
+        return CupMeasures(z, z.astype(bool), z.astype(bool), z, z)
+    T = surface.T_camera_world
+    c_cam = centres @ T[:3, :3].T + T[:3, 3]
+    a_cam = axes @ T[:3, :3].T
+    H, W = surface.image_shape
+    vu = surface.intrinsics.project(c_cam)
+    v = np.rint(np.nan_to_num(vu[:, 0], nan=-1.0))
+    u = np.rint(np.nan_to_num(vu[:, 1], nan=-1.0))
+    inside = (v >= 0) & (v < H) & (u >= 0) & (u < W)
+    at = surface.camera_points(np.where(inside, v, 0).astype(np.int64), np.where(inside, u, 0).astype(np.int64))
+    on = inside & np.isfinite(at[:, 2])
+    p = np.where(on[:, None], at, c_cam)
+    fit = fit_ring(surface.camera_points, surface.intrinsics, p, a_cam, rim_radius_m, ring_points)
+    cos = np.clip(np.einsum("mc,mc->m", fit.plane_normals, a_cam), -1.0, 1.0)
+    other = np.zeros(M, bool)
+    if contact_labels is not None and label_image is not None:
+        ring_lab = np.asarray(label_image)[fit.pixels[..., 0], fit.pixels[..., 1]]
+        own = np.asarray(contact_labels).reshape(M, 1)
+        other = ((ring_lab >= 0) & (ring_lab != own) & fit.has_surface & (own >= 0)).any(axis=1)
+    return CupMeasures(fit.score(max_deformation_m, np.inf), fit.complete, other, fit.max_offset,
+                       np.degrees(np.arccos(cos)))
+
+
+def judge(measures: CupMeasures, settings: SealSettings) -> tuple[str, ...]:
+    """Step 3 of the module docstring: the reason of each cup, one of :data:`SEAL_REASONS`."""
+    reasons = []
+    for m in range(len(measures.scores)):
+        if not measures.complete[m]:
+            reasons.append("no_surface")
+        elif measures.other_object[m]:
+            reasons.append("several_objects")
+        elif measures.max_offset_m[m] > settings.max_offset_m:
+            reasons.append("partial_rim")
+        elif not measures.tilt_deg[m] <= settings.max_tilt_deg:
+            reasons.append("tilted")
+        elif measures.scores[m] < settings.min_score:
+            reasons.append("weak")
+        else:
+            reasons.append("sealed")
+    return tuple(reasons)
+
+
 def cup_seals(surface: SceneSurface, centres: np.ndarray, axes: np.ndarray, settings: SealSettings, *,
               contact_labels: np.ndarray | None = None, label_image: np.ndarray | None = None) -> CupSeals:
     """The seal check of cups (see the module docstring).
@@ -123,43 +200,6 @@ def cup_seals(surface: SceneSurface, centres: np.ndarray, axes: np.ndarray, sett
     -------
     CupSeals
     """
-    centres = np.asarray(centres, np.float64).reshape(-1, 3)
-    axes = np.asarray(axes, np.float64).reshape(-1, 3)
-    M = len(centres)
-    if M == 0:
-        return CupSeals(np.zeros(0), (), np.zeros(0))
-    T = surface.T_camera_world
-    c_cam = centres @ T[:3, :3].T + T[:3, 3]
-    a_cam = axes @ T[:3, :3].T
-    H, W = surface.image_shape
-    vu = surface.intrinsics.project(c_cam)
-    v = np.rint(np.nan_to_num(vu[:, 0], nan=-1.0))
-    u = np.rint(np.nan_to_num(vu[:, 1], nan=-1.0))
-    inside = (v >= 0) & (v < H) & (u >= 0) & (u < W)
-    at = surface.camera_points(np.where(inside, v, 0).astype(np.int64), np.where(inside, u, 0).astype(np.int64))
-    on = inside & np.isfinite(at[:, 2])
-    p = np.where(on[:, None], at, c_cam)
-    fit = fit_ring(surface.camera_points, surface.intrinsics, p, a_cam, settings.rim_radius_m, settings.ring_points)
-    scores = fit.score(settings.max_deformation_m, np.inf)
-    cos = np.clip(np.einsum("mc,mc->m", fit.plane_normals, a_cam), -1.0, 1.0)
-    tilt = np.degrees(np.arccos(cos))
-    other = np.zeros(M, bool)
-    if contact_labels is not None and label_image is not None:
-        ring_lab = np.asarray(label_image)[fit.pixels[..., 0], fit.pixels[..., 1]]
-        own = np.asarray(contact_labels).reshape(M, 1)
-        other = ((ring_lab >= 0) & (ring_lab != own) & fit.has_surface & (own >= 0)).any(axis=1)
-    reasons = []
-    for m in range(M):
-        if not fit.complete[m]:
-            reasons.append("no_surface")
-        elif other[m]:
-            reasons.append("several_objects")
-        elif fit.max_offset[m] > settings.max_offset_m:
-            reasons.append("partial_rim")
-        elif not tilt[m] <= settings.max_tilt_deg:
-            reasons.append("tilted")
-        elif scores[m] < settings.min_score:
-            reasons.append("weak")
-        else:
-            reasons.append("sealed")
-    return CupSeals(scores, tuple(reasons), tilt)
+    m = measure_cups(surface, centres, axes, settings.rim_radius_m, settings.ring_points, settings.max_deformation_m,
+                     contact_labels=contact_labels, label_image=label_image)
+    return CupSeals(m.scores, judge(m, settings), m.tilt_deg)

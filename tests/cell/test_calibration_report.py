@@ -1,0 +1,133 @@
+"""The report's promised-vs-delivered columns and the seal calibration, on hand-made records."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from multicup.cell.calibration import (
+    ProbedCups,
+    calibrate,
+    cup_outcomes,
+    fit_logistic,
+    fit_seal_probability,
+    gate_pass,
+    min_score,
+    probed_cups,
+    read_calibration_data,
+    sweep_gates,
+    write_calibration,
+)
+from multicup.config import PlannerConfig
+from multicup.cell.report import summarise, write_report
+
+
+def _attempt(planner: str, attempt: int, planned: int, picked: int, *, mode: str = "multi", E: float = 1.5,
+             sealed=(True, True), score=(0.8, 0.8), tilt=(1.0, 1.0)) -> dict:
+    return {"objects": "boxes", "planner": planner, "trial": 0, "seed": 0, "attempt": attempt, "executed": True,
+            "success": picked > 0, "objects_picked": picked, "active_cups": [True, True], "sealed_cups": list(sealed),
+            "seal_reasons": ["sealed" if s else "tilted" for s in sealed], "mode": mode, "planned_objects": planned,
+            "failure": None if picked else "no_seal", "sim_time_s": 6.0, "compute_time_s": 0.3,
+            "planned_seal": {"scores": list(score), "reasons": ["sealed", "sealed"], "probabilities": [0.9, 0.9],
+                             "expected_objects": E, "p_any": 0.99, "switched_off": []},
+            "seal_probe": {f: {"score": list(score), "complete": [True, True], "other_object": [False, False],
+                               "max_offset_m": [0.001, 0.001], "tilt_deg": list(tilt)} for f in ("0.9", "1")}}
+
+
+def _trial(planner: str, attempts: list[dict]) -> dict:
+    picked = sum(a["objects_picked"] for a in attempts)
+    return {"objects": "boxes", "planner": planner, "trial": 0, "seed": 0, "count": picked, "picked": picked,
+            "attempts": len(attempts), "successes": sum(a["success"] for a in attempts), "no_grasp": 0,
+            "cleared": True, "stop_reason": "cleared", "sim_time_s": 6.0 * len(attempts),
+            "compute_time_s": 0.3 * len(attempts), "wall_time_s": 10.0, "returned": 0, "stuck_waves": 0}
+
+
+def test_conversion_and_expected_against_delivered():
+    # multi: 3 attempts planned for 2 objects, 2 of them delivered 2; one planned single object delivered 1
+    multi = [_attempt("multi", 1, 2, 2, E=1.8), _attempt("multi", 2, 2, 2, E=1.8), _attempt("multi", 3, 2, 1, E=1.2),
+             _attempt("multi", 4, 1, 1, E=1.0)]
+    paper = [_attempt("multi-paper", 1, 2, 0, E=0.4, sealed=(False, False)), _attempt("multi-paper", 2, 2, 1, E=1.0)]
+    single = [_attempt("single", 1, 1, 1, mode="single", E=0.9), _attempt("single", 2, 1, 1, mode="single", E=0.9)]
+    stats = summarise([_trial("multi", multi), _trial("multi-paper", paper), _trial("single", single)],
+                      multi + paper + single)
+    m = stats[("boxes", "multi")]
+    assert (m["planned_multi_object"], m["converted_multi_object"]) == (3, 2)
+    assert (m["multi_mode_attempts"], m["multi_mode_successes"]) == (4, 4)
+    assert m["expected_per_attempt"] == pytest.approx((1.8 + 1.8 + 1.2 + 1.0) / 4)
+    assert m["delivered_per_executed"] == pytest.approx(6 / 4)
+    p = stats[("boxes", "multi-paper")]
+    assert (p["planned_multi_object"], p["converted_multi_object"], p["multi_mode_successes"]) == (2, 0, 1)
+    assert stats[("boxes", "single")]["multi_mode_attempts"] == 0
+
+
+def test_report_has_the_paper_ranking_row_and_the_promised_table(tmp_path):
+    multi = [_attempt("multi", 1, 2, 2), _attempt("multi", 2, 2, 1)]
+    paper = [_attempt("multi-paper", 1, 2, 1)]
+    single = [_attempt("single", 1, 1, 1, mode="single")]
+    recs = multi + paper + single
+    (tmp_path / "attempts.jsonl").write_text("".join(json.dumps(a) + "\n" for a in recs))
+    (tmp_path / "trials.jsonl").write_text("".join(json.dumps(_trial(p, [a for a in recs if a["planner"] == p])) + "\n"
+                                                   for p in ("single", "multi", "multi-paper")))
+    text = write_report(tmp_path).read_text()
+    assert "| Boxes | Multiple-object, paper ranking |" in text
+    assert "## Promised and delivered" in text
+    assert "| Boxes | multi | 1 of 2 | 50% | 2 of 2 (100%) | 1.50 | 1.50 |" in text
+    assert "| Boxes | multi-paper | 0 of 1 | 0% |" in text
+
+
+def test_logistic_fit_recovers_a_known_curve():
+    rng = np.random.default_rng(0)
+    x = rng.uniform(0, 1, 4000)
+    p = 1 / (1 + np.exp(-(-2.0 + 5.0 * x)))
+    y = rng.random(4000) < p
+    a, b = fit_logistic(x, y)
+    assert a == pytest.approx(-2.0, abs=0.3) and b == pytest.approx(5.0, abs=0.5)
+    # with a second, uninformative feature of the wrong sign the constrained fit drops it
+    a2, b2, c2 = fit_seal_probability(x, rng.uniform(0, 10, 4000), y)
+    assert b2 == pytest.approx(5.0, abs=0.5) and c2 <= 0.0
+    assert min_score(a, b) == pytest.approx(-a / b)
+    assert min_score(1.0, 2.0) == 0.0  # every score is more likely to seal than not
+
+
+def test_gate_sweep_finds_the_tilt_that_separates_the_outcomes():
+    # cups tilted by more than 8 deg on the sensed surface leaked, the others sealed
+    recs = [_attempt("multi-paper", i, 2, 1, tilt=(t, 1.0), sealed=(t <= 8.0, True))
+            for i, t in enumerate([1, 2, 3, 4, 6, 7, 9, 11, 12, 14])]
+    cups = probed_cups(recs)
+    best = sweep_gates(cups)[0]
+    assert best["max_tilt_deg"] == 7.5 and best["balanced_accuracy"] == 1.0
+    assert gate_pass(cups.measures["0.9"], 0.006, 7.5).sum() == 6 + 10
+    c = calibrate(cup_outcomes(recs), cups)
+    assert c["seal_max_tilt_deg"] == 7.5 and c["cups_passing_gates"] == 16
+
+
+def test_write_calibration_writes_the_set(tmp_path):
+    recs = [_attempt("multi-paper", i, 2, 1, score=(float(s), 0.9), sealed=(bool(s > 0.5), True))
+            for i, s in enumerate(np.linspace(0.1, 0.9, 12))]
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "attempts.jsonl").write_text("".join(json.dumps(a) + "\n" for a in recs))
+    c = write_calibration([run], tmp_path / "out")
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [
+        "calibration.json", "calibration.md", "calibration.png", "calibration_data.csv"]
+    saved = json.loads((tmp_path / "out" / "calibration.json").read_text())
+    assert saved["seal_logit_slope"] == c["seal_logit_slope"] > 0  # the score separates these cups
+    measures, sealed = read_calibration_data(tmp_path / "out" / "calibration_data.csv")
+    assert len(sealed) == 24 and sealed.sum() == 6 + 12
+
+
+def test_the_shipped_seal_settings_are_the_fit_of_the_shipped_calibration_data():
+    # docs/sealing/: the validation run's cups at the chosen ring radius; the defaults must be their fit
+    docs = Path(__file__).resolve().parents[2] / "docs" / "sealing"
+    measures, sealed = read_calibration_data(docs / "calibration_data.csv")
+    cfg = PlannerConfig()
+    cups = ProbedCups(sealed, {f"{cfg.seal_rim_fraction:g}": measures})
+    best = sweep_gates(cups)[0]
+    assert (best["max_offset_m"], best["max_tilt_deg"]) == (cfg.seal_max_offset_m, cfg.seal_max_tilt_deg)
+    ok = gate_pass(measures, cfg.seal_max_offset_m, cfg.seal_max_tilt_deg)
+    a, b, c = fit_seal_probability(measures["score"][ok], measures["tilt_deg"][ok], sealed[ok])
+    assert (a, b, c) == pytest.approx((cfg.seal_logit_intercept, cfg.seal_logit_slope, cfg.seal_logit_tilt), abs=1e-3)
+    assert cfg.seal_min_score == pytest.approx(min_score(a, b), abs=1e-3)
