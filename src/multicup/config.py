@@ -116,6 +116,9 @@ class PlannerConfig(BaseModel):
     seal_max_offset_m : float, metres
         The lip's stroke: a ring point farther than this above or below the cup centre along the axis
         fails the check (``partial_rim``). Chosen on validation seeds of the cell (``docs/sealing.md``).
+    seal_max_standoff_m : float, metres
+        The most a cup may stand farther from its surface along the axis than the grasp's nearest cup
+        (``standoff``: the gripper stops when that one touches). Chosen on validation seeds of the cell.
     seal_max_tilt_deg : float, degrees
         Largest angle between the ring's fitted plane and the gripper axis (``tilted``). Chosen on
         validation seeds of the cell: 7.5 deg on the sensed depth, where the cell's suction model allows
@@ -166,15 +169,16 @@ class PlannerConfig(BaseModel):
     leak_cup_radii: float = Field(1.0, ge=0, le=10)
     seal_check: bool = True
     rank_expected_objects: bool = True
-    seal_rim_fraction: float = Field(0.9, gt=0, le=1.5)
+    seal_rim_fraction: float = Field(1.0, gt=0, le=1.5)
     seal_ring_points: int = Field(24, ge=3, le=360)
     seal_max_deformation_m: float = Field(0.002, gt=0)
     seal_max_offset_m: float = Field(0.008, gt=0)
+    seal_max_standoff_m: float = Field(0.006, gt=0)
     seal_max_tilt_deg: float = Field(7.5, gt=0, le=90)
     seal_min_score: float = Field(0.0, ge=0, le=1)
-    seal_logit_intercept: float = 4.3476
+    seal_logit_intercept: float = 4.5468
     seal_logit_slope: float = Field(0.0, ge=0)
-    seal_logit_tilt: float = Field(-0.3116, le=0)
+    seal_logit_tilt: float = Field(-0.2181, le=0)
     expected_tie: float = Field(0.05, gt=0, le=1)
 
     @field_validator("device")

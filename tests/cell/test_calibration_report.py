@@ -21,8 +21,8 @@ from multicup.cell.calibration import (
     sweep_gates,
     write_calibration,
 )
-from multicup.config import PlannerConfig
 from multicup.cell.report import summarise, write_report
+from multicup.config import PlannerConfig
 
 
 def _attempt(planner: str, attempt: int, planned: int, picked: int, *, mode: str = "multi", E: float = 1.5,
@@ -126,8 +126,9 @@ def test_the_shipped_seal_settings_are_the_fit_of_the_shipped_calibration_data()
     cfg = PlannerConfig()
     cups = ProbedCups(sealed, {f"{cfg.seal_rim_fraction:g}": measures})
     best = sweep_gates(cups)[0]
-    assert (best["max_offset_m"], best["max_tilt_deg"]) == (cfg.seal_max_offset_m, cfg.seal_max_tilt_deg)
-    ok = gate_pass(measures, cfg.seal_max_offset_m, cfg.seal_max_tilt_deg)
+    assert (best["max_offset_m"], best["max_tilt_deg"], best["max_standoff_m"]) == (
+        cfg.seal_max_offset_m, cfg.seal_max_tilt_deg, cfg.seal_max_standoff_m)
+    ok = gate_pass(measures, cfg.seal_max_offset_m, cfg.seal_max_tilt_deg, cfg.seal_max_standoff_m)
     a, b, c = fit_seal_probability(measures["score"][ok], measures["tilt_deg"][ok], sealed[ok])
     assert (a, b, c) == pytest.approx((cfg.seal_logit_intercept, cfg.seal_logit_slope, cfg.seal_logit_tilt), abs=1e-3)
     assert cfg.seal_min_score == pytest.approx(min_score(a, b), abs=1e-3)

@@ -143,3 +143,17 @@ def test_paper_mode_has_no_seal_check():
     plain = multicup.plan(scene.observation, scene.affordance, GRIPPER, off)
     assert all(g.seal is None for g in [plain.best, *plain.alternatives])
     assert "seal_check" not in plain.timing_ms
+
+
+def test_a_cup_over_a_lower_box_fails_the_standoff_gate():
+    # two boxes 60 mm and 50 mm tall, side by side; a grasp level with the taller top: the gripper stops
+    # when the first cup touches, and the second cup's lip hangs 10 mm above the lower top
+    boxes = [Box(np.array([-0.03, 0.0, 0.03]), np.array([0.05, 0.08, 0.06])),
+             Box(np.array([0.03, 0.0, 0.025]), np.array([0.05, 0.08, 0.05]))]
+    scene = render(boxes, *look_down_camera(0.6))
+    centres = np.array([[-0.025, 0.0, 0.06], [0.025, 0.0, 0.06]])
+    tight = dataclasses.replace(SETTINGS, max_standoff_m=0.005)
+    s = cup_seals(depth_surface(scene.observation), centres, np.repeat(UP, 2, axis=0), tight)
+    assert s.reasons == ("sealed", "standoff")
+    loose = dataclasses.replace(SETTINGS, max_standoff_m=0.012)
+    assert cup_seals(depth_surface(scene.observation), centres, np.repeat(UP, 2, axis=0), loose).reasons == ("sealed", "sealed")

@@ -23,6 +23,7 @@ radius), ``calibration.md`` and ``calibration.png`` (the curve) into a folder, a
 
 from __future__ import annotations
 
+import itertools
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,6 +40,8 @@ from multicup.outputs import write_output_set
 RIM_FRACTIONS = ("0.9", "1", "1.1", "1.25")
 MAX_OFFSETS_M = (0.006, 0.002, 0.003, 0.004, 0.005, 0.008)
 MAX_TILTS_DEG = (15.0, 5.0, 7.5, 10.0, 12.5)
+#: The standoff spreads tried (metres; 1.0: no such gate, the cell's suction model has none).
+MAX_STANDOFFS_M = (1.0, 0.002, 0.003, 0.004, 0.005, 0.006, 0.008)
 
 #: Bin edges of the calibration table by rim tilt (degrees).
 TILT_BINS = (0.0, 2.0, 4.0, 6.0, 8.0, 10.0, 12.5, 15.0, 90.0)
@@ -116,11 +119,14 @@ def probed_cups(records: Iterable[dict]) -> ProbedCups:
     return ProbedCups(np.asarray(sealed, bool), {f: {k: np.asarray(v) for k, v in d.items()} for f, d in cols.items()})
 
 
-def gate_pass(m: dict, max_offset_m: float, max_tilt_deg: float) -> np.ndarray:
+def gate_pass(m: dict, max_offset_m: float, max_tilt_deg: float, max_standoff_m: float = 1.0) -> np.ndarray:
     """(N,) bool, the cups whose measurements ``m`` (one ring radius of :class:`ProbedCups`) pass the
-    gates of :func:`multicup.planner.seal.judge` (``weak`` aside)."""
+    gates of :func:`multicup.planner.seal.judge` (``weak`` aside; records without ``spread_m`` pass
+    the standoff gate)."""
+    spread = m.get("spread_m")
+    ok_spread = np.ones(len(m["tilt_deg"]), bool) if spread is None else (np.asarray(spread) <= max_standoff_m)
     return (m["complete"].astype(bool) & ~m["other_object"].astype(bool) & (m["max_offset_m"] <= max_offset_m)
-            & (m["tilt_deg"] <= max_tilt_deg))
+            & ok_spread & (m["tilt_deg"] <= max_tilt_deg))
 
 
 def sweep_gates(cups: ProbedCups) -> list[dict]:
@@ -133,15 +139,16 @@ def sweep_gates(cups: ProbedCups) -> list[dict]:
     for f in RIM_FRACTIONS:
         if f not in cups.measures:
             continue
-        for off in MAX_OFFSETS_M:
-            for tilt in MAX_TILTS_DEG:
-                ok = gate_pass(cups.measures[f], off, tilt)
-                tpr = float((ok & y).sum() / max(y.sum(), 1))
-                tnr = float((~ok & ~y).sum() / max((~y).sum(), 1))
-                prec = float((ok & y).sum() / max(ok.sum(), 1))
-                rows.append({"rim_fraction": float(f), "max_offset_m": off, "max_tilt_deg": tilt, "tpr": tpr,
-                             "tnr": tnr, "precision": prec, "balanced_accuracy": (tpr + tnr) / 2,
-                             "passed": int(ok.sum())})
+        standoffs = MAX_STANDOFFS_M if "spread_m" in cups.measures[f] else (1.0,)
+        for off, tilt, stand in itertools.product(MAX_OFFSETS_M, MAX_TILTS_DEG, standoffs):
+            ok = gate_pass(cups.measures[f], off, tilt, stand)
+            tpr = float((ok & y).sum() / max(y.sum(), 1))
+            tnr = float((~ok & ~y).sum() / max((~y).sum(), 1))
+            prec = float((ok & y).sum() / max(ok.sum(), 1))
+            rows.append({"rim_fraction": float(f), "max_offset_m": off, "max_tilt_deg": tilt,
+                         "max_standoff_m": stand, "tpr": tpr,
+                         "tnr": tnr, "precision": prec, "balanced_accuracy": (tpr + tnr) / 2,
+                         "passed": int(ok.sum())})
     return sorted(rows, key=lambda r: -round(r["balanced_accuracy"], 9))
 
 
@@ -209,9 +216,9 @@ def calibrate(outcomes: CupOutcomes, probed: ProbedCups | None = None) -> dict:
         sweep = sweep_gates(probed)
         gates = sweep[0]
         m = probed.measures[f"{gates['rim_fraction']:g}"]
-        gated = gate_pass(m, gates["max_offset_m"], gates["max_tilt_deg"])
+        gated = gate_pass(m, gates["max_offset_m"], gates["max_tilt_deg"], gates["max_standoff_m"])
         tilt = np.asarray(m["tilt_deg"], np.float64)
-        pre = gate_pass(m, gates["max_offset_m"], np.inf)
+        pre = gate_pass(m, gates["max_offset_m"], np.inf, gates["max_standoff_m"])
         outcomes = CupOutcomes(np.asarray(m["score"], np.float64),
                                tuple("sealed" if g else "gated" for g in gated), probed.sealed, outcomes.objects)
     gated = np.array([r == "sealed" for r in outcomes.reasons], bool)
@@ -241,9 +248,10 @@ def calibrate(outcomes: CupOutcomes, probed: ProbedCups | None = None) -> dict:
            "cups": len(outcomes), "cups_passing_gates": int(gated.sum()), "bins": rows, "by_reason": by_reason}
     if gates is not None:
         out |= {"seal_rim_fraction": gates["rim_fraction"], "seal_max_offset_m": gates["max_offset_m"],
-                "seal_max_tilt_deg": gates["max_tilt_deg"], "gates": gates, "sweep_top": sweep[:10],
+                "seal_max_tilt_deg": gates["max_tilt_deg"], "seal_max_standoff_m": gates["max_standoff_m"],
+                "gates": gates, "sweep_top": sweep[:10],
                 "cell_model_gates": next(r for r in sweep if r["rim_fraction"] == 0.9 and r["max_offset_m"] == 0.006
-                                         and r["max_tilt_deg"] == 15.0)}
+                                         and r["max_tilt_deg"] == 15.0 and r["max_standoff_m"] == 1.0)}
     return out
 
 
@@ -278,10 +286,12 @@ def _data_csv(c: dict, outcomes: CupOutcomes, probed: ProbedCups) -> str:
                                                                      outcomes.reasons, strict=True)]
         return "\n".join(rows) + "\n"
     m = probed.measures[f"{c['seal_rim_fraction']:g}"]
-    rows = ["objects,sealed,score,complete,other_object,max_offset_m,tilt_deg"]
+    spread = m.get("spread_m", np.zeros(len(probed.sealed)))
+    rows = ["objects,sealed,score,complete,other_object,max_offset_m,tilt_deg,spread_m"]
     for i in range(len(probed.sealed)):
         rows.append(f"{outcomes.objects[i]},{int(probed.sealed[i])},{float(m['score'][i]):.4f},{int(m['complete'][i])},"
-                    f"{int(m['other_object'][i])},{float(m['max_offset_m'][i]):.5f},{float(m['tilt_deg'][i]):.2f}")
+                    f"{int(m['other_object'][i])},{float(m['max_offset_m'][i]):.5f},{float(m['tilt_deg'][i]):.2f},"
+                    f"{float(spread[i]):.5f}")
     return "\n".join(rows) + "\n"
 
 
@@ -296,7 +306,8 @@ def read_calibration_data(path: str | Path) -> tuple[dict, np.ndarray]:
             cols[k].append(v)
     measures = {"score": np.asarray(cols["score"], float), "complete": np.asarray(cols["complete"], int).astype(bool),
                 "other_object": np.asarray(cols["other_object"], int).astype(bool),
-                "max_offset_m": np.asarray(cols["max_offset_m"], float), "tilt_deg": np.asarray(cols["tilt_deg"], float)}
+                "max_offset_m": np.asarray(cols["max_offset_m"], float), "tilt_deg": np.asarray(cols["tilt_deg"], float),
+                "spread_m": np.asarray(cols["spread_m"], float)}
     return measures, np.asarray(cols["sealed"], int).astype(bool)
 
 
@@ -304,8 +315,9 @@ def _markdown(c: dict) -> str:
     lines = []
     if "gates" in c:
         g, m = c["gates"], c["cell_model_gates"]
+        stand = "none" if g["max_standoff_m"] >= 1.0 else f"{1000 * g['max_standoff_m']:.1f} mm"
         lines += [f"Gates chosen: ring at {g['rim_fraction']:g} cup radii, lip stroke {1000 * g['max_offset_m']:.1f} mm, "
-                  f"tilt {g['max_tilt_deg']:g} deg: sealed cups passed {100 * g['tpr']:.0f} %, leaking cups failed "
+                  f"standoff spread {stand}, tilt {g['max_tilt_deg']:g} deg: sealed cups passed {100 * g['tpr']:.0f} %, leaking cups failed "
                   f"{100 * g['tnr']:.0f} %, passed cups that sealed {100 * g['precision']:.0f} % (the cell's suction "
                   f"model's gates: {100 * m['tpr']:.0f} % / {100 * m['tnr']:.0f} % / {100 * m['precision']:.0f} %).", ""]
     lines += [f"Fit: P(sealed | s, t) = 1 / (1 + exp(-({c['seal_logit_intercept']:.3f} + {c['seal_logit_slope']:.3f} s "

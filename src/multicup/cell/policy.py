@@ -158,7 +158,8 @@ def seal_probe(obs: Observation, grasp: Grasp, objects: ObjectMap | None, cell: 
     """The raw ring measurements (:class:`multicup.planner.seal.CupMeasures`) of ``grasp``'s active cups at
     the ring radii :data:`PROBE_RIM_FRACTIONS`, so that the seal check's tolerances can be chosen offline
     on validation runs (:mod:`multicup.cell.calibration`): ``{fraction: {"score", "complete",
-    "other_object", "max_offset_m", "tilt_deg"}}``, each a list over the active cups in cup order."""
+    "other_object", "max_offset_m", "tilt_deg", "spread_m"}}``, each a list over the active cups in cup
+    order."""
     act = np.flatnonzero(grasp.active_cups)
     labels = np.asarray(grasp.contact_labels, np.int64) if len(grasp.contact_labels) == len(act) else np.full(len(act), -1)
     cfg, surface = cell.config.planner, depth_surface(obs)
@@ -171,7 +172,8 @@ def seal_probe(obs: Observation, grasp: Grasp, objects: ObjectMap | None, cell: 
         out[f"{f:g}"] = {"score": [round(float(x), 4) for x in m.scores], "complete": [bool(x) for x in m.complete],
                          "other_object": [bool(x) for x in m.other_object],
                          "max_offset_m": [round(float(x), 5) for x in m.max_offset_m],
-                         "tilt_deg": [round(float(x), 2) for x in m.tilt_deg]}
+                         "tilt_deg": [round(float(x), 2) for x in m.tilt_deg],
+                         "spread_m": [round(float(x), 5) for x in m.spread_m()]}
     return out
 
 

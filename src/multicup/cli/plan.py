@@ -19,6 +19,9 @@ def add_planner_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--affordance-threshold", type=float, default=0.5, help="a pixel is affordable above this (default: 0.5)")
     p.add_argument("--boundary-threshold", type=float, default=None,
                    help="object regions are cut where the network's boundary map exceeds this (default: the planner's, 0.7; 1 = never)")
+    p.add_argument("--no-seal-check", action="store_true",
+                   help="neither the per-cup seal check nor the ranking by expected objects: the paper's checks and "
+                        "maxObj-first ranking (--paper implies it)")
     p.add_argument("--paper", action="store_true", help="paper-faithful settings: decimal encoding, full gamma circle, paper ranking, no disabled-cup check")
 
 
@@ -33,6 +36,8 @@ def planner_config(args: argparse.Namespace):
         kw["boundary_threshold"] = args.boundary_threshold
     if getattr(args, "no_merge_across_gaps", False):
         kw["merge_across_gaps"] = False
+    if getattr(args, "no_seal_check", False):
+        kw.update(seal_check=False, rank_expected_objects=False)
     return PlannerConfig.paper(**kw) if args.paper else make_config(**kw)
 
 

@@ -18,6 +18,9 @@ model (:func:`multicup.geometry.ring.fit_ring`, SuctionNet's ring):
      object map (a rim across the seam of two flush boxes; pixels of no object do not count);
    - ``partial_rim``: a ring point lies more than ``max_offset_m`` (the lip's stroke) above or below
      the centre along the axis (the rim falls off an edge);
+   - ``standoff``: the cup stands more than ``max_standoff_m`` farther from its surface (along the axis)
+     than the grasp's nearest cup: the rigid gripper stops when that cup touches, and this one's lip
+     does not reach down (two objects of different heights under one grasp; Eq. 4 allows 10 mm);
    - ``tilted``: the fitted plane's normal is more than ``max_tilt_deg`` off the gripper axis;
    - ``weak``: the seal score (SuctionNet's ``clip(1 - D / max_deformation_m)``, ``D`` the RMS
      deformation of the ring) is below ``min_score``;
@@ -42,7 +45,7 @@ from multicup.gripper import GripperSpec
 from multicup.planner.checks import SceneSurface
 
 #: Why a cup passes (``sealed``) or fails the check, in the order the tests run.
-SEAL_REASONS = ("sealed", "no_surface", "several_objects", "partial_rim", "tilted", "weak")
+SEAL_REASONS = ("sealed", "no_surface", "several_objects", "partial_rim", "standoff", "tilted", "weak")
 
 
 @dataclass(frozen=True)
@@ -55,6 +58,7 @@ class SealSettings:
     ring_points : int
     max_deformation_m : float, metres, SuctionNet's ``D_max``
     max_offset_m : float, metres, the lip's stroke
+    max_standoff_m : float, metres, the most a cup may stand farther from its surface than the nearest cup
     max_tilt_deg : float, degrees
     min_score : float in [0, 1]
     logit_intercept, logit_slope, logit_tilt : float, the calibration
@@ -65,6 +69,7 @@ class SealSettings:
     ring_points: int
     max_deformation_m: float
     max_offset_m: float
+    max_standoff_m: float
     max_tilt_deg: float
     min_score: float
     logit_intercept: float
@@ -75,7 +80,8 @@ class SealSettings:
     def from_config(cls, config: PlannerConfig, gripper: GripperSpec) -> "SealSettings":
         """The settings of ``config`` for ``gripper``'s cups."""
         return cls(config.seal_rim_fraction * gripper.cup_radius_m, config.seal_ring_points,
-                   config.seal_max_deformation_m, config.seal_max_offset_m, config.seal_max_tilt_deg,
+                   config.seal_max_deformation_m, config.seal_max_offset_m, config.seal_max_standoff_m,
+                   config.seal_max_tilt_deg,
                    config.seal_min_score, config.seal_logit_intercept, config.seal_logit_slope,
                    config.seal_logit_tilt)
 
@@ -121,6 +127,8 @@ class CupMeasures:
     other_object : (M,) bool, a ring pixel is labelled with another object than the cup's contact
     max_offset_m : (M,) float64, metres, the largest ring-point offset from the centre along the axis
     tilt_deg : (M,) float64, degrees, angle between the ring's fitted plane and the gripper axis
+    standoff_m : (M,) float64, metres, the cup centre's height above its surface point along the axis
+        (NaN where the centre's pixel has no depth)
     """
 
     scores: np.ndarray
@@ -128,6 +136,14 @@ class CupMeasures:
     other_object: np.ndarray
     max_offset_m: np.ndarray
     tilt_deg: np.ndarray
+    standoff_m: np.ndarray
+
+    def spread_m(self) -> np.ndarray:
+        """(M,) float64, metres: each cup's standoff less the smallest of the M cups' (one grasp's cups;
+        0 where the standoff is unknown)."""
+        if not np.isfinite(self.standoff_m).any():
+            return np.zeros(len(self.standoff_m))
+        return np.nan_to_num(self.standoff_m - np.nanmin(self.standoff_m), nan=0.0)
 
 
 def measure_cups(surface: SceneSurface, centres: np.ndarray, axes: np.ndarray, rim_radius_m: float, ring_points: int,
@@ -140,7 +156,7 @@ def measure_cups(surface: SceneSurface, centres: np.ndarray, axes: np.ndarray, r
     M = len(centres)
     if M == 0:
         z = np.zeros(0)
-        return CupMeasures(z, z.astype(bool), z.astype(bool), z, z)
+        return CupMeasures(z, z.astype(bool), z.astype(bool), z, z, z)
     T = surface.T_camera_world
     c_cam = centres @ T[:3, :3].T + T[:3, 3]
     a_cam = axes @ T[:3, :3].T
@@ -159,12 +175,15 @@ def measure_cups(surface: SceneSurface, centres: np.ndarray, axes: np.ndarray, r
         ring_lab = np.asarray(label_image)[fit.pixels[..., 0], fit.pixels[..., 1]]
         own = np.asarray(contact_labels).reshape(M, 1)
         other = ((ring_lab >= 0) & (ring_lab != own) & fit.has_surface & (own >= 0)).any(axis=1)
+    standoff = np.where(on, np.einsum("mc,mc->m", c_cam - at, a_cam), np.nan)
     return CupMeasures(fit.score(max_deformation_m, np.inf), fit.complete, other, fit.max_offset,
-                       np.degrees(np.arccos(cos)))
+                       np.degrees(np.arccos(cos)), standoff)
 
 
 def judge(measures: CupMeasures, settings: SealSettings) -> tuple[str, ...]:
-    """Step 3 of the module docstring: the reason of each cup, one of :data:`SEAL_REASONS`."""
+    """Step 3 of the module docstring for the cups of one grasp: the reason of each cup, one of
+    :data:`SEAL_REASONS`."""
+    spread = measures.spread_m()
     reasons = []
     for m in range(len(measures.scores)):
         if not measures.complete[m]:
@@ -173,6 +192,8 @@ def judge(measures: CupMeasures, settings: SealSettings) -> tuple[str, ...]:
             reasons.append("several_objects")
         elif measures.max_offset_m[m] > settings.max_offset_m:
             reasons.append("partial_rim")
+        elif spread[m] > settings.max_standoff_m:
+            reasons.append("standoff")
         elif not measures.tilt_deg[m] <= settings.max_tilt_deg:
             reasons.append("tilted")
         elif measures.scores[m] < settings.min_score:
@@ -184,7 +205,7 @@ def judge(measures: CupMeasures, settings: SealSettings) -> tuple[str, ...]:
 
 def cup_seals(surface: SceneSurface, centres: np.ndarray, axes: np.ndarray, settings: SealSettings, *,
               contact_labels: np.ndarray | None = None, label_image: np.ndarray | None = None) -> CupSeals:
-    """The seal check of cups (see the module docstring).
+    """The seal check of the M active cups of one grasp (see the module docstring).
 
     Parameters
     ----------
