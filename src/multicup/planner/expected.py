@@ -33,7 +33,7 @@ from multicup.config import PlannerConfig
 from multicup.gripper import GripperSpec
 from multicup.planner.checks import SceneSurface
 from multicup.planner.ranking import score
-from multicup.planner.seal import SealSettings, cup_seals
+from multicup.planner.seal import CupSeals, SealSettings, judge, measure_cups
 from multicup.types import Grasp, ObjectMap, ScoreTerms, SealReport
 
 
@@ -70,12 +70,22 @@ def seal_grasps(grasps: list[Grasp], surface: SceneSurface, objects: ObjectMap |
     settings = SealSettings.from_config(config, gripper)
     label_image = objects.labels if objects is not None else None
     scale = float(gripper.cup_distances.max()) if gripper.n_cups > 1 else 1.0
+    acts = [np.flatnonzero(g.active_cups) for g in grasps]
+    labs = [np.asarray(g.contact_labels, np.int64) if len(g.contact_labels) == len(a) else np.full(len(a), -1, np.int64)
+            for g, a in zip(grasps, acts, strict=True)]
+    if not grasps:
+        return []
+    # every active cup of every grasp in one batch; judged grasp by grasp (the standoff gate compares
+    # the cups of one grasp)
+    measures = measure_cups(surface, np.concatenate([g.cup_centers[a] for g, a in zip(grasps, acts, strict=True)]),
+                            np.concatenate([np.repeat(g.axis[None], len(a), axis=0) for g, a in zip(grasps, acts, strict=True)]),
+                            settings.rim_radius_m, settings.ring_points, settings.max_deformation_m,
+                            contact_labels=np.concatenate(labs), label_image=label_image)
+    ends = np.cumsum([len(a) for a in acts])
     out = []
-    for g in grasps:
-        act = np.flatnonzero(g.active_cups)
-        labels = np.asarray(g.contact_labels, np.int64) if len(g.contact_labels) == len(act) else np.full(len(act), -1)
-        seals = cup_seals(surface, g.cup_centers[act], np.repeat(g.axis[None], len(act), axis=0), settings,
-                          contact_labels=labels, label_image=label_image)
+    for g, act, labels, stop in zip(grasps, acts, labs, ends, strict=True):
+        m = measures.part(int(stop) - len(act), int(stop))
+        seals = CupSeals(m.scores, judge(m, settings), m.tilt_deg)
         prob = np.where(seals.passed, settings.probability(seals.scores, seals.tilt_deg), 0.0)
         keep = seals.passed if (config.seal_check and multi) else np.ones(len(act), bool)
         if multi and keep.sum() < 2:
