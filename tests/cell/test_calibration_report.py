@@ -23,6 +23,7 @@ from multicup.cell.calibration import (
 )
 from multicup.cell.report import summarise, write_report
 from multicup.config import PlannerConfig
+from multicup.errors import InputError
 
 
 def _attempt(planner: str, attempt: int, planned: int, picked: int, *, mode: str = "multi", E: float = 1.5,
@@ -57,10 +58,12 @@ def test_conversion_and_expected_against_delivered():
     assert (m["planned_multi_object"], m["converted_multi_object"]) == (3, 2)
     assert (m["multi_mode_attempts"], m["multi_mode_successes"]) == (4, 4)
     assert m["expected_per_attempt"] == pytest.approx((1.8 + 1.8 + 1.2 + 1.0) / 4)
-    assert m["delivered_per_executed"] == pytest.approx(6 / 4)
+    assert m["delivered_per_expected_attempt"] == pytest.approx(6 / 4)
     p = stats[("boxes", "multi-paper")]
     assert (p["planned_multi_object"], p["converted_multi_object"], p["multi_mode_successes"]) == (2, 0, 1)
     assert stats[("boxes", "single")]["multi_mode_attempts"] == 0
+    # a single-cup grasp's expected objects are its P_any (its one object is held when the cup seals)
+    assert stats[("boxes", "single")]["expected_per_attempt"] == pytest.approx(0.99)
 
 
 def test_report_has_the_paper_ranking_row_and_the_promised_table(tmp_path):
@@ -115,15 +118,31 @@ def test_write_calibration_writes_the_set(tmp_path):
         "calibration.json", "calibration.md", "calibration.png", "calibration_data.csv"]
     saved = json.loads((tmp_path / "out" / "calibration.json").read_text())
     assert saved["seal_logit_slope"] == c["seal_logit_slope"] > 0  # the score separates these cups
-    measures, sealed = read_calibration_data(tmp_path / "out" / "calibration_data.csv")
-    assert len(sealed) == 24 and sealed.sum() == 6 + 12
+    measures, sealed, rim = read_calibration_data(tmp_path / "out" / "calibration_data.csv")
+    assert len(sealed) == 24 and sealed.sum() == 6 + 12 and rim in (0.9, 1.0)
+
+
+def test_records_of_mixed_versions_are_refused_in_one_line_or_stood_in():
+    old = _attempt("multi-paper", 1, 2, 1)
+    for m in old["seal_probe"].values():
+        m.pop("spread_m", None)
+    new = _attempt("multi-paper", 2, 2, 1)
+    for m in new["seal_probe"].values():
+        m["spread_m"] = [0.0, 0.01]
+    cups = probed_cups([old, new])  # an old record without spread_m passes the standoff gate
+    assert cups.measures["0.9"]["spread_m"].tolist() == [0.0, 0.0, 0.0, 0.01]
+    other = _attempt("multi-paper", 3, 2, 1)
+    other["seal_probe"] = {"1.25": other["seal_probe"]["1"]}
+    with pytest.raises(InputError, match="different ring radii"):
+        probed_cups([old, other])
 
 
 def test_the_shipped_seal_settings_are_the_fit_of_the_shipped_calibration_data():
     # docs/sealing/: the validation run's cups at the chosen ring radius; the defaults must be their fit
     docs = Path(__file__).resolve().parents[2] / "docs" / "sealing"
-    measures, sealed = read_calibration_data(docs / "calibration_data.csv")
+    measures, sealed, rim = read_calibration_data(docs / "calibration_data.csv")
     cfg = PlannerConfig()
+    assert rim == cfg.seal_rim_fraction
     cups = ProbedCups(sealed, {f"{cfg.seal_rim_fraction:g}": measures})
     best = sweep_gates(cups)[0]
     assert (best["max_offset_m"], best["max_tilt_deg"], best["max_standoff_m"]) == (

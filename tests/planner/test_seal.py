@@ -90,6 +90,11 @@ def test_a_failing_cup_is_switched_off_and_a_one_cup_grasp_dropped():
     kept = seal_grasps([single], surface, None, cfg, GRIPPER, multi=False)
     assert len(kept) == 1 and kept[0].seal.reasons == ("disabled", "partial_rim")
     assert kept[0].seal.expected_objects == 0.0
+    # a sound single-cup grasp (no contact labels, as the single-cup planner makes them) holds its object
+    flat = dataclasses.replace(single, cup_centers=on.cup_centers, position=on.position, contact_labels=())
+    sealed = seal_grasps([flat], surface, None, cfg, GRIPPER, multi=False)[0].seal
+    assert sealed.reasons == ("disabled", "sealed")
+    assert sealed.expected_objects == pytest.approx(sealed.p_any) and sealed.p_any > 0.9
 
 
 def _report(E: float, p_any: float) -> SealReport:
@@ -114,6 +119,13 @@ def test_a_risky_two_object_grasp_loses_to_a_sure_one():
     # near-ties (E within the tie) go to the safer grasp, whatever came first
     a, b = _hand_grasp(2, 0.0, 1.0, 0.75), _hand_grasp(1, 0.0, 0.99, 0.99)
     assert rank_by_expected([a, b], 0.05) == [b, a]
+    # a tolerance, not bins: two objects at p = 0.515 (E = 1.03) against a sure single object (E = 0.9999)
+    E4, p4 = expected_objects(np.array([0, 1]), np.array([0.515, 0.515]))
+    assert rank_by_expected([_hand_grasp(2, 5.0, E4, p4), sure], 0.05)[0] is sure
+    # equal E and P_any: J decides (the score, or the keys given)
+    lo, hi = _hand_grasp(1, -1.0, 0.99, 0.99), _hand_grasp(1, 2.0, 0.99, 0.99)
+    assert rank_by_expected([lo, hi], 0.05) == [hi, lo]
+    assert rank_by_expected([lo, hi], 0.05, [(1, 0.5), (0, 9.0)]) == [lo, hi]  # refined first
 
 
 @settings(max_examples=60, deadline=None)

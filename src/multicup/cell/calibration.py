@@ -102,19 +102,48 @@ class ProbedCups:
     measures: dict
 
 
+#: The measurements of a ``seal_probe`` entry, with the value that stands in where an older record lacks
+#: one (records before the standoff gate have no ``spread_m``: 0 passes that gate).
+PROBE_KEYS = {"score": None, "complete": None, "other_object": None, "max_offset_m": None, "tilt_deg": None,
+              "spread_m": 0.0}
+
+
 def probed_cups(records: Iterable[dict]) -> ProbedCups:
-    """The active cups of the executed attempts whose record carries ``seal_probe``."""
+    """The active cups of the executed attempts whose record carries ``seal_probe``.
+
+    Raises
+    ------
+    InputError
+        When the records probe different ring radii, or a record lacks a measurement that has no
+        stand-in (:data:`PROBE_KEYS`): records of incompatible versions.
+    """
     sealed: list[bool] = []
     cols: dict = {}
+    fractions = None
     for r in records:
         probe = r.get("seal_probe")
         if not r.get("executed") or not probe:
             continue
+        if fractions is None:
+            fractions = sorted(probe)
+        elif sorted(probe) != fractions:
+            raise InputError(f"attempt records probe different ring radii ({', '.join(fractions)} and "
+                             f"{', '.join(sorted(probe))}): calibrate on runs made with one version")
         act = [k for k, on in enumerate(r["active_cups"]) if on]
         sealed.extend(bool(r["sealed_cups"][k]) for k in act)
         for f, m in probe.items():
             d = cols.setdefault(f, {})
-            for key, vals in m.items():
+            for key, stand_in in PROBE_KEYS.items():
+                if key in m:
+                    vals = m[key]
+                elif stand_in is not None:
+                    vals = [stand_in] * len(act)
+                else:
+                    raise InputError(f"an attempt record's seal_probe lacks {key!r} (objects {r.get('objects')}, "
+                                     f"trial {r.get('trial')}, attempt {r.get('attempt')})")
+                if len(vals) != len(act):
+                    raise InputError(f"an attempt record's seal_probe {key!r} has {len(vals)} values for "
+                                     f"{len(act)} active cups (attempt {r.get('attempt')})")
                 d.setdefault(key, []).extend(vals)
     return ProbedCups(np.asarray(sealed, bool), {f: {k: np.asarray(v) for k, v in d.items()} for f, d in cols.items()})
 
@@ -214,6 +243,8 @@ def calibrate(outcomes: CupOutcomes, probed: ProbedCups | None = None) -> dict:
     pre = None  # the cups past every gate but the tilt's
     if probed is not None and len(probed.sealed):
         sweep = sweep_gates(probed)
+        if not sweep:
+            raise InputError(f"the records probe none of the ring radii {', '.join(RIM_FRACTIONS)}")
         gates = sweep[0]
         m = probed.measures[f"{gates['rim_fraction']:g}"]
         gated = gate_pass(m, gates["max_offset_m"], gates["max_tilt_deg"], gates["max_standoff_m"])
@@ -250,8 +281,8 @@ def calibrate(outcomes: CupOutcomes, probed: ProbedCups | None = None) -> dict:
         out |= {"seal_rim_fraction": gates["rim_fraction"], "seal_max_offset_m": gates["max_offset_m"],
                 "seal_max_tilt_deg": gates["max_tilt_deg"], "seal_max_standoff_m": gates["max_standoff_m"],
                 "gates": gates, "sweep_top": sweep[:10],
-                "cell_model_gates": next(r for r in sweep if r["rim_fraction"] == 0.9 and r["max_offset_m"] == 0.006
-                                         and r["max_tilt_deg"] == 15.0 and r["max_standoff_m"] == 1.0)}
+                "cell_model_gates": next((r for r in sweep if r["rim_fraction"] == 0.9 and r["max_offset_m"] == 0.006
+                                          and r["max_tilt_deg"] == 15.0 and r["max_standoff_m"] == 1.0), None)}
     return out
 
 
@@ -266,7 +297,10 @@ def write_calibration(run_dirs: Sequence[str | Path], out_dir: str | Path) -> di
         records.extend(read_jsonl(path))
     outcomes = cup_outcomes(records)
     probed = probed_cups(records)
-    result = calibrate(outcomes, probed if len(probed.sealed) == len(outcomes) else None)
+    if len(probed.sealed) and len(probed.sealed) != len(outcomes):
+        raise InputError(f"{len(outcomes)} executed cups carry planned_seal but {len(probed.sealed)} carry seal_probe: "
+                         "calibrate on runs made with one version")
+    result = calibrate(outcomes, probed if len(probed.sealed) else None)
     result["runs"] = [str(d) for d in run_dirs]
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -287,17 +321,19 @@ def _data_csv(c: dict, outcomes: CupOutcomes, probed: ProbedCups) -> str:
         return "\n".join(rows) + "\n"
     m = probed.measures[f"{c['seal_rim_fraction']:g}"]
     spread = m.get("spread_m", np.zeros(len(probed.sealed)))
-    rows = ["objects,sealed,score,complete,other_object,max_offset_m,tilt_deg,spread_m"]
+    rows = ["objects,rim_fraction,sealed,score,complete,other_object,max_offset_m,tilt_deg,spread_m"]
     for i in range(len(probed.sealed)):
-        rows.append(f"{outcomes.objects[i]},{int(probed.sealed[i])},{float(m['score'][i]):.4f},{int(m['complete'][i])},"
+        rows.append(f"{outcomes.objects[i]},{c['seal_rim_fraction']:g},{int(probed.sealed[i])},{float(m['score'][i]):.4f},"
+                    f"{int(m['complete'][i])},"
                     f"{int(m['other_object'][i])},{float(m['max_offset_m'][i]):.5f},{float(m['tilt_deg'][i]):.2f},"
                     f"{float(spread[i]):.5f}")
     return "\n".join(rows) + "\n"
 
 
-def read_calibration_data(path: str | Path) -> tuple[dict, np.ndarray]:
+def read_calibration_data(path: str | Path) -> tuple[dict, np.ndarray, float]:
     """The ``calibration_data.csv`` of :func:`write_calibration` (with a probe) as one radius of
-    :class:`ProbedCups` measurements and the outcomes: ``(measures, sealed)``."""
+    :class:`ProbedCups` measurements, the outcomes and that ring radius (cup radii):
+    ``(measures, sealed, rim_fraction)``."""
     lines = Path(path).read_text(encoding="utf-8").splitlines()
     head = lines[0].split(",")
     cols = {k: [] for k in head}
@@ -308,13 +344,13 @@ def read_calibration_data(path: str | Path) -> tuple[dict, np.ndarray]:
                 "other_object": np.asarray(cols["other_object"], int).astype(bool),
                 "max_offset_m": np.asarray(cols["max_offset_m"], float), "tilt_deg": np.asarray(cols["tilt_deg"], float),
                 "spread_m": np.asarray(cols["spread_m"], float)}
-    return measures, np.asarray(cols["sealed"], int).astype(bool)
+    return measures, np.asarray(cols["sealed"], int).astype(bool), float(cols["rim_fraction"][0])
 
 
 def _markdown(c: dict) -> str:
     lines = []
     if "gates" in c:
-        g, m = c["gates"], c["cell_model_gates"]
+        g, m = c["gates"], c["cell_model_gates"] or {"tpr": np.nan, "tnr": np.nan, "precision": np.nan}
         stand = "none" if g["max_standoff_m"] >= 1.0 else f"{1000 * g['max_standoff_m']:.1f} mm"
         lines += [f"Gates chosen: ring at {g['rim_fraction']:g} cup radii, lip stroke {1000 * g['max_offset_m']:.1f} mm, "
                   f"standoff spread {stand}, tilt {g['max_tilt_deg']:g} deg: sealed cups passed {100 * g['tpr']:.0f} %, leaking cups failed "

@@ -152,6 +152,9 @@ class CellConfig(BaseModel):
             raise ValueError("bin_inner_m and tote_inner_m must be > 0")
         if self.camera_height_m < self.bin_inner_m[2] + 0.15:
             raise ValueError(f"camera_height_m must be >= the wall height + 0.15, got {self.camera_height_m}")
+        if self.objects == "packed-boxes" and self.objects_dir is not None:
+            # refused here, before any trial runs (the set's boxes are procedural)
+            raise ValueError(f"the 'packed-boxes' set is procedural: objects_dir does not apply, got {self.objects_dir}")
         return self
 
     @property

@@ -240,7 +240,8 @@ def plan_single(observation: Observation, affordance: np.ndarray, gripper: Gripp
     :func:`multicup.plan` with a voxel threshold no voxel can reach, so the multi-cup search finds
     nothing and the pipeline takes its single-cup path (same normals, checks and refinement).
     """
-    single_only = config.model_copy(update={"single_cup_only": True})
+    # the seal check would only annotate these grasps (a single cup is never switched off): skip it
+    single_only = config.model_copy(update={"single_cup_only": True, "seal_check": False, "rank_expected_objects": False})
     result = plan(observation, affordance, gripper, single_only, T_world_tcp_current)
     return ([result.best] if result.best is not None else []) + list(result.alternatives)
 

@@ -256,12 +256,19 @@ def _promised(executed: list[dict]) -> dict[str, Any]:
         "converted_multi_object": sum(int(a["objects_picked"]) >= 2 for a in planned2),
         "multi_mode_attempts": len(multi),
         "multi_mode_successes": sum(bool(a["success"]) for a in multi),
-        "expected_per_attempt": (sum(float(a["planned_seal"]["expected_objects"]) for a in with_e) / len(with_e)
-                                 if with_e else math.nan),
-        "delivered_per_executed": (sum(int(a["objects_picked"]) for a in executed) / len(executed)
-                                   if executed else math.nan),
+        "expected_per_attempt": (sum(_expected(a) for a in with_e) / len(with_e) if with_e else math.nan),
+        "delivered_per_expected_attempt": (sum(int(a["objects_picked"]) for a in with_e) / len(with_e)
+                                           if with_e else math.nan),
         "attempts_with_expected": len(with_e),
     }
+
+
+def _expected(a: dict) -> float:
+    """The expected objects of an attempt's grasp: ``planned_seal``'s ``E`` for a multi-cup grasp; for a
+    single-cup grasp its one object is held when the cup seals, ``P_any`` (the check's first version,
+    commits 7463c68-5cfc0f1, recorded ``E`` = 0 for single-cup grasps)."""
+    seal = a["planned_seal"]
+    return float(seal["expected_objects"] if a.get("mode") == "multi" else seal["p_any"])
 
 
 def _fmt(ms: tuple[float, float], digits: int = 0, pct: bool = False) -> str:
@@ -332,7 +339,8 @@ def write_report(out_dir: str | Path, title_note: str = "") -> Path:
           "Over executed attempts. Conversion: attempts planned for >= 2 objects that delivered >= 2. "
           "Multi-cup success: attempts that executed a multi-cup grasp and delivered at least one object. "
           "Expected objects: the planner's seal check of the executed grasp (`planned_seal`, the calibrated "
-          "per-cup seal probabilities; computed for every planner, so the single-cup row has it too).", "",
+          "per-cup seal probabilities; computed for every planner, so the single-cup row has it too); "
+          "delivered objects over the same attempts.", "",
           "| Object set | Method | Planned >= 2 -> delivered >= 2 | Conversion | Multi-cup success "
           "| Expected objects / attempt | Delivered / attempt |",
           "| --- | --- | --- | --- | --- | --- | --- |"]
@@ -345,7 +353,7 @@ def write_report(out_dir: str | Path, title_note: str = "") -> Path:
             nm, sm = st["multi_mode_attempts"], st["multi_mode_successes"]
             L.append(f"| {_SET_TITLE[objects]} | {planner} | {c2} of {n2} | {_pct(c2, n2)} | "
                      f"{sm} of {nm} ({_pct(sm, nm)}) | {_num(st['expected_per_attempt'])} | "
-                     f"{_num(st['delivered_per_executed'])} |")
+                     f"{_num(st['delivered_per_expected_attempt'])} |")
     L += ["", "## Where the ratio comes from", "",
           "PPH = 3600 x (objects delivered / attempt) / (seconds / attempt), so the ratio is the product of "
           "the two columns marked x; the paper's values follow from its Table 2 (it cleared every set: "

@@ -96,7 +96,9 @@ def fit_ring(surface_at: Callable[[np.ndarray, np.ndarray], np.ndarray], intrins
     ok = inside & np.isfinite(surf[..., 2])
     h = np.einsum("mrc,mc->mr", surf - p[:, None, :], n)  # displacement along the normal
     displaced = ring + (h - np.einsum("mrc,mc->mr", ring - p[:, None, :], n))[..., None] * n[:, None, :]
-    mean = np.nanmean(np.where(ok[..., None], displaced, np.nan), axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):  # a ring with no surface at all: NaN, scored 0
+        n_ok = ok.sum(axis=1)[:, None]
+        mean = np.where(n_ok > 0, np.where(ok[..., None], displaced, 0.0).sum(axis=1) / np.maximum(n_ok, 1), np.nan)
     rel = np.where(ok[..., None], displaced - mean[:, None, :], 0.0)
     cov = np.einsum("mri,mrj->mij", rel, rel) / np.maximum(ok.sum(axis=1), 1)[:, None, None]
     w, vecs = np.linalg.eigh(cov)

@@ -17,10 +17,13 @@ cup that failed the check), the expected number of objects held is
     E = sum over the grasp's objects o of  1 - prod over its cups i on o of (1 - p_i),
 
 and the probability that the pick holds anything at all is ``P_any = 1 - prod_i (1 - p_i)``. Multi-cup
-grasps are ranked by ``E`` rounded to ``expected_tie`` objects, then by ``P_any`` rounded likewise
-(near-ties go to the safer grasp), then in the order they came (the footprint re-ranking: ``maxObj``,
-refinement, ``J``). A risky grasp on two objects therefore loses to a sure one on one object unless it
-is expected to deliver more; a grasp never wins on its object count alone.
+grasps are ranked by ``E``; grasps within ``expected_tie`` of the best of their run are a near-tie,
+ranked by ``P_any`` (the safer grasp first, again with runs within ``expected_tie``), then by ``J``
+(with refinement: refined grasps first, ``J`` with the footprint alignment of
+:func:`multicup.planner.finish.rerank_by_footprint`). A risky grasp on two objects therefore loses to a
+sure one on one object unless it is expected to deliver more; a grasp never wins on its object count
+alone. (With the shipped calibration every passing cup has ``p`` between 0.95 and 0.99, so in practice
+two passing objects beat one: ``docs/sealing.md``.)
 """
 
 from __future__ import annotations
@@ -55,8 +58,16 @@ def expected_objects(labels: np.ndarray, probabilities: np.ndarray) -> tuple[flo
 
 def seal_grasps(grasps: list[Grasp], surface: SceneSurface, objects: ObjectMap | None, config: PlannerConfig,
                 gripper: GripperSpec, *, multi: bool) -> list[Grasp]:
+    """:func:`seal_pool` without the indices."""
+    return [g for _, g in seal_pool(grasps, surface, objects, config, gripper, multi=multi)]
+
+
+def seal_pool(grasps: list[Grasp], surface: SceneSurface, objects: ObjectMap | None, config: PlannerConfig,
+              gripper: GripperSpec, *, multi: bool) -> list[tuple[int, Grasp]]:
     """The grasps with their seal reports, failing cups switched off (``config.seal_check``, multi-cup
-    grasps only), in the same order; multi-cup grasps left with fewer than two active cups are dropped.
+    grasps only), in the same order, each with its index in ``grasps``; multi-cup grasps left with fewer
+    than two active cups are dropped. The cups of a grasp without contact labels (a single-cup grasp)
+    count as one object in ``E``.
 
     Parameters
     ----------
@@ -83,7 +94,7 @@ def seal_grasps(grasps: list[Grasp], surface: SceneSurface, objects: ObjectMap |
                             contact_labels=np.concatenate(labs), label_image=label_image)
     ends = np.cumsum([len(a) for a in acts])
     out = []
-    for g, act, labels, stop in zip(grasps, acts, labs, ends, strict=True):
+    for index, (g, act, labels, stop) in enumerate(zip(grasps, acts, labs, ends, strict=True)):
         m = measures.part(int(stop) - len(act), int(stop))
         seals = CupSeals(m.scores, judge(m, settings), m.tilt_deg)
         prob = np.where(seals.passed, settings.probability(seals.scores, seals.tilt_deg), 0.0)
@@ -98,24 +109,54 @@ def seal_grasps(grasps: list[Grasp], surface: SceneSurface, objects: ObjectMap |
         for j, k in enumerate(act):
             reasons_k[k] = seals.reasons[j]
             prob_k[k] = prob[j]
-        E, p_any = expected_objects(labels[keep], prob[keep])
+        # a grasp without contact labels (single-cup) holds its one object when any cup seals
+        E, p_any = expected_objects(labels[keep] if (labels >= 0).any() else np.zeros(int(keep.sum()), np.int64),
+                                    prob[keep])
         off = tuple(int(k) for k in act[~keep])
         report = SealReport(tuple(float(x) for x in scores_k), tuple(reasons_k), tuple(float(x) for x in prob_k),
                             E, p_any, off)
         if off:
             g = _switch_off(g, act[~keep], labels[keep], objects, scale)
-        out.append(dataclasses.replace(g, seal=report))
+        out.append((index, dataclasses.replace(g, seal=report)))
     return out
 
 
-def rank_by_expected(grasps: list[Grasp], tie: float) -> list[Grasp]:
-    """Multi-cup grasps (each with a seal report) ordered by ``E`` rounded to ``tie`` objects, then
-    ``P_any`` rounded to ``tie``, both descending, then their given order (a stable sort)."""
-    def key(i: int) -> tuple[float, float, int]:
-        s = grasps[i].seal
-        return (-round(s.expected_objects / tie), -round(s.p_any / tie), i)
+def rank_by_expected(grasps: list[Grasp], tie: float, j_keys: list | None = None) -> list[Grasp]:
+    """Multi-cup grasps (each with a seal report) ranked by expected objects, near-ties to the safer grasp,
+    then by ``J``.
 
-    return [grasps[i] for i in sorted(range(len(grasps)), key=key)]
+    Sorted by ``E`` (descending); a run of grasps whose ``E`` lies within ``tie`` of the run's best is a
+    near-tie, ordered by ``P_any`` in the same way (runs within ``tie`` of their best), and those by
+    ``j_keys`` (descending; default each grasp's ``score``, ``J``), then by their given order.
+
+    Parameters
+    ----------
+    grasps : list of Grasp with ``seal`` set
+    tie : float, objects (and probability) within which two grasps count as tied
+    j_keys : list of comparable, optional, one per grasp: the ``J`` order (higher is better)
+    """
+    j = [g.score for g in grasps] if j_keys is None else list(j_keys)
+
+    def runs(idx: list[int], value) -> list[list[int]]:
+        idx = sorted(idx, key=lambda i: (-value(i), i))
+        out: list[list[int]] = []
+        for i in idx:
+            if out and value(out[-1][0]) - value(i) <= tie:
+                out[-1].append(i)
+            else:
+                out.append([i])
+        return out
+
+    order: list[int] = []
+    for run_e in runs(list(range(len(grasps))), lambda i: grasps[i].seal.expected_objects):
+        for run_p in runs(run_e, lambda i: grasps[i].seal.p_any):
+            order.extend(sorted(run_p, key=lambda i: (_neg(j[i]), i)))
+    return [grasps[i] for i in order]
+
+
+def _neg(key):
+    """The negation of a number or a tuple of numbers (for a descending sort)."""
+    return tuple(-x for x in key) if isinstance(key, tuple) else -key
 
 
 def _switch_off(g: Grasp, cups: np.ndarray, kept_labels: np.ndarray, objects: ObjectMap | None, scale: float) -> Grasp:

@@ -11,7 +11,7 @@ import numpy as np
 from multicup.config import PlannerConfig
 from multicup.gripper import GripperSpec
 from multicup.planner.checks import SceneSurface
-from multicup.planner.expected import rank_by_expected, seal_grasps
+from multicup.planner.expected import rank_by_expected, seal_pool
 from multicup.planner.ranking import primary_key
 from multicup.planner.refine import Refined, RefineSettings, refine_grasps
 from multicup.planner.stages import PlanLog
@@ -33,21 +33,38 @@ def final_grasps(grasps: list[Grasp], surface: SceneSurface | None, config: Plan
     grasps' ``contact_labels`` refer to.
     """
     want = 1 + config.max_alternatives
+    j_keys: list = [g.score for g in grasps]
     if config.refine and grasps:
         with log.stage("refine"):
             refined = refine_grasps(grasps, surface, RefineSettings.from_config(config, gripper))
             log.counts["refined"] = sum(int(r.refined) for r in refined[:want])
-            grasps = rerank_by_footprint(refined, config) if multi else [r.grasp for r in refined]
+            if multi:
+                grasps, j_keys = footprint_order(refined, config)
+            else:
+                grasps = [r.grasp for r in refined]
     if (config.seal_check or config.rank_expected_objects) and grasps:
         with log.stage("seal_check"):
-            grasps = seal_grasps(grasps, surface, objects, config, gripper, multi=multi)
+            pool = seal_pool(grasps, surface, objects, config, gripper, multi=multi)
+            # J of a grasp whose cups were switched off moves by the change of its recomputed score
+            keys = [_shift(j_keys[i], g.score - grasps[i].score) for i, g in pool]
+            grasps = [g for _, g in pool]
             if multi and config.rank_expected_objects:
-                grasps = rank_by_expected(grasps, config.expected_tie)
+                grasps = rank_by_expected(grasps, config.expected_tie, keys)
         log.counts["sealed" if multi else "sealed_single"] = len(grasps)
     return grasps[:want]
 
 
+def _shift(key, delta: float):
+    """A ``J`` key moved by ``delta`` (its last entry, for the footprint order's tuples)."""
+    return key[:-1] + (key[-1] + delta,) if isinstance(key, tuple) else key + delta
+
+
 def rerank_by_footprint(refined: list[Refined], config: PlannerConfig) -> list[Grasp]:
+    """:func:`footprint_order` without the ``J`` keys."""
+    return footprint_order(refined, config)[0]
+
+
+def footprint_order(refined: list[Refined], config: PlannerConfig) -> tuple[list[Grasp], list[tuple[int, float]]]:
     """Re-rank the refined pool (beyond the paper): ``maxObj`` (then active cups) first as before, then
     grasps whose refinement passed before those kept unrefined, then ``J`` with the lattice alignment term
     replaced by the footprint-plane alignment of the final pose.
@@ -64,6 +81,12 @@ def rerank_by_footprint(refined: list[Refined], config: PlannerConfig) -> list[G
     refined : list of Refined (grasp, refined, mean_angle in radians), in rank order
     config : PlannerConfig (``eps1_deg``, ``refine_max_angle_deg``, ``prefer_more_cups``,
         ``rank_normal_alignment``)
+
+    Returns
+    -------
+    grasps : list of Grasp, in the new order
+    j_keys : list of (refined, J) per grasp: its order within one ``maxObj`` and cup count (higher is
+        better; the expected-object ranking breaks its ties with it)
     """
     eps1 = np.deg2rad(config.eps1_deg)
     tight = np.deg2rad(config.refine_max_angle_deg)
@@ -78,7 +101,8 @@ def rerank_by_footprint(refined: list[Refined], config: PlannerConfig) -> list[G
         base = g.score - _lattice_alignment(g)
         align = -(1.0 - np.cos(r.mean_angle)) / (1.0 - np.cos(eps1)) if config.rank_normal_alignment else 0.0
         keys.append((-prim, -int(r.refined), -(base + align), i))
-    return [refined[k[-1]].grasp for k in sorted(keys)]
+    keys.sort()
+    return [refined[k[-1]].grasp for k in keys], [(-k[1], -k[2]) for k in keys]
 
 
 def _lattice_alignment(grasp: Grasp) -> float:
