@@ -108,28 +108,19 @@ class PlannerConfig(BaseModel):
         mode (``maxObj`` first).
     seal_rim_fraction : float
         Radius of the checked ring as a fraction of the cup radius (the lip's contact line; chosen on
-        validation seeds of the cell among 0.9-1.25).
+        validation seeds of the cell among 0.9-1.25, by the likelihood of the cell's outcomes).
     seal_ring_points : int
         Points on the ring.
     seal_max_deformation_m : float, metres
         SuctionNet's ``D_max``: the ring's RMS deformation at which the seal score reaches 0.
-    seal_max_offset_m : float, metres
-        The lip's stroke: a ring point farther than this above or below the cup centre along the axis
-        fails the check (``partial_rim``). Chosen on validation seeds of the cell (``docs/sealing.md``).
-    seal_max_standoff_m : float, metres
-        The most a cup may stand farther from its surface along the axis than the grasp's nearest cup
-        (``standoff``: the gripper stops when that one touches). Chosen on validation seeds of the cell.
-    seal_max_tilt_deg : float, degrees
-        Largest angle between the ring's fitted plane and the gripper axis (``tilted``). Chosen on
-        validation seeds of the cell: 7.5 deg on the sensed depth, where the cell's suction model allows
-        15 deg on the true surface (``docs/sealing.md``).
-    seal_min_score : float in [0, 1]
-        Cups with a lower seal score fail (``weak``); chosen on validation seeds of the cell
-        (``docs/sealing.md``).
-    seal_logit_intercept, seal_logit_slope, seal_logit_tilt : float
-        The calibration of a passing cup's seal score ``s`` and rim tilt ``t`` (degrees) to a probability
-        of sealing in the cell, ``1 / (1 + exp(-(a + b s + c t)))``, fitted on validation seeds
-        (``docs/sealing.md``).
+    seal_logit_intercept, seal_logit_score, seal_logit_tilt, seal_logit_offset, seal_logit_standoff,
+    seal_logit_incomplete, seal_logit_other_object : float
+        The calibrated probability that a cup seals in the cell, ``1 / (1 + exp(-z))`` with ``z`` = the
+        intercept + the coefficients times the ring's seal score, rim tilt (degrees), largest ring offset
+        (mm), standoff spread (mm), incomplete ring (0/1) and another object under the ring (0/1); fitted
+        on validation seeds of the cell (``docs/sealing.md``). Signs: the score's >= 0, the others <= 0.
+    seal_min_probability : float in [0, 1]
+        A cup whose probability is lower fails the check (0.5: more likely to leak than to seal).
     expected_tie : float, objects
         Expected-object counts (and the probability of holding anything) are compared rounded to this.
     """
@@ -169,16 +160,17 @@ class PlannerConfig(BaseModel):
     leak_cup_radii: float = Field(1.0, ge=0, le=10)
     seal_check: bool = True
     rank_expected_objects: bool = True
-    seal_rim_fraction: float = Field(1.0, gt=0, le=1.5)
+    seal_rim_fraction: float = Field(0.9, gt=0, le=1.5)
     seal_ring_points: int = Field(24, ge=3, le=360)
     seal_max_deformation_m: float = Field(0.002, gt=0)
-    seal_max_offset_m: float = Field(0.008, gt=0)
-    seal_max_standoff_m: float = Field(0.006, gt=0)
-    seal_max_tilt_deg: float = Field(7.5, gt=0, le=90)
-    seal_min_score: float = Field(0.0, ge=0, le=1)
-    seal_logit_intercept: float = 4.5468
-    seal_logit_slope: float = Field(0.0, ge=0)
-    seal_logit_tilt: float = Field(-0.2181, le=0)
+    seal_logit_intercept: float = 5.0345
+    seal_logit_score: float = Field(0.0, ge=0)
+    seal_logit_tilt: float = Field(-0.29, le=0)
+    seal_logit_offset: float = Field(-0.0652, le=0)
+    seal_logit_standoff: float = Field(-0.3686, le=0)
+    seal_logit_incomplete: float = Field(-0.5698, le=0)
+    seal_logit_other_object: float = Field(-8.8901, le=0)
+    seal_min_probability: float = Field(0.5, ge=0, le=1)
     expected_tie: float = Field(0.05, gt=0, le=1)
 
     @field_validator("device")

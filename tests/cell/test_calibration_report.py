@@ -9,16 +9,12 @@ import numpy as np
 import pytest
 
 from multicup.cell.calibration import (
-    ProbedCups,
+    CONFIG_KEYS,
     calibrate,
-    cup_outcomes,
     fit_logistic,
-    fit_seal_probability,
-    gate_pass,
-    min_score,
+    fit_seal_model,
     probed_cups,
     read_calibration_data,
-    sweep_gates,
     write_calibration,
 )
 from multicup.cell.report import summarise, write_report
@@ -88,23 +84,34 @@ def test_logistic_fit_recovers_a_known_curve():
     y = rng.random(4000) < p
     a, b = fit_logistic(x, y)
     assert a == pytest.approx(-2.0, abs=0.3) and b == pytest.approx(5.0, abs=0.5)
-    # with a second, uninformative feature of the wrong sign the constrained fit drops it
-    a2, b2, c2 = fit_seal_probability(x, rng.uniform(0, 10, 4000), y)
-    assert b2 == pytest.approx(5.0, abs=0.5) and c2 <= 0.0
-    assert min_score(a, b) == pytest.approx(-a / b)
-    assert min_score(1.0, 2.0) == 0.0  # every score is more likely to seal than not
 
 
-def test_gate_sweep_finds_the_tilt_that_separates_the_outcomes():
-    # cups tilted by more than 8 deg on the sensed surface leaked, the others sealed
-    recs = [_attempt("multi-paper", i, 2, 1, tilt=(t, 1.0), sealed=(t <= 8.0, True))
-            for i, t in enumerate([1, 2, 3, 4, 6, 7, 9, 11, 12, 14])]
-    cups = probed_cups(recs)
-    best = sweep_gates(cups)[0]
-    assert best["max_tilt_deg"] == 7.5 and best["balanced_accuracy"] == 1.0
-    assert gate_pass(cups.measures["0.9"], 0.006, 7.5).sum() == 6 + 10
-    c = calibrate(cup_outcomes(recs), cups)
-    assert c["seal_max_tilt_deg"] == 7.5 and c["cups_passing_gates"] == 16
+def test_seal_model_keeps_the_physical_signs():
+    # outcomes that fall with the tilt, with a seal score that (by chance) runs the wrong way
+    rng = np.random.default_rng(1)
+    n = 3000
+    X = np.zeros((n, 6))
+    X[:, 1] = rng.uniform(0, 20, n)
+    y = rng.random(n) < 1 / (1 + np.exp(-(4.0 - 0.4 * X[:, 1])))
+    X[:, 0] = np.where(y, 0.2, 0.8) + rng.normal(0, 0.05, n)  # sealed cups have the lower scores
+    a, coef = fit_seal_model(X, y)
+    assert coef[0] == 0.0  # the score may never lower the probability: dropped
+    assert coef[1] == pytest.approx(-0.4, abs=0.08) and a == pytest.approx(4.0, abs=0.5)
+    assert all(c <= 0 for c in coef[1:])
+
+
+def test_calibration_keeps_the_radius_that_explains_the_outcomes():
+    # cups tilted by more than 8 deg at the 1.0 radius leaked; at 0.9 the tilt carries no information
+    rng = np.random.default_rng(2)
+    recs = []
+    for i in range(120):
+        t = float(rng.uniform(0, 16))
+        rec = _attempt("multi-paper", i, 2, 1, tilt=(t, 1.0), sealed=(t <= 8.0, True))
+        rec["seal_probe"]["0.9"]["tilt_deg"] = [float(rng.uniform(0, 16)), 1.0]
+        recs.append(rec)
+    c = calibrate(probed_cups(recs))
+    assert c["seal_rim_fraction"] == 1.0 and c["seal_logit_tilt"] < -0.5
+    assert c["decision"]["leaking_failed"] > 0.8 and c["decision"]["sealed_passed"] > 0.8
 
 
 def test_write_calibration_writes_the_set(tmp_path):
@@ -117,9 +124,9 @@ def test_write_calibration_writes_the_set(tmp_path):
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [
         "calibration.json", "calibration.md", "calibration.png", "calibration_data.csv"]
     saved = json.loads((tmp_path / "out" / "calibration.json").read_text())
-    assert saved["seal_logit_slope"] == c["seal_logit_slope"] > 0  # the score separates these cups
-    measures, sealed, rim = read_calibration_data(tmp_path / "out" / "calibration_data.csv")
-    assert len(sealed) == 24 and sealed.sum() == 6 + 12 and rim in (0.9, 1.0)
+    assert saved["seal_logit_score"] == c["seal_logit_score"] > 0  # the score separates these cups
+    X, sealed, rim = read_calibration_data(tmp_path / "out" / "calibration_data.csv")
+    assert X.shape == (24, 6) and sealed.sum() == 6 + 12 and rim in (0.9, 1.0)
 
 
 def test_records_of_mixed_versions_are_refused_in_one_line_or_stood_in():
@@ -140,14 +147,13 @@ def test_records_of_mixed_versions_are_refused_in_one_line_or_stood_in():
 def test_the_shipped_seal_settings_are_the_fit_of_the_shipped_calibration_data():
     # docs/sealing/: the validation run's cups at the chosen ring radius; the defaults must be their fit
     docs = Path(__file__).resolve().parents[2] / "docs" / "sealing"
-    measures, sealed, rim = read_calibration_data(docs / "calibration_data.csv")
+    X, sealed, rim = read_calibration_data(docs / "calibration_data.csv")
     cfg = PlannerConfig()
     assert rim == cfg.seal_rim_fraction
-    cups = ProbedCups(sealed, {f"{cfg.seal_rim_fraction:g}": measures})
-    best = sweep_gates(cups)[0]
-    assert (best["max_offset_m"], best["max_tilt_deg"], best["max_standoff_m"]) == (
-        cfg.seal_max_offset_m, cfg.seal_max_tilt_deg, cfg.seal_max_standoff_m)
-    ok = gate_pass(measures, cfg.seal_max_offset_m, cfg.seal_max_tilt_deg, cfg.seal_max_standoff_m)
-    a, b, c = fit_seal_probability(measures["score"][ok], measures["tilt_deg"][ok], sealed[ok])
-    assert (a, b, c) == pytest.approx((cfg.seal_logit_intercept, cfg.seal_logit_slope, cfg.seal_logit_tilt), abs=1e-3)
-    assert cfg.seal_min_score == pytest.approx(min_score(a, b), abs=1e-3)
+    a, coef = fit_seal_model(X, sealed)
+    shipped = [getattr(cfg, k) for k in CONFIG_KEYS]
+    assert [a, *coef] == pytest.approx(shipped, abs=2e-3)
+    saved = json.loads((docs / "calibration.json").read_text())
+    assert saved["seal_rim_fraction"] == rim and saved["cups"] == len(sealed)
+
+

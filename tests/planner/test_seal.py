@@ -16,7 +16,7 @@ from multicup.datasets.procedural import Box, large_box_scene, look_down_camera,
 from multicup.gripper import load_gripper
 from multicup.planner.expected import expected_objects, rank_by_expected, seal_grasps
 from multicup.planner.scene import depth_surface
-from multicup.planner.seal import SealSettings, cup_seals
+from multicup.planner.seal import SealSettings, cup_seals, measure_cups
 from multicup.types import Grasp, SealReport
 
 GRIPPER = load_gripper("two-cup")
@@ -32,25 +32,26 @@ def test_flat_face_seals():
     # the top of a 60 mm tall box, far from its edges: the ring lies flat on the face
     s = _check(large_box_scene(), [0.0, 0.0, 0.06])
     assert s.reasons == ("sealed",)
-    assert s.scores[0] > 0.99 and s.tilt_deg[0] < 1.0
+    assert s.scores[0] > 0.99 and s.tilt_deg[0] < 1.0 and s.probabilities[0] > 0.99
 
 
 def test_cup_over_an_edge_fails():
     # the cup centre 4 mm inside the box's +x edge (the 150 mm box spans x in [-0.075, 0.075]): part of
     # the rim hangs 60 mm above the floor
     s = _check(large_box_scene(), [0.071, 0.0, 0.06])
-    assert s.reasons == ("partial_rim",)
+    assert s.reasons == ("partial_rim",) and s.probabilities[0] < 0.01
 
 
 def test_twenty_degree_tilt_fails_and_five_passes():
     # the gripper axis straight down onto a plate tilted by 20 deg: the rim plane is 20 deg off the axis
     centre = [0.0, 0.0, 0.10 + 0.005 / np.cos(np.deg2rad(20))]
     s = _check(tilted_plane_scene(20.0), centre)
-    assert s.reasons == ("tilted",)
+    assert s.reasons == ("tilted",) and s.probabilities[0] < 0.5
     assert s.tilt_deg[0] == pytest.approx(20.0, abs=1.0)
     s5 = _check(tilted_plane_scene(5.0), [0.0, 0.0, 0.10 + 0.005 / np.cos(np.deg2rad(5))])
     assert s5.reasons == ("sealed",)
     assert s5.tilt_deg[0] == pytest.approx(5.0, abs=1.0)
+    assert s5.probabilities[0] < _check(large_box_scene(), [0.0, 0.0, 0.06]).probabilities[0]
 
 
 def test_rim_on_missing_depth_and_across_a_seam():
@@ -59,8 +60,16 @@ def test_rim_on_missing_depth_and_across_a_seam():
     v, u = 240, 320  # the image centre, above the box's centre
     depth[v - 30 : v + 30, u + 8 : u + 12] = 0.0  # a band of missing depth through the ring (~10 px radius)
     obs = dataclasses.replace(scene.observation, depth=depth)
+    m = measure_cups(depth_surface(obs), np.array([[0.0, 0.0, 0.06]]), UP, SETTINGS.rim_radius_m, SETTINGS.ring_points,
+                     SETTINGS.max_deformation_m)
+    assert not m.complete[0] and m.scores[0] == 0.0
     s = cup_seals(depth_surface(obs), np.array([[0.0, 0.0, 0.06]]), UP, SETTINGS)
-    assert s.reasons == ("no_surface",) and s.scores[0] == 0.0
+    whole = _check(scene, [0.0, 0.0, 0.06])
+    # an incomplete ring lowers the probability (such cups sealed 75 % of the time in the cell)
+    assert s.probabilities[0] < whole.probabilities[0]
+    assert s.reasons == (("sealed",) if s.probabilities[0] >= SETTINGS.min_probability else ("no_surface",))
+    strict = dataclasses.replace(SETTINGS, min_probability=0.999)
+    assert cup_seals(depth_surface(obs), np.array([[0.0, 0.0, 0.06]]), UP, strict).reasons == ("no_surface",)
     # two objects meeting flush under the ring: the label image says the rim crosses a seam
     labels = np.zeros(depth.shape, np.int32)
     labels[:, u + 8 :] = 1
@@ -157,15 +166,18 @@ def test_paper_mode_has_no_seal_check():
     assert "seal_check" not in plain.timing_ms
 
 
-def test_a_cup_over_a_lower_box_fails_the_standoff_gate():
+def test_a_cup_over_a_lower_box_stands_off():
     # two boxes 60 mm and 50 mm tall, side by side; a grasp level with the taller top: the gripper stops
     # when the first cup touches, and the second cup's lip hangs 10 mm above the lower top
     boxes = [Box(np.array([-0.03, 0.0, 0.03]), np.array([0.05, 0.08, 0.06])),
              Box(np.array([0.03, 0.0, 0.025]), np.array([0.05, 0.08, 0.05]))]
     scene = render(boxes, *look_down_camera(0.6))
     centres = np.array([[-0.025, 0.0, 0.06], [0.025, 0.0, 0.06]])
-    tight = dataclasses.replace(SETTINGS, max_standoff_m=0.005)
-    s = cup_seals(depth_surface(scene.observation), centres, np.repeat(UP, 2, axis=0), tight)
-    assert s.reasons == ("sealed", "standoff")
-    loose = dataclasses.replace(SETTINGS, max_standoff_m=0.012)
-    assert cup_seals(depth_surface(scene.observation), centres, np.repeat(UP, 2, axis=0), loose).reasons == ("sealed", "sealed")
+    surface = depth_surface(scene.observation)
+    m = measure_cups(surface, centres, np.repeat(UP, 2, axis=0), SETTINGS.rim_radius_m, SETTINGS.ring_points,
+                     SETTINGS.max_deformation_m)
+    assert m.spread_m() == pytest.approx([0.0, 0.010], abs=0.001)
+    s = cup_seals(surface, centres, np.repeat(UP, 2, axis=0), SETTINGS)
+    assert s.probabilities[1] < s.probabilities[0] - 0.1  # the shipped fit: -0.37 per mm of standoff
+    strict = dataclasses.replace(SETTINGS, min_probability=0.9)
+    assert cup_seals(surface, centres, np.repeat(UP, 2, axis=0), strict).reasons == ("sealed", "standoff")

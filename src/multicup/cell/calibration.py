@@ -1,29 +1,27 @@
-"""Calibrating the planner's seal score against the cell's outcomes (``multicup calibrate-seals``).
+"""Calibrating the planner's seal check against the cell's outcomes (``multicup calibrate-seals``).
 
-Every executed attempt's record holds the planner's seal check of its cups (``planned_seal``:
-:class:`multicup.types.SealReport`) and whether each active cup sealed in the cell (``sealed_cups``).
-From runs on validation seeds (never the seeds a report uses) this module
+Every executed attempt's record holds the raw ring measurements of its active cups at several ring
+radii (``seal_probe``, :func:`multicup.cell.policy.seal_probe`) and whether each cup sealed in the cell
+(``sealed_cups``). From runs on validation seeds (never the seeds a report uses; ``multi-paper`` runs,
+whose cups were never switched off) this module
 
-* collects one ``(score, reason, sealed)`` per executed active cup (:func:`cup_outcomes`);
-* chooses the check's gates (the ring radius, the lip's stroke ``seal_max_offset_m`` and the tilt
-  tolerance) on the raw ring measurements the records carry (``seal_probe``, at several ring radii):
-  the setting whose pass / fail best separates the cups that sealed from those that did not
-  (balanced accuracy, ties to the cell's suction model) (:func:`sweep_gates`);
-* fits the logistic curve ``P(sealed | score, tilt) = 1 / (1 + exp(-(a + b score + c tilt_deg)))`` to the
-  cups that pass the chosen gates (the planner gives the others probability 0) by maximum likelihood
-  with a small ridge and the physical signs (:func:`fit_seal_probability`);
-* chooses ``seal_min_score``: the lowest score whose calibrated probability reaches one half (a cup
-  more likely to leak than to seal is switched off), 0 when every score does;
-* tabulates the observed seal rate per score bin and per reason of the check, beside the fit.
+* collects one row of measurements per executed active cup (:func:`probed_cups`);
+* fits, at each probed ring radius, the logistic model of the planner's check
+  (:meth:`multicup.planner.seal.SealSettings.probability`: the seal score, rim tilt, largest ring
+  offset, standoff spread, incomplete ring and another object under the ring) by maximum likelihood
+  with a small ridge and the physical signs (:func:`fit_seal_model`), and keeps the radius whose fit
+  explains the outcomes best (mean log-likelihood);
+* tabulates observed against predicted seal rates (by predicted probability and by rim tilt), and what
+  the decision rule ``p >= seal_min_probability`` does to the cups that sealed and those that leaked.
 
-:func:`write_calibration` writes ``calibration.json`` (the fit, the gates, the tables),
-``calibration_data.csv`` (one line per cup: the outcome and the ring's measurements at the chosen
-radius), ``calibration.md`` and ``calibration.png`` (the curve) into a folder, atomically as a set.
+:func:`write_calibration` writes ``calibration.json`` (the fit and the tables), ``calibration_data.csv``
+(one line per cup: the outcome and the measurements at the chosen radius), ``calibration.md`` and
+``calibration.png`` (observed against predicted) into a folder, atomically as a set.
 """
 
 from __future__ import annotations
 
-import itertools
+import io
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,57 +32,18 @@ import numpy as np
 from multicup.cell.report import read_jsonl
 from multicup.errors import InputError
 from multicup.outputs import write_output_set
+from multicup.planner.seal import FEATURES
 
-#: The gate settings :func:`sweep_gates` tries: ring radius (fraction of the cup radius), lip stroke
-#: (metres) and tilt tolerance (degrees); the first of each is the cell's suction model.
+#: The ring radii (fractions of the cup radius) the probe measures, as the records name them.
 RIM_FRACTIONS = ("0.9", "1", "1.1", "1.25")
-MAX_OFFSETS_M = (0.006, 0.002, 0.003, 0.004, 0.005, 0.008)
-MAX_TILTS_DEG = (15.0, 5.0, 7.5, 10.0, 12.5)
-#: The standoff spreads tried (metres; 1.0: no such gate, the cell's suction model has none).
-MAX_STANDOFFS_M = (1.0, 0.002, 0.003, 0.004, 0.005, 0.006, 0.008)
-
-#: Bin edges of the calibration table by rim tilt (degrees).
+#: The sign each coefficient must have (+1: >= 0, -1: <= 0), per :data:`multicup.planner.seal.FEATURES`.
+SIGNS = (1, -1, -1, -1, -1, -1)
+#: Bin edges of the tables (predicted probability; rim tilt in degrees).
+P_BINS = (0.0, 0.5, 0.7, 0.8, 0.9, 0.95, 0.98, 1.0 + 1e-9)
 TILT_BINS = (0.0, 2.0, 4.0, 6.0, 8.0, 10.0, 12.5, 15.0, 90.0)
-
-#: Bin edges of the calibration table (seal score).
-BINS = (0.0, 0.2, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0 + 1e-9)
-
-
-@dataclass(frozen=True)
-class CupOutcomes:
-    """One row per executed active cup.
-
-    Attributes
-    ----------
-    scores : (N,) float64 in [0, 1], the planner's seal score
-    reasons : tuple of N str, the planner's check (``sealed`` = passed its gates)
-    sealed : (N,) bool, the cup sealed in the cell
-    objects : tuple of N str, the object set of the attempt
-    """
-
-    scores: np.ndarray
-    reasons: tuple[str, ...]
-    sealed: np.ndarray
-    objects: tuple[str, ...]
-
-    def __len__(self) -> int:
-        return int(len(self.scores))
-
-
-def cup_outcomes(records: Iterable[dict]) -> CupOutcomes:
-    """The active cups of the executed attempts whose record carries ``planned_seal``."""
-    scores, reasons, sealed, objects = [], [], [], []
-    for r in records:
-        seal = r.get("planned_seal")
-        if not r.get("executed") or not seal:
-            continue
-        for k, (on, ok) in enumerate(zip(r["active_cups"], r["sealed_cups"], strict=True)):
-            if on and seal["scores"][k] is not None:
-                scores.append(float(seal["scores"][k]))
-                reasons.append(str(seal["reasons"][k]))
-                sealed.append(bool(ok))
-                objects.append(str(r.get("objects", "")))
-    return CupOutcomes(np.asarray(scores, np.float64), tuple(reasons), np.asarray(sealed, bool), tuple(objects))
+#: The config field of each coefficient (intercept first).
+CONFIG_KEYS = ("seal_logit_intercept", "seal_logit_score", "seal_logit_tilt", "seal_logit_offset",
+               "seal_logit_standoff", "seal_logit_incomplete", "seal_logit_other_object")
 
 
 @dataclass(frozen=True)
@@ -148,37 +107,13 @@ def probed_cups(records: Iterable[dict]) -> ProbedCups:
     return ProbedCups(np.asarray(sealed, bool), {f: {k: np.asarray(v) for k, v in d.items()} for f, d in cols.items()})
 
 
-def gate_pass(m: dict, max_offset_m: float, max_tilt_deg: float, max_standoff_m: float = 1.0) -> np.ndarray:
-    """(N,) bool, the cups whose measurements ``m`` (one ring radius of :class:`ProbedCups`) pass the
-    gates of :func:`multicup.planner.seal.judge` (``weak`` aside; records without ``spread_m`` pass
-    the standoff gate)."""
-    spread = m.get("spread_m")
-    ok_spread = np.ones(len(m["tilt_deg"]), bool) if spread is None else (np.asarray(spread) <= max_standoff_m)
-    return (m["complete"].astype(bool) & ~m["other_object"].astype(bool) & (m["max_offset_m"] <= max_offset_m)
-            & ok_spread & (m["tilt_deg"] <= max_tilt_deg))
-
-
-def sweep_gates(cups: ProbedCups) -> list[dict]:
-    """Every gate setting of :data:`RIM_FRACTIONS` x :data:`MAX_OFFSETS_M` x :data:`MAX_TILTS_DEG` with its
-    true-positive rate (sealed cups passed), true-negative rate (leaking cups failed), precision (passed
-    cups that sealed) and balanced accuracy, best first (ties keep the order of the tuples, whose first
-    entries are the cell's suction model)."""
-    y = cups.sealed
-    rows = []
-    for f in RIM_FRACTIONS:
-        if f not in cups.measures:
-            continue
-        standoffs = MAX_STANDOFFS_M if "spread_m" in cups.measures[f] else (1.0,)
-        for off, tilt, stand in itertools.product(MAX_OFFSETS_M, MAX_TILTS_DEG, standoffs):
-            ok = gate_pass(cups.measures[f], off, tilt, stand)
-            tpr = float((ok & y).sum() / max(y.sum(), 1))
-            tnr = float((~ok & ~y).sum() / max((~y).sum(), 1))
-            prec = float((ok & y).sum() / max(ok.sum(), 1))
-            rows.append({"rim_fraction": float(f), "max_offset_m": off, "max_tilt_deg": tilt,
-                         "max_standoff_m": stand, "tpr": tpr,
-                         "tnr": tnr, "precision": prec, "balanced_accuracy": (tpr + tnr) / 2,
-                         "passed": int(ok.sum())})
-    return sorted(rows, key=lambda r: -round(r["balanced_accuracy"], 9))
+def features(m: dict) -> np.ndarray:
+    """(N, 6) float64, the model's measurements (:func:`multicup.planner.seal.feature_matrix`) from one
+    ring radius of :class:`ProbedCups` measurements."""
+    tilt = np.nan_to_num(np.asarray(m["tilt_deg"], np.float64), nan=90.0)
+    return np.stack([np.asarray(m["score"], np.float64), tilt, 1e3 * np.nan_to_num(np.asarray(m["max_offset_m"], np.float64)),
+                     1e3 * np.asarray(m["spread_m"], np.float64), (~np.asarray(m["complete"]).astype(bool)).astype(np.float64),
+                     np.asarray(m["other_object"]).astype(np.float64)], axis=1)
 
 
 def fit_logistic(x: np.ndarray, y: np.ndarray, ridge: float = 1e-3, iterations: int = 50) -> tuple[float, ...]:
@@ -208,195 +143,161 @@ def fit_logistic(x: np.ndarray, y: np.ndarray, ridge: float = 1e-3, iterations: 
     return tuple(float(v) for v in w)
 
 
-def fit_seal_probability(score: np.ndarray, tilt_deg: np.ndarray, sealed: np.ndarray) -> tuple[float, float, float]:
-    """``(a, b, c)`` of ``P(sealed) = 1 / (1 + exp(-(a + b score + c tilt_deg)))`` on passing cups, with the
-    signs physics demands (a better score never lowers the probability, ``b >= 0``; a steeper rim never
-    raises it, ``c <= 0``): a coefficient of the wrong sign is set to 0 and the rest fitted again."""
-    feats = {"b": np.asarray(score, np.float64), "c": np.asarray(tilt_deg, np.float64)}
-    use = ["b", "c"]
+def fit_seal_model(X: np.ndarray, sealed: np.ndarray) -> tuple[float, tuple[float, ...]]:
+    """``(intercept, coefficients)`` of the logistic seal model on (N, 6) measurements, with the signs of
+    :data:`SIGNS`: a coefficient of the wrong sign is set to 0 and the rest fitted again (a better seal
+    score never lowers the probability; more tilt, offset, standoff, an incomplete ring or another object
+    never raise it)."""
+    use = list(range(X.shape[1]))
     while True:
-        w = fit_logistic(np.stack([feats[k] for k in use], axis=1), sealed) if use else fit_logistic(
-            np.zeros((len(sealed), 0)), sealed)
+        w = fit_logistic(X[:, use], sealed)
         coef = dict(zip(use, w[1:], strict=True))
-        wrong = [k for k in use if (k == "b" and coef[k] < 0) or (k == "c" and coef[k] > 0)]
+        wrong = [k for k in use if coef[k] * SIGNS[k] < 0]
         if not wrong:
-            return w[0], coef.get("b", 0.0), coef.get("c", 0.0)
+            return w[0], tuple(float(coef.get(k, 0.0)) for k in range(X.shape[1]))
         use = [k for k in use if k not in wrong]
 
 
-def min_score(a: float, b: float) -> float:
-    """The lowest score in [0, 1] with ``P >= 0.5`` under ``(a, b)`` (a square rim, tilt 0): ``-a / b``
-    clipped (1 when none)."""
-    if a >= 0:
-        return 0.0
-    if b <= 0:
-        return 1.0
-    return float(min(max(-a / b, 0.0), 1.0))
+def predict(intercept: float, coefficients: Sequence[float], X: np.ndarray) -> np.ndarray:
+    """(N,) float64, the model's probability for (N, 6) measurements."""
+    return 1.0 / (1.0 + np.exp(-(intercept + X @ np.asarray(coefficients, np.float64))))
 
 
-def calibrate(outcomes: CupOutcomes, probed: ProbedCups | None = None) -> dict:
-    """The chosen gates (with ``probed``), the fit, the chosen ``seal_min_score`` and the tables (a
-    JSON-ready dict). With ``probed``, the fit uses the cups that pass the chosen gates, with the score
-    at the chosen ring radius; without, the cups that passed the planner's check as recorded."""
-    gates = None
-    tilt = np.zeros(len(outcomes))
-    pre = None  # the cups past every gate but the tilt's
-    if probed is not None and len(probed.sealed):
-        sweep = sweep_gates(probed)
-        if not sweep:
-            raise InputError(f"the records probe none of the ring radii {', '.join(RIM_FRACTIONS)}")
-        gates = sweep[0]
-        m = probed.measures[f"{gates['rim_fraction']:g}"]
-        gated = gate_pass(m, gates["max_offset_m"], gates["max_tilt_deg"], gates["max_standoff_m"])
-        tilt = np.asarray(m["tilt_deg"], np.float64)
-        pre = gate_pass(m, gates["max_offset_m"], np.inf, gates["max_standoff_m"])
-        outcomes = CupOutcomes(np.asarray(m["score"], np.float64),
-                               tuple("sealed" if g else "gated" for g in gated), probed.sealed, outcomes.objects)
-    gated = np.array([r == "sealed" for r in outcomes.reasons], bool)
-    a, b, c_tilt = fit_seal_probability(outcomes.scores[gated], tilt[gated], outcomes.sealed[gated])
-    rows = []
-    for lo, hi in zip(BINS[:-1], BINS[1:], strict=True):
-        m = gated & (outcomes.scores >= lo) & (outcomes.scores < hi)
-        if m.any():
-            mid = float(outcomes.scores[m].mean())
-            rows.append({"bin": [lo, min(hi, 1.0)], "cups": int(m.sum()), "sealed": int(outcomes.sealed[m].sum()),
-                         "rate": float(outcomes.sealed[m].mean()), "mean_score": mid,
-                         "fitted": float(np.mean(1.0 / (1.0 + np.exp(-(a + b * outcomes.scores[m] + c_tilt * tilt[m])))))})
-    by_reason = {}
-    for reason in sorted(set(outcomes.reasons)):
-        m = np.array([r == reason for r in outcomes.reasons], bool)
-        by_reason[reason] = {"cups": int(m.sum()), "sealed": int(outcomes.sealed[m].sum()),
-                             "rate": float(outcomes.sealed[m].mean())}
-    tilt_rows = []
-    for lo, hi in zip(TILT_BINS[:-1], TILT_BINS[1:], strict=True):
-        m = (gated if pre is None else pre) & (tilt >= lo) & (tilt < hi)
-        if m.any():
-            tilt_rows.append({"bin": [lo, hi], "cups": int(m.sum()), "sealed": int(outcomes.sealed[m].sum()),
-                              "rate": float(outcomes.sealed[m].mean()),
-                              "fitted": float(np.mean(1.0 / (1.0 + np.exp(-(a + b * outcomes.scores[m] + c_tilt * tilt[m])))))})
-    out = {"seal_logit_intercept": a, "seal_logit_slope": b, "seal_logit_tilt": c_tilt, "seal_min_score": min_score(a, b),
-           "tilt_bins": tilt_rows, "mean_passing_score": float(outcomes.scores[gated].mean()) if gated.any() else 0.0,
-           "cups": len(outcomes), "cups_passing_gates": int(gated.sum()), "bins": rows, "by_reason": by_reason}
-    if gates is not None:
-        out |= {"seal_rim_fraction": gates["rim_fraction"], "seal_max_offset_m": gates["max_offset_m"],
-                "seal_max_tilt_deg": gates["max_tilt_deg"], "seal_max_standoff_m": gates["max_standoff_m"],
-                "gates": gates, "sweep_top": sweep[:10],
-                "cell_model_gates": next((r for r in sweep if r["rim_fraction"] == 0.9 and r["max_offset_m"] == 0.006
-                                          and r["max_tilt_deg"] == 15.0 and r["max_standoff_m"] == 1.0), None)}
+def log_likelihood(p: np.ndarray, y: np.ndarray) -> float:
+    """Mean log-likelihood of outcomes ``y`` under probabilities ``p``."""
+    p = np.clip(p, 1e-12, 1 - 1e-12)
+    return float(np.mean(np.where(y, np.log(p), np.log(1 - p))))
+
+
+def calibrate(probed: ProbedCups, min_probability: float = 0.5) -> dict:
+    """The fit at every probed radius, the chosen one, its tables and its decision at ``min_probability``
+    (a JSON-ready dict; the config values under :data:`CONFIG_KEYS` and ``seal_rim_fraction``)."""
+    y = probed.sealed
+    if len(y) == 0:
+        raise InputError("no cups to calibrate on: the records carry no seal_probe of an executed attempt")
+    fits = []
+    for f in RIM_FRACTIONS:
+        if f in probed.measures:
+            X = features(probed.measures[f])
+            a, coef = fit_seal_model(X, y)
+            fits.append({"rim_fraction": float(f), "intercept": a, "coefficients": list(coef),
+                         "log_likelihood": log_likelihood(predict(a, coef, X), y)})
+    if not fits:
+        raise InputError(f"the records probe none of the ring radii {', '.join(RIM_FRACTIONS)}")
+    best = max(fits, key=lambda r: r["log_likelihood"])
+    X = features(probed.measures[f"{best['rim_fraction']:g}"])
+    p = predict(best["intercept"], best["coefficients"], X)
+    ok = p >= min_probability
+
+    def rows(values: np.ndarray, edges: Sequence[float]) -> list[dict]:
+        out = []
+        for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+            m = (values >= lo) & (values < hi)
+            if m.any():
+                out.append({"bin": [lo, min(hi, 1.0) if edges is P_BINS else hi], "cups": int(m.sum()),
+                            "sealed": int(y[m].sum()), "rate": float(y[m].mean()), "fitted": float(p[m].mean())})
+        return out
+
+    out = {"seal_rim_fraction": best["rim_fraction"],
+           **dict(zip(CONFIG_KEYS, [best["intercept"], *best["coefficients"]], strict=True)),
+           "seal_min_probability": min_probability, "features": [name for name, _ in FEATURES],
+           "cups": int(len(y)), "sealed": int(y.sum()), "fits": fits,
+           "by_probability": rows(p, P_BINS), "by_tilt": rows(X[:, 1], TILT_BINS),
+           "decision": {"passed": int(ok.sum()), "sealed_passed": float((ok & y).sum() / max(y.sum(), 1)),
+                        "leaking_failed": float((~ok & ~y).sum() / max((~y).sum(), 1)),
+                        "passed_sealed": float((ok & y).sum() / max(ok.sum(), 1)),
+                        "failed_sealed": float((~ok & y).sum() / max((~ok).sum(), 1))}}
     return out
 
 
 def write_calibration(run_dirs: Sequence[str | Path], out_dir: str | Path) -> dict:
-    """Calibrate on the attempt records of ``run_dirs`` and write ``calibration.json``, ``calibration.md``
-    and ``calibration.png`` into ``out_dir`` (as a set); returns the calibration dict."""
+    """Calibrate on the attempt records of ``run_dirs`` and write ``calibration.json``,
+    ``calibration_data.csv``, ``calibration.md`` and ``calibration.png`` into ``out_dir`` (as a set);
+    returns the calibration dict."""
     records = []
+    objects = []
     for d in run_dirs:
         path = Path(d) / "attempts.jsonl"
         if not path.is_file():
             raise InputError(f"run folder {str(d)!r} has no attempts.jsonl")
         records.extend(read_jsonl(path))
-    outcomes = cup_outcomes(records)
+    for r in records:
+        if r.get("executed") and r.get("seal_probe"):
+            objects.extend([str(r.get("objects", ""))] * sum(bool(x) for x in r["active_cups"]))
     probed = probed_cups(records)
-    if len(probed.sealed) and len(probed.sealed) != len(outcomes):
-        raise InputError(f"{len(outcomes)} executed cups carry planned_seal but {len(probed.sealed)} carry seal_probe: "
-                         "calibrate on runs made with one version")
-    result = calibrate(outcomes, probed if len(probed.sealed) else None)
+    result = calibrate(probed)
     result["runs"] = [str(d) for d in run_dirs]
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     blobs = {"calibration.json": (json.dumps(result, indent=1) + "\n").encode(),
-             "calibration_data.csv": _data_csv(result, outcomes, probed).encode(),
+             "calibration_data.csv": _data_csv(result, probed, objects).encode(),
              "calibration.md": _markdown(result).encode(), "calibration.png": _plot(result)}
     write_output_set({out / name: (lambda f, b=blob: f.write(b)) for name, blob in blobs.items()})
     return result
 
 
-def _data_csv(c: dict, outcomes: CupOutcomes, probed: ProbedCups) -> str:
-    """One line per executed active cup: the object set, whether it sealed in the cell, and the ring's
-    measurements at the chosen ring radius (or the recorded score and reason without a probe)."""
-    if "gates" not in c:
-        rows = ["objects,sealed,score,reason"]
-        rows += [f"{o},{int(y)},{x:.4f},{r}" for o, y, x, r in zip(outcomes.objects, outcomes.sealed, outcomes.scores,
-                                                                     outcomes.reasons, strict=True)]
-        return "\n".join(rows) + "\n"
-    m = probed.measures[f"{c['seal_rim_fraction']:g}"]
-    spread = m.get("spread_m", np.zeros(len(probed.sealed)))
-    rows = ["objects,rim_fraction,sealed,score,complete,other_object,max_offset_m,tilt_deg,spread_m"]
+def _data_csv(c: dict, probed: ProbedCups, objects: list[str]) -> str:
+    """One line per executed active cup: the object set, the ring radius, whether it sealed in the cell,
+    and the model's six measurements at that radius."""
+    X = features(probed.measures[f"{c['seal_rim_fraction']:g}"])
+    rows = ["objects,rim_fraction,sealed," + ",".join(name for name, _ in FEATURES)]
     for i in range(len(probed.sealed)):
-        rows.append(f"{outcomes.objects[i]},{c['seal_rim_fraction']:g},{int(probed.sealed[i])},{float(m['score'][i]):.4f},"
-                    f"{int(m['complete'][i])},"
-                    f"{int(m['other_object'][i])},{float(m['max_offset_m'][i]):.5f},{float(m['tilt_deg'][i]):.2f},"
-                    f"{float(spread[i]):.5f}")
+        rows.append(f"{objects[i]},{c['seal_rim_fraction']:g},{int(probed.sealed[i])}," + ",".join(f"{v:.5g}" for v in X[i]))
     return "\n".join(rows) + "\n"
 
 
-def read_calibration_data(path: str | Path) -> tuple[dict, np.ndarray, float]:
-    """The ``calibration_data.csv`` of :func:`write_calibration` (with a probe) as one radius of
-    :class:`ProbedCups` measurements, the outcomes and that ring radius (cup radii):
-    ``(measures, sealed, rim_fraction)``."""
+def read_calibration_data(path: str | Path) -> tuple[np.ndarray, np.ndarray, float]:
+    """The ``calibration_data.csv`` of :func:`write_calibration`: ``(X (N, 6), sealed (N,), rim_fraction)``."""
     lines = Path(path).read_text(encoding="utf-8").splitlines()
     head = lines[0].split(",")
-    cols = {k: [] for k in head}
-    for line in lines[1:]:
-        for k, v in zip(head, line.split(","), strict=True):
-            cols[k].append(v)
-    measures = {"score": np.asarray(cols["score"], float), "complete": np.asarray(cols["complete"], int).astype(bool),
-                "other_object": np.asarray(cols["other_object"], int).astype(bool),
-                "max_offset_m": np.asarray(cols["max_offset_m"], float), "tilt_deg": np.asarray(cols["tilt_deg"], float),
-                "spread_m": np.asarray(cols["spread_m"], float)}
-    return measures, np.asarray(cols["sealed"], int).astype(bool), float(cols["rim_fraction"][0])
+    rows = [line.split(",") for line in lines[1:]]
+    names = [name for name, _ in FEATURES]
+    X = np.array([[float(r[head.index(n)]) for n in names] for r in rows], np.float64).reshape(-1, len(names))
+    y = np.array([int(r[head.index("sealed")]) for r in rows], int).astype(bool)
+    return X, y, float(rows[0][head.index("rim_fraction")])
 
 
 def _markdown(c: dict) -> str:
-    lines = []
-    if "gates" in c:
-        g, m = c["gates"], c["cell_model_gates"] or {"tpr": np.nan, "tnr": np.nan, "precision": np.nan}
-        stand = "none" if g["max_standoff_m"] >= 1.0 else f"{1000 * g['max_standoff_m']:.1f} mm"
-        lines += [f"Gates chosen: ring at {g['rim_fraction']:g} cup radii, lip stroke {1000 * g['max_offset_m']:.1f} mm, "
-                  f"standoff spread {stand}, tilt {g['max_tilt_deg']:g} deg: sealed cups passed {100 * g['tpr']:.0f} %, leaking cups failed "
-                  f"{100 * g['tnr']:.0f} %, passed cups that sealed {100 * g['precision']:.0f} % (the cell's suction "
-                  f"model's gates: {100 * m['tpr']:.0f} % / {100 * m['tnr']:.0f} % / {100 * m['precision']:.0f} %).", ""]
-    lines += [f"Fit: P(sealed | s, t) = 1 / (1 + exp(-({c['seal_logit_intercept']:.3f} + {c['seal_logit_slope']:.3f} s "
-              f"{c['seal_logit_tilt']:+.3f} t))), s the seal score, t the rim's tilt in degrees; "
-              f"seal_min_score = {c['seal_min_score']:.3f}; {c['cups']} cups, {c['cups_passing_gates']} past the gates.",
-              "", "| seal score | cups | sealed | rate | fitted |", "| --- | --- | --- | --- | --- |"]
-    for r in c["bins"]:
-        lines.append(f"| {r['bin'][0]:.1f}-{r['bin'][1]:.1f} | {r['cups']} | {r['sealed']} | {r['rate']:.2f} | {r['fitted']:.2f} |")
-    lines += ["", "Cups past every gate but the tilt's, by the tilt of the sensed rim plane (fitted: the curve, also "
-              "beyond the gate, where the planner gives 0):", "",
-              "| rim tilt (deg) | cups | sealed | rate | fitted |", "| --- | --- | --- | --- | --- |"]
-    for r in c["tilt_bins"]:
-        lines.append(f"| {r['bin'][0]:g}-{r['bin'][1]:g} | {r['cups']} | {r['sealed']} | {r['rate']:.2f} | {r['fitted']:.2f} |")
-    lines += ["", "| planner's check | cups | sealed in the cell | rate |", "| --- | --- | --- | --- |"]
-    for reason, r in c["by_reason"].items():
-        lines.append(f"| {reason} | {r['cups']} | {r['sealed']} | {r['rate']:.2f} |")
+    names = ", ".join(f"{n} {v:+.3f}" for n, v in zip(c["features"], [c[k] for k in CONFIG_KEYS[1:]], strict=True))
+    d = c["decision"]
+    lines = [f"Fit at {c['seal_rim_fraction']:g} cup radii (mean log-likelihood "
+             + ", ".join(f"{f['rim_fraction']:g}: {f['log_likelihood']:.4f}" for f in c["fits"]) + "): "
+             f"intercept {c['seal_logit_intercept']:+.3f}; {names}. {c['cups']} cups, {c['sealed']} sealed.", "",
+             f"Decision p >= {c['seal_min_probability']:g}: {d['passed']} cups pass; sealed cups passed "
+             f"{100 * d['sealed_passed']:.0f} %, leaking cups failed {100 * d['leaking_failed']:.0f} %; passed cups "
+             f"that sealed {100 * d['passed_sealed']:.0f} %, failed cups that sealed {100 * d['failed_sealed']:.0f} %.", "",
+             "| predicted probability | cups | sealed | observed rate | mean predicted |", "| --- | --- | --- | --- | --- |"]
+    lines += [f"| {r['bin'][0]:.2f}-{r['bin'][1]:.2f} | {r['cups']} | {r['sealed']} | {r['rate']:.2f} | {r['fitted']:.2f} |"
+              for r in c["by_probability"]]
+    lines += ["", "| rim tilt (deg) | cups | sealed | observed rate | mean predicted |", "| --- | --- | --- | --- | --- |"]
+    lines += [f"| {r['bin'][0]:g}-{r['bin'][1]:g} | {r['cups']} | {r['sealed']} | {r['rate']:.2f} | {r['fitted']:.2f} |"
+              for r in c["by_tilt"]]
     return "\n".join(lines) + "\n"
 
 
 def _plot(c: dict) -> bytes:
-    """The fitted probability against the rim tilt (at the passing cups' mean score), beside the observed
-    seal rate per tilt bin, and the tilt gate."""
-    import io
-
+    """Observed seal rate against the mean predicted probability per bin (a reliability diagram), and
+    against the rim tilt."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    s_mean = c["mean_passing_score"]
-    fig, ax = plt.subplots(figsize=(5, 3.4), dpi=100)
-    t = np.linspace(0, 15, 151)
-    z = c["seal_logit_intercept"] + c["seal_logit_slope"] * s_mean + c["seal_logit_tilt"] * t
-    ax.plot(t, 1 / (1 + np.exp(-z)), label=f"fitted (seal score {s_mean:.2f})")
-    rows = [r for r in c["tilt_bins"] if r["bin"][1] <= 15.0]
-    ax.plot([(r["bin"][0] + r["bin"][1]) / 2 for r in rows], [r["rate"] for r in rows], "o",
-            label="observed, cups past the other gates")
-    if "seal_max_tilt_deg" in c:
-        ax.axvline(c["seal_max_tilt_deg"], color="grey", ls=":", label="tilt gate")
-    ax.set_xlabel("tilt of the sensed rim plane to the gripper axis (deg)")
-    ax.set_ylabel("cups sealed in the cell")
-    ax.set_ylim(-0.02, 1.02)
-    ax.legend(loc="lower left", fontsize=8)
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(8, 3.4), dpi=100)
+    r = c["by_probability"]
+    ax1.plot([0, 1], [0, 1], color="grey", lw=0.8)
+    ax1.scatter([x["fitted"] for x in r], [x["rate"] for x in r], s=[8 + x["cups"] / 4 for x in r])
+    ax1.axvline(c["seal_min_probability"], color="grey", ls=":")
+    ax1.set_xlabel("predicted probability of a seal")
+    ax1.set_ylabel("cups sealed in the cell")
+    t = c["by_tilt"]
+    mid = [(x["bin"][0] + min(x["bin"][1], 20.0)) / 2 for x in t]
+    ax2.plot(mid, [x["rate"] for x in t], "o", label="observed")
+    ax2.plot(mid, [x["fitted"] for x in t], "-", label="predicted (mean)")
+    ax2.set_xlabel("tilt of the sensed rim plane (deg)")
+    ax2.legend(fontsize=8)
+    for ax in (ax1, ax2):
+        ax.set_ylim(-0.02, 1.02)
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png")

@@ -1,11 +1,11 @@
-"""``multicup calibrate-seals``: calibrate the planner's seal score on the cell's outcomes.
+"""``multicup calibrate-seals``: calibrate the planner's seal check on the cell's outcomes.
 
-Reads the attempt records of one or more ``multicup simulate`` runs (on validation seeds: never the
-seeds a report uses), fits the probability that a cup seals given its seal score, chooses
-the check's gates and ``seal_min_score``, and writes ``calibration.json``, ``calibration_data.csv``,
-``calibration.md`` and ``calibration.png`` into ``--out``. The fitted values are the ones to put into
-``PlannerConfig`` (``seal_rim_fraction``, ``seal_max_offset_m``, ``seal_max_tilt_deg``,
-``seal_logit_intercept``, ``seal_logit_slope``, ``seal_logit_tilt``, ``seal_min_score``). See ``docs/sealing.md``; the library function is
+Reads the attempt records of one or more ``multicup simulate`` runs (validation seeds, never the seeds
+a report uses; ``--planner multi-paper``, whose cups are never switched off), fits the probability
+that a cup seals from its ring's measurements at each probed ring radius, keeps the radius that fits
+best, and writes ``calibration.json``, ``calibration_data.csv``, ``calibration.md`` and
+``calibration.png`` into ``--out``. The printed values are the ones to put into ``PlannerConfig``
+(``seal_rim_fraction`` and ``seal_logit_*``). See ``docs/sealing.md``; the library function is
 :func:`multicup.cell.calibration.write_calibration`.
 """
 
@@ -36,7 +36,8 @@ def run(args) -> int:
             raise InputError(f"run folder not found: {d}")
     check_output_folder(args.out, ("calibration.json", "calibration_data.csv", "calibration.md", "calibration.png"))
     c = write_calibration(args.runs, args.out)
-    keys = ("seal_rim_fraction", "seal_max_offset_m", "seal_max_tilt_deg", "seal_logit_intercept", "seal_logit_slope",
-            "seal_logit_tilt", "seal_min_score")
-    print(" ".join(f"{k}={c[k]:.4g}" for k in keys if k in c) + f" ({c['cups']} cups; wrote {args.out})")
+    from multicup.cell.calibration import CONFIG_KEYS
+
+    keys = ("seal_rim_fraction", *CONFIG_KEYS)
+    print(" ".join(f"{k}={c[k]:.4g}" for k in keys) + f" ({c['cups']} cups; wrote {args.out})")
     return 0

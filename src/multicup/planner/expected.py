@@ -11,8 +11,8 @@ single-cup grasp gets its seal report but keeps its cup and its place (it is the
 choice; the cell tries the next one when the seal fails).
 
 **Expected objects** (``PlannerConfig.rank_expected_objects``). With per-cup probabilities ``p_i`` of a
-seal (:meth:`~multicup.planner.seal.SealSettings.probability` of the score and the rim's tilt; 0 for a
-cup that failed the check), the expected number of objects held is
+seal (:meth:`~multicup.planner.seal.SealSettings.probability` of the ring's measurements; 0 for a cup
+that failed the check, whose probability was below ``seal_min_probability``), the expected number of objects held is
 
     E = sum over the grasp's objects o of  1 - prod over its cups i on o of (1 - p_i),
 
@@ -22,8 +22,7 @@ ranked by ``P_any`` (the safer grasp first, again with runs within ``expected_ti
 (with refinement: refined grasps first, ``J`` with the footprint alignment of
 :func:`multicup.planner.finish.rerank_by_footprint`). A risky grasp on two objects therefore loses to a
 sure one on one object unless it is expected to deliver more; a grasp never wins on its object count
-alone. (With the shipped calibration every passing cup has ``p`` between 0.95 and 0.99, so in practice
-two passing objects beat one: ``docs/sealing.md``.)
+alone.
 """
 
 from __future__ import annotations
@@ -96,8 +95,9 @@ def seal_pool(grasps: list[Grasp], surface: SceneSurface, objects: ObjectMap | N
     out = []
     for index, (g, act, labels, stop) in enumerate(zip(grasps, acts, labs, ends, strict=True)):
         m = measures.part(int(stop) - len(act), int(stop))
-        seals = CupSeals(m.scores, judge(m, settings), m.tilt_deg)
-        prob = np.where(seals.passed, settings.probability(seals.scores, seals.tilt_deg), 0.0)
+        reasons, p_cup = judge(m, settings)
+        seals = CupSeals(m.scores, reasons, m.tilt_deg, p_cup)
+        prob = np.where(seals.passed, p_cup, 0.0)
         keep = seals.passed if (config.seal_check and multi) else np.ones(len(act), bool)
         if multi and keep.sum() < 2:
             continue

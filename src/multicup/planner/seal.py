@@ -11,25 +11,20 @@ model (:func:`multicup.geometry.ring.fit_ring`, SuctionNet's ring):
    pixel has no depth);
 2. ``ring_points`` points on a circle of ``rim_radius_m`` around it, perpendicular to the gripper axis,
    are projected onto the surface along the camera rays, and a plane is fitted to them;
-3. the tests, in order, the first failing one naming the reason (:data:`SEAL_REASONS`):
+3. the ring's measurements: its SuctionNet seal score (``clip(1 - D / max_deformation_m)``, ``D`` the
+   RMS deformation), the tilt of the fitted plane to the gripper axis, the largest offset of a ring
+   point from the centre along the axis (a rim falling off an edge), the cup's standoff spread (how
+   much farther from its surface the cup stands than the grasp's nearest cup: the rigid gripper stops
+   when that one touches), whether every ring point has depth, and whether a ring pixel carries
+   another object's label in the object map (a rim across the seam of two flush boxes);
+4. the probability that the cup seals, a logistic function of those measurements
+   (:meth:`SealSettings.probability`), fitted on the cell's outcomes on validation seeds
+   (``docs/sealing.md``, :mod:`multicup.cell.calibration`);
+5. the cup passes (``sealed``) when that probability is at least ``min_probability`` (0.5: a cup more
+   likely to leak than to seal fails); a failing cup's reason (:data:`SEAL_REASONS`) names the
+   measurement that lowers its probability most.
 
-   - ``no_surface``: a ring point falls outside the image or on missing depth;
-   - ``several_objects``: a ring pixel is labelled with another object than the cup's contact in the
-     object map (a rim across the seam of two flush boxes; pixels of no object do not count);
-   - ``partial_rim``: a ring point lies more than ``max_offset_m`` (the lip's stroke) above or below
-     the centre along the axis (the rim falls off an edge);
-   - ``standoff``: the cup stands more than ``max_standoff_m`` farther from its surface (along the axis)
-     than the grasp's nearest cup: the rigid gripper stops when that cup touches, and this one's lip
-     does not reach down (two objects of different heights under one grasp; Eq. 4 allows 10 mm);
-   - ``tilted``: the fitted plane's normal is more than ``max_tilt_deg`` off the gripper axis;
-   - ``weak``: the seal score (SuctionNet's ``clip(1 - D / max_deformation_m)``, ``D`` the RMS
-     deformation of the ring) is below ``min_score``;
-   - else ``sealed``.
-
-The gates, ``min_score`` and the calibration of the score and the tilt to a probability
-(:meth:`SealSettings.probability`) were chosen on the cell's outcomes on validation seeds
-(``docs/sealing.md``, :mod:`multicup.cell.calibration`): the sensed tilt of the rim plane is what
-separates the cups that seal from those that leak, the SuctionNet score on noisy depth hardly at all. What the planner does with the result: :mod:`multicup.planner.expected`.
+What the planner does with the result: :mod:`multicup.planner.expected`.
 Frames: the grasp and its cups in the world frame, the depth image in the camera frame; metres.
 """
 
@@ -44,8 +39,14 @@ from multicup.geometry.ring import fit_ring
 from multicup.gripper import GripperSpec
 from multicup.planner.checks import SceneSurface
 
-#: Why a cup passes (``sealed``) or fails the check, in the order the tests run.
+#: Why a cup passes (``sealed``) or fails the check (the measurement that lowered its probability most).
 SEAL_REASONS = ("sealed", "no_surface", "several_objects", "partial_rim", "standoff", "tilted", "weak")
+
+
+#: The measurements of the calibrated model, in the order of ``SealSettings.coefficients``, each with the
+#: reason a failing cup gets when that measurement lowers its probability most.
+FEATURES = (("score", "weak"), ("tilt_deg", "tilted"), ("offset_mm", "partial_rim"), ("standoff_mm", "standoff"),
+            ("incomplete", "no_surface"), ("other_object", "several_objects"))
 
 
 @dataclass(frozen=True)
@@ -57,41 +58,45 @@ class SealSettings:
     rim_radius_m : float, metres, radius of the ring (``seal_rim_fraction`` x the cup radius)
     ring_points : int
     max_deformation_m : float, metres, SuctionNet's ``D_max``
-    max_offset_m : float, metres, the lip's stroke
-    max_standoff_m : float, metres, the most a cup may stand farther from its surface than the nearest cup
-    max_tilt_deg : float, degrees
-    min_score : float in [0, 1]
-    logit_intercept, logit_slope, logit_tilt : float, the calibration
-        ``p = 1 / (1 + exp(-(a + b s + c tilt_deg)))``
+    intercept : float
+    coefficients : tuple of 6 float, per :data:`FEATURES`: seal score (per unit), rim tilt (per degree),
+        largest ring offset (per mm), standoff spread (per mm), incomplete ring (0/1), another object
+        under the ring (0/1)
+    min_probability : float in [0, 1]
     """
 
     rim_radius_m: float
     ring_points: int
     max_deformation_m: float
-    max_offset_m: float
-    max_standoff_m: float
-    max_tilt_deg: float
-    min_score: float
-    logit_intercept: float
-    logit_slope: float
-    logit_tilt: float
+    intercept: float
+    coefficients: tuple[float, ...]
+    min_probability: float
 
     @classmethod
     def from_config(cls, config: PlannerConfig, gripper: GripperSpec) -> "SealSettings":
         """The settings of ``config`` for ``gripper``'s cups."""
+        coef = (config.seal_logit_score, config.seal_logit_tilt, config.seal_logit_offset, config.seal_logit_standoff,
+                config.seal_logit_incomplete, config.seal_logit_other_object)
         return cls(config.seal_rim_fraction * gripper.cup_radius_m, config.seal_ring_points,
-                   config.seal_max_deformation_m, config.seal_max_offset_m, config.seal_max_standoff_m,
-                   config.seal_max_tilt_deg,
-                   config.seal_min_score, config.seal_logit_intercept, config.seal_logit_slope,
-                   config.seal_logit_tilt)
+                   config.seal_max_deformation_m, config.seal_logit_intercept, coef, config.seal_min_probability)
 
-    def probability(self, score: np.ndarray, tilt_deg: np.ndarray) -> np.ndarray:
-        """Calibrated probability that a cup that passed the check seals in the cell, from its seal score
-        ``score`` (in [0, 1]) and the tilt of its rim plane ``tilt_deg`` (degrees; equal shapes): the
-        logistic curve fitted on validation seeds (``docs/sealing.md``)."""
-        z = (self.logit_intercept + self.logit_slope * np.asarray(score, np.float64)
-             + self.logit_tilt * np.asarray(tilt_deg, np.float64))
+    def terms(self, measures: "CupMeasures") -> np.ndarray:
+        """(M, 6) float64, each measurement's term of the logit (coefficient x value)."""
+        return feature_matrix(measures) * np.asarray(self.coefficients, np.float64)[None, :]
+
+    def probability(self, measures: "CupMeasures") -> np.ndarray:
+        """(M,) float64, the calibrated probability that each cup seals in the cell:
+        ``1 / (1 + exp(-(intercept + sum of terms)))`` (``docs/sealing.md``)."""
+        z = self.intercept + self.terms(measures).sum(axis=1)
         return 1.0 / (1.0 + np.exp(-z))
+
+
+def feature_matrix(m: "CupMeasures") -> np.ndarray:
+    """(M, 6) float64, the measurements of :data:`FEATURES` (a ring with too few points for a plane
+    counts as tilted by 90 deg; an unknown standoff as 0)."""
+    return np.stack([np.asarray(m.scores, np.float64), np.nan_to_num(m.tilt_deg, nan=90.0),
+                     1e3 * np.nan_to_num(m.max_offset_m), 1e3 * m.spread_m(),
+                     (~np.asarray(m.complete, bool)).astype(np.float64), np.asarray(m.other_object, np.float64)], axis=1)
 
 
 @dataclass(frozen=True)
@@ -104,11 +109,13 @@ class CupSeals:
         surface)
     reasons : tuple of M str, each one of :data:`SEAL_REASONS`
     tilt_deg : (M,) float64, degrees, angle between the fitted rim plane and the gripper axis
+    probabilities : (M,) float64, the calibrated probability that each cup seals
     """
 
     scores: np.ndarray
     reasons: tuple[str, ...]
     tilt_deg: np.ndarray
+    probabilities: np.ndarray
 
     @property
     def passed(self) -> np.ndarray:
@@ -186,27 +193,39 @@ def measure_cups(surface: SceneSurface, centres: np.ndarray, axes: np.ndarray, r
                        np.degrees(np.arccos(cos)), standoff)
 
 
-def judge(measures: CupMeasures, settings: SealSettings) -> tuple[str, ...]:
-    """Step 3 of the module docstring for the cups of one grasp: the reason of each cup, one of
-    :data:`SEAL_REASONS`."""
+#: A failing cup is named after the first of these that holds (the cell's suction model: a 6 mm lip
+#: stroke), else after the measurement that lowers its probability most.
+NAMED_LIMITS_M = 0.006
+
+
+def judge(measures: CupMeasures, settings: SealSettings) -> tuple[tuple[str, ...], np.ndarray]:
+    """Step 5 of the module docstring for the cups of one grasp: ``(reasons, probabilities)``, a reason
+    of :data:`SEAL_REASONS` and the calibrated probability (M,) of each cup.
+
+    A failing cup's reason: ``several_objects`` if another object lies under its ring, else
+    ``partial_rim`` if a ring point lies more than :data:`NAMED_LIMITS_M` off the centre, else
+    ``standoff`` if it stands that much farther from its surface than the nearest cup, else
+    ``no_surface`` if its ring is incomplete, else the measurement whose term lowers the logit most
+    (``tilted`` or ``weak``)."""
+    prob = settings.probability(measures)
+    terms = settings.terms(measures)
+    terms[:, 0] -= settings.coefficients[0]  # the score's term against a perfect score of 1
     spread = measures.spread_m()
     reasons = []
-    for m in range(len(measures.scores)):
-        if not measures.complete[m]:
-            reasons.append("no_surface")
+    for m, (p, t) in enumerate(zip(prob, terms, strict=True)):
+        if p >= settings.min_probability:
+            reasons.append("sealed")
         elif measures.other_object[m]:
             reasons.append("several_objects")
-        elif measures.max_offset_m[m] > settings.max_offset_m:
+        elif np.nan_to_num(measures.max_offset_m[m]) > NAMED_LIMITS_M:
             reasons.append("partial_rim")
-        elif spread[m] > settings.max_standoff_m:
+        elif spread[m] > NAMED_LIMITS_M:
             reasons.append("standoff")
-        elif not measures.tilt_deg[m] <= settings.max_tilt_deg:
-            reasons.append("tilted")
-        elif measures.scores[m] < settings.min_score:
-            reasons.append("weak")
+        elif not measures.complete[m]:
+            reasons.append("no_surface")
         else:
-            reasons.append("sealed")
-    return tuple(reasons)
+            reasons.append("tilted" if t[1] <= t[0] else "weak")
+    return tuple(reasons), prob
 
 
 def cup_seals(surface: SceneSurface, centres: np.ndarray, axes: np.ndarray, settings: SealSettings, *,
@@ -229,4 +248,5 @@ def cup_seals(surface: SceneSurface, centres: np.ndarray, axes: np.ndarray, sett
     """
     m = measure_cups(surface, centres, axes, settings.rim_radius_m, settings.ring_points, settings.max_deformation_m,
                      contact_labels=contact_labels, label_image=label_image)
-    return CupSeals(m.scores, judge(m, settings), m.tilt_deg)
+    reasons, prob = judge(m, settings)
+    return CupSeals(m.scores, reasons, m.tilt_deg, prob)
