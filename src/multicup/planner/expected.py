@@ -92,10 +92,13 @@ def seal_pool(grasps: list[Grasp], surface: SceneSurface, objects: ObjectMap | N
                             settings.rim_radius_m, settings.ring_points, settings.max_deformation_m,
                             contact_labels=np.concatenate(labs), label_image=label_image)
     ends = np.cumsum([len(a) for a in acts])
+    spread = np.concatenate([measures.part(int(e) - len(a), int(e)).spread_m() for a, e in zip(acts, ends, strict=True)])
+    all_reasons, all_p = judge(measures, settings, spread)
     out = []
     for index, (g, act, labels, stop) in enumerate(zip(grasps, acts, labs, ends, strict=True)):
-        m = measures.part(int(stop) - len(act), int(stop))
-        reasons, p_cup = judge(m, settings)
+        a0, a1 = int(stop) - len(act), int(stop)
+        m = measures.part(a0, a1)
+        reasons, p_cup = all_reasons[a0:a1], all_p[a0:a1]
         seals = CupSeals(m.scores, reasons, m.tilt_deg, p_cup)
         prob = np.where(seals.passed, p_cup, 0.0)
         keep = seals.passed if (config.seal_check and multi) else np.ones(len(act), bool)

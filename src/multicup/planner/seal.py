@@ -80,22 +80,25 @@ class SealSettings:
         return cls(config.seal_rim_fraction * gripper.cup_radius_m, config.seal_ring_points,
                    config.seal_max_deformation_m, config.seal_logit_intercept, coef, config.seal_min_probability)
 
-    def terms(self, measures: "CupMeasures") -> np.ndarray:
-        """(M, 6) float64, each measurement's term of the logit (coefficient x value)."""
-        return feature_matrix(measures) * np.asarray(self.coefficients, np.float64)[None, :]
+    def terms(self, measures: "CupMeasures", spread_m: np.ndarray | None = None) -> np.ndarray:
+        """(M, 6) float64, each measurement's term of the logit (coefficient x value); ``spread_m`` as in
+        :func:`feature_matrix`."""
+        return feature_matrix(measures, spread_m) * np.asarray(self.coefficients, np.float64)[None, :]
 
-    def probability(self, measures: "CupMeasures") -> np.ndarray:
+    def probability(self, measures: "CupMeasures", spread_m: np.ndarray | None = None) -> np.ndarray:
         """(M,) float64, the calibrated probability that each cup seals in the cell:
         ``1 / (1 + exp(-(intercept + sum of terms)))`` (``docs/sealing.md``)."""
-        z = self.intercept + self.terms(measures).sum(axis=1)
+        z = self.intercept + self.terms(measures, spread_m).sum(axis=1)
         return 1.0 / (1.0 + np.exp(-z))
 
 
-def feature_matrix(m: "CupMeasures") -> np.ndarray:
+def feature_matrix(m: "CupMeasures", spread_m: np.ndarray | None = None) -> np.ndarray:
     """(M, 6) float64, the measurements of :data:`FEATURES` (a ring with too few points for a plane
-    counts as tilted by 90 deg; an unknown standoff as 0)."""
+    counts as tilted by 90 deg; an unknown standoff as 0). ``spread_m`` (M,), metres: the standoff
+    spreads when ``m`` holds the cups of several grasps (default: ``m.spread_m()``, one grasp)."""
+    spread = m.spread_m() if spread_m is None else np.asarray(spread_m, np.float64)
     return np.stack([np.asarray(m.scores, np.float64), np.nan_to_num(m.tilt_deg, nan=90.0),
-                     1e3 * np.nan_to_num(m.max_offset_m), 1e3 * m.spread_m(),
+                     1e3 * np.nan_to_num(m.max_offset_m), 1e3 * spread,
                      (~np.asarray(m.complete, bool)).astype(np.float64), np.asarray(m.other_object, np.float64)], axis=1)
 
 
@@ -198,19 +201,21 @@ def measure_cups(surface: SceneSurface, centres: np.ndarray, axes: np.ndarray, r
 NAMED_LIMITS_M = 0.006
 
 
-def judge(measures: CupMeasures, settings: SealSettings) -> tuple[tuple[str, ...], np.ndarray]:
-    """Step 5 of the module docstring for the cups of one grasp: ``(reasons, probabilities)``, a reason
-    of :data:`SEAL_REASONS` and the calibrated probability (M,) of each cup.
+def judge(measures: CupMeasures, settings: SealSettings,
+          spread_m: np.ndarray | None = None) -> tuple[tuple[str, ...], np.ndarray]:
+    """Step 5 of the module docstring: ``(reasons, probabilities)``, a reason of :data:`SEAL_REASONS`
+    and the calibrated probability (M,) of each cup. ``measures`` holds the cups of one grasp, or of
+    several with their standoff spreads ``spread_m`` (M,) computed grasp by grasp.
 
     A failing cup's reason: ``several_objects`` if another object lies under its ring, else
     ``partial_rim`` if a ring point lies more than :data:`NAMED_LIMITS_M` off the centre, else
     ``standoff`` if it stands that much farther from its surface than the nearest cup, else
     ``no_surface`` if its ring is incomplete, else the measurement whose term lowers the logit most
     (``tilted`` or ``weak``)."""
-    prob = settings.probability(measures)
-    terms = settings.terms(measures)
+    spread = measures.spread_m() if spread_m is None else np.asarray(spread_m, np.float64)
+    terms = settings.terms(measures, spread)
+    prob = 1.0 / (1.0 + np.exp(-(settings.intercept + terms.sum(axis=1))))
     terms[:, 0] -= settings.coefficients[0]  # the score's term against a perfect score of 1
-    spread = measures.spread_m()
     reasons = []
     for m, (p, t) in enumerate(zip(prob, terms, strict=True)):
         if p >= settings.min_probability:
