@@ -184,6 +184,11 @@ class PlannerConfig(BaseModel):
             raise ValueError(f"device must be 'cpu', 'cuda', 'cuda:N' or 'mps', got {v!r}")
         return v
 
+    def without_seal_check(self) -> "PlannerConfig":
+        """These settings with the paper's checks and ranking: no per-cup seal check, no expected-object
+        ranking (``maxObj`` first, then ``J``); everything else as it is."""
+        return self.model_copy(update={"seal_check": False, "rank_expected_objects": False})
+
     @classmethod
     def paper(cls, **overrides) -> "PlannerConfig":
         """The paper-faithful configuration: decimal encoding, full gamma circle, the paper's ranking order,

@@ -159,7 +159,7 @@ def test_paper_mode_has_no_seal_check():
     ours = multicup.plan(scene.observation, scene.affordance, GRIPPER, PlannerConfig())
     d = ours.best.to_dict()["seal"]
     assert d["reasons"] == ["sealed", "sealed"] and 0 < d["expected_objects"] <= 1.0
-    # without the seal check and the expected-object ranking the pipeline is the one before them
+    # without the seal check and the expected-object ranking no grasp is annotated and the stage never runs
     off = PlannerConfig(seal_check=False, rank_expected_objects=False)
     plain = multicup.plan(scene.observation, scene.affordance, GRIPPER, off)
     assert all(g.seal is None for g in [plain.best, *plain.alternatives])

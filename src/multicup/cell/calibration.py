@@ -32,18 +32,17 @@ import numpy as np
 from multicup.cell.report import read_jsonl
 from multicup.errors import InputError
 from multicup.outputs import write_output_set
-from multicup.planner.seal import FEATURES
+from multicup.planner.seal import FEATURES, CupMeasures, feature_matrix, seal_probability
 
 #: The ring radii (fractions of the cup radius) the probe measures, as the records name them.
 RIM_FRACTIONS = ("0.9", "1", "1.1", "1.25")
 #: The sign each coefficient must have (+1: >= 0, -1: <= 0), per :data:`multicup.planner.seal.FEATURES`.
-SIGNS = (1, -1, -1, -1, -1, -1)
+SIGNS = tuple(sign for _, _, sign in FEATURES)
 #: Bin edges of the tables (predicted probability; rim tilt in degrees).
 P_BINS = (0.0, 0.5, 0.7, 0.8, 0.9, 0.95, 0.98, 1.0 + 1e-9)
 TILT_BINS = (0.0, 2.0, 4.0, 6.0, 8.0, 10.0, 12.5, 15.0, 90.0)
 #: The config field of each coefficient (intercept first).
-CONFIG_KEYS = ("seal_logit_intercept", "seal_logit_score", "seal_logit_tilt", "seal_logit_offset",
-               "seal_logit_standoff", "seal_logit_incomplete", "seal_logit_other_object")
+CONFIG_KEYS = ("seal_logit_intercept", *(field for _, field, _ in FEATURES))
 
 
 @dataclass(frozen=True)
@@ -54,7 +53,7 @@ class ProbedCups:
     ----------
     sealed : (N,) bool, the cup sealed in the cell
     measures : dict fraction -> dict of (N,) arrays: ``score``, ``complete``, ``other_object``,
-        ``max_offset_m``, ``tilt_deg``
+        ``max_offset_m``, ``tilt_deg``, ``spread_m``
     """
 
     sealed: np.ndarray
@@ -109,11 +108,12 @@ def probed_cups(records: Iterable[dict]) -> ProbedCups:
 
 def features(m: dict) -> np.ndarray:
     """(N, 6) float64, the model's measurements (:func:`multicup.planner.seal.feature_matrix`) from one
-    ring radius of :class:`ProbedCups` measurements."""
-    tilt = np.nan_to_num(np.asarray(m["tilt_deg"], np.float64), nan=90.0)
-    return np.stack([np.asarray(m["score"], np.float64), tilt, 1e3 * np.nan_to_num(np.asarray(m["max_offset_m"], np.float64)),
-                     1e3 * np.asarray(m["spread_m"], np.float64), (~np.asarray(m["complete"]).astype(bool)).astype(np.float64),
-                     np.asarray(m["other_object"]).astype(np.float64)], axis=1)
+    ring radius of :class:`ProbedCups` measurements (whose standoff is recorded as its spread)."""
+    n = len(m["score"])
+    cups = CupMeasures(np.asarray(m["score"], np.float64), np.asarray(m["complete"]).astype(bool),
+                       np.asarray(m["other_object"]).astype(bool), np.asarray(m["max_offset_m"], np.float64),
+                       np.asarray(m["tilt_deg"], np.float64), np.full(n, np.nan))
+    return feature_matrix(cups, np.asarray(m["spread_m"], np.float64))
 
 
 def fit_logistic(x: np.ndarray, y: np.ndarray, ridge: float = 1e-3, iterations: int = 50) -> tuple[float, ...]:
@@ -158,11 +158,6 @@ def fit_seal_model(X: np.ndarray, sealed: np.ndarray) -> tuple[float, tuple[floa
         use = [k for k in use if k not in wrong]
 
 
-def predict(intercept: float, coefficients: Sequence[float], X: np.ndarray) -> np.ndarray:
-    """(N,) float64, the model's probability for (N, 6) measurements."""
-    return 1.0 / (1.0 + np.exp(-(intercept + X @ np.asarray(coefficients, np.float64))))
-
-
 def log_likelihood(p: np.ndarray, y: np.ndarray) -> float:
     """Mean log-likelihood of outcomes ``y`` under probabilities ``p``."""
     p = np.clip(p, 1e-12, 1 - 1e-12)
@@ -181,12 +176,12 @@ def calibrate(probed: ProbedCups, min_probability: float = 0.5) -> dict:
             X = features(probed.measures[f])
             a, coef = fit_seal_model(X, y)
             fits.append({"rim_fraction": float(f), "intercept": a, "coefficients": list(coef),
-                         "log_likelihood": log_likelihood(predict(a, coef, X), y)})
+                         "log_likelihood": log_likelihood(seal_probability(a, coef, X), y)})
     if not fits:
         raise InputError(f"the records probe none of the ring radii {', '.join(RIM_FRACTIONS)}")
     best = max(fits, key=lambda r: r["log_likelihood"])
     X = features(probed.measures[f"{best['rim_fraction']:g}"])
-    p = predict(best["intercept"], best["coefficients"], X)
+    p = seal_probability(best["intercept"], best["coefficients"], X)
     ok = p >= min_probability
 
     def rows(values: np.ndarray, edges: Sequence[float]) -> list[dict]:
@@ -200,7 +195,7 @@ def calibrate(probed: ProbedCups, min_probability: float = 0.5) -> dict:
 
     out = {"seal_rim_fraction": best["rim_fraction"],
            **dict(zip(CONFIG_KEYS, [best["intercept"], *best["coefficients"]], strict=True)),
-           "seal_min_probability": min_probability, "features": [name for name, _ in FEATURES],
+           "seal_min_probability": min_probability, "features": [name for name, _, _ in FEATURES],
            "cups": int(len(y)), "sealed": int(y.sum()), "fits": fits,
            "by_probability": rows(p, P_BINS), "by_tilt": rows(X[:, 1], TILT_BINS),
            "decision": {"passed": int(ok.sum()), "sealed_passed": float((ok & y).sum() / max(y.sum(), 1)),
@@ -240,7 +235,7 @@ def _data_csv(c: dict, probed: ProbedCups, objects: list[str]) -> str:
     """One line per executed active cup: the object set, the ring radius, whether it sealed in the cell,
     and the model's six measurements at that radius."""
     X = features(probed.measures[f"{c['seal_rim_fraction']:g}"])
-    rows = ["objects,rim_fraction,sealed," + ",".join(name for name, _ in FEATURES)]
+    rows = ["objects,rim_fraction,sealed," + ",".join(name for name, _, _ in FEATURES)]
     for i in range(len(probed.sealed)):
         rows.append(f"{objects[i]},{c['seal_rim_fraction']:g},{int(probed.sealed[i])}," + ",".join(f"{v:.5g}" for v in X[i]))
     return "\n".join(rows) + "\n"
@@ -251,7 +246,7 @@ def read_calibration_data(path: str | Path) -> tuple[np.ndarray, np.ndarray, flo
     lines = Path(path).read_text(encoding="utf-8").splitlines()
     head = lines[0].split(",")
     rows = [line.split(",") for line in lines[1:]]
-    names = [name for name, _ in FEATURES]
+    names = [name for name, _, _ in FEATURES]
     X = np.array([[float(r[head.index(n)]) for n in names] for r in rows], np.float64).reshape(-1, len(names))
     y = np.array([int(r[head.index("sealed")]) for r in rows], int).astype(bool)
     return X, y, float(rows[0][head.index("rim_fraction")])

@@ -28,7 +28,7 @@ from multicup.cell.variants import single_cup_variants
 from multicup.config import PlannerConfig
 from multicup.geometry.transforms import apply_transform
 from multicup.gripper import GripperSpec
-from multicup.planner.expected import seal_grasps
+from multicup.planner.expected import active_labels, seal_grasps
 from multicup.planner.pipeline import plan
 from multicup.planner.scene import depth_surface
 from multicup.planner.seal import measure_cups
@@ -146,7 +146,7 @@ def planned_seal(obs: Observation, grasp: Grasp, objects: ObjectMap | None, cell
     single-cup grasp: the cell's pose variants move the gripper after planning)."""
     if grasp.mode == "multi" and grasp.seal is not None:
         return grasp.seal
-    cfg = cell.config.planner.model_copy(update={"seal_check": False})
+    cfg = cell.config.planner.model_copy(update={"seal_check": False})  # annotate only, switch nothing off
     return seal_grasps([grasp], depth_surface(obs), objects, cfg, cell.gripper, multi=False)[0].seal
 
 
@@ -161,7 +161,7 @@ def seal_probe(obs: Observation, grasp: Grasp, objects: ObjectMap | None, cell: 
     "other_object", "max_offset_m", "tilt_deg", "spread_m"}}``, each a list over the active cups in cup
     order."""
     act = np.flatnonzero(grasp.active_cups)
-    labels = np.asarray(grasp.contact_labels, np.int64) if len(grasp.contact_labels) == len(act) else np.full(len(act), -1)
+    labels = active_labels(grasp)
     cfg, surface = cell.config.planner, depth_surface(obs)
     axes = np.repeat(grasp.axis[None], len(act), axis=0)
     out = {}
@@ -241,7 +241,7 @@ def plan_single(observation: Observation, affordance: np.ndarray, gripper: Gripp
     nothing and the pipeline takes its single-cup path (same normals, checks and refinement).
     """
     # the seal check would only annotate these grasps (a single cup is never switched off): skip it
-    single_only = config.model_copy(update={"single_cup_only": True, "seal_check": False, "rank_expected_objects": False})
+    single_only = config.without_seal_check().model_copy(update={"single_cup_only": True})
     result = plan(observation, affordance, gripper, single_only, T_world_tcp_current)
     return ([result.best] if result.best is not None else []) + list(result.alternatives)
 
@@ -249,9 +249,7 @@ def plan_single(observation: Observation, affordance: np.ndarray, gripper: Gripp
 def planner_config(planner: str, config: PlannerConfig) -> PlannerConfig:
     """The planner settings of a cell planner: ``multi-paper`` is ``config`` with the paper's checks and
     ranking (no seal check, no expected-object ranking); the others use ``config`` as it is."""
-    if planner == "multi-paper":
-        return config.model_copy(update={"seal_check": False, "rank_expected_objects": False})
-    return config
+    return config.without_seal_check() if planner == "multi-paper" else config
 
 
 def _plan(planner: str, obs: Observation, affordance: np.ndarray, gripper: GripperSpec, config: PlannerConfig,

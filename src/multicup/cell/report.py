@@ -34,6 +34,7 @@ from typing import Any, Iterable
 
 import numpy as np
 
+from multicup.cell.config import OBJECT_SETS, PLANNERS
 from multicup.errors import InputError
 from multicup.outputs import atomic_write_json, atomic_write_text, remove_stale_temporaries
 
@@ -55,13 +56,12 @@ PAPER_TABLE2 = {
     ("daily", "multi"): (53, 40, 0.75, 583),
 }
 _SET_TITLE = {"boxes": "Boxes", "fruits": "Fruits", "daily": "Daily necessities", "packed-boxes": "Packed boxes"}
-#: The object sets in report order; ``packed-boxes`` is not in the paper ("–" in its columns).
-_SETS = ("boxes", "fruits", "daily", "packed-boxes")
 _NO_PAPER = "–"
 _METHOD = {"single": "Single-object grasping", "multi": "Multiple-object grasping",
            "multi-paper": "Multiple-object, paper ranking"}
-#: The planners in report order; the paper's multi-object row stands beside both multi-cup rows.
-_PLANNERS = ("single", "multi", "multi-paper")
+#: The paper's row beside each planner's (its multi-object row beside both multi-cup rows); the sets and
+#: planners are reported in the order of :data:`multicup.cell.config.OBJECT_SETS` and ``PLANNERS``
+#: (``packed-boxes`` is not in the paper: "–" in its columns).
 _PAPER_ROW = {"single": "single", "multi": "multi", "multi-paper": "multi"}
 
 
@@ -259,7 +259,6 @@ def _promised(executed: list[dict]) -> dict[str, Any]:
         "expected_per_attempt": (sum(_expected(a) for a in with_e) / len(with_e) if with_e else math.nan),
         "delivered_per_expected_attempt": (sum(int(a["objects_picked"]) for a in with_e) / len(with_e)
                                            if with_e else math.nan),
-        "attempts_with_expected": len(with_e),
     }
 
 
@@ -308,8 +307,8 @@ def write_report(out_dir: str | Path, title_note: str = "") -> Path:
         "| Paper: attempts | Paper: successful | Paper: rate | Paper: PPH |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
-    for objects in _SETS:
-        for planner in _PLANNERS:
+    for objects in OBJECT_SETS:
+        for planner in PLANNERS:
             st = stats.get((objects, planner))
             pa = PAPER_TABLE2.get((objects, _PAPER_ROW[planner]))
             paper = f"{pa[0]} | {pa[1]} | {100 * pa[2]:.0f}% | {pa[3]}" if pa else " | ".join([_NO_PAPER] * 4)
@@ -321,7 +320,7 @@ def write_report(out_dir: str | Path, title_note: str = "") -> Path:
                 f"{_fmt(st['success_rate_trial'], 0, pct=True)} | {_fmt(st['pph_motion_trial'], 0)} | {paper} |"
             )
     # the sets with both planners measured, for the two ratio tables
-    pairs = [(o, stats[(o, "single")], stats[(o, "multi")]) for o in _SETS
+    pairs = [(o, stats[(o, "single")], stats[(o, "multi")]) for o in OBJECT_SETS
              if stats.get((o, "single")) and stats.get((o, "multi"))]
     L += ["", "## Multi / single PPH ratio", "",
           "| Object set | PPH single | PPH multi | Ratio (pooled) | Ratio (mean of per-trial ratios) "
@@ -337,15 +336,16 @@ def write_report(out_dir: str | Path, title_note: str = "") -> Path:
                  f"{b['pph_motion'] / a['pph_motion']:.2f} | {_fmt(_mean_sd(paired), 2)} | {theirs} | {pr} |")
     L += ["", "## Promised and delivered", "",
           "Over executed attempts. Conversion: attempts planned for >= 2 objects that delivered >= 2. "
-          "Multi-cup success: attempts that executed a multi-cup grasp and delivered at least one object. "
+          "Multi-cup success: attempts that executed a multi-cup grasp and succeeded (delivered at least one "
+          "object and dropped none). "
           "Expected objects: the planner's seal check of the executed grasp (`planned_seal`, the calibrated "
           "per-cup seal probabilities; computed for every planner, so the single-cup row has it too); "
           "delivered objects over the same attempts.", "",
           "| Object set | Method | Planned >= 2 -> delivered >= 2 | Conversion | Multi-cup success "
           "| Expected objects / attempt | Delivered / attempt |",
           "| --- | --- | --- | --- | --- | --- | --- |"]
-    for objects in _SETS:
-        for planner in _PLANNERS:
+    for objects in OBJECT_SETS:
+        for planner in PLANNERS:
             st = stats.get((objects, planner))
             if st is None:
                 continue
@@ -424,7 +424,7 @@ def write_timing(out_dir: str | Path, stats: dict | None = None, trials: list[di
                  f"{_fmt(st['pph_trial'], 0)} | {_fmt(st['wall_time_trial_s'], 0)} |")
     L += ["", "| Object set | PPH single | PPH multi | Ratio (pooled) | Ratio (mean of per-trial ratios) |",
           "| --- | --- | --- | --- | --- |"]
-    for o in _SETS:
+    for o in OBJECT_SETS:
         a, b = stats.get((o, "single")), stats.get((o, "multi"))
         if a and b:
             L.append(f"| {_SET_TITLE[o]} | {a['pph']:.0f} | {b['pph']:.0f} | {b['pph'] / a['pph']:.2f} | "

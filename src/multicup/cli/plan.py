@@ -36,9 +36,8 @@ def planner_config(args: argparse.Namespace):
         kw["boundary_threshold"] = args.boundary_threshold
     if getattr(args, "no_merge_across_gaps", False):
         kw["merge_across_gaps"] = False
-    if getattr(args, "no_seal_check", False):
-        kw.update(seal_check=False, rank_expected_objects=False)
-    return PlannerConfig.paper(**kw) if args.paper else make_config(**kw)
+    cfg = PlannerConfig.paper(**kw) if args.paper else make_config(**kw)
+    return cfg.without_seal_check() if getattr(args, "no_seal_check", False) else cfg
 
 
 def register(sub) -> None:

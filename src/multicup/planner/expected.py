@@ -35,7 +35,7 @@ from multicup.config import PlannerConfig
 from multicup.gripper import GripperSpec
 from multicup.planner.checks import SceneSurface
 from multicup.planner.ranking import score
-from multicup.planner.seal import CupSeals, SealSettings, judge, measure_cups
+from multicup.planner.seal import SealSettings, judge, measure_cups
 from multicup.types import Grasp, ObjectMap, ScoreTerms, SealReport
 
 
@@ -53,6 +53,13 @@ def expected_objects(labels: np.ndarray, probabilities: np.ndarray) -> tuple[flo
     q = 1.0 - np.asarray(probabilities, np.float64)
     E = sum(1.0 - float(np.prod(q[labels == o])) for o in np.unique(labels[labels >= 0]))
     return round(E, 12), round(1.0 - float(np.prod(q)), 12)
+
+
+def active_labels(grasp: Grasp) -> np.ndarray:
+    """(M,) int64, the object label of each of ``grasp``'s M active cups (its ``contact_labels``; -1 for
+    every cup of a grasp without them, such as a single-cup grasp)."""
+    m = int(np.count_nonzero(grasp.active_cups))
+    return np.asarray(grasp.contact_labels, np.int64) if len(grasp.contact_labels) == m else np.full(m, -1, np.int64)
 
 
 def seal_grasps(grasps: list[Grasp], surface: SceneSurface, objects: ObjectMap | None, config: PlannerConfig,
@@ -80,13 +87,12 @@ def seal_pool(grasps: list[Grasp], surface: SceneSurface, objects: ObjectMap | N
     settings = SealSettings.from_config(config, gripper)
     label_image = objects.labels if objects is not None else None
     scale = float(gripper.cup_distances.max()) if gripper.n_cups > 1 else 1.0
-    acts = [np.flatnonzero(g.active_cups) for g in grasps]
-    labs = [np.asarray(g.contact_labels, np.int64) if len(g.contact_labels) == len(a) else np.full(len(a), -1, np.int64)
-            for g, a in zip(grasps, acts, strict=True)]
     if not grasps:
         return []
-    # every active cup of every grasp in one batch; judged grasp by grasp (the standoff gate compares
-    # the cups of one grasp)
+    acts = [np.flatnonzero(g.active_cups) for g in grasps]
+    labs = [active_labels(g) for g in grasps]
+    # every active cup of every grasp in one batch, judged at once (the standoff spread compares the
+    # cups of one grasp, so it is taken grasp by grasp)
     measures = measure_cups(surface, np.concatenate([g.cup_centers[a] for g, a in zip(grasps, acts, strict=True)]),
                             np.concatenate([np.repeat(g.axis[None], len(a), axis=0) for g, a in zip(grasps, acts, strict=True)]),
                             settings.rim_radius_m, settings.ring_points, settings.max_deformation_m,
@@ -97,20 +103,19 @@ def seal_pool(grasps: list[Grasp], surface: SceneSurface, objects: ObjectMap | N
     out = []
     for index, (g, act, labels, stop) in enumerate(zip(grasps, acts, labs, ends, strict=True)):
         a0, a1 = int(stop) - len(act), int(stop)
-        m = measures.part(a0, a1)
-        reasons, p_cup = all_reasons[a0:a1], all_p[a0:a1]
-        seals = CupSeals(m.scores, reasons, m.tilt_deg, p_cup)
-        prob = np.where(seals.passed, p_cup, 0.0)
-        keep = seals.passed if (config.seal_check and multi) else np.ones(len(act), bool)
+        reasons = all_reasons[a0:a1]
+        passed = np.array([r == "sealed" for r in reasons], bool)
+        prob = np.where(passed, all_p[a0:a1], 0.0)
+        keep = passed if (config.seal_check and multi) else np.ones(len(act), bool)
         if multi and keep.sum() < 2:
             continue
         K = len(g.active_cups)
         scores_k = np.full(K, np.nan)
-        scores_k[act] = seals.scores
+        scores_k[act] = measures.scores[a0:a1]
         reasons_k = ["disabled"] * K
         prob_k = np.zeros(K)
         for j, k in enumerate(act):
-            reasons_k[k] = seals.reasons[j]
+            reasons_k[k] = reasons[j]
             prob_k[k] = prob[j]
         # a grasp without contact labels (single-cup) holds its one object when any cup seals
         E, p_any = expected_objects(labels[keep] if (labels >= 0).any() else np.zeros(int(keep.sum()), np.int64),
@@ -136,9 +141,10 @@ def rank_by_expected(grasps: list[Grasp], tie: float, j_keys: list | None = None
     ----------
     grasps : list of Grasp with ``seal`` set
     tie : float, objects (and probability) within which two grasps count as tied
-    j_keys : list of comparable, optional, one per grasp: the ``J`` order (higher is better)
+    j_keys : list of (refined, J), optional, one per grasp: the ``J`` order (higher is better; default
+        ``(0, score)``)
     """
-    j = [g.score for g in grasps] if j_keys is None else list(j_keys)
+    j = [(0, g.score) for g in grasps] if j_keys is None else list(j_keys)
 
     def runs(idx: list[int], value) -> list[list[int]]:
         idx = sorted(idx, key=lambda i: (-value(i), i))
@@ -153,13 +159,8 @@ def rank_by_expected(grasps: list[Grasp], tie: float, j_keys: list | None = None
     order: list[int] = []
     for run_e in runs(list(range(len(grasps))), lambda i: grasps[i].seal.expected_objects):
         for run_p in runs(run_e, lambda i: grasps[i].seal.p_any):
-            order.extend(sorted(run_p, key=lambda i: (_neg(j[i]), i)))
+            order.extend(sorted(run_p, key=lambda i: (-j[i][0], -j[i][1], i)))
     return [grasps[i] for i in order]
-
-
-def _neg(key):
-    """The negation of a number or a tuple of numbers (for a descending sort)."""
-    return tuple(-x for x in key) if isinstance(key, tuple) else -key
 
 
 def _switch_off(g: Grasp, cups: np.ndarray, kept_labels: np.ndarray, objects: ObjectMap | None, scale: float) -> Grasp:

@@ -33,7 +33,7 @@ def final_grasps(grasps: list[Grasp], surface: SceneSurface | None, config: Plan
     grasps' ``contact_labels`` refer to.
     """
     want = 1 + config.max_alternatives
-    j_keys: list = [g.score for g in grasps]
+    j_keys: list[tuple[int, float]] = [(0, g.score) for g in grasps]  # (refined, J), higher is better
     if config.refine and grasps:
         with log.stage("refine"):
             refined = refine_grasps(grasps, surface, RefineSettings.from_config(config, gripper))
@@ -54,9 +54,9 @@ def final_grasps(grasps: list[Grasp], surface: SceneSurface | None, config: Plan
     return grasps[:want]
 
 
-def _shift(key, delta: float):
-    """A ``J`` key moved by ``delta`` (its last entry, for the footprint order's tuples)."""
-    return key[:-1] + (key[-1] + delta,) if isinstance(key, tuple) else key + delta
+def _shift(key: tuple[int, float], delta: float) -> tuple[int, float]:
+    """A ``(refined, J)`` key with ``J`` moved by ``delta``."""
+    return key[0], key[1] + delta
 
 
 def rerank_by_footprint(refined: list[Refined], config: PlannerConfig) -> list[Grasp]:

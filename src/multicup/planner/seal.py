@@ -43,10 +43,20 @@ from multicup.planner.checks import SceneSurface
 SEAL_REASONS = ("sealed", "no_surface", "several_objects", "partial_rim", "standoff", "tilted", "weak")
 
 
-#: The measurements of the calibrated model, in the order of ``SealSettings.coefficients``, each with the
-#: reason a failing cup gets when that measurement lowers its probability most.
-FEATURES = (("score", "weak"), ("tilt_deg", "tilted"), ("offset_mm", "partial_rim"), ("standoff_mm", "standoff"),
-            ("incomplete", "no_surface"), ("other_object", "several_objects"))
+#: The measurements of the calibrated model, in the order of ``SealSettings.coefficients``: each with the
+#: ``PlannerConfig`` field of its coefficient and the sign physics demands of it (+1: >= 0, -1: <= 0; a
+#: better score never lowers the probability, more tilt, offset or standoff, an incomplete ring or
+#: another object under it never raise it). The intercept is ``seal_logit_intercept``.
+FEATURES = (("score", "seal_logit_score", 1), ("tilt_deg", "seal_logit_tilt", -1),
+            ("offset_mm", "seal_logit_offset", -1), ("standoff_mm", "seal_logit_standoff", -1),
+            ("incomplete", "seal_logit_incomplete", -1), ("other_object", "seal_logit_other_object", -1))
+
+
+def seal_probability(intercept: float, coefficients, X: np.ndarray) -> np.ndarray:
+    """(N,) float64, the model's probability ``1 / (1 + exp(-(intercept + X . coefficients)))`` of (N, 6)
+    measurements (:func:`feature_matrix`)."""
+    terms = np.asarray(X, np.float64) * np.asarray(coefficients, np.float64)[None, :]
+    return 1.0 / (1.0 + np.exp(-(intercept + terms.sum(axis=1))))
 
 
 @dataclass(frozen=True)
@@ -75,21 +85,14 @@ class SealSettings:
     @classmethod
     def from_config(cls, config: PlannerConfig, gripper: GripperSpec) -> "SealSettings":
         """The settings of ``config`` for ``gripper``'s cups."""
-        coef = (config.seal_logit_score, config.seal_logit_tilt, config.seal_logit_offset, config.seal_logit_standoff,
-                config.seal_logit_incomplete, config.seal_logit_other_object)
+        coef = tuple(float(getattr(config, field)) for _, field, _ in FEATURES)
         return cls(config.seal_rim_fraction * gripper.cup_radius_m, config.seal_ring_points,
                    config.seal_max_deformation_m, config.seal_logit_intercept, coef, config.seal_min_probability)
 
-    def terms(self, measures: "CupMeasures", spread_m: np.ndarray | None = None) -> np.ndarray:
-        """(M, 6) float64, each measurement's term of the logit (coefficient x value); ``spread_m`` as in
-        :func:`feature_matrix`."""
-        return feature_matrix(measures, spread_m) * np.asarray(self.coefficients, np.float64)[None, :]
-
     def probability(self, measures: "CupMeasures", spread_m: np.ndarray | None = None) -> np.ndarray:
-        """(M,) float64, the calibrated probability that each cup seals in the cell:
-        ``1 / (1 + exp(-(intercept + sum of terms)))`` (``docs/sealing.md``)."""
-        z = self.intercept + self.terms(measures, spread_m).sum(axis=1)
-        return 1.0 / (1.0 + np.exp(-z))
+        """(M,) float64, the calibrated probability that each cup seals in the cell
+        (:func:`seal_probability`, ``docs/sealing.md``)."""
+        return seal_probability(self.intercept, self.coefficients, feature_matrix(measures, spread_m))
 
 
 def feature_matrix(m: "CupMeasures", spread_m: np.ndarray | None = None) -> np.ndarray:
@@ -213,11 +216,12 @@ def judge(measures: CupMeasures, settings: SealSettings,
     ``no_surface`` if its ring is incomplete, else the measurement whose term lowers the logit most
     (``tilted`` or ``weak``)."""
     spread = measures.spread_m() if spread_m is None else np.asarray(spread_m, np.float64)
-    terms = settings.terms(measures, spread)
-    prob = 1.0 / (1.0 + np.exp(-(settings.intercept + terms.sum(axis=1))))
-    terms[:, 0] -= settings.coefficients[0]  # the score's term against a perfect score of 1
+    X = feature_matrix(measures, spread)
+    prob = seal_probability(settings.intercept, settings.coefficients, X)
+    tilt_term = settings.coefficients[1] * X[:, 1]
+    score_term = settings.coefficients[0] * (X[:, 0] - 1.0)  # against a perfect score of 1
     reasons = []
-    for m, (p, t) in enumerate(zip(prob, terms, strict=True)):
+    for m, p in enumerate(prob):
         if p >= settings.min_probability:
             reasons.append("sealed")
         elif measures.other_object[m]:
@@ -229,7 +233,7 @@ def judge(measures: CupMeasures, settings: SealSettings,
         elif not measures.complete[m]:
             reasons.append("no_surface")
         else:
-            reasons.append("tilted" if t[1] <= t[0] else "weak")
+            reasons.append("tilted" if tilt_term[m] <= score_term[m] else "weak")
     return tuple(reasons), prob
 
 
