@@ -122,7 +122,15 @@ class PlannerConfig(BaseModel):
     seal_min_probability : float in [0, 1]
         A cup whose probability is lower fails the check (0.5: more likely to leak than to seal).
     expected_tie : float, objects
-        Expected-object counts (and the probability of holding anything) are compared rounded to this.
+        Grasps whose expected objects lie within this of the best of their run are near-ties, ordered
+        by the probability of holding anything (safer first), then by ``J``.
+    working_pixel_m : float or None, metres
+        Beyond the paper: the pixel footprint the planner works at (:mod:`multicup.geometry.decimate`).
+        An image whose pixels are much finer (a 1280x720 or larger frame of a bin) keeps every f-th row
+        and column first, ``f`` the integer nearest ``working_pixel_m / (median depth / fx)``, so that the
+        plan's cost follows the scene, not the camera; a 640x480 frame of a bin at 0.5-0.8 m
+        (0.8-1.3 mm pixels) keeps every pixel. None (paper mode) plans at the input resolution.
+        Default 0.001: the pitch the paper's 10-points-per-voxel threshold was set at.
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -172,6 +180,7 @@ class PlannerConfig(BaseModel):
     seal_logit_other_object: float = Field(-8.8901, le=0)
     seal_min_probability: float = Field(0.5, ge=0, le=1)
     expected_tie: float = Field(0.05, gt=0, le=1)
+    working_pixel_m: float | None = Field(0.001, gt=0, le=0.05)
 
     @field_validator("device")
     @classmethod
@@ -193,12 +202,12 @@ class PlannerConfig(BaseModel):
     def paper(cls, **overrides) -> "PlannerConfig":
         """The paper-faithful configuration: decimal encoding, full gamma circle, the paper's ranking order,
         no disabled-cup check, no refinement, the paper's clustering (no boundary cut, no merge across
-        gaps of missing depth, no fragment rule), and the paper's checks and ranking only (no seal check,
-        ``maxObj`` before ``J``)."""
+        gaps of missing depth, no fragment rule), the paper's checks and ranking only (no seal check,
+        ``maxObj`` before ``J``), and the input's resolution (no working resolution)."""
         base = dict(encoding="decimal", disabled_cup_check=False, exploit_symmetry=False, prefer_more_cups=False,
                     refine=False, rank_normal_alignment=False, boundary_threshold=1.0, merge_across_gaps=False,
                     min_object_footprints=0.0, leak_cup_radii=0.0, seal_check=False,
-                    rank_expected_objects=False)
+                    rank_expected_objects=False, working_pixel_m=None)
         base.update(overrides)
         return make_config(**base)
 

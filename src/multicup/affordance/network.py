@@ -37,6 +37,7 @@ __all__ = [
     "UNetPlusPlus",
     "normalise_depth",
     "predict",
+    "NETWORK_PIXEL_M",
     "save_model",
     "load_model",
     "load_default_model",
@@ -256,7 +257,15 @@ def normalise_depth(depth: np.ndarray, depth_scale: float = 0.1, fx: float | Non
     return out
 
 
-def predict(model: UNetPlusPlus, depth: np.ndarray, intrinsics=None) -> AffordanceMaps:
+#: The network's working pixel footprint in the library's sources (:func:`multicup.affordance.source.
+#: maps_fn`, ``multicup plan``, ``multicup affordance``, the picking cell): 2 mm, a 640x480 bin frame at
+#: half resolution. Measured in ``docs/benchmarks.md``: 166 -> 40 ms at 640x480 on the 2-core CPU; the
+#: held-out figures of ``docs/objects.md`` at 320x240 are the network at this pitch.
+NETWORK_PIXEL_M = 0.002
+
+
+def predict(model: UNetPlusPlus, depth: np.ndarray, intrinsics=None, *,
+            working_pixel_m: float | None = None) -> AffordanceMaps:
     """Infer quality and approachability of one depth image.
 
     Parameters
@@ -266,6 +275,11 @@ def predict(model: UNetPlusPlus, depth: np.ndarray, intrinsics=None) -> Affordan
     depth : (H, W) float32 or float64, metres, 0 or NaN = invalid
     intrinsics : Intrinsics (or anything with ``fx``), optional
         The camera's; needed by models with ``config.scale_channel``, ignored by the others.
+    working_pixel_m : float or None, metres, keyword-only
+        Run the network at this pixel footprint (:mod:`multicup.geometry.decimate`: every f-th row and
+        column, ``f`` the integer nearest ``working_pixel_m / (median depth / fx)``) and bring the maps
+        back to the input's resolution (each working pixel over its block). None (default): at the
+        input's resolution. Needs an :class:`~multicup.geometry.camera.Intrinsics`.
 
     Returns
     -------
@@ -281,6 +295,19 @@ def predict(model: UNetPlusPlus, depth: np.ndarray, intrinsics=None) -> Affordan
         If ``depth`` is not a 2-D floating-point array, or the model needs intrinsics and none came.
     """
     depth = validate_depth(depth, strict=False)
+    if working_pixel_m is not None:
+        from multicup.geometry.camera import Intrinsics
+        from multicup.geometry.decimate import Decimation
+
+        if not isinstance(intrinsics, Intrinsics):
+            raise InputError(f"predict(working_pixel_m=...) needs Intrinsics, got {type(intrinsics).__name__}")
+        dec = Decimation.choose(depth, intrinsics, working_pixel_m)
+        if dec.factor > 1:
+            maps = predict(model, dec.take(depth, "depth"), dec.intrinsics(intrinsics))
+            valid = (np.isfinite(depth) & (depth > 0)).astype(np.float32)
+            return AffordanceMaps(quality=dec.upsample(maps.quality) * valid,
+                                  approachability=dec.upsample(maps.approachability) * valid,
+                                  boundary=None if maps.boundary is None else dec.upsample(maps.boundary))
     fx = None
     if model.config.scale_channel:
         if intrinsics is None:

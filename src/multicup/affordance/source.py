@@ -73,6 +73,7 @@ def maps_fn(
     mask: np.ndarray | None = None,
     background: np.ndarray | None = None,
     weights: str | Path | None = None,
+    working_pixel_m: float | None | str = "default",
 ) -> MapsFn:
     """The maps function of a computed backend; a network is loaded once, here.
 
@@ -85,6 +86,9 @@ def maps_fn(
         Depth of the empty bin: pixels within 2 cm of it are not affordable.
     weights : path, optional, keyword-only
         Network weights for ``model`` (default: the shipped ones).
+    working_pixel_m : float, None or "default", metres, keyword-only
+        The network's working pixel footprint (:func:`multicup.affordance.network.predict`); "default":
+        ``NETWORK_PIXEL_M`` (2 mm); None: the input's resolution. The maps come back at the input's.
 
     Raises
     ------
@@ -95,6 +99,8 @@ def maps_fn(
     ModelError
         If the network's weights cannot be loaded.
     """
+    if isinstance(working_pixel_m, str) and working_pixel_m != "default":
+        raise InputError(f"working_pixel_m must be a length in metres, None or 'default', got {working_pixel_m!r}")
     if source == "analytic":  # (weights are ignored)
         try:
             from multicup.affordance.analytic import analytic_affordance
@@ -108,13 +114,14 @@ def maps_fn(
         return analytic
     if source == "model":
         try:
-            from multicup.affordance.network import load_default_model, load_model, predict
+            from multicup.affordance.network import NETWORK_PIXEL_M, load_default_model, load_model, predict
         except ImportError as exc:
             raise ConfigError(f"affordance 'model' needs multicup.affordance.network ({exc})") from None
         net = load_model(weights) if weights else load_default_model()
 
         def model(depth, intrinsics, T_world_camera=None):
-            maps = predict(net, depth, intrinsics)
+            pixel = NETWORK_PIXEL_M if working_pixel_m == "default" else working_pixel_m
+            maps = predict(net, depth, intrinsics, working_pixel_m=pixel if isinstance(intrinsics, Intrinsics) else None)
             boundary = getattr(maps, "boundary", None)
             return SourceMaps(_in_workspace(maps.affordance, depth, mask, background),
                               None if boundary is None else np.asarray(boundary, np.float32))

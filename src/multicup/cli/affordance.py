@@ -250,10 +250,10 @@ def run_affordance(args: argparse.Namespace) -> int:
             raise ConfigError(f"invalid analytic setting {'.'.join(map(str, err.get('loc', ())))}: {err.get('msg')}") from None
         maps = analytic_affordance(depth, intrinsics, T_world_camera=T, mask=mask, background=background, params=params)
     else:
-        from multicup.affordance.network import load_default_model, load_model, predict
+        from multicup.affordance.network import NETWORK_PIXEL_M, load_default_model, load_model, predict
 
         model = load_model(args.weights) if args.weights else load_default_model()
-        maps = predict(model, depth, intrinsics)
+        maps = predict(model, depth, intrinsics, working_pixel_m=NETWORK_PIXEL_M)  # as multicup plan runs it
         if mask is not None or background is not None:
             keep = workspace_keep(depth, mask=mask, background=background)
             maps = AffordanceMaps(quality=maps.quality * keep, approachability=maps.approachability, boundary=maps.boundary)

@@ -130,7 +130,8 @@ class _SyntheticMaps:
 
                 self._net = self._net or (load_model(self.weights) if self.weights else load_default_model())
                 m = predict(self._net, depth, K)
-                # (what compute_affordance("model", ...) returns without a mask or background)
+                # at the input's resolution, as the Table 1 figures were measured (multicup plan runs the
+                # network at NETWORK_PIXEL_M: docs/benchmarks.md)
                 self._last = (depth, np.asarray(m.affordance, np.float32), getattr(m, "boundary", None))
             else:
                 from multicup.affordance.source import compute_affordance

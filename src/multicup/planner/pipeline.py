@@ -1,5 +1,7 @@
 """The whole planner (paper Algorithm 1): affordance + depth -> best grasp and ranked alternatives.
 
+0. the working resolution: a frame much finer than ``PlannerConfig.working_pixel_m`` keeps every
+   f-th row and column (:mod:`multicup.geometry.decimate`), with its maps;
 1. front end: normals around the affordable pixels and the affordable points (:mod:`.scene`);
 2. the voxel grid of the affordable points; on a second thread meanwhile, the object map (the
    clustering, or the user's instances, :mod:`.objects`) and the k-d tree of the exact checks
@@ -13,6 +15,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import ExitStack
@@ -22,6 +25,7 @@ from scipy.spatial import cKDTree
 
 from multicup.config import PlannerConfig
 from multicup.errors import ConfigError, InputError
+from multicup.geometry.decimate import Decimation
 from multicup.geometry.voxels import voxelize
 from multicup.gripper import GripperSpec, load_gripper
 from multicup.images import validate_affordance
@@ -76,7 +80,9 @@ def plan(
     Returns
     -------
     Plan with mode "multi", "single" or "none"; ``Plan.objects`` is the object map the grasps were
-    ranked with.
+    ranked with, at the input's resolution (from a working resolution, each working pixel's label
+    repeated over its block; ``sizes`` then count working pixels); ``Plan.counts["working_factor"]``
+    is the factor ``f`` of the working resolution (1: the input's).
 
     With ``boundary=None, instances=None`` and ``config.merge_across_gaps=False`` the plan is the
     clustering of the paper's planner (and the same as before the object map existed).
@@ -104,6 +110,16 @@ def plan(
     plog = PlanLog()
     counts = plog.counts
     current = default_current_pose(observation) if T_world_tcp_current is None else np.asarray(T_world_tcp_current, float)
+    full_shape = observation.shape
+    with plog.stage("working_resolution"):
+        dec = Decimation.choose(observation.depth, observation.intrinsics, cfg.working_pixel_m)
+        if dec.factor > 1:
+            observation = Observation(dec.take(observation.depth, "depth"), dec.intrinsics(observation.intrinsics),
+                                      observation.T_world_camera)
+            aff = dec.take(aff, "affordance")
+            bnd = None if bnd is None else dec.take(bnd, "boundary")
+            inst = None if inst is None else dec.take(inst, "instances")
+    counts["working_factor"] = dec.factor
 
     with plog.stage("point_cloud"):
         cloud = affordable_cloud(observation, aff, cfg)
@@ -111,6 +127,8 @@ def plan(
 
     def result(mode: str, grasps: list[Grasp], objects: ObjectMap | None) -> Plan:
         counts["returned"] = len(grasps)
+        if objects is not None and objects.labels.shape != full_shape:
+            objects = dataclasses.replace(objects, labels=np.ascontiguousarray(dec.upsample(objects.labels)))
         best = grasps[0] if grasps else None
         return Plan(mode if best else "none", best, grasps[1:], counts, plog.timing_ms(), gripper.name,
                     observation.T_world_camera.copy(), objects=objects)
