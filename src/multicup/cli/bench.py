@@ -1,5 +1,7 @@
 """``multicup bench``: median time of each planner stage, and the dense/sparse ratio, on a synthetic
-640x480 bin scene and (when present) the real Suction FCN frame."""
+640x480 bin scene and (when present) the real Suction FCN frame; then the plan and the network at
+several camera resolutions of the synthetic bin (ratios to 640x480 from the same run) and the cold start
+of a fresh ``multicup plan`` process (:mod:`multicup.benchmarks`). See ``docs/benchmarks.md``."""
 
 from __future__ import annotations
 
@@ -11,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from multicup.errors import InputError
+
 
 def register(sub) -> None:
     p = sub.add_parser("bench", help="benchmark the planner stages", description=__doc__)
@@ -18,6 +22,11 @@ def register(sub) -> None:
     p.add_argument("--dense-orientations", type=int, default=0, help="orientations (evenly spaced over the sampled set) in the dense/sparse comparison; 0 = all (default)")
     p.add_argument("--data", default=None, help="shared data folder (default: $MULTICUP_SHARED_DATA or ../shared/data)")
     p.add_argument("--grippers", nargs="+", default=["two-cup", "four-cup"])
+    p.add_argument("--resolutions", nargs="*", default=None, metavar="WxH",
+                   help="camera resolutions of the synthetic bin (default: 640x480 1280x720 1920x1200 2064x1544; "
+                        "none: skip)")
+    p.add_argument("--cold-start-runs", type=int, default=3, help="fresh multicup plan processes timed (0: skip)")
+    p.add_argument("--skip-dense", action="store_true", help="skip the dense/sparse comparison (the slow part)")
     p.set_defaults(func=run)
 
 
@@ -65,6 +74,13 @@ def _dense_vs_sparse(obs, aff, gripper, cfg, n_orient: int) -> tuple[float, floa
 
 
 def run(args: argparse.Namespace) -> int:
+    from multicup.benchmarks import RESOLUTIONS, parse_resolution
+
+    if args.repeats < 1:
+        raise InputError(f"--repeats must be >= 1, got {args.repeats}")
+    if args.cold_start_runs < 0:
+        raise InputError(f"--cold-start-runs must be >= 0, got {args.cold_start_runs}")
+    resolutions = RESOLUTIONS if args.resolutions is None else [parse_resolution(r) for r in args.resolutions]
     import torch
     from rich.console import Console
     from rich.table import Table
@@ -93,6 +109,17 @@ def run(args: argparse.Namespace) -> int:
             console.print(f"  mode {runs[0].mode}; counts: " + ", ".join(f"{k} {v}" for k, v in c.items()), highlight=False)
     sparse_peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     console.print(f"peak resident memory after all sparse plans: {sparse_peak_mb:.0f} MB", highlight=False)
+    if resolutions:
+        _print_resolutions(console, resolutions, args.grippers, args.repeats)
+    if args.cold_start_runs:
+        from multicup.benchmarks import cold_start
+
+        c = cold_start(args.cold_start_runs, args.grippers[0])
+        console.print(f"cold start ({args.grippers[0]}, 640x480 synthetic bin, affordance given): fresh multicup plan "
+                      f"processes report {c['cold_ms']:.1f} ms (median of {args.cold_start_runs}; whole process "
+                      f"{c['process_s']:.2f} s), warm {c['warm_ms']:.1f} ms: ratio {c['ratio']:.2f}", highlight=False)
+    if args.skip_dense:
+        return 0
     for name, obs, aff in workloads:
         for gname in args.grippers:
             gripper = load_gripper(gname)
@@ -103,3 +130,20 @@ def run(args: argparse.Namespace) -> int:
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     console.print(f"peak resident memory with the dense comparisons: {peak_mb:.0f} MB", highlight=False)
     return 0
+
+
+def _print_resolutions(console, resolutions, grippers, repeats: int) -> None:
+    from rich.table import Table
+
+    from multicup.benchmarks import resolution_timings
+
+    rows = resolution_timings(resolutions, grippers, repeats)
+    base = rows[0]
+    table = Table(title=f"synthetic bin at each resolution (median of {repeats}; ratio to {base.width}x{base.height})")
+    for col in ("resolution", "working f", *[f"{g} ms (ratio)" for g in grippers], "network ms (ratio)", "peak MB"):
+        table.add_column(col, justify="right")
+    for r in rows:
+        cells = [f"{r.plan_ms[g]:.1f} ({r.plan_ms[g] / base.plan_ms[g]:.2f})" for g in grippers]
+        net = f"{r.network_ms:.1f} ({r.network_ms / base.network_ms:.2f})" if r.network_ms is not None else "-"
+        table.add_row(f"{r.width}x{r.height}", str(r.working_factor), *cells, net, f"{r.peak_mb:.0f}")
+    console.print(table)

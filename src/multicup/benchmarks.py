@@ -1,0 +1,138 @@
+"""Benchmarks behind ``multicup bench`` (issue 17): the planner and the network at several camera
+resolutions of one synthetic bin, and the cold start of a fresh ``multicup plan`` process.
+
+Times are medians of wall-clock runs after one warm-up; the ratios to 640x480 come from the same
+call, so they compare runs that shared the machine's state (the box is noisy: ``docs/benchmarks.md``).
+Nothing here asserts a time; the tests check the shapes of the results only.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from multicup.config import PlannerConfig
+from multicup.errors import InputError
+
+#: Camera resolutions of ``multicup bench``: VGA, RealSense D4xx, Zivid 2, PhoXi M.
+RESOLUTIONS = ((640, 480), (1280, 720), (1920, 1200), (2064, 1544))
+
+
+def parse_resolution(text: str) -> tuple[int, int]:
+    """``"1280x720"`` -> ``(1280, 720)``; an InputError naming the text otherwise."""
+    try:
+        w, h = (int(x) for x in str(text).lower().split("x"))
+    except ValueError:
+        raise InputError(f"resolution must be WIDTHxHEIGHT (e.g. 1280x720), got {text!r}") from None
+    if not (32 <= w <= 8192 and 32 <= h <= 8192):
+        raise InputError(f"resolution must be 32..8192 pixels a side, got {text!r}")
+    return w, h
+
+
+@dataclass(frozen=True)
+class ResolutionTiming:
+    """One resolution of the synthetic bin.
+
+    Attributes
+    ----------
+    width, height : int, pixels
+    plan_ms : dict, gripper name -> median plan time (affordance given), milliseconds
+    network_ms : float or None, median time of the network's maps at its working resolution
+        (:data:`multicup.affordance.network.NETWORK_PIXEL_M`), None when not measured
+    working_factor : int, the planner's working-resolution factor at this resolution
+    peak_mb : float, the process's peak resident memory after this resolution, MB
+    """
+
+    width: int
+    height: int
+    plan_ms: dict[str, float]
+    network_ms: float | None
+    working_factor: int
+    peak_mb: float
+
+
+def _median_ms(fn, repeats: int) -> float:
+    fn()  # warm-up
+    ts = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        ts.append((time.perf_counter() - t) * 1e3)
+    return float(np.median(ts))
+
+
+def resolution_timings(resolutions=RESOLUTIONS, grippers=("two-cup", "four-cup"), repeats: int = 7,
+                       network: bool = True, config: PlannerConfig | None = None, seed: int = 0) -> list[ResolutionTiming]:
+    """Time the planner (and the network) on ``bin_scene(seed)`` rendered at each resolution (the same
+    horizontal field of view: ``fx = 615 * width / 640``)."""
+    import resource
+
+    from multicup.datasets.procedural import bin_scene
+    from multicup.gripper import load_gripper
+    from multicup.planner.pipeline import plan
+
+    cfg = PlannerConfig() if config is None else config
+    net_fn = None
+    if network:
+        from multicup.affordance.source import maps_fn
+
+        net_fn = maps_fn("model")
+    out = []
+    for w, h in resolutions:
+        s = bin_scene(seed=seed, width=w, height=h)
+        obs, aff = s.observation, s.affordance
+        times, factor = {}, 1
+        for g in grippers:
+            gripper = load_gripper(g)
+            times[g] = _median_ms(lambda gripper=gripper, obs=obs, aff=aff: plan(obs, aff, gripper, cfg), repeats)
+            factor = plan(obs, aff, gripper, cfg).counts["working_factor"]
+        net_ms = (_median_ms(lambda obs=obs: net_fn(obs.depth, obs.intrinsics, obs.T_world_camera), repeats)
+                  if net_fn else None)
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        out.append(ResolutionTiming(w, h, times, net_ms, factor, peak))
+    return out
+
+
+def cold_start(runs: int = 3, gripper: str = "two-cup", seed: int = 0) -> dict[str, float]:
+    """The plan time that fresh ``multicup plan`` processes report (``plan.json`` ``timing_ms.total``)
+    on the 640x480 synthetic bin with its affordance given, against the same plan warm in this process.
+
+    Returns
+    -------
+    dict with ``cold_ms`` (median over ``runs`` processes of the reported plan time), ``process_s``
+    (median wall time of the whole process: imports, reading, planning, writing), ``warm_ms`` (median
+    of 7 warm plans here) and ``ratio`` (cold / warm).
+    """
+    from multicup.datasets.procedural import bin_scene
+    from multicup.gripper import load_gripper
+    from multicup.planner.pipeline import plan
+
+    s = bin_scene(seed=seed)
+    obs = s.observation
+    warm = _median_ms(lambda: plan(obs, s.affordance, load_gripper(gripper)), 7)
+    cold, wall = [], []
+    with tempfile.TemporaryDirectory(prefix="multicup-bench-") as tmp:
+        d = Path(tmp)
+        np.save(d / "depth.npy", obs.depth.astype(np.float32))
+        np.save(d / "affordance.npy", s.affordance.astype(np.float32))
+        np.save(d / "K.npy", obs.intrinsics.matrix)
+        np.save(d / "pose.npy", obs.T_world_camera)
+        for i in range(runs):
+            out = d / f"out{i}"
+            cmd = [sys.executable, "-m", "multicup.cli", "plan", "--depth", str(d / "depth.npy"), "--intrinsics",
+                   str(d / "K.npy"), "--camera-pose", str(d / "pose.npy"), "--affordance", str(d / "affordance.npy"),
+                   "--gripper", gripper, "--out", str(out)]
+            t = time.perf_counter()
+            subprocess.run(cmd, check=True, capture_output=True, env=os.environ | {"MPLBACKEND": "Agg"})
+            wall.append(time.perf_counter() - t)
+            cold.append(float(json.loads((out / "plan.json").read_text())["timing_ms"]["total"]))
+    c = float(np.median(cold))
+    return {"cold_ms": c, "process_s": float(np.median(wall)), "warm_ms": warm, "ratio": c / warm}

@@ -1,0 +1,31 @@
+"""multicup.benchmarks and ``multicup bench``: the results have the promised shape (no timing asserts)."""
+
+import pytest
+
+from multicup.benchmarks import RESOLUTIONS, parse_resolution, resolution_timings
+from multicup.cli import main
+from multicup.errors import InputError
+
+
+def test_parse_resolution():
+    assert parse_resolution("1280x720") == (1280, 720)
+    assert parse_resolution("2064X1544") == (2064, 1544)
+    for bad in ("1280", "axb", "10x10", "1280x720x3"):
+        with pytest.raises(InputError, match="resolution"):
+            parse_resolution(bad)
+    assert RESOLUTIONS[0] == (640, 480)
+
+
+def test_resolution_timings_report_each_resolution():
+    rows = resolution_timings([(160, 120), (640, 480)], grippers=("two-cup",), repeats=1, network=False)
+    assert [(r.width, r.height) for r in rows] == [(160, 120), (640, 480)]
+    for r in rows:
+        assert set(r.plan_ms) == {"two-cup"} and r.plan_ms["two-cup"] > 0
+        assert r.network_ms is None and r.peak_mb > 0
+    assert rows[1].working_factor == 1
+
+
+def test_bench_cli_rejects_a_bad_resolution_in_one_line(capsys):
+    assert main(["bench", "--resolutions", "big", "--skip-dense", "--cold-start-runs", "0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "resolution must be WIDTHxHEIGHT" in err[0]
