@@ -77,10 +77,13 @@ def select_grasps(
     checked = passed = 0
 
     keys = rank.key.tolist()
+    # keys that hold PER_KEY kept grasps refuse every later candidate: skipped in numpy, not one by one
+    _, key_id = np.unique(rank.key, return_inverse=True)
+    full = np.zeros(int(key_id.max()) + 1 if len(key_id) else 0, bool)
     P = cands.positions
     min_sep2 = min_separation_m * min_separation_m
 
-    def admissible(i: int) -> bool:  # plain Python: it runs for every candidate walked, most of them refused
+    def admissible(i: int) -> bool:  # plain Python: it runs for every candidate walked that no full key refuses
         prev = kept.get(keys[i])
         if prev is None:
             return True
@@ -89,16 +92,23 @@ def select_grasps(
         x, y, z = P[i].tolist()
         return all((x - a) ** 2 + (y - b) ** 2 + (z - c) ** 2 >= min_sep2 for a, b, c in prev)
 
-    order_l = order.tolist()
-    n_order = len(order_l)
+    order = np.asarray(order, np.int64)
+    n_order = len(order)
     pos = 0
     while pos < n_order and len(out) < want:
         batch = []
         while pos < n_order and len(batch) < CHECK_BATCH:
-            i = order_l[pos]
-            pos += 1
-            if admissible(i):
-                batch.append(i)
+            chunk = order[pos:pos + 4 * CHECK_BATCH]
+            live = np.flatnonzero(~full[key_id[chunk]])
+            consumed = len(chunk)
+            for j in live.tolist():
+                i = int(chunk[j])
+                if admissible(i):
+                    batch.append(i)
+                    if len(batch) >= CHECK_BATCH:
+                        consumed = j + 1
+                        break
+            pos += consumed
         if not batch:
             break
         idx = np.asarray(batch)
@@ -110,6 +120,8 @@ def select_grasps(
             if not admissible(i):
                 continue
             kept.setdefault(keys[i], []).append(P[i].tolist())
+            if len(kept[keys[i]]) >= PER_KEY:
+                full[key_id[i]] = True
             act = cands.active[i]
             out.append(
                 Grasp(
