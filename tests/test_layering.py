@@ -24,6 +24,7 @@ LAYERS: dict[str, int] = {
     "types": 2,
     "affordance": 3, "planner": 3,
     "datasets": 4,
+    "robot": 3,
     "evaluation": 5, "sim": 5, "training": 5, "viz": 5, "benchmarks": 5,
     "cell": 6,
     "service": 7, "client": 7,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Literal
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from multicup.errors import ConfigError
@@ -131,6 +132,12 @@ class PlannerConfig(BaseModel):
         plan's cost follows the scene, not the camera; a 640x480 frame of a bin at 0.5-0.8 m
         (0.8-1.3 mm pixels) keeps every pixel. None (paper mode) plans at the input resolution.
         Default 0.001: the pitch the paper's 10-points-per-voxel threshold was set at.
+    workspace_m : (x0, y0, z0, x1, y1, z1) float or None, metres, world frame
+        Beyond the paper: an axis-aligned box (inclusive). Points outside are not affordable, and no
+        returned grasp has an active cup centre outside (:mod:`multicup.planner.limits`).
+    roi_px : (u0, v0, u1, v1) int or None, pixels of the input image
+        Beyond the paper: a pixel region, columns then rows, inclusive; the same rules as ``workspace_m``
+        (a cup centre must project into it).
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -181,6 +188,8 @@ class PlannerConfig(BaseModel):
     seal_min_probability: float = Field(0.5, ge=0, le=1)
     expected_tie: float = Field(0.05, gt=0, le=1)
     working_pixel_m: float | None = Field(0.001, gt=0, le=0.05)
+    workspace_m: tuple[float, float, float, float, float, float] | None = None
+    roi_px: tuple[int, int, int, int] | None = None
 
     @field_validator("device")
     @classmethod
@@ -191,6 +200,29 @@ class PlannerConfig(BaseModel):
 
         if not re.fullmatch(r"cpu|cuda(:[0-9]+)?|mps", v):
             raise ValueError(f"device must be 'cpu', 'cuda', 'cuda:N' or 'mps', got {v!r}")
+        return v
+
+    @field_validator("workspace_m")
+    @classmethod
+    def _box(cls, v):
+        """Finite corners with ``x0 < x1``, ``y0 < y1``, ``z0 < z1``."""
+        if v is None:
+            return v
+        if not all(np.isfinite(x) for x in v):
+            raise ValueError(f"workspace_m must be finite, got {list(v)}")
+        if not (v[0] < v[3] and v[1] < v[4] and v[2] < v[5]):
+            raise ValueError(f"workspace_m must be x0,y0,z0,x1,y1,z1 with each min below its max, got {list(v)}")
+        return v
+
+    @field_validator("roi_px")
+    @classmethod
+    def _roi(cls, v):
+        """Pixels ``u0 <= u1``, ``v0 <= v1``, none negative."""
+        if v is None:
+            return v
+        if min(v) < 0 or v[0] > v[2] or v[1] > v[3]:
+            raise ValueError(f"roi_px must be u0,v0,u1,v1 (columns then rows, inclusive) with u0 <= u1, v0 <= v1, "
+                             f"none negative, got {list(v)}")
         return v
 
     def without_seal_check(self) -> "PlannerConfig":

@@ -77,6 +77,36 @@ class GripperBodySpec(BaseModel):
         return v
 
 
+class FlangeSpec(BaseModel):
+    """Where the tool centre point sits on the robot's tool flange (``flange:`` in the YAML).
+
+    The robot's conventions: the flange frame's z points out of the flange, towards the work, and the
+    TCP is given in the frame that approaches along +z (:mod:`multicup.robot`). This is the frame a robot
+    controller's tool definition uses; the planner's own gripper frame approaches along -z.
+
+    Attributes
+    ----------
+    tcp_xyz_m : (3,) float, metres, the TCP's position in the flange frame (e.g. ``[0, 0, 0.15]`` for a tool
+        150 mm long)
+    tcp_rpy_deg : (3,) float, degrees, the +z-approach TCP frame's rotation in the flange frame as roll,
+        pitch, yaw about the flange's fixed x, y, z axes: ``R = Rz(yaw) Ry(pitch) Rx(roll)``
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    tcp_xyz_m: tuple[Number, Number, Number] = (0.0, 0.0, 0.0)
+    tcp_rpy_deg: tuple[Number, Number, Number] = (0.0, 0.0, 0.0)
+
+    @field_validator("tcp_xyz_m", "tcp_rpy_deg")
+    @classmethod
+    def _finite(cls, v, info):
+        if not all(np.isfinite(x) for x in v):
+            raise ValueError(f"{info.field_name} must be finite, got {list(v)}")
+        if info.field_name == "tcp_xyz_m" and max(abs(x) for x in v) > 2.0:
+            raise ValueError(f"tcp_xyz_m must lie within 2 m of the flange (metres), got {list(v)}")
+        return v
+
+
 class GripperSpec(BaseModel):
     """A vacuum gripper with several identical suction cups.
 
@@ -91,6 +121,11 @@ class GripperSpec(BaseModel):
         Pressure difference a sealed cup holds (used by the simulator).
     body : GripperBodySpec
         The body's geometry and mass in the simulated cell (default: the bundled grippers' values).
+    flange : FlangeSpec
+        The TCP on the robot's flange (default: at the flange); the plan gives the flange pose from it.
+    cup_channels : list of str or None
+        The output channel (valve, digital output) that switches each cup, in ``cups_m`` order; the plan
+        names the active cups by them.
     description : str
     """
 
@@ -101,6 +136,8 @@ class GripperSpec(BaseModel):
     cup_radius_m: Number
     vacuum_pressure_pa: Number = 60_000.0
     body: GripperBodySpec = GripperBodySpec()
+    flange: FlangeSpec = FlangeSpec()
+    cup_channels: list[str] | None = None
     description: str = ""
 
     @field_validator("cup_radius_m")
@@ -156,6 +193,12 @@ class GripperSpec(BaseModel):
             raise ValueError(
                 f"cups {pairs} overlap: centres {dist[i[0], j[0]]:.4g} m apart, less than two cup radii "
                 f"({2 * self.cup_radius_m:.4g} m)")
+        if self.cup_channels is not None:
+            ch = self.cup_channels
+            if len(ch) != cups.shape[0]:
+                raise ValueError(f"cup_channels names {len(ch)} channels for {cups.shape[0]} cups: one per cup, in cups_m order")
+            if any(not c.strip() for c in ch) or len(set(ch)) != len(ch):
+                raise ValueError(f"cup_channels must be distinct non-empty names, got {ch}")
         return self
 
     @property

@@ -123,7 +123,8 @@ def run(args: argparse.Namespace) -> int:
         out / "affordance.png": bytes_writer(affordance_png(aff))}
     files.update(plan_output_files(out, result, aff, intr, obs.depth,
                                    extra={"scene": scene_info, "affordance_source": desc,
-                                          "best_true_objects": {"labels": labels, "distinct_objects": ok}}))
+                                          "best_true_objects": {"labels": labels, "distinct_objects": ok}},
+                                   gripper=gripper))
     write_output_set(files)  # the four files as one set: a failure leaves the previous demo's intact
     console.print(f"multicup demo: synthetic tote (seed {args.seed}, {layout} layout, {n_scene} objects, {W}x{H}), "
                   f"affordance: {desc}, gripper: {gripper.name}", highlight=False)

@@ -23,6 +23,23 @@ def add_planner_options(p: argparse.ArgumentParser) -> None:
                    help="neither the per-cup seal check nor the ranking by expected objects: the paper's checks and "
                         "maxObj-first ranking (--paper implies it)")
     p.add_argument("--paper", action="store_true", help="paper-faithful settings: decimal encoding, full gamma circle, paper ranking, no disabled-cup check")
+    p.add_argument("--workspace", default=None, metavar="x0,y0,z0,x1,y1,z1",
+                   help="plan only inside this box of the world frame (metres): points outside are not affordable and "
+                        "no active cup lies outside (write --workspace=-0.2,... when it starts with a minus sign)")
+    p.add_argument("--roi", default=None, metavar="u0,v0,u1,v1",
+                   help="plan only inside this pixel region of the depth image (columns then rows, inclusive)")
+
+
+def _numbers(text: str, n: int, what: str, kind=float) -> tuple:
+    """``"a,b,c"`` -> n numbers of ``kind``; a one-line InputError naming the option otherwise."""
+    parts = str(text).split(",")
+    try:
+        if len(parts) != n:
+            raise ValueError
+        vals = tuple(kind(x) for x in parts)
+    except ValueError:
+        raise InputError(f"{what} must be {n} comma-separated {'integers' if kind is int else 'numbers'}, got {text!r}") from None
+    return vals
 
 
 def planner_config(args: argparse.Namespace):
@@ -36,6 +53,10 @@ def planner_config(args: argparse.Namespace):
         kw["boundary_threshold"] = args.boundary_threshold
     if getattr(args, "no_merge_across_gaps", False):
         kw["merge_across_gaps"] = False
+    if getattr(args, "workspace", None):
+        kw["workspace_m"] = _numbers(args.workspace, 6, "--workspace")
+    if getattr(args, "roi", None):
+        kw["roi_px"] = _numbers(args.roi, 4, "--roi", int)
     cfg = PlannerConfig.paper(**kw) if args.paper else make_config(**kw)
     return cfg.without_seal_check() if getattr(args, "no_seal_check", False) else cfg
 
@@ -103,32 +124,33 @@ PLAN_FILES = ("plan.png", "plan.json")
 
 
 def plan_output_files(out: Path, plan, affordance: np.ndarray, intrinsics, background=None, extra: dict | None = None,
-                      *, show_objects: bool = False) -> dict:
-    """The writers of ``plan.png`` and ``plan.json`` for :func:`multicup.outputs.write_output_set`; with
-    ``show_objects`` the plot outlines the plan's object map."""
+                      *, show_objects: bool = False, gripper=None) -> dict:
+    """The writers of ``plan.png`` and ``plan.json`` (:func:`multicup.robot.plan_document`, the robot
+    conventions from ``gripper``: default the bundled preset the plan names) for
+    :func:`multicup.outputs.write_output_set`; with ``show_objects`` the plot outlines the object map."""
     import hashlib
 
+    from multicup.gripper import load_gripper
     from multicup.outputs import bytes_writer, json_writer
+    from multicup.robot import plan_document
+
+    gripper = gripper if gripper is not None else load_gripper(plan.gripper)
     from multicup.viz import plan_figure_png
 
     png = plan_figure_png(plan, affordance, intrinsics, background, show_objects=show_objects)
-    data = plan.to_dict()
-    objects = data.pop("objects")
     # the pair's seal: a reader can tell a plan.png of another run (a kill between the two renames)
-    data["plan_png_sha256"] = hashlib.sha256(png).hexdigest()
-    if extra:
-        data.update(extra)
-    data["objects"] = objects  # last: the keys before it are those of plan.json before the object map
+    data = plan_document(plan, gripper, {"plan_png_sha256": hashlib.sha256(png).hexdigest()} | (extra or {}))
     return {out / "plan.png": bytes_writer(png), out / "plan.json": json_writer(data)}
 
 
 def write_plan_outputs(out: Path, plan, affordance: np.ndarray, intrinsics, background=None, extra: dict | None = None,
-                       *, show_objects: bool = False) -> None:
+                       *, show_objects: bool = False, gripper=None) -> None:
     """Write plan.json and plan.png as one set (both to temporary names, then renamed: a failure leaves
     the earlier pair untouched)."""
     from multicup.outputs import write_output_set
 
-    write_output_set(plan_output_files(out, plan, affordance, intrinsics, background, extra, show_objects=show_objects))
+    write_output_set(plan_output_files(out, plan, affordance, intrinsics, background, extra, show_objects=show_objects,
+                                       gripper=gripper))
 
 
 def summary_lines(plan) -> list[str]:
@@ -165,7 +187,7 @@ def run(args: argparse.Namespace) -> int:
         background = read_color(args.color, obs.shape)
     result = run_plan(obs, aff, gripper, cfg, boundary=maps.boundary, instances=instances)
     write_plan_outputs(out, result, aff, obs.intrinsics, background if background is not None else obs.depth,
-                       extra={"affordance_source": aff_desc}, show_objects=args.show_objects)
+                       extra={"affordance_source": aff_desc}, show_objects=args.show_objects, gripper=gripper)
     console = Console(stderr=False)
     console.print(f"affordance: {aff_desc}", highlight=False)
     for line in summary_lines(result):

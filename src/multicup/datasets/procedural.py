@@ -175,10 +175,11 @@ def four_boxes_scene(gap: float = 0.010, width: float = 0.040, camera_height: fl
 
 
 def bin_scene(seed: int = 0, n_objects: int = 12, width: int = 640, height: int = 480,
-              camera_height: float = 0.65) -> ProceduralScene:
+              camera_height: float = 0.65, extra: tuple = ()) -> ProceduralScene:
     """A cluttered bin of boxes (random sizes, heights and yaw on a jittered grid) with bin walls.
 
-    The walls are boxes marked not affordable. Deterministic for a given ``seed``.
+    The walls are boxes marked not affordable; ``extra`` objects are added as given. Deterministic for a
+    given ``seed``.
     """
     rng = np.random.default_rng(seed)
     inner = np.array([0.40, 0.30])
@@ -201,5 +202,23 @@ def bin_scene(seed: int = 0, n_objects: int = 12, width: int = 640, height: int 
         cx = -inner[0] / 2 + (ix + 0.5) * cw + rng.uniform(-0.004, 0.004)
         cy = -inner[1] / 2 + (iy + 0.5) * ch + rng.uniform(-0.004, 0.004)
         objs.append(Box(np.array([cx, cy, sz / 2]), np.array([sx, sy, sz]), rotation_zyz(yaw, 0.0, 0.0)))
+    objs += list(extra)
     fx = 615.0 * width / 640
     return render(objs, *look_down_camera(camera_height, width, height, fx))
+
+
+#: The tote of :func:`bin_scene` in the world frame: inner box (x0, y0, z0, x1, y1, z1), metres.
+BIN_INNER_BOX_M = (-0.20, -0.15, -0.01, 0.20, 0.15, 0.12)
+
+
+def cell_scene(seed: int = 0, width: int = 640, height: int = 480) -> ProceduralScene:
+    """:func:`bin_scene` seen from 0.8 m with what a table-top cell shows beside the tote: two robot-like
+    arm bases (affordable flat tops 0.16 m high, taller than the tote's walls) on either side of it, and a
+    large flat part lying on the table. A planner without workspace limits grasps them; with
+    ``BIN_INNER_BOX_M`` as the workspace it must not (:mod:`multicup.planner.limits`)."""
+    outside = [
+        Box(np.array([0.30, 0.0, 0.08]), np.array([0.10, 0.12, 0.16])),   # arm base, right
+        Box(np.array([-0.30, 0.0, 0.08]), np.array([0.10, 0.12, 0.16])),  # arm base, left
+        Box(np.array([0.0, 0.25, 0.02]), np.array([0.20, 0.08, 0.04])),   # a part on the table
+    ]
+    return bin_scene(seed, width=width, height=height, camera_height=0.8, extra=tuple(outside))

@@ -31,6 +31,7 @@ from multicup.gripper import GripperSpec, load_gripper
 from multicup.images import validate_affordance
 from multicup.planner.convolution import check_device
 from multicup.planner.finish import final_grasps
+from multicup.planner.limits import grasp_within_limits, inside_limits, roi_mask
 from multicup.planner.multi_cup import plan_multi
 from multicup.planner.objects import object_map, validate_boundary, validate_instances
 from multicup.planner.scene import PlanScene, affordable_cloud, check_extent, scene_surface
@@ -111,6 +112,9 @@ def plan(
     counts = plog.counts
     current = default_current_pose(observation) if T_world_tcp_current is None else np.asarray(T_world_tcp_current, float)
     full_shape = observation.shape
+    full_intrinsics = observation.intrinsics
+    if cfg.roi_px is not None:
+        aff = np.where(roi_mask(full_shape, cfg.roi_px), aff, np.float32(0))
     with plog.stage("working_resolution"):
         dec = Decimation.choose(observation.depth, observation.intrinsics, cfg.working_pixel_m)
         if dec.factor > 1:
@@ -120,12 +124,18 @@ def plan(
             bnd = None if bnd is None else dec.take(bnd, "boundary")
             inst = None if inst is None else dec.take(inst, "instances")
     counts["working_factor"] = dec.factor
+    if cfg.workspace_m is not None:
+        aff = np.where(inside_limits(observation.depth, observation.intrinsics, observation.T_world_camera,
+                                     cfg.workspace_m), aff, np.float32(0))
 
     with plog.stage("point_cloud"):
         cloud = affordable_cloud(observation, aff, cfg)
     counts["affordable_points"] = int(cloud.mask.sum())
 
     def result(mode: str, grasps: list[Grasp], objects: ObjectMap | None) -> Plan:
+        if cfg.workspace_m is not None or cfg.roi_px is not None:
+            grasps = [g for g in grasps if grasp_within_limits(g, cfg.workspace_m, cfg.roi_px, full_intrinsics,
+                                                               observation.T_world_camera)]
         counts["returned"] = len(grasps)
         if objects is not None and objects.labels.shape != full_shape:
             objects = dataclasses.replace(objects, labels=np.ascontiguousarray(dec.upsample(objects.labels)))

@@ -1,0 +1,66 @@
+"""Workspace limits of a plan (issue 18): a box in the world frame and a pixel region of the image.
+
+A robot cell plans inside its tote. ``PlannerConfig.workspace_m`` is an axis-aligned box
+``(x0, y0, z0, x1, y1, z1)`` in the world frame (metres, inclusive). ``PlannerConfig.roi_px`` is a pixel
+region ``(u0, v0, u1, v1)`` of the input image (columns then rows, inclusive). Both are optional.
+
+* **Points outside are not affordable**: :func:`inside_limits` is the per-pixel test. The planner sets the
+  affordance to 0 outside before anything else reads it, so no grasp is searched there.
+* **No active cup may lie outside**: :func:`grasp_within_limits` tests every active cup centre (world
+  frame). The centre must lie in the box and project into the region. The planner drops returned grasps
+  that fail: a cup whose contact point lies inside can still overhang the edge of the box.
+
+The ROI is given in the input image's pixels, whatever working resolution the planner then uses
+(:mod:`multicup.geometry.decimate`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from multicup.geometry.camera import Intrinsics
+from multicup.geometry.transforms import apply_transform
+from multicup.types import Grasp
+
+
+def roi_mask(shape: tuple[int, int], roi_px) -> np.ndarray:
+    """(H, W) bool, True inside ``roi_px = (u0, v0, u1, v1)`` (inclusive; clipped to the image)."""
+    H, W = shape
+    m = np.zeros((H, W), bool)
+    u0, v0, u1, v1 = (int(x) for x in roi_px)
+    m[max(v0, 0):min(v1, H - 1) + 1, max(u0, 0):min(u1, W - 1) + 1] = True
+    return m
+
+
+def inside_box(points_world: np.ndarray, box_m) -> np.ndarray:
+    """(..., 3) world points -> (...) bool, inside the box ``(x0, y0, z0, x1, y1, z1)`` (NaN: outside)."""
+    b = np.asarray(box_m, np.float64)
+    p = np.asarray(points_world, np.float64)
+    with np.errstate(invalid="ignore"):
+        return np.all((p >= b[:3]) & (p <= b[3:]), axis=-1)
+
+
+def inside_limits(depth: np.ndarray, intrinsics: Intrinsics, T_world_camera: np.ndarray, box_m=None) -> np.ndarray:
+    """(H, W) bool: pixels whose point lies in the box (all True without a box; invalid depth: False with
+    one). The ROI is applied by the caller at the input resolution (:func:`roi_mask`)."""
+    if box_m is None:
+        return np.ones(np.shape(depth), bool)
+    return inside_box(apply_transform(T_world_camera, intrinsics.unproject(depth)), box_m)
+
+
+def grasp_within_limits(grasp: Grasp, box_m=None, roi_px=None, intrinsics: Intrinsics | None = None,
+                        T_world_camera: np.ndarray | None = None) -> bool:
+    """True when every active cup centre lies in the box and projects into the region (``intrinsics``
+    and ``T_world_camera`` of the input image are needed with ``roi_px``)."""
+    c = np.asarray(grasp.cup_centers, np.float64)[np.asarray(grasp.active_cups, bool)]
+    if box_m is not None and not inside_box(c, box_m).all():
+        return False
+    if roi_px is not None:
+        T_cw = np.linalg.inv(np.asarray(T_world_camera, np.float64))
+        vu = intrinsics.project(apply_transform(T_cw, c))
+        u0, v0, u1, v1 = roi_px
+        v, u = vu[:, 0], vu[:, 1]
+        with np.errstate(invalid="ignore"):
+            if not np.all((u >= u0 - 0.5) & (u <= u1 + 0.5) & (v >= v0 - 0.5) & (v <= v1 + 0.5)):
+                return False
+    return True

@@ -1,0 +1,118 @@
+"""A plan in the robot's conventions (issue 18), and the ``plan.json`` document that carries them.
+
+The planner's gripper frame (:mod:`multicup.gripper`) has its z axis along the gripper axis ``n_g``,
+pointing **out of** the grasped surface: the gripper approaches along -z. Robot controllers, GraspGen and
+Contact-GraspNet use a TCP frame that approaches along **+z** (z out of the flange, into the work). Each
+grasp of ``plan.json`` therefore carries a ``robot`` object:
+
+* ``tcp_z_approach``: the TCP pose in the +z-approach convention, ``T_world_tcp @ diag(1, -1, -1)`` (a
+  half turn about the TCP's x axis: x, the cup row, is kept; y and z flip);
+* ``tcp_mm_euler_zyx_deg``: that pose as ``x, y, z`` in millimetres and ``a, b, c`` in degrees with
+  ``R = Rz(a) Ry(b) Rx(c)`` (yaw, pitch, roll about the world's fixed axes: the KUKA A, B, C order;
+  ``b`` in [-90, 90] deg, at ``|b| = 90`` deg ``c = 0``);
+* ``flange``: the robot flange's pose, ``T_world_flange = T_world_tcpz @ inv(T_flange_tcpz)``, from the
+  gripper YAML's ``flange`` (:class:`~multicup.gripper.FlangeSpec`; the TCP at the flange by default);
+* ``active_cups_bitmask``: bit ``k`` set when cup ``k`` (``cups_m`` order) is on, and
+  ``active_channels``: the names of their output channels when the YAML gives ``cup_channels``.
+
+Poses are world frame, metres, with ``quaternion_xyzw`` beside each rotation.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from multicup.geometry.rotations import rotation_to_quaternion_xyzw
+from multicup.gripper import GripperSpec
+from multicup.types import Grasp, Plan
+
+#: The half turn about x that takes the planner's gripper frame (approach along -z) to the robot's (+z).
+FLIP_Z = np.diag([1.0, -1.0, -1.0])
+
+
+def pose_matrix(position: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+    """(4, 4) float64 from a (3,) position and a (3, 3) rotation."""
+    T = np.eye(4)
+    T[:3, :3] = rotation
+    T[:3, 3] = position
+    return T
+
+
+def rpy_matrix(roll_deg: float, pitch_deg: float, yaw_deg: float) -> np.ndarray:
+    """``Rz(yaw) Ry(pitch) Rx(roll)``, degrees -> (3, 3)."""
+    r, p, y = np.radians([roll_deg, pitch_deg, yaw_deg])
+    Rx = np.array([[1, 0, 0], [0, math.cos(r), -math.sin(r)], [0, math.sin(r), math.cos(r)]])
+    Ry = np.array([[math.cos(p), 0, math.sin(p)], [0, 1, 0], [-math.sin(p), 0, math.cos(p)]])
+    Rz = np.array([[math.cos(y), -math.sin(y), 0], [math.sin(y), math.cos(y), 0], [0, 0, 1]])
+    return Rz @ Ry @ Rx
+
+
+def euler_zyx_deg(R: np.ndarray) -> tuple[float, float, float]:
+    """``(a, b, c)`` degrees with ``R = Rz(a) Ry(b) Rx(c)``; ``b`` in [-90, 90], ``c = 0`` at gimbal lock.
+
+    >>> [round(x, 6) for x in euler_zyx_deg(rpy_matrix(10.0, 20.0, 30.0))]
+    [30.0, 20.0, 10.0]
+    """
+    R = np.asarray(R, np.float64)
+    sb = -R[2, 0]
+    b = math.asin(max(-1.0, min(1.0, sb)))
+    if abs(sb) > 1.0 - 1e-12:  # gimbal lock: only a - c (b = +90) or a + c (b = -90) is defined
+        a, c = math.atan2(-R[0, 1], R[1, 1]), 0.0
+    else:
+        a, c = math.atan2(R[1, 0], R[0, 0]), math.atan2(R[2, 1], R[2, 2])
+    return math.degrees(a), math.degrees(b), math.degrees(c)
+
+
+def tcp_z_approach(grasp: Grasp) -> np.ndarray:
+    """(4, 4) world pose of the grasp's TCP in the +z-approach convention."""
+    return pose_matrix(grasp.position, np.asarray(grasp.rotation, np.float64) @ FLIP_Z)
+
+
+def flange_pose(grasp: Grasp, gripper: GripperSpec) -> np.ndarray:
+    """(4, 4) world pose of the robot flange when the TCP is at ``grasp`` (``gripper.flange``)."""
+    f = gripper.flange
+    T_flange_tcp = pose_matrix(np.asarray(f.tcp_xyz_m, np.float64), rpy_matrix(*f.tcp_rpy_deg))
+    return tcp_z_approach(grasp) @ np.linalg.inv(T_flange_tcp)
+
+
+def active_cups_bitmask(active_cups) -> int:
+    """``sum(2**k)`` over the active cups ``k`` (cup 0 is bit 0)."""
+    return int(sum(1 << k for k, a in enumerate(np.asarray(active_cups, bool).tolist()) if a))
+
+
+def _pose_dict(T: np.ndarray) -> dict:
+    return {"position": [float(x) for x in T[:3, 3]], "rotation": [[float(x) for x in r] for r in T[:3, :3]],
+            "quaternion_xyzw": [float(x) for x in rotation_to_quaternion_xyzw(T[:3, :3])]}
+
+
+def robot_fields(grasp: Grasp, gripper: GripperSpec) -> dict:
+    """The ``robot`` object of one grasp in ``plan.json`` (module docstring)."""
+    Tz = tcp_z_approach(grasp)
+    a, b, c = euler_zyx_deg(Tz[:3, :3])
+    out = {
+        "tcp_z_approach": _pose_dict(Tz),
+        "tcp_mm_euler_zyx_deg": {"x": float(Tz[0, 3] * 1e3), "y": float(Tz[1, 3] * 1e3), "z": float(Tz[2, 3] * 1e3),
+                                 "a": a, "b": b, "c": c},
+        "flange": _pose_dict(flange_pose(grasp, gripper)),
+        "active_cups_bitmask": active_cups_bitmask(grasp.active_cups),
+    }
+    if gripper.cup_channels is not None:
+        out["active_channels"] = [gripper.cup_channels[k] for k in np.flatnonzero(grasp.active_cups)]
+    return out
+
+
+def plan_document(plan: Plan, gripper: GripperSpec, extra: dict | None = None) -> dict:
+    """The ``plan.json`` document: :meth:`Plan.to_dict` with each grasp's ``robot`` object, ``extra``
+    keys after them, and ``objects`` last (the layout ``multicup plan`` writes and the service returns)."""
+    data = plan.to_dict()
+    objects = data.pop("objects")
+    if data["best"] is not None:
+        data["best"]["robot"] = robot_fields(plan.best, gripper)
+    for d, g in zip(data["alternatives"], plan.alternatives, strict=True):
+        d["robot"] = robot_fields(g, gripper)
+    if extra:
+        data.update(extra)
+    data["objects"] = objects
+    return data

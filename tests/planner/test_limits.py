@@ -1,0 +1,83 @@
+"""Workspace limits (multicup.planner.limits): a box in the world and a pixel region of the image, on a
+cell scene with affordable surfaces outside the tote (robot-like arm bases, a part on the table)."""
+
+import numpy as np
+import pytest
+
+import multicup
+from multicup.config import PlannerConfig, make_config
+from multicup.datasets.procedural import BIN_INNER_BOX_M, cell_scene
+from multicup.errors import ConfigError
+from multicup.geometry.transforms import apply_transform
+from multicup.planner.limits import grasp_within_limits, inside_box, roi_mask
+from multicup.types import Grasp
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return cell_scene(seed=0)
+
+
+def _grasps(p):
+    return [p.best] + p.alternatives if p.best is not None else []
+
+
+def _outside(grasps, box):
+    return [g for g in grasps if not inside_box(g.cup_centers[g.active_cups], box).all()]
+
+
+def _tote_roi(scene) -> tuple[int, int, int, int]:
+    """The tote's inner box projected into the image: its pixel bounding box."""
+    x0, y0, z0, x1, y1, z1 = BIN_INNER_BOX_M
+    corners = np.array([[x, y, z] for x in (x0, x1) for y in (y0, y1) for z in (z0, z1)])
+    T_cw = np.linalg.inv(scene.observation.T_world_camera)
+    vu = scene.observation.intrinsics.project(apply_transform(T_cw, corners))
+    return (int(np.floor(vu[:, 1].min())), int(np.floor(vu[:, 0].min())), int(np.ceil(vu[:, 1].max())),
+            int(np.ceil(vu[:, 0].max())))
+
+
+def test_without_limits_the_planner_grasps_outside_the_tote(scene):
+    p = multicup.plan(scene.observation, scene.affordance, "two-cup")
+    assert len(_outside(_grasps(p), BIN_INNER_BOX_M)) > 0  # the arm bases and the part are affordable
+
+
+def test_a_workspace_box_keeps_every_active_cup_inside(scene):
+    cfg = PlannerConfig(workspace_m=BIN_INNER_BOX_M)
+    for gripper in ("two-cup", "four-cup"):
+        p = multicup.plan(scene.observation, scene.affordance, gripper, cfg)
+        assert p.mode == "multi"
+        assert _outside(_grasps(p), BIN_INNER_BOX_M) == []
+
+
+def test_a_pixel_region_keeps_every_active_cup_inside_it(scene):
+    roi = _tote_roi(scene)
+    p = multicup.plan(scene.observation, scene.affordance, "two-cup", PlannerConfig(roi_px=roi))
+    assert p.mode == "multi"
+    T_cw = np.linalg.inv(scene.observation.T_world_camera)
+    for g in _grasps(p):
+        vu = scene.observation.intrinsics.project(apply_transform(T_cw, g.cup_centers[g.active_cups]))
+        assert (vu[:, 1] >= roi[0] - 0.5).all() and (vu[:, 1] <= roi[2] + 0.5).all()
+        assert (vu[:, 0] >= roi[1] - 0.5).all() and (vu[:, 0] <= roi[3] + 0.5).all()
+    assert _outside(_grasps(p), BIN_INNER_BOX_M) == []  # the tote's pixels hold no arm base
+
+
+def test_limits_on_hand_made_grasps():
+    box = (0.0, 0.0, 0.0, 1.0, 1.0, 1.0)
+    g = Grasp("multi", np.array([0.5, 0.5, 0.5]), np.eye(3), np.array([[0.5, 0.5, 0.5], [1.2, 0.5, 0.5]]),
+              np.array([True, True]), 2, (0, 1), 0.0)
+    assert not grasp_within_limits(g, box)
+    off = Grasp("multi", g.position, g.rotation, g.cup_centers, np.array([True, False]), 1, (0,), 0.0)
+    assert grasp_within_limits(off, box)  # a disabled cup may overhang
+    np.testing.assert_array_equal(roi_mask((3, 4), (1, 0, 2, 1)),
+                                  [[0, 1, 1, 0], [0, 1, 1, 0], [0, 0, 0, 0]])
+
+
+@pytest.mark.parametrize("kw, text", [
+    (dict(workspace_m=(0, 0, 0, -1, 1, 1)), "each min below its max"),
+    (dict(workspace_m=(0, 0, 0, float("nan"), 1, 1)), "finite"),
+    (dict(roi_px=(10, 0, 5, 5)), "u0 <= u1"),
+    (dict(roi_px=(-1, 0, 5, 5)), "none negative"),
+])
+def test_bad_limits_are_config_errors(kw, text):
+    with pytest.raises(ConfigError, match=text):
+        make_config(**kw)
