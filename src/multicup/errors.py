@@ -31,3 +31,17 @@ class OutputError(InputError):
     """An output path cannot be written: empty, a file where a folder is wanted (or the reverse), the
     wrong suffix, a virtual file system, no write permission, or a write that failed. (An
     :class:`InputError`: the path is an input of the run.)"""
+
+
+class ServiceError(MulticupError):
+    """The planning service answered with an error, or did not answer (:mod:`multicup.client`).
+
+    Attributes
+    ----------
+    kind : str, the error's ``type`` on the wire (e.g. ``"InputError"``, ``"MalformedMessage"``,
+        ``"Timeout"``)
+    """
+
+    def __init__(self, kind: str, message: str) -> None:
+        super().__init__(f"{kind}: {message}")
+        self.kind = kind

@@ -70,11 +70,15 @@ def tcp_z_approach(grasp: Grasp) -> np.ndarray:
     return pose_matrix(grasp.position, np.asarray(grasp.rotation, np.float64) @ FLIP_Z)
 
 
+def tcp_in_flange(gripper: GripperSpec) -> np.ndarray:
+    """(4, 4) pose of the +z-approach TCP in the flange frame (``gripper.flange``)."""
+    f = gripper.flange
+    return pose_matrix(np.asarray(f.tcp_xyz_m, np.float64), rpy_matrix(*f.tcp_rpy_deg))
+
+
 def flange_pose(grasp: Grasp, gripper: GripperSpec) -> np.ndarray:
     """(4, 4) world pose of the robot flange when the TCP is at ``grasp`` (``gripper.flange``)."""
-    f = gripper.flange
-    T_flange_tcp = pose_matrix(np.asarray(f.tcp_xyz_m, np.float64), rpy_matrix(*f.tcp_rpy_deg))
-    return tcp_z_approach(grasp) @ np.linalg.inv(T_flange_tcp)
+    return tcp_z_approach(grasp) @ np.linalg.inv(tcp_in_flange(gripper))
 
 
 def active_cups_bitmask(active_cups) -> int:
@@ -82,24 +86,35 @@ def active_cups_bitmask(active_cups) -> int:
     return int(sum(1 << k for k, a in enumerate(np.asarray(active_cups, bool).tolist()) if a))
 
 
-def _pose_dict(T: np.ndarray) -> dict:
-    return {"position": [float(x) for x in T[:3, 3]], "rotation": [[float(x) for x in r] for r in T[:3, :3]],
-            "quaternion_xyzw": [float(x) for x in rotation_to_quaternion_xyzw(T[:3, :3])]}
+def _pose_dict(T: np.ndarray, q: np.ndarray) -> dict:
+    return {"position": T[:3, 3].tolist(), "rotation": T[:3, :3].tolist(), "quaternion_xyzw": q.tolist()}
 
 
-def robot_fields(grasp: Grasp, gripper: GripperSpec) -> dict:
-    """The ``robot`` object of one grasp in ``plan.json`` (module docstring)."""
-    Tz = tcp_z_approach(grasp)
-    a, b, c = euler_zyx_deg(Tz[:3, :3])
-    out = {
-        "tcp_z_approach": _pose_dict(Tz),
-        "tcp_mm_euler_zyx_deg": {"x": float(Tz[0, 3] * 1e3), "y": float(Tz[1, 3] * 1e3), "z": float(Tz[2, 3] * 1e3),
-                                 "a": a, "b": b, "c": c},
-        "flange": _pose_dict(flange_pose(grasp, gripper)),
-        "active_cups_bitmask": active_cups_bitmask(grasp.active_cups),
-    }
-    if gripper.cup_channels is not None:
-        out["active_channels"] = [gripper.cup_channels[k] for k in np.flatnonzero(grasp.active_cups)]
+def robot_fields(grasp: Grasp, gripper: GripperSpec, *, flange_from_tcp: np.ndarray | None = None) -> dict:
+    """The ``robot`` object of one grasp in ``plan.json`` (module docstring); ``flange_from_tcp``, the
+    inverse of :func:`tcp_in_flange`, may be given to spare its computation per grasp."""
+    return _robot_fields([grasp], gripper, flange_from_tcp)[0]
+
+
+def _robot_fields(grasps: list[Grasp], gripper: GripperSpec, flange_from_tcp: np.ndarray | None) -> list[dict]:
+    """:func:`robot_fields` of several grasps, their quaternions in one batch."""
+    inv = np.linalg.inv(tcp_in_flange(gripper)) if flange_from_tcp is None else flange_from_tcp
+    Tz = [tcp_z_approach(g) for g in grasps]
+    Tf = [T @ inv for T in Tz]
+    q = rotation_to_quaternion_xyzw(np.stack([T[:3, :3] for T in Tz + Tf])) if grasps else np.zeros((0, 4))
+    out = []
+    for i, g in enumerate(grasps):
+        a, b, c = euler_zyx_deg(Tz[i][:3, :3])
+        x, y, z = (Tz[i][:3, 3] * 1e3).tolist()
+        d = {
+            "tcp_z_approach": _pose_dict(Tz[i], q[i]),
+            "tcp_mm_euler_zyx_deg": {"x": x, "y": y, "z": z, "a": a, "b": b, "c": c},
+            "flange": _pose_dict(Tf[i], q[len(grasps) + i]),
+            "active_cups_bitmask": active_cups_bitmask(g.active_cups),
+        }
+        if gripper.cup_channels is not None:
+            d["active_channels"] = [gripper.cup_channels[k] for k in np.flatnonzero(g.active_cups)]
+        out.append(d)
     return out
 
 
@@ -108,10 +123,10 @@ def plan_document(plan: Plan, gripper: GripperSpec, extra: dict | None = None) -
     keys after them, and ``objects`` last (the layout ``multicup plan`` writes and the service returns)."""
     data = plan.to_dict()
     objects = data.pop("objects")
-    if data["best"] is not None:
-        data["best"]["robot"] = robot_fields(plan.best, gripper)
-    for d, g in zip(data["alternatives"], plan.alternatives, strict=True):
-        d["robot"] = robot_fields(g, gripper)
+    grasps = ([plan.best] if plan.best is not None else []) + list(plan.alternatives)
+    dicts = ([data["best"]] if plan.best is not None else []) + data["alternatives"]
+    for d, r in zip(dicts, _robot_fields(grasps, gripper, None), strict=True):
+        d["robot"] = r
     if extra:
         data.update(extra)
     data["objects"] = objects

@@ -311,14 +311,15 @@ class Grasp:
 
     def to_dict(self) -> dict:
         """JSON-ready dict (SI units, lists); ``scores`` as :meth:`scores_dict`."""
-        return {
+        f64 = np.float64
+        return {  # (tolist gives the same Python floats as float(x) per element, faster)
             "mode": self.mode,
-            "position": [float(x) for x in self.position],
-            "rotation": [[float(x) for x in row] for row in self.rotation],
-            "quaternion_xyzw": [float(x) for x in rotation_to_quaternion_xyzw(self.rotation)],
-            "axis": [float(x) for x in self.axis],
-            "cup_centers": [[float(x) for x in c] for c in self.cup_centers],
-            "active_cups": [bool(a) for a in self.active_cups],
+            "position": np.asarray(self.position, f64).tolist(),
+            "rotation": np.asarray(self.rotation, f64).tolist(),
+            "quaternion_xyzw": rotation_to_quaternion_xyzw(self.rotation).tolist(),
+            "axis": np.asarray(self.axis, f64).tolist(),
+            "cup_centers": np.asarray(self.cup_centers, f64).tolist(),
+            "active_cups": np.asarray(self.active_cups, bool).tolist(),
             "n_active": int(np.sum(self.active_cups)),
             "n_objects": int(self.n_objects),
             "contact_labels": [int(x) for x in self.contact_labels],

@@ -6,6 +6,8 @@ Rotations are (3, 3) matrices inside the library; quaternions appear only in fil
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -70,6 +72,22 @@ def direction_from_angles(theta: np.ndarray, phi: np.ndarray) -> np.ndarray:
     return np.stack([np.cos(theta) * np.sin(phi), np.sin(theta) * np.sin(phi), np.cos(phi)], axis=-1)
 
 
+def _shepperd(m00, m01, m02, m10, m11, m12, m20, m21, m22) -> tuple[float, float, float, float]:
+    """Shepperd's method on one matrix's elements (Python floats): ``(x, y, z, w)``, not normalised."""
+    t = m00 + m11 + m22
+    if t > 0:
+        s = math.sqrt(t + 1.0) * 2
+        return (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s, 0.25 * s
+    if m00 > m11 and m00 > m22:
+        s = math.sqrt(1.0 + m00 - m11 - m22) * 2
+        return 0.25 * s, (m01 + m10) / s, (m02 + m20) / s, (m21 - m12) / s
+    if m11 > m22:
+        s = math.sqrt(1.0 + m11 - m00 - m22) * 2
+        return (m01 + m10) / s, 0.25 * s, (m12 + m21) / s, (m02 - m20) / s
+    s = math.sqrt(1.0 + m22 - m00 - m11) * 2
+    return (m02 + m20) / s, (m12 + m21) / s, 0.25 * s, (m10 - m01) / s
+
+
 def rotation_to_quaternion_xyzw(R: np.ndarray) -> np.ndarray:
     """Convert rotation matrices to unit quaternions ``[x, y, z, w]`` with ``w >= 0``.
 
@@ -83,22 +101,27 @@ def rotation_to_quaternion_xyzw(R: np.ndarray) -> np.ndarray:
     """
     R = np.asarray(R, dtype=np.float64)
     m = R.reshape(-1, 3, 3)
-    q = np.empty((m.shape[0], 4))
-    tr = np.trace(m, axis1=1, axis2=2)
-    for i, M in enumerate(m):
-        t = tr[i]
-        if t > 0:
-            s = np.sqrt(t + 1.0) * 2
-            q[i] = [(M[2, 1] - M[1, 2]) / s, (M[0, 2] - M[2, 0]) / s, (M[1, 0] - M[0, 1]) / s, 0.25 * s]
-        elif M[0, 0] > M[1, 1] and M[0, 0] > M[2, 2]:
-            s = np.sqrt(1.0 + M[0, 0] - M[1, 1] - M[2, 2]) * 2
-            q[i] = [0.25 * s, (M[0, 1] + M[1, 0]) / s, (M[0, 2] + M[2, 0]) / s, (M[2, 1] - M[1, 2]) / s]
-        elif M[1, 1] > M[2, 2]:
-            s = np.sqrt(1.0 + M[1, 1] - M[0, 0] - M[2, 2]) * 2
-            q[i] = [(M[0, 1] + M[1, 0]) / s, 0.25 * s, (M[1, 2] + M[2, 1]) / s, (M[0, 2] - M[2, 0]) / s]
-        else:
-            s = np.sqrt(1.0 + M[2, 2] - M[0, 0] - M[1, 1]) * 2
-            q[i] = [(M[0, 2] + M[2, 0]) / s, (M[1, 2] + M[2, 1]) / s, 0.25 * s, (M[1, 0] - M[0, 1]) / s]
+    if m.shape[0] <= 16:  # a few matrices: Python floats beat a dozen numpy calls
+        q = np.array([_shepperd(*M[0], *M[1], *M[2]) for M in m.tolist()], np.float64).reshape(-1, 4)
+    else:
+        m00, m01, m02 = m[:, 0, 0], m[:, 0, 1], m[:, 0, 2]
+        m10, m11, m12 = m[:, 1, 0], m[:, 1, 1], m[:, 1, 2]
+        m20, m21, m22 = m[:, 2, 0], m[:, 2, 1], m[:, 2, 2]
+        t = m00 + m11 + m22
+        # Shepperd's four cases, each computed for every matrix and selected as in _shepperd
+        case = np.where(t > 0, 0, np.where((m00 > m11) & (m00 > m22), 1, np.where(m11 > m22, 2, 3)))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            s0 = np.sqrt(t + 1.0) * 2
+            s1 = np.sqrt(1.0 + m00 - m11 - m22) * 2
+            s2 = np.sqrt(1.0 + m11 - m00 - m22) * 2
+            s3 = np.sqrt(1.0 + m22 - m00 - m11) * 2
+            cands = np.stack([
+                np.stack([(m21 - m12) / s0, (m02 - m20) / s0, (m10 - m01) / s0, 0.25 * s0], axis=-1),
+                np.stack([0.25 * s1, (m01 + m10) / s1, (m02 + m20) / s1, (m21 - m12) / s1], axis=-1),
+                np.stack([(m01 + m10) / s2, 0.25 * s2, (m12 + m21) / s2, (m02 - m20) / s2], axis=-1),
+                np.stack([(m02 + m20) / s3, (m12 + m21) / s3, 0.25 * s3, (m10 - m01) / s3], axis=-1),
+            ])
+        q = cands[case, np.arange(m.shape[0])]
     q /= np.linalg.norm(q, axis=1, keepdims=True)
     q[q[:, 3] < 0] *= -1
     return q.reshape(R.shape[:-2] + (4,))

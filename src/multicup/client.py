@@ -1,0 +1,147 @@
+"""A Python client of ``multicup serve`` (ZeroMQ REQ, msgpack: :mod:`multicup.wire`).
+
+>>> from multicup.client import Client                                    # doctest: +SKIP
+>>> with Client("tcp://127.0.0.1:5557", timeout_s=5) as c:               # doctest: +SKIP
+...     print(c.health()["status"])
+...     plan = c.plan(depth, K, gripper="two-cup")                        # the plan.json document
+...     plan["best"]["robot"]["tcp_z_approach"], plan["active_cups_bitmask"]
+
+An error reply raises :class:`~multicup.errors.ServiceError` with the reply's ``type``; a reply that
+does not come within ``timeout_s`` raises it with the type ``"Timeout"``. After a timeout, the socket is
+closed and a fresh one connects: a REQ socket cannot send again before it has its reply.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from multicup.errors import InputError, ServiceError
+from multicup.wire import encode_array, pack, unpack
+
+
+def _zmq():
+    try:
+        import zmq
+    except ImportError:
+        raise ServiceError("Setup", "multicup.client needs pyzmq and msgpack: pip install 'multicup[serve]'") from None
+    return zmq
+
+
+def _intrinsics(intrinsics) -> dict:
+    """An Intrinsics (or anything with fx, fy, cx, cy) or a 3x3 camera matrix -> the wire map."""
+    if all(hasattr(intrinsics, k) for k in ("fx", "fy", "cx", "cy")):
+        return {k: float(getattr(intrinsics, k)) for k in ("fx", "fy", "cx", "cy")}
+    K = np.asarray(intrinsics, np.float64)
+    if K.shape != (3, 3):
+        raise InputError(f"intrinsics must be an Intrinsics or a 3x3 camera matrix, got shape {K.shape}")
+    return {"fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]), "cy": float(K[1, 2])}
+
+
+class Client:
+    """A connection to a planning service.
+
+    Parameters
+    ----------
+    address : str, e.g. ``"tcp://127.0.0.1:5557"``
+    timeout_s : float, seconds to wait for each reply
+    """
+
+    def __init__(self, address: str, timeout_s: float = 10.0) -> None:
+        if not (isinstance(timeout_s, (int, float)) and not isinstance(timeout_s, bool) and timeout_s > 0):
+            raise InputError(f"timeout_s must be a positive number of seconds, got {timeout_s!r}")
+        self.address = address
+        self.timeout_s = float(timeout_s)
+        self._zmq = _zmq()
+        self._ctx = self._zmq.Context()
+        self._sock = None
+        self._connect()
+
+    def _connect(self) -> None:
+        zmq = self._zmq
+        self._sock = self._ctx.socket(zmq.REQ)
+        self._sock.setsockopt(zmq.LINGER, 0)
+        self._sock.setsockopt(zmq.RCVTIMEO, int(self.timeout_s * 1000))
+        self._sock.setsockopt(zmq.SNDTIMEO, int(self.timeout_s * 1000))
+        self._sock.connect(self.address)
+
+    def close(self) -> None:
+        """Close the socket (also on leaving a ``with`` block)."""
+        if self._sock is not None:
+            self._sock.close(0)
+            self._sock = None
+        self._ctx.term()
+
+    def __enter__(self) -> Client:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def request(self, message: dict) -> dict:
+        """Send one request map and return its reply map (raises ServiceError for an error reply)."""
+        zmq = self._zmq
+        try:
+            self._sock.send(pack(message))
+            reply = unpack(self._sock.recv())
+        except zmq.Again:
+            self._sock.close(0)  # a REQ socket without its reply cannot send again: start afresh
+            self._connect()
+            raise ServiceError("Timeout", f"no reply from {self.address} within {self.timeout_s:g} s") from None
+        if "error" in reply:
+            err = reply["error"] if isinstance(reply["error"], dict) else {}
+            raise ServiceError(str(err.get("type", "Error")), str(err.get("message", reply["error"])))
+        return reply
+
+    def health(self) -> dict:
+        """``{"status": "ok", ...}``."""
+        return self.request({"verb": "health"})
+
+    def metadata(self) -> dict:
+        """Version, grippers, the planner's configuration and the model."""
+        return self.request({"verb": "metadata"})
+
+    def plan(self, depth: np.ndarray, intrinsics, gripper: str | dict = "two-cup", affordance: Any = None,
+             T_world_camera: np.ndarray | None = None, mask: np.ndarray | None = None,
+             instances: np.ndarray | None = None, workspace=None, config: dict | None = None, *,
+             roi=None, frame_id: str | int = "") -> dict:
+        """Plan on one depth image; returns the ``plan.json`` document with ``frame_id`` and
+        ``active_cups_bitmask``.
+
+        Parameters
+        ----------
+        depth : (H, W) float, metres (0 = invalid)
+        intrinsics : Intrinsics or (3, 3) camera matrix
+        gripper : bundled preset name or a gripper spec map (the YAML's keys)
+        affordance : None or "model" (the service's network), "analytic", or an (H, W) float map
+        T_world_camera : (4, 4) float, optional
+        mask : (H, W) bool, optional, workspace pixels
+        instances : (H, W) int, optional, the user's instance labels (0 = no object)
+        workspace : (6,) float, optional, a world box x0, y0, z0, x1, y1, z1 (metres)
+        config : dict, optional, PlannerConfig fields to override
+        roi : (4,) int, optional, keyword-only, a pixel region u0, v0, u1, v1
+        frame_id : str or int, keyword-only, echoed in the reply
+        """
+        d = np.asarray(depth)
+        if d.ndim != 2 or d.dtype.kind != "f":
+            raise InputError(f"depth must be an (H, W) float image in metres, got {d.dtype} {d.shape}")
+        msg: dict[str, Any] = {"verb": "plan", "frame_id": frame_id, "depth": encode_array(d.astype(np.float32)),
+                               "intrinsics": _intrinsics(intrinsics), "gripper": gripper}
+        if affordance is None or isinstance(affordance, str):
+            msg["affordance"] = affordance or "model"
+        else:
+            msg["affordance"] = encode_array(np.asarray(affordance, np.float32))
+        if T_world_camera is not None:
+            msg["T_world_camera"] = np.asarray(T_world_camera, np.float64).tolist()
+        if mask is not None:
+            msg["mask"] = encode_array(np.asarray(mask).astype(bool))
+        if instances is not None:
+            msg["instances"] = encode_array(np.asarray(instances).astype(np.int32))
+        if workspace is not None:
+            msg["workspace"] = [float(x) for x in workspace]
+        if roi is not None:
+            msg["roi"] = [int(x) for x in roi]
+        if config:
+            msg["config"] = dict(config)
+        return self.request(msg)

@@ -1,0 +1,247 @@
+"""The planning service's requests (no sockets here): bytes in, bytes out, never an exception.
+
+:class:`PlanService` holds what a cell should not pay for per pick: the network, loaded once, and the
+grippers. :meth:`PlanService.handle` decodes one request (:mod:`multicup.wire`), runs its verb and
+encodes the reply. Every failure becomes ``{"error": {"type", "message"}}``: ``MalformedMessage`` for
+bytes that are not a request, the multicup error's class name (``InputError``, ``ConfigError``, ...)
+for a request the planner refuses, ``InternalError`` for a bug (with the exception's class in the
+message), so that one bad request never ends the service.
+
+Verbs:
+
+* ``health`` -> ``{"status": "ok", "version", "uptime_s", "requests", "errors"}``;
+* ``metadata`` -> ``{"version", "grippers" (bundled), "default_gripper", "config" (the PlannerConfig
+  defaults), "model" (the network's description or null), "working_pixel_m"}``;
+* ``plan`` -> the ``plan.json`` document (:func:`multicup.robot.plan_document`) plus ``frame_id`` (echoed)
+  and ``active_cups_bitmask`` (of the best grasp, null without one). Fields: ``docs/integration.md``.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from multicup.config import PlannerConfig, make_config
+from multicup.errors import ConfigError, InputError, MulticupError
+from multicup.geometry.camera import Intrinsics
+from multicup.gripper import GripperSpec, bundled_grippers, gripper_from_dict, load_gripper
+from multicup.robot import active_cups_bitmask, plan_document
+from multicup.types import Observation
+from multicup.wire import WireError, decode_array, error_reply, pack, unpack
+
+VERBS = ("health", "metadata", "plan")
+#: Fields a plan request may carry (anything else is an error: a misspelt field must not be ignored).
+PLAN_FIELDS = {"verb", "frame_id", "depth", "intrinsics", "T_world_camera", "gripper", "affordance", "mask",
+               "instances", "workspace", "roi", "config"}
+
+
+def _version() -> str:
+    from multicup import __version__
+
+    return __version__
+
+
+class PlanService:
+    """The planner behind ``multicup serve``.
+
+    Parameters
+    ----------
+    gripper : str, GripperSpec or path, the default gripper of plan requests (default ``"two-cup"``)
+    weights : path or None, network weights (default: the shipped ones)
+    config : PlannerConfig or None, the defaults that a request's ``config`` overrides
+    load_model : bool, load the network now (default); False defers it to the first ``model`` request
+    """
+
+    def __init__(self, gripper: str | GripperSpec = "two-cup", weights=None, config: PlannerConfig | None = None,
+                 *, load_model: bool = True) -> None:
+        self.default_gripper = gripper if isinstance(gripper, GripperSpec) else load_gripper(gripper)
+        self.weights = weights
+        self.config = PlannerConfig() if config is None else config
+        self._grippers: dict[str, GripperSpec] = {self.default_gripper.name: self.default_gripper}
+        self._network = None
+        self.started = time.monotonic()
+        self.requests = 0
+        self.errors = 0
+        if load_model:
+            self._model_fn()
+
+    # -- the verbs ---------------------------------------------------------------------------------
+    def handle(self, raw: bytes) -> bytes:
+        """One request's bytes -> the reply's bytes (an error reply for anything that fails)."""
+        self.requests += 1
+        try:
+            req = unpack(raw)
+            verb = req.get("verb")
+            if verb not in VERBS:
+                raise WireError(f"verb must be one of {', '.join(VERBS)}, got {verb!r}")
+            reply = getattr(self, f"_{verb}")(req)
+        except WireError as exc:
+            reply = error_reply("MalformedMessage", exc)
+        except MulticupError as exc:
+            reply = error_reply(type(exc).__name__, exc)
+        except MemoryError:
+            reply = error_reply("ResourceError", "the request needs more memory than the service has")
+        except Exception as exc:  # a bug must not end the service: answer it and keep serving
+            reply = error_reply("InternalError", f"{type(exc).__name__}: {exc}")
+        if "error" in reply:
+            self.errors += 1
+        try:
+            return pack(reply)
+        except Exception as exc:  # pragma: no cover - a reply that cannot be packed is a bug
+            self.errors += 1
+            return pack(error_reply("InternalError", f"reply could not be encoded ({type(exc).__name__})"))
+
+    def _health(self, req: dict) -> dict:
+        return {"status": "ok", "version": _version(), "uptime_s": time.monotonic() - self.started,
+                "requests": self.requests, "errors": self.errors}
+
+    def _metadata(self, req: dict) -> dict:
+        from multicup.affordance.network import NETWORK_PIXEL_M
+        from multicup.affordance.source import describe
+
+        return {"version": _version(), "grippers": bundled_grippers(), "default_gripper": self.default_gripper.name,
+                "config": self.config.model_dump(mode="json"), "model": describe("model", self.weights),
+                "working_pixel_m": {"planner": self.config.working_pixel_m, "network": NETWORK_PIXEL_M}}
+
+    def _plan(self, req: dict) -> dict:
+        from multicup.planner.pipeline import plan
+
+        unknown = set(req) - PLAN_FIELDS
+        if unknown:
+            raise WireError(f"unknown plan fields: {', '.join(sorted(map(str, unknown)))}")
+        frame_id = req.get("frame_id", "")
+        if isinstance(frame_id, bool) or not isinstance(frame_id, (str, int)):
+            raise InputError(f"frame_id must be a string or an integer, got {type(frame_id).__name__}")
+        obs = self._observation(req)
+        gripper = self._gripper(req.get("gripper"))
+        cfg = self._config(req)
+        aff, boundary, desc = self._affordance(req, obs)
+        instances = None
+        if req.get("instances") is not None:
+            instances = decode_array(req["instances"], "instances", 2)
+        result = plan(obs, aff, gripper, cfg, boundary=boundary, instances=instances)
+        doc = plan_document(result, gripper, {"affordance_source": desc})
+        doc["frame_id"] = frame_id
+        doc["active_cups_bitmask"] = active_cups_bitmask(result.best.active_cups) if result.best is not None else None
+        return doc
+
+    # -- the fields of a plan request --------------------------------------------------------------
+    def _observation(self, req: dict) -> Observation:
+        if "depth" not in req:
+            raise InputError("plan request has no depth")
+        d = req["depth"]
+        depth = decode_array(d, "depth", 2)
+        scale = d.get("scale", 1.0) if isinstance(d, dict) else 1.0
+        if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not (np.isfinite(scale) and scale > 0):
+            raise InputError(f"depth.scale must be a positive number of metres per unit, got {scale!r}")
+        if depth.dtype.kind not in "fui" or depth.dtype == np.bool_:
+            raise InputError(f"depth must be a float (metres) or integer (with scale) image, got {depth.dtype}")
+        if depth.dtype != np.float32 or scale != 1:
+            depth = (depth.astype(np.float64) * float(scale)).astype(np.float32)
+        H, W = depth.shape
+        intr = req.get("intrinsics")
+        if isinstance(intr, dict):
+            vals = {}
+            for k in ("fx", "fy", "cx", "cy"):
+                v = intr.get(k)
+                if isinstance(v, bool) or not isinstance(v, (int, float)):
+                    raise InputError(f"intrinsics.{k} must be a number (pixels), got {v!r}")
+                vals[k] = float(v)
+            K = Intrinsics(vals["fx"], vals["fy"], vals["cx"], vals["cy"], W, H)
+        else:
+            raise InputError("intrinsics must be a map with fx, fy, cx, cy (pixels)")
+        T = req.get("T_world_camera")
+        if T is None:
+            return Observation(depth, K)
+        T = _matrix(T, "T_world_camera", (4, 4))
+        return Observation(depth, K, T)
+
+    def _gripper(self, g: Any) -> GripperSpec:
+        if g is None:
+            return self.default_gripper
+        if isinstance(g, str):
+            if g not in self._grippers:
+                if g not in bundled_grippers():
+                    raise ConfigError(f"unknown gripper {g!r}: bundled presets are {bundled_grippers()}, or send a spec map")
+                self._grippers[g] = load_gripper(g)
+            return self._grippers[g]
+        if isinstance(g, dict):
+            return gripper_from_dict(g, source="request")
+        raise InputError(f"gripper must be a preset name or a spec map, got {type(g).__name__}")
+
+    def _config(self, req: dict) -> PlannerConfig:
+        over = req.get("config") or {}
+        if not isinstance(over, dict):
+            raise InputError(f"config must be a map of PlannerConfig fields, got {type(over).__name__}")
+        if not over and req.get("workspace") is None and req.get("roi") is None:
+            return self.config
+        for k, v in over.items():  # booleans are not numbers (JSON-ish inputs are strict)
+            if isinstance(v, bool) and not isinstance(getattr(self.config, str(k), None), bool):
+                raise ConfigError(f"invalid planner setting {k}: a number is expected, got {v!r}")
+        kw = self.config.model_dump() | over
+        if req.get("workspace") is not None:
+            kw["workspace_m"] = tuple(_matrix(req["workspace"], "workspace", (6,)).tolist())
+        if req.get("roi") is not None:
+            roi = req["roi"]
+            if not (isinstance(roi, (list, tuple)) and len(roi) == 4
+                    and all(isinstance(x, int) and not isinstance(x, bool) for x in roi)):
+                raise InputError(f"roi must be 4 integers u0, v0, u1, v1, got {roi!r}")
+            kw["roi_px"] = tuple(roi)
+        return make_config(**kw)
+
+    def _model_fn(self):
+        if self._network is None:
+            from multicup.affordance.source import maps_fn
+
+            self._network = maps_fn("model", weights=self.weights)
+        return self._network
+
+    def _affordance(self, req: dict, obs: Observation):
+        from multicup.affordance.source import describe, maps_fn
+        from multicup.affordance.workspace import workspace_keep
+
+        src = req.get("affordance", "model")
+        mask = decode_array(req["mask"], "mask", 2) if req.get("mask") is not None else None
+        if mask is not None and mask.shape != obs.shape:
+            raise InputError(f"mask is {mask.shape}, the depth is {obs.shape}")
+        boundary = None
+        if src == "model":
+            maps = self._model_fn()(obs.depth, obs.intrinsics, obs.T_world_camera)
+            aff, boundary, desc = maps.affordance, maps.boundary, describe("model", self.weights)
+        elif src == "analytic":
+            aff, desc = maps_fn("analytic")(obs.depth, obs.intrinsics, obs.T_world_camera).affordance, describe("analytic")
+        elif isinstance(src, dict):
+            aff = decode_array(src, "affordance", 2).astype(np.float32)
+            if aff.shape != obs.shape:
+                raise InputError(f"affordance is {aff.shape}, the depth is {obs.shape}")
+            desc = "affordance map sent with the request"
+        else:
+            raise InputError(f"affordance must be 'model', 'analytic' or an array map, got {src!r}")
+        if mask is not None:
+            aff = np.where(workspace_keep(obs.depth, mask=mask), aff, np.float32(0))
+        return aff, boundary, desc
+
+
+def _matrix(v: Any, name: str, shape: tuple[int, ...]) -> np.ndarray:
+    """A nested list (or a wire array) of numbers -> float64 array of ``shape``; InputError otherwise."""
+    if isinstance(v, dict):
+        a = decode_array(v, name).astype(np.float64)
+    else:
+        def numbers(x):
+            if isinstance(x, (list, tuple)):
+                return all(numbers(y) for y in x)
+            return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+        if not numbers(v):
+            raise InputError(f"{name} must hold numbers only")
+        try:
+            a = np.asarray(v, np.float64)
+        except ValueError:
+            raise InputError(f"{name} must be a {'x'.join(map(str, shape))} array, its rows are ragged") from None
+    if a.shape != shape:
+        raise InputError(f"{name} must be {'x'.join(map(str, shape))}, got shape {list(a.shape)}")
+    if not np.all(np.isfinite(a)):
+        raise InputError(f"{name} must be finite")
+    return a

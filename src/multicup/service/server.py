@@ -1,0 +1,71 @@
+"""The ZeroMQ loop of ``multicup serve``: a REP socket that hands each message to
+:meth:`multicup.service.handler.PlanService.handle` and sends its reply.
+
+* One request is served at a time (the planner uses both cores); concurrent clients queue fairly.
+* A message of more than one frame gets an error reply. A message larger than ``max_message_bytes``
+  never reaches the service: ZeroMQ drops the connection that sent it, and the sender's request times out.
+* :func:`serve` returns when ``stop`` is set. The CLI sets it on SIGINT and SIGTERM. The socket is
+  polled every ``poll_ms``, so the service stops within that time of the signal, or after the request in
+  progress.
+"""
+
+from __future__ import annotations
+
+import threading
+from typing import Callable
+
+from multicup.errors import MulticupError
+from multicup.service.handler import PlanService
+from multicup.wire import error_reply, pack
+
+#: Largest request accepted by default (bytes): a 4000x3000 float32 depth with an affordance map.
+MAX_MESSAGE_BYTES = 256 * 1024 * 1024
+
+
+def _zmq():
+    try:
+        import zmq
+    except ImportError:
+        raise MulticupError("multicup serve needs pyzmq and msgpack: pip install 'multicup[serve]'") from None
+    return zmq
+
+
+def serve(bind: str, service: PlanService, stop: threading.Event, *, log: Callable[[str], None] = print,
+          poll_ms: int = 100, max_message_bytes: int = MAX_MESSAGE_BYTES,
+          ready: threading.Event | None = None) -> int:
+    """Serve ``service`` on ``bind`` (e.g. ``tcp://127.0.0.1:5557``) until ``stop`` is set; returns the
+    number of requests answered. Raises MulticupError when the address cannot be bound."""
+    zmq = _zmq()
+    ctx = zmq.Context()
+    sock = ctx.socket(zmq.REP)
+    sock.setsockopt(zmq.LINGER, 0)
+    sock.setsockopt(zmq.MAXMSGSIZE, int(max_message_bytes))
+    try:
+        sock.bind(bind)
+    except zmq.ZMQError as exc:
+        sock.close(0)
+        ctx.term()
+        raise MulticupError(f"cannot listen on {bind!r}: {exc}") from None
+    endpoint = sock.getsockopt_string(zmq.LAST_ENDPOINT)
+    log(f"listening on {endpoint}")
+    if ready is not None:
+        ready.set()
+    answered = 0
+    poller = zmq.Poller()
+    poller.register(sock, zmq.POLLIN)
+    try:
+        while not stop.is_set():
+            if not dict(poller.poll(poll_ms)):
+                continue
+            frames = sock.recv_multipart(copy=True)
+            if len(frames) != 1:
+                reply = pack(error_reply("MalformedMessage", f"a request is one message frame, got {len(frames)}"))
+            else:
+                reply = service.handle(frames[0])
+            sock.send(reply)
+            answered += 1
+    finally:
+        sock.close(0)
+        ctx.term()
+    log(f"stopped after {answered} requests")
+    return answered
