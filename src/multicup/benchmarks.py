@@ -136,3 +136,44 @@ def cold_start(runs: int = 3, gripper: str = "two-cup", seed: int = 0) -> dict[s
             cold.append(float(json.loads((out / "plan.json").read_text())["timing_ms"]["total"]))
     c = float(np.median(cold))
     return {"cold_ms": c, "process_s": float(np.median(wall)), "warm_ms": warm, "ratio": c / warm}
+
+
+def service_overhead(repeats: int = 21, gripper: str = "two-cup", seed: int = 0) -> dict[str, float]:
+    """Round trip through ``multicup serve`` on loopback minus the plan time the reply reports, for the
+    640x480 synthetic bin with its affordance sent along (a service in a thread of this process, the
+    network not loaded). Returns ``overhead_ms`` (median), ``round_trip_ms`` and ``plan_ms`` (medians).
+    Needs the serve extra."""
+    import socket
+    import threading
+
+    from multicup.client import Client
+    from multicup.datasets.procedural import bin_scene
+    from multicup.service.handler import PlanService
+    from multicup.service.server import serve
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    address = f"tcp://127.0.0.1:{port}"
+    stop, ready = threading.Event(), threading.Event()
+    t = threading.Thread(target=serve, args=(address, PlanService(gripper, load_model=False), stop),
+                         kwargs={"ready": ready, "log": lambda line: None}, daemon=True)
+    t.start()
+    ready.wait(30)
+    scene = bin_scene(seed=seed)
+    obs = scene.observation
+    rt, pl = [], []
+    try:
+        with Client(address, timeout_s=60) as c:
+            for i in range(repeats + 1):
+                t0 = time.perf_counter()
+                doc = c.plan(obs.depth, obs.intrinsics, gripper=gripper, affordance=scene.affordance,
+                             T_world_camera=obs.T_world_camera)
+                if i:  # the first request warms the service
+                    rt.append((time.perf_counter() - t0) * 1e3)
+                    pl.append(float(doc["timing_ms"]["total"]))
+    finally:
+        stop.set()
+        t.join(10)
+    over = np.asarray(rt) - np.asarray(pl)
+    return {"overhead_ms": float(np.median(over)), "round_trip_ms": float(np.median(rt)), "plan_ms": float(np.median(pl))}

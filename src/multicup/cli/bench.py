@@ -27,6 +27,8 @@ def register(sub) -> None:
                         "none: skip)")
     p.add_argument("--cold-start-runs", type=int, default=3, help="fresh multicup plan processes timed (0: skip)")
     p.add_argument("--skip-dense", action="store_true", help="skip the dense/sparse comparison (the slow part)")
+    p.add_argument("--service-requests", type=int, default=21,
+                   help="requests timed through multicup serve on loopback (0: skip; needs the serve extra)")
     p.set_defaults(func=run)
 
 
@@ -78,6 +80,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.repeats < 1:
         raise InputError(f"--repeats must be >= 1, got {args.repeats}")
+    if args.service_requests < 0:
+        raise InputError(f"--service-requests must be >= 0, got {args.service_requests}")
     if args.cold_start_runs < 0:
         raise InputError(f"--cold-start-runs must be >= 0, got {args.cold_start_runs}")
     resolutions = RESOLUTIONS if args.resolutions is None else [parse_resolution(r) for r in args.resolutions]
@@ -118,6 +122,13 @@ def run(args: argparse.Namespace) -> int:
         console.print(f"cold start ({args.grippers[0]}, 640x480 synthetic bin, affordance given): fresh multicup plan "
                       f"processes report {c['cold_ms']:.1f} ms (median of {args.cold_start_runs}; whole process "
                       f"{c['process_s']:.2f} s), warm {c['warm_ms']:.1f} ms: ratio {c['ratio']:.2f}", highlight=False)
+    if args.service_requests:
+        from multicup.benchmarks import service_overhead
+
+        o = service_overhead(args.service_requests, args.grippers[0])
+        console.print(f"service ({args.grippers[0]}, 640x480 synthetic bin, affordance sent): round trip "
+                      f"{o['round_trip_ms']:.1f} ms, reported plan {o['plan_ms']:.1f} ms, overhead {o['overhead_ms']:.1f} ms "
+                      f"(medians of {args.service_requests})", highlight=False)
     if args.skip_dense:
         return 0
     for name, obs, aff in workloads:

@@ -102,7 +102,13 @@ def rotation_to_quaternion_xyzw(R: np.ndarray) -> np.ndarray:
     R = np.asarray(R, dtype=np.float64)
     m = R.reshape(-1, 3, 3)
     if m.shape[0] <= 16:  # a few matrices: Python floats beat a dozen numpy calls
-        q = np.array([_shepperd(*M[0], *M[1], *M[2]) for M in m.tolist()], np.float64).reshape(-1, 4)
+        out = []
+        for M in m.tolist():
+            x, y, z, w = _shepperd(*M[0], *M[1], *M[2])
+            n = math.sqrt(x * x + y * y + z * z + w * w)
+            n = -n if w / n < 0 else n
+            out.append((x / n, y / n, z / n, w / n))
+        return np.array(out, np.float64).reshape(R.shape[:-2] + (4,))
     else:
         m00, m01, m02 = m[:, 0, 0], m[:, 0, 1], m[:, 0, 2]
         m10, m11, m12 = m[:, 1, 0], m[:, 1, 1], m[:, 1, 2]
