@@ -41,7 +41,7 @@ from multicup.errors import ConfigError
 from multicup.geometry.rotations import rotation_zyz
 from multicup.gripper import GripperSpec
 from multicup.planner.checks import CheckSettings, SceneSurface, disabled_cup_collisions, image_footprints
-from multicup.planner.single_cup import align_rotation
+from multicup.planner.single_cup import align_rotations
 from multicup.types import Candidates, CheckDiagnostics, Grasp
 
 
@@ -139,7 +139,7 @@ def refine_grasps(grasps: list[Grasp], surface: SceneSurface, settings: RefineSe
         norm = np.linalg.norm(acc, axis=1)
         good = norm > 0
         new_axis = np.where(good[:, None], acc / np.maximum(norm, 1e-12)[:, None], axis)
-        R1 = np.stack([align_rotation(R1[g], new_axis[g]) if good[g] else R1[g] for g in range(G)])
+        R1 = np.where(good[:, None, None], align_rotations(R1, np.where(good[:, None], new_axis, R1[:, :, 2])), R1)
         centres = P1[:, None, :] + np.einsum("gij,kj->gki", R1, cups)
         dot = np.maximum(np.einsum("mc,mc->m", n, new_axis[gi]), 1e-6)
         off = np.where(ok, np.einsum("mc,mc->m", cp - centres[gi, ki], np.nan_to_num(n)) / dot, 0.0)

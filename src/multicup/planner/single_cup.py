@@ -39,6 +39,28 @@ def align_rotation(R_current: np.ndarray, axis: np.ndarray) -> np.ndarray:
     return R_align @ R_current
 
 
+def align_rotations(R_current: np.ndarray, axes: np.ndarray) -> np.ndarray:
+    """:func:`align_rotation` of many: (G, 3, 3), (G, 3) -> (G, 3, 3) (the same rotations up to rounding)."""
+    R = np.asarray(R_current, np.float64)
+    a = R[:, :, 2]
+    b = np.asarray(axes, np.float64)
+    b = b / np.linalg.norm(b, axis=1, keepdims=True)
+    v = np.cross(a, b)
+    c = np.einsum("gc,gc->g", a, b)
+    G = len(R)
+    vx = np.zeros((G, 3, 3))
+    vx[:, 0, 1], vx[:, 0, 2] = -v[:, 2], v[:, 1]
+    vx[:, 1, 0], vx[:, 1, 2] = v[:, 2], -v[:, 0]
+    vx[:, 2, 0], vx[:, 2, 1] = -v[:, 1], v[:, 0]
+    opposite = c < -1 + 1e-9
+    with np.errstate(divide="ignore", invalid="ignore"):
+        R_align = np.eye(3) + vx + np.matmul(vx, vx) / (1 + c)[:, None, None]
+    out = np.matmul(R_align, R)
+    for g in np.flatnonzero(opposite):  # a half turn: the rare case, done one by one
+        out[g] = align_rotation(R[g], b[g])
+    return out
+
+
 def default_current_pose(observation: Observation) -> np.ndarray:
     """The gripper's pose before the grasp when none is given: at the camera, axis straight up (+z):
     (4, 4) float64, world frame.
