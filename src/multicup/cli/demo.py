@@ -71,7 +71,9 @@ def run(args: argparse.Namespace) -> int:
     from multicup.gripper import load_gripper
     from multicup.outputs import bytes_writer, check_output_folder, write_output_set
     from multicup.planner.pipeline import plan
+    from multicup.config import PlannerConfig
     from multicup.sim.scene import LAYOUTS, SceneConfig, generate_scene
+    from multicup.sim.world import BinSpec
     from multicup.types import Observation
     from multicup.viz import affordance_png
 
@@ -107,14 +109,16 @@ def run(args: argparse.Namespace) -> int:
         console.print(f"[yellow]note:[/] {exc}; using the analytic backend with the bin workspace mask instead")
         maps, desc = analytic()
     aff = maps.affordance
-    result = plan(obs, aff, gripper, boundary=maps.boundary)
+    # the tote's interior as the planner's workspace: a cell configures it once (docs/integration.md)
+    workspace = BinSpec.from_dict(scene.metadata["bin"]).interior_box_m()
+    result = plan(obs, aff, gripper, PlannerConfig(workspace_m=workspace), boundary=maps.boundary)
     layout = scene.metadata.get("layout", "drop")
     n_scene = len(scene.metadata.get("objects", []))
     labels = true_objects_under_cups(result.best, scene.segmentation, intr, scene.T_world_camera) if result.best else []
     claimed = result.best.n_objects if result.best else 0
     ok = lifts_distinct_objects(claimed, labels)
     scene_info = {"source": "multicup.sim.scene.generate_scene", "seed": args.seed, "index": 0, "layout": layout,
-                  "objects": n_scene}
+                  "objects": n_scene, "workspace_m": list(workspace)}
     if scene.metadata.get("packing"):
         scene_info["packing_kind"] = scene.metadata["packing"]["kind"]
     files = {out / "scene.npz": lambda f: np.savez_compressed(

@@ -83,6 +83,22 @@ class BinSpec:
         """Thickness of the floor, metres."""
         return self.wall_thickness_m if self.floor_thickness_m is None else self.floor_thickness_m
 
+    def interior_box_m(self, above_rim_m: float = 0.3) -> tuple[float, float, float, float, float, float]:
+        """The box a cell would give the planner as its workspace (``PlannerConfig.workspace_m``): the
+        opening at the rim (wider than the floor for slanted walls), from just below the floor's top to
+        ``above_rim_m`` over the rim (objects piled above it): ``(x0, y0, z0, x1, y1, z1)``, metres."""
+        lx, ly, h = self.inner_size_m
+        grow = h * float(np.tan(np.radians(self.wall_slant_deg)))
+        cx, cy = self.center_xy_m
+        return (cx - lx / 2 - grow, cy - ly / 2 - grow, -0.005, cx + lx / 2 + grow, cy + ly / 2 + grow, h + above_rim_m)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> BinSpec:
+        """The inverse of :meth:`to_dict` (other keys, such as the scene file's ``ground``, are ignored)."""
+        keys = ("inner_size_m", "wall_thickness_m", "wall_slant_deg", "floor_thickness_m", "center_xy_m")
+        kw = {k: (tuple(d[k]) if isinstance(d[k], list) else d[k]) for k in keys if k in d}
+        return cls(**kw)
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (the scene file's ``bin``); settings at their defaults are left out."""
         d: dict[str, Any] = {"inner_size_m": list(self.inner_size_m), "wall_thickness_m": self.wall_thickness_m}
