@@ -1,6 +1,6 @@
 # Two commands set everything up on a fresh machine:
 #   make demo   - create .venv if missing, install multicup (torch pinned by constraints.txt), run the demo
-#   make test   - same install plus the ray and serve extras (Ray trials, the ZeroMQ service), then ruff
+#   make test   - same install plus the ray, serve, ros and viz extras (Ray trials, the ZeroMQ service, ROS bags, the 3D view), then ruff
 #                 (lint) and the test suite with the library's doctests
 PYTHON ?= python3
 VENV ?= .venv
@@ -24,7 +24,7 @@ install: $(STAMP)
 # the tests also run the picking cell on a local Ray instance (the optional ray extra) and the planning
 # service over ZeroMQ (the serve extra)
 $(TEST_STAMP): $(STAMP)
-	$(PY) -m pip install -q -c constraints.txt -e '.[dev,sim,ray,serve]'
+	$(PY) -m pip install -q -c constraints.txt -e '.[dev,sim,ray,serve,ros,viz]'
 	@touch $(TEST_STAMP)
 
 demo: install

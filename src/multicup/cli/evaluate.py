@@ -25,7 +25,11 @@ def register(sub) -> None:
     p.add_argument("--weights", default=None,
                    help="network weights for --synthetic-affordance model (default: the shipped ones); a model "
                         "with the boundary head also gets the boundary precision / recall / F1")
-    p.add_argument("--limit", type=int, default=None, help="at most this many synthetic scenes")
+    p.add_argument("--limit", type=int, default=None,
+                   help="at most this many synthetic scenes; for suctionnet's nested layout "
+                        "(scenes/scene_XXXX/<camera>/{depth,meta}/NNNN.*), at most this many frames per scene and camera")
+    p.add_argument("--camera", nargs="+", default=None, metavar="NAME",
+                   help="suctionnet's nested layout: only these camera folders (realsense, kinect; default: all)")
     p.add_argument("--noise-free", action="store_true",
                    help="also evaluate every synthetic folder in the paper's SG-U-Net++ condition: planned on the "
                         "noise-free depth (depth_clean), scored against the true surface (dataset synthetic-noise-free)")
@@ -53,6 +57,8 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--weights is for --synthetic-affordance model")
     if args.no_refine and args.refine_search:
         raise InputError("--refine-search needs the refinement: drop --no-refine")
+    if args.limit is not None and args.limit < 1:
+        raise InputError(f"--limit must be >= 1, got {args.limit}")
     modes = ["paper"] if args.no_refine else ["paper", "refined"] + (["search"] if args.refine_search else [])
     out = check_output_folder(args.out, ("report.md", "results.json", "errors.png"))
     loaded = []
@@ -65,7 +71,8 @@ def run(args: argparse.Namespace) -> int:
         if ds == "suction-fcn":
             frames = sources.suction_fcn_frames(path, skipped)
         elif ds == "suctionnet":
-            frames = sources.suctionnet_frames(path, skipped)
+            frames = sources.suctionnet_frames(path, skipped, limit_per_scene=args.limit,
+                                               cameras=tuple(args.camera) if args.camera else None)
         else:
             src = args.synthetic_affordance
             what = f"the network {Path(args.weights).name}" if args.weights and src == "model" else f"the {src} backend"

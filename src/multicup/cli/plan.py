@@ -69,9 +69,23 @@ def register(sub) -> None:
                      "Exit code 0 when a plan was written, also one that found no grasp (mode 'none' in plan.json); "
                      "2 for bad input (one line on stderr, nothing written)."),
     )
-    p.add_argument("--depth", required=True, help="depth image: 16-bit PNG (with --depth-scale) or .npy in metres")
-    p.add_argument("--depth-scale", type=float, default=None, help="metres per depth unit of a 16-bit PNG (e.g. 0.0001 Suction FCN, 0.001 RealSense)")
-    p.add_argument("--intrinsics", required=True, help="3x3 camera matrix: .txt (Suction FCN layout), .npy or .json")
+    p.add_argument("--depth", default=None,
+                   help="depth image: 16-bit PNG (with --depth-scale) or .npy in metres, (H, W) or (H, W, 1) "
+                        "(required unless --bag)")
+    p.add_argument("--depth-scale", type=float, default=None,
+                   help="metres per depth unit of a 16-bit PNG (e.g. 0.0001 Suction FCN, 0.001 RealSense; default "
+                        "with a GraspNet meta.mat: 1 / its factor_depth; with --bag: 0.001 for 16UC1)")
+    p.add_argument("--intrinsics", default=None,
+                   help="camera intrinsics: 3x3 .txt (Suction FCN layout), .npy, .json, autolab .intr, or a GraspNet / "
+                        "SuctionNet meta.mat (required unless --bag)")
+    bag = p.add_argument_group("ROS bag input", "instead of --depth and --intrinsics: a depth image and its CameraInfo "
+                                                "from a ROS 2 (.db3, .mcap, bag folder) or ROS 1 (.bag) bag (the ros extra)")
+    bag.add_argument("--bag", default=None, help="the bag: a ROS 2 bag folder, its .db3 / .mcap file, or a ROS 1 .bag")
+    bag.add_argument("--depth-topic", default=None, help="sensor_msgs/Image depth topic, 16UC1 (mm) or 32FC1 (m)")
+    bag.add_argument("--info-topic", default=None, help="sensor_msgs/CameraInfo topic of the same camera")
+    bag.add_argument("--index", type=int, default=None, help="the depth message to plan on, 0-based (default 0; -1: the last)")
+    bag.add_argument("--stamp", type=float, default=None,
+                     help="instead of --index: the depth message whose header stamp (seconds) is nearest, within 0.05 s")
     p.add_argument("--camera-pose", default=None, help="T_world_camera 4x4 (.txt, .npy, .json); default: camera turned 180 deg about x")
     p.add_argument("--affordance", default="model", help="'model' (the shipped SG-U-Net++, default), 'analytic', or a map file: .png, .npy or Suction FCN .h5")
     p.add_argument("--weights", default=None, help="weights file for --affordance model (default: the shipped one)")
@@ -86,7 +100,87 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def load_inputs(args: argparse.Namespace):
+def _check_sources(args: argparse.Namespace) -> None:
+    """Either --depth and --intrinsics, or --bag with both topics; --index / --stamp only with --bag."""
+    bag = getattr(args, "bag", None)
+    if bag:
+        given = [o for o, v in (("--depth", args.depth), ("--intrinsics", args.intrinsics)) if v]
+        if given:
+            raise InputError(f"--bag reads the depth and the intrinsics from the bag: drop {' and '.join(given)}")
+        missing = [o for o, v in (("--depth-topic", args.depth_topic), ("--info-topic", args.info_topic)) if not v]
+        if missing:
+            raise InputError(f"--bag needs {' and '.join(missing)} (the depth image and its CameraInfo)")
+        if args.index is not None and args.stamp is not None:
+            raise InputError("give --index or --stamp, not both")
+        return
+    extra = [o for o, v in (("--depth-topic", getattr(args, "depth_topic", None)),
+                            ("--info-topic", getattr(args, "info_topic", None)),
+                            ("--index", getattr(args, "index", None)), ("--stamp", getattr(args, "stamp", None)))
+             if v is not None]
+    if extra:
+        raise InputError(f"{', '.join(extra)} {'is' if len(extra) == 1 else 'are'} for --bag: give --bag FILE")
+    missing = [o for o, v in (("--depth", args.depth), ("--intrinsics", args.intrinsics)) if not v]
+    if missing:
+        raise InputError(f"give {' and '.join(missing)} (or --bag FILE --depth-topic T --info-topic T)")
+
+
+def _abs(path: str | None) -> str | None:
+    return None if path is None else str(Path(path).expanduser().resolve())
+
+
+def _sha256(path: str | Path) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def read_observation(args: argparse.Namespace, record: dict | None = None):
+    """The observation named on the command line: --depth and --intrinsics, or a frame of --bag.
+
+    Returns
+    -------
+    observation, depth_scale (metres per unit of the depth files: --depth-scale, else what the inputs set,
+    e.g. a meta.mat's 1 / factor_depth; None for metric inputs)
+
+    ``record``, when given, is filled with what ``plan.json``'s ``inputs`` entry keeps (absolute paths,
+    the frame read from a bag, the depth file's sha256) so that ``multicup view`` can read the same
+    observation again.
+    """
+    from multicup.datasets.files import intrinsics_depth_scale, read_camera_pose, read_depth, read_intrinsics
+    from multicup.geometry.transforms import default_T_world_camera
+    from multicup.types import Observation
+
+    _check_sources(args)
+    T = read_camera_pose(args.camera_pose) if args.camera_pose else default_T_world_camera()
+    depth_scale = args.depth_scale
+    rec: dict = {}
+    if getattr(args, "bag", None):
+        from multicup.datasets.rosbag import read_bag_frame
+
+        fr = read_bag_frame(args.bag, args.depth_topic, args.info_topic, index=args.index, stamp=args.stamp,
+                            depth_scale=args.depth_scale)
+        depth, intr = fr.depth, fr.intrinsics
+        rec.update(bag=_abs(args.bag), depth_topic=args.depth_topic, info_topic=args.info_topic, index=fr.index,
+                   stamp_s=fr.stamp_s, encoding=fr.encoding, frame_id=fr.frame_id, messages=fr.count)
+    else:
+        if depth_scale is None:
+            depth_scale = intrinsics_depth_scale(args.intrinsics)
+        depth = read_depth(args.depth, depth_scale)
+        H, W = depth.shape
+        intr = read_intrinsics(args.intrinsics, W, H)
+        rec.update(depth=_abs(args.depth), depth_sha256=_sha256(args.depth), intrinsics=_abs(args.intrinsics))
+    if record is not None:
+        record.update(rec)
+        record.update(depth_scale=depth_scale, camera_pose=_abs(args.camera_pose),
+                      intrinsics_matrix=intr.matrix.tolist(), image_size=[intr.width, intr.height])
+    return Observation(depth, intr, T), depth_scale
+
+
+def load_inputs(args: argparse.Namespace, record: dict | None = None):
     """Read the observation named on the command line and compute or read its affordance.
 
     Returns
@@ -94,28 +188,29 @@ def load_inputs(args: argparse.Namespace):
     observation, :class:`~multicup.affordance.source.SourceMaps` (affordance and, from a network with the
     boundary head, the boundary map), description of the affordance source, instances (H, W) int64 or
     None (``--instances``; read before the affordance is computed, so a bad file fails fast)
+
+    ``record``, when given, is filled with the inputs' entry of ``plan.json`` (:func:`read_observation`,
+    plus the affordance source and the workspace files).
     """
     from multicup.datasets.affordance_source import BACKENDS, compute_maps
-    from multicup.datasets.files import read_camera_pose, read_depth, read_intrinsics, read_workspace
-    from multicup.geometry.transforms import default_T_world_camera
-    from multicup.types import Observation
+    from multicup.datasets.files import read_workspace
 
-    depth = read_depth(args.depth, args.depth_scale)
-    H, W = depth.shape
-    intr = read_intrinsics(args.intrinsics, W, H)
-    T = read_camera_pose(args.camera_pose) if args.camera_pose else default_T_world_camera()
-    obs = Observation(depth, intr, T)
+    obs, depth_scale = read_observation(args, record)
+    depth, intr, T = obs.depth, obs.intrinsics, obs.T_world_camera
     instances = None
     if getattr(args, "instances", None):
         from multicup.datasets.files import read_instances
 
         instances = read_instances(args.instances, depth.shape)
-    mask, background = read_workspace(args.mask, args.background, depth.shape, args.depth_scale)
+    mask, background = read_workspace(args.mask, args.background, depth.shape, depth_scale)
     if args.weights and args.affordance != "model":
         raise InputError("--weights applies to --affordance model only")
     if args.affordance not in BACKENDS and not Path(args.affordance).exists():
         raise InputError(f"affordance file not found: {args.affordance} (or use 'model' or 'analytic')")
     maps, desc = compute_maps(args.affordance, obs.depth, intr, T, mask, background, args.weights)
+    if record is not None:
+        record.update(affordance=args.affordance if args.affordance in BACKENDS else _abs(args.affordance),
+                      weights=_abs(args.weights), mask=_abs(args.mask), background=_abs(args.background))
     return obs, maps, desc, instances
 
 
@@ -178,7 +273,9 @@ def run(args: argparse.Namespace) -> int:
     out = check_output_folder(args.out, PLAN_FILES)
     gripper = load_gripper(args.gripper)
     cfg = planner_config(args)
-    obs, maps, aff_desc, instances = load_inputs(args)
+    inputs = {"source": "multicup plan"}
+    obs, maps, aff_desc, instances = load_inputs(args, inputs)
+    inputs["gripper"] = args.gripper if not Path(args.gripper).is_file() else _abs(args.gripper)
     aff = maps.affordance
     background = None
     if args.color:
@@ -187,10 +284,11 @@ def run(args: argparse.Namespace) -> int:
         background = read_color(args.color, obs.shape)
     result = run_plan(obs, aff, gripper, cfg, boundary=maps.boundary, instances=instances)
     write_plan_outputs(out, result, aff, obs.intrinsics, background if background is not None else obs.depth,
-                       extra={"affordance_source": aff_desc}, show_objects=args.show_objects, gripper=gripper)
+                       extra={"inputs": inputs, "affordance_source": aff_desc}, show_objects=args.show_objects,
+                       gripper=gripper)
     console = Console(stderr=False)
     console.print(f"affordance: {aff_desc}", highlight=False)
     for line in summary_lines(result):
         console.print(line, highlight=False, markup=False)
-    console.print(f"wrote {out / 'plan.json'} and {out / 'plan.png'}", highlight=False)
+    console.print(f"wrote {out / 'plan.json'} and {out / 'plan.png'}; 3D view: multicup view {out}", highlight=False)
     return 0

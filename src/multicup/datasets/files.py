@@ -12,7 +12,12 @@ depth
     depth is refused: it is not metric.
 intrinsics
     ``.txt``: a 3x3 whitespace-separated matrix (the Suction FCN ``camera-intrinsics.txt`` layout);
-    ``.npy``: a (3, 3) array; ``.json``: ``{"fx", "fy", "cx", "cy"}`` or ``{"K": 3x3}``.
+    ``.npy``: a (3, 3) array; ``.json``: ``{"fx", "fy", "cx", "cy"}`` or ``{"K": 3x3}`` (optional
+    ``"width"``, ``"height"``, checked against the depth); ``.intr``: the autolab / Dex-Net
+    ``CameraIntrinsics`` JSON (``_fx``, ``_fy``, ``_cx``, ``_cy``, ``_width``, ``_height``; also read from a
+    ``.json`` with those keys); ``.mat``: a GraspNet / SuctionNet ``meta.mat`` (``intrinsic_matrix``, and
+    ``factor_depth``, stored depth units per metre, which :func:`intrinsics_depth_scale` turns into the
+    depth scale).
 camera pose
     ``T_world_camera`` (4, 4) as ``.txt``, ``.npy`` or ``.json`` (``{"T_world_camera": 4x4}``).
 affordance
@@ -180,19 +185,103 @@ def read_depth(path: str | Path, depth_scale: float | None = None) -> np.ndarray
     return validate_depth(arr.astype(np.float32) if np.issubdtype(arr.dtype, np.floating) else arr, name=f"depth {p.name}")
 
 
+#: The keys of an autolab / Dex-Net ``.intr`` file (``autolab_core.CameraIntrinsics.save``) that are read.
+AUTOLAB_KEYS = ("_fx", "_fy", "_cx", "_cy")
+
+
+def _json_intrinsics(p: Path, width: int, height: int) -> np.ndarray:
+    """K (3, 3) from a ``.json`` or autolab ``.intr`` file; the file's image size, if it gives one, must be
+    ``width`` x ``height``."""
+    data = _read_json(p, "intrinsics")
+    if not isinstance(data, dict):
+        raise InputError(f"intrinsics {p} must hold 'K' (3x3) or 'fx', 'fy', 'cx', 'cy' (a JSON object), "
+                         f"got a {type(data).__name__}")
+    prefix = "_" if all(k in data for k in AUTOLAB_KEYS) else ""
+    if prefix == "" and p.suffix.lower() == ".intr":
+        missing = [k for k in AUTOLAB_KEYS if k not in data]
+        raise InputError(f"intrinsics {p} (an autolab .intr file) has no {', '.join(repr(k) for k in missing)}")
+    if not prefix and "K" in data:
+        K = _json_matrix(data["K"], (3, 3), "intrinsics", p)
+    elif prefix or all(k in data for k in ("fx", "fy", "cx", "cy")):
+        fx, fy, cx, cy = (_json_number(data, prefix + k, "intrinsics", p) for k in ("fx", "fy", "cx", "cy"))
+        K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]], dtype=np.float64)
+    else:
+        raise InputError(f"intrinsics {p} must hold 'K' (3x3), 'fx', 'fy', 'cx', 'cy', or the autolab .intr keys "
+                         f"'_fx', '_fy', '_cx', '_cy'")
+    size = [prefix + "width", prefix + "height"]
+    if all(k in data for k in size):
+        w, h = (_json_number(data, k, "intrinsics", p) for k in size)
+        if (w, h) != (width, height):
+            raise InputError(f"intrinsics {p} are for a {w:g}x{h:g} image ({size[0]!r}, {size[1]!r}), "
+                             f"the depth is {width}x{height}")
+    return K
+
+
+def read_graspnet_meta(path: str | Path, what: str = "meta") -> tuple[np.ndarray, float, np.ndarray]:
+    """``(K (3, 3) float64, factor_depth, cls_indexes (M,) int64)`` from a GraspNet / SuctionNet ``meta.mat``.
+
+    ``factor_depth`` is the number of stored depth units per metre (1000: millimetres), > 0.
+
+    Raises
+    ------
+    InputError
+        A missing or unreadable file (not a MATLAB file), no ``intrinsic_matrix`` or ``factor_depth``, a
+        matrix that is not 3x3 numbers, a ``factor_depth`` that is not one number > 0.
+    """
+    import scipy.io
+    from scipy.io.matlab import MatReadError
+
+    p = _existing(path, what)
+    try:
+        m = scipy.io.loadmat(p)
+    except (MatReadError, ValueError, OSError, NotImplementedError, IndexError, TypeError, EOFError) as exc:
+        raise InputError(f"cannot read {what} {p} as a MATLAB .mat file: {exc}") from None
+    for key in ("intrinsic_matrix", "factor_depth"):
+        if key not in m:
+            raise InputError(f"{what} {p} has no '{key}' (a GraspNet / SuctionNet meta.mat holds both)")
+    K = np.asarray(m["intrinsic_matrix"])
+    if K.shape != (3, 3) or K.dtype.kind not in "fiu":
+        raise InputError(f"{what} {p}: 'intrinsic_matrix' must be a 3x3 matrix of numbers, got shape {K.shape}, "
+                         f"dtype {K.dtype}")
+    factor_arr = np.asarray(m["factor_depth"])
+    if factor_arr.size != 1 or factor_arr.dtype.kind not in "fiu":
+        raise InputError(f"{what} {p}: 'factor_depth' must be one number, got shape {factor_arr.shape}")
+    factor = float(factor_arr.ravel()[0])
+    if not (np.isfinite(factor) and factor > 0):
+        raise InputError(f"{what} {p}: factor_depth must be > 0, got {factor}")
+    try:
+        ids = np.asarray(m.get("cls_indexes", np.zeros((1, 0))), dtype=np.int64).ravel()
+    except (TypeError, ValueError):
+        raise InputError(f"{what} {p}: 'cls_indexes' must hold integers") from None
+    return K.astype(np.float64), factor, ids
+
+
+def intrinsics_depth_scale(path: str | Path) -> float | None:
+    """The depth scale (metres per stored unit) an intrinsics file sets, or None.
+
+    Only a GraspNet / SuctionNet ``meta.mat`` sets one: ``1 / factor_depth`` (0.001 for their
+    millimetre PNGs). The CLI uses it when ``--depth-scale`` is not given.
+    """
+    p = Path(path)
+    if p.suffix.lower() != ".mat":
+        return None
+    return 1.0 / read_graspnet_meta(p, "intrinsics")[1]
+
+
 def read_intrinsics(path: str | Path, width: int, height: int) -> Intrinsics:
-    """Read pinhole intrinsics for an image of ``width`` x ``height`` pixels."""
+    """Read pinhole intrinsics for an image of ``width`` x ``height`` pixels.
+
+    Parameters
+    ----------
+    path : .txt (3x3), .npy (3, 3), .json, autolab .intr or GraspNet / SuctionNet meta .mat (see the module)
+    width, height : int, pixels, the depth image's size (a file that names another size is refused)
+    """
     p = _existing(path, "intrinsics")
     suffix = p.suffix.lower()
-    if suffix == ".json":
-        data = _read_json(p, "intrinsics")
-        if isinstance(data, dict) and "K" in data:
-            K = _json_matrix(data["K"], (3, 3), "intrinsics", p)
-        elif isinstance(data, dict) and all(k in data for k in ("fx", "fy", "cx", "cy")):
-            fx, fy, cx, cy = (_json_number(data, k, "intrinsics", p) for k in ("fx", "fy", "cx", "cy"))
-            K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]], dtype=np.float64)
-        else:
-            raise InputError(f"intrinsics {p} must hold 'K' (3x3) or 'fx', 'fy', 'cx', 'cy'")
+    if suffix in (".json", ".intr"):
+        K = _json_intrinsics(p, width, height)
+    elif suffix == ".mat":
+        K = read_graspnet_meta(p, "intrinsics")[0]
     elif suffix == ".npy":
         K = _numeric_array(_read_npy(p, "intrinsics"), "intrinsics", p)
     else:

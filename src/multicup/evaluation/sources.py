@@ -57,9 +57,13 @@ def suction_fcn_frames(path: str | Path, skipped: list[dict]) -> list[EvalFrame]
     return frames
 
 
-def suctionnet_frames(path: str | Path, skipped: list[dict]) -> list[EvalFrame]:
-    """GraspNet/SuctionNet frames: the SuctionNet score map when present (``score.npz`` or
-    ``suction_score.npz`` beside the frame), otherwise our SuctionNet-style seal annotation on the
+def suctionnet_frames(path: str | Path, skipped: list[dict], *, limit_per_scene: int | None = None,
+                      cameras: tuple[str, ...] | None = None) -> list[EvalFrame]:
+    """GraspNet/SuctionNet frames: flat frame folders or the dataset's nested layout
+    (``scenes/scene_XXXX/<camera>/{depth,meta}/NNNN.*``, :func:`multicup.datasets.graspnet.find_frames`; at most
+    ``limit_per_scene`` frames per scene and camera, only ``cameras`` when given). The affordance is the
+    SuctionNet score map when present (``score.npz`` or ``suction_score.npz`` beside a flat frame,
+    ``<camera>/score/NNNN.npz`` in the nested layout), otherwise our SuctionNet-style seal annotation on the
     objects (the table plane removed by RANSAC)."""
     from multicup.affordance.seal import seal_score_map
     from multicup.datasets import graspnet
@@ -67,14 +71,12 @@ def suctionnet_frames(path: str | Path, skipped: list[dict]) -> list[EvalFrame]:
     d = Path(path)
     if not d.is_dir():
         raise InputError(f"SuctionNet folder not found: {d}")
-    folders = [d] if (d / "meta.mat").exists() else sorted(p.parent for p in d.rglob("meta.mat"))
     frames = []
-    for f in folders:
-        score = next((f / n for n in ("score.npz", "suction_score.npz") if (f / n).exists()), None)
+    for ref in graspnet.find_frames(d, cameras, limit_per_scene):
         try:
-            fr = graspnet.load_frame(f, score_map=score)
+            fr = graspnet.load_frame(ref.folder, ref.index, score_map=ref.score_map)
         except InputError as exc:
-            skipped.append({"frame": str(f), "reason": str(exc)})
+            skipped.append({"frame": ref.name if ref.index else str(ref.folder), "reason": str(exc)})
             continue
         obs = fr.observation
         region = (obs.depth > 0) & (fr.workspace_mask if fr.workspace_mask is not None else True)
@@ -89,7 +91,7 @@ def suctionnet_frames(path: str | Path, skipped: list[dict]) -> list[EvalFrame]:
             aff = np.where(objects, seal, 0.0).astype(np.float32)
             note = ("SuctionNet: no labels in the frame; annotated with our SuctionNet-style seal score "
                     "(72-point ring, plane-fit deformation) on points > 8 mm above the RANSAC table plane")
-        frames.append(EvalFrame(f.name, obs, aff, fr.color if fr.color is not None else obs.depth, region, note))
+        frames.append(EvalFrame(ref.name, obs, aff, fr.color if fr.color is not None else obs.depth, region, note))
     return frames
 
 
