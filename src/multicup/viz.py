@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import warnings
 
@@ -17,6 +18,10 @@ def _project(points_world: np.ndarray, intrinsics: Intrinsics, T_world_camera: n
     return intrinsics.project(p)
 
 
+#: Largest side of a plan figure (pixels).
+MAX_FIGURE_PX = 1280
+
+
 def plan_figure_png(
     plan: Plan,
     affordance: np.ndarray,
@@ -27,7 +32,8 @@ def plan_figure_png(
     *,
     show_objects: bool = False,
 ) -> bytes:
-    """Render the plan over the affordance map and return PNG bytes.
+    """Render the plan over the affordance map and return PNG bytes: one figure pixel per image pixel, up
+    to ``MAX_FIGURE_PX`` a side (a larger frame is drawn from every f-th row and column).
 
     Parameters
     ----------
@@ -42,7 +48,17 @@ def plan_figure_png(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from multicup.geometry.decimate import Decimation
+
     H, W = affordance.shape
+    if max(H, W) > MAX_FIGURE_PX:  # a 12-megapixel frame: the figure keeps every f-th pixel (bounded memory)
+        dec = Decimation(-(-max(H, W) // MAX_FIGURE_PX), (H, W))
+        affordance = dec.take(affordance, "affordance")
+        background = None if background is None else dec.take(background, "background")
+        intrinsics = dec.intrinsics(intrinsics)
+        if plan.objects is not None:
+            plan = dataclasses.replace(plan, objects=dataclasses.replace(plan.objects, labels=dec.take(plan.objects.labels)))
+        H, W = affordance.shape
     # one pixel per image pixel; tiny frames (a 1x1 test image) get at least 1 inch so the title fits
     fig, ax = plt.subplots(figsize=(max(W, 100) / 100, max(H, 100) / 100), dpi=100)
     if background is not None:

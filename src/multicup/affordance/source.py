@@ -23,9 +23,14 @@ import numpy as np
 
 from multicup.errors import ConfigError, InputError
 from multicup.geometry.camera import Intrinsics
+from multicup.geometry.decimate import Decimation
 
 #: Names that select a computed backend rather than a file.
 BACKENDS = ("model", "analytic")
+
+#: The analytic backend's working pixel footprint (:mod:`multicup.geometry.decimate`): 1 mm, the
+#: planner's, so a 640x480 bin frame keeps every pixel and a 12-megapixel frame costs what a VGA one does.
+ANALYTIC_PIXEL_M = 0.001
 
 #: ``fn(depth, intrinsics, T_world_camera) -> (H, W) float32 in [0, 1]``.
 AffordanceFn = Callable[[np.ndarray, Intrinsics, "np.ndarray | None"], np.ndarray]
@@ -108,8 +113,15 @@ def maps_fn(
             raise ConfigError(f"affordance 'analytic' needs multicup.affordance.analytic ({exc})") from None
 
         def analytic(depth, intrinsics, T_world_camera=None):
-            maps = analytic_affordance(depth, intrinsics, T_world_camera=T_world_camera, mask=mask, background=background)
-            return SourceMaps(maps.affordance.astype(np.float32))
+            dec = Decimation.choose(depth, intrinsics, ANALYTIC_PIXEL_M) if isinstance(intrinsics, Intrinsics) else None
+            if dec is None or dec.factor == 1:
+                maps = analytic_affordance(depth, intrinsics, T_world_camera=T_world_camera, mask=mask, background=background)
+                return SourceMaps(maps.affordance.astype(np.float32))
+            maps = analytic_affordance(dec.take(depth, "depth"), dec.intrinsics(intrinsics), T_world_camera=T_world_camera,
+                                       mask=None if mask is None else dec.take(mask, "mask"),
+                                       background=None if background is None else dec.take(background, "background"))
+            valid = np.isfinite(depth) & (depth > 0)
+            return SourceMaps((dec.upsample(maps.affordance) * valid).astype(np.float32))
 
         return analytic
     if source == "model":
