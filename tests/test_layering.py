@@ -25,7 +25,7 @@ LAYERS: dict[str, int] = {
     "affordance": 3, "planner": 3,
     "datasets": 4,
     "robot": 3,
-    "evaluation": 5, "sim": 5, "training": 5, "viz": 5, "benchmarks": 5,
+    "evaluation": 5, "sim": 5, "training": 5, "viz": 5, "view": 5, "benchmarks": 5,
     "cell": 6,
     "service": 7, "client": 7,
     "cli": 8,

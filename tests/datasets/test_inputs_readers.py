@@ -3,6 +3,7 @@ nested GraspNet / SuctionNet layout (issue 19). Fixtures are written here; the r
 shared/data is used when present."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -38,9 +39,11 @@ def frame(tmp_path_factory):
     return d
 
 
-def _plan(tmp_path, *args):
+def _plan(tmp_path, *args, affordance=None):
+    """``multicup plan`` with the frame's affordance file (``aff.npy`` beside the depth: no backend to run)."""
     out = tmp_path / "out"
-    rc = main([str(a) for a in ["plan", *args, "--affordance", "analytic", "--out", out]])
+    aff = affordance or Path(str(args[1])).parent / "aff.npy"
+    rc = main([str(a) for a in ["plan", *args, "--affordance", aff, "--out", out]])
     return rc, out
 
 
@@ -82,13 +85,22 @@ def test_plan_takes_the_depth_scale_from_meta_mat(frame, tmp_path, capsys):
     assert data["best"]["position"][2] == pytest.approx(0.05, abs=0.005)  # the box tops are 50 mm high
 
 
-def test_real_graspnet_meta(shared_data):
+def test_real_graspnet_frame_with_its_meta_mat(shared_data, tmp_path, capsys):
+    """The frame of the issue: GraspNet's depth.png and meta.mat, no --depth-scale (the affordance: the
+    workspace mask, so that no backend runs)."""
     d = shared_data / "graspnet_example"
     if not (d / "meta.mat").exists():
         pytest.skip(f"GraspNet example frame not found at {d} (set MULTICUP_SHARED_DATA)")
     intr = read_intrinsics(d / "meta.mat", 1280, 720)
     assert intr.fx == pytest.approx(631.54864502) and intr.cy == pytest.approx(366.49904066)
     assert intrinsics_depth_scale(d / "meta.mat") == pytest.approx(1e-3)
+    mask = np.asarray(Image.open(d / "workspace_mask.png"), bool)
+    np.save(tmp_path / "aff.npy", np.where(mask, 0.9, 0.0).astype(np.float32))
+    rc, out = _plan(tmp_path, "--depth", d / "depth.png", "--intrinsics", d / "meta.mat", affordance=tmp_path / "aff.npy")
+    assert rc == 0, capsys.readouterr().err
+    data = json.loads((out / "plan.json").read_text())
+    assert data["mode"] in ("multi", "single") and data["inputs"]["depth_scale"] == pytest.approx(1e-3)
+    assert 0.2 < -data["best"]["position"][2] < 1.6  # metric: the table lies 0.23 .. 1.59 m from the camera
 
 
 # --- exceptions ------------------------------------------------------------------------------------------

@@ -110,7 +110,7 @@ def test_reads_32fc1_with_row_padding_from_mcap(frame):
 def test_plan_on_a_bag(frame, tmp_path, capsys):
     out = tmp_path / "out"
     rc = main([str(a) for a in ["plan", "--bag", frame / "bag", "--depth-topic", DEPTH, "--info-topic", INFO,
-                                "--index", 0, "--camera-pose", frame / "pose.txt", "--affordance", "analytic",
+                                "--index", 0, "--camera-pose", frame / "pose.txt", "--affordance", frame / "aff.npy",
                                 "--out", out]])
     assert rc == 0, capsys.readouterr().err
     data = json.loads((out / "plan.json").read_text())
@@ -212,3 +212,18 @@ def test_reads_a_ros1_bag(frame, tmp_path):
     np.testing.assert_array_equal(fr.depth, depth)
     np.testing.assert_allclose(fr.intrinsics.matrix, K)
     assert fr.stamp_s == pytest.approx(T0 + 0.5)
+
+
+def test_the_view_reads_a_bag_plan_again(frame, tmp_path):
+    """plan.json records the bag, the topics and the message index; multicup view reads the same frame."""
+    from multicup.cli.view import load_view
+
+    out = tmp_path / "out"
+    assert main([str(a) for a in ["plan", "--bag", frame / "bag", "--depth-topic", DEPTH, "--info-topic", INFO,
+                                  "--stamp", T0 + 1, "--affordance", frame / "aff.npy", "--out", out]]) == 0
+    scene, plan = load_view(out)
+    assert plan["inputs"]["index"] == 1 and plan["inputs"]["stamp_s"] == T0 + 1
+    depth = np.load(frame / "depth.npy")
+    # frame 1 lies 10 cm further away: the cloud drawn is that frame's
+    assert float(np.median(scene.points[0].positions[:, 2])) == pytest.approx(-float(np.median(depth[depth > 0])) - 0.1,
+                                                                               abs=0.01)

@@ -16,7 +16,7 @@ import sys
 from multicup.errors import MulticupError
 
 # Sub-command modules, in the order `multicup --help` lists them.
-_COMMAND_MODULES = ("demo", "plan", "serve", "bench", "scenes", "affordance", "evaluate", "evaluate_model", "simulate",
+_COMMAND_MODULES = ("demo", "plan", "view", "serve", "bench", "scenes", "affordance", "evaluate", "evaluate_model", "simulate",
                     "calibrate")
 
 

@@ -66,12 +66,12 @@ def run(args: argparse.Namespace) -> int:
 
     from multicup.affordance.source import compute_maps
     from multicup.cli.plan import PLAN_FILES, plan_output_files, summary_lines
+    from multicup.config import PlannerConfig
     from multicup.errors import ModelError
     from multicup.geometry.camera import Intrinsics
     from multicup.gripper import load_gripper
     from multicup.outputs import bytes_writer, check_output_folder, write_output_set
     from multicup.planner.pipeline import plan
-    from multicup.config import PlannerConfig
     from multicup.sim.scene import LAYOUTS, SceneConfig, generate_scene
     from multicup.sim.world import BinSpec
     from multicup.types import Observation
@@ -126,7 +126,11 @@ def run(args: argparse.Namespace) -> int:
         intrinsics=scene.intrinsics, T_world_camera=scene.T_world_camera),
         out / "affordance.png": bytes_writer(affordance_png(aff))}
     files.update(plan_output_files(out, result, aff, intr, obs.depth,
-                                   extra={"scene": scene_info, "affordance_source": desc,
+                                   extra={"scene": scene_info,
+                                          # what multicup view reads: the files of this set, beside plan.json
+                                          "inputs": {"source": "multicup demo", "scene": "scene.npz",
+                                                     "affordance": "affordance.png", "gripper": _gripper_ref(args.gripper)},
+                                          "affordance_source": desc,
                                           "best_true_objects": {"labels": labels, "distinct_objects": ok}},
                                    gripper=gripper))
     write_output_set(files)  # the four files as one set: a failure leaves the previous demo's intact
@@ -139,5 +143,13 @@ def run(args: argparse.Namespace) -> int:
                    "does not lift two or more different objects")
         console.print(f"true objects under the active cups: {', '.join(map(str, labels))} "
                       f"(segmentation labels) - the best grasp {verdict}", highlight=False)
-    console.print(f"wrote {out}/scene.npz, affordance.png, plan.png, plan.json", highlight=False)
+    console.print(f"wrote {out}/scene.npz, affordance.png, plan.png, plan.json; 3D view: multicup view {out}",
+                  highlight=False)
     return 0
+
+
+def _gripper_ref(gripper: str) -> str:
+    """The gripper as plan.json's inputs record it: a preset name, or a YAML file's absolute path."""
+    from pathlib import Path
+
+    return str(Path(gripper).resolve()) if Path(gripper).is_file() else gripper
