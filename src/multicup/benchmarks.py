@@ -19,7 +19,6 @@ from pathlib import Path
 
 import numpy as np
 
-from multicup.config import PlannerConfig
 from multicup.errors import InputError
 
 #: Camera resolutions of ``multicup bench``: VGA, RealSense D4xx, Zivid 2, PhoXi M.
@@ -48,7 +47,8 @@ class ResolutionTiming:
     network_ms : float or None, median time of the network's maps at its working resolution
         (:data:`multicup.affordance.network.NETWORK_PIXEL_M`), None when not measured
     working_factor : int, the planner's working-resolution factor at this resolution
-    peak_mb : float, the process's peak resident memory after this resolution, MB
+    peak_mb : float, peak resident memory of the process that planned (and ran the network) at this
+        resolution alone, MB
     """
 
     width: int
@@ -70,35 +70,58 @@ def _median_ms(fn, repeats: int) -> float:
 
 
 def resolution_timings(resolutions=RESOLUTIONS, grippers=("two-cup", "four-cup"), repeats: int = 7,
-                       network: bool = True, config: PlannerConfig | None = None, seed: int = 0) -> list[ResolutionTiming]:
+                       network: bool = True, seed: int = 0) -> list[ResolutionTiming]:
     """Time the planner (and the network) on ``bin_scene(seed)`` rendered at each resolution (the same
-    horizontal field of view: ``fx = 615 * width / 640``)."""
+    horizontal field of view: ``fx = 615 * width / 640``).
+
+    Each resolution runs in a fresh process (:func:`resolution_worker`) that reads the rendered frame
+    from a file, so that its peak memory is that of planning and inference alone (not of the renderer,
+    nor of the resolutions before it). The planner runs at its defaults (``PlannerConfig()``)."""
+    from multicup.datasets.procedural import bin_scene
+
+    out = []
+    with tempfile.TemporaryDirectory(prefix="multicup-bench-") as tmp:
+        for w, h in resolutions:
+            s = bin_scene(seed=seed, width=w, height=h)
+            path = Path(tmp) / f"bin_{w}x{h}.npz"
+            np.savez(path, depth=s.observation.depth, affordance=s.affordance, K=s.observation.intrinsics.matrix,
+                     T=s.observation.T_world_camera)
+            cmd = [sys.executable, "-c", "import sys; from multicup.benchmarks import resolution_worker; "
+                   "resolution_worker(sys.argv[1:])", str(path), str(repeats), "1" if network else "0", *grippers]
+            r = subprocess.run(cmd, check=True, capture_output=True, text=True)
+            d = json.loads(r.stdout.strip().splitlines()[-1])
+            out.append(ResolutionTiming(w, h, d["plan_ms"], d["network_ms"], d["working_factor"], d["peak_mb"]))
+    return out
+
+
+def resolution_worker(argv: list[str]) -> None:
+    """The child process of :func:`resolution_timings`: ``FRAME.npz REPEATS NETWORK(0/1) GRIPPER...``;
+    prints one JSON line."""
     import resource
 
-    from multicup.datasets.procedural import bin_scene
+    from multicup.geometry.camera import Intrinsics
     from multicup.gripper import load_gripper
     from multicup.planner.pipeline import plan
+    from multicup.types import Observation
 
-    cfg = PlannerConfig() if config is None else config
-    net_fn = None
+    path, repeats, network, grippers = argv[0], int(argv[1]), argv[2] == "1", argv[3:]
+    z = np.load(path)
+    depth = z["depth"]
+    obs = Observation(depth, Intrinsics.from_matrix(z["K"], depth.shape[1], depth.shape[0]), z["T"])
+    aff = z["affordance"]
+    times, factor = {}, 1
+    for g in grippers:
+        gripper = load_gripper(g)
+        times[g] = _median_ms(lambda gripper=gripper: plan(obs, aff, gripper), repeats)
+        factor = plan(obs, aff, gripper).counts["working_factor"]
+    net_ms = None
     if network:
         from multicup.affordance.source import maps_fn
 
-        net_fn = maps_fn("model")
-    out = []
-    for w, h in resolutions:
-        s = bin_scene(seed=seed, width=w, height=h)
-        obs, aff = s.observation, s.affordance
-        times, factor = {}, 1
-        for g in grippers:
-            gripper = load_gripper(g)
-            times[g] = _median_ms(lambda gripper=gripper, obs=obs, aff=aff: plan(obs, aff, gripper, cfg), repeats)
-            factor = plan(obs, aff, gripper, cfg).counts["working_factor"]
-        net_ms = (_median_ms(lambda obs=obs: net_fn(obs.depth, obs.intrinsics, obs.T_world_camera), repeats)
-                  if net_fn else None)
-        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-        out.append(ResolutionTiming(w, h, times, net_ms, factor, peak))
-    return out
+        fn = maps_fn("model")
+        net_ms = _median_ms(lambda: fn(obs.depth, obs.intrinsics, obs.T_world_camera), repeats)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    sys.stdout.write(json.dumps({"plan_ms": times, "network_ms": net_ms, "working_factor": factor, "peak_mb": peak}) + "\n")
 
 
 def cold_start(runs: int = 3, gripper: str = "two-cup", seed: int = 0) -> dict[str, float]:

@@ -154,7 +154,10 @@ class Decimation:
             return a
         f = self.factor
         H, W = self.shape
-        out = np.repeat(np.repeat(a, f, axis=0), f, axis=1)[:H, :W]
+        Hw, Ww = a.shape[:2]
+        rest = a.shape[2:]
+        # one copy: each working pixel broadcast over its f x f block
+        out = np.broadcast_to(a.reshape(Hw, 1, Ww, 1, *rest), (Hw, f, Ww, f, *rest)).reshape(Hw * f, Ww * f, *rest)[:H, :W]
         short = (H - out.shape[0], W - out.shape[1])
         if short != (0, 0):  # the last block row / column is shorter than f: its pixels repeat the edge
             out = np.pad(out, ((0, short[0]), (0, short[1])) + ((0, 0),) * (a.ndim - 2), mode="edge")
