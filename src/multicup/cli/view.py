@@ -21,7 +21,7 @@ from multicup.errors import InputError
 
 def register(sub) -> None:
     p = sub.add_parser("view", help="3D view of a plan folder (viser): serve it locally or write one HTML file",
-                       description=__doc__.split("\n\n")[1])
+                       description=__doc__.split("\n\n")[1].replace("``", ""))
     p.add_argument("dir", metavar="DIR", help="a folder written by multicup plan or multicup demo")
     p.add_argument("--out", default=None, help="write a self-contained .html file instead of serving")
     p.add_argument("--host", default="127.0.0.1", help="address to serve on (default: 127.0.0.1, this machine only)")
@@ -63,7 +63,7 @@ def _plan_inputs(rec: dict, path: Path):
     aff = rec.get("affordance", "model")
     bag = rec.get("bag")
     args = argparse.Namespace(
-        depth=rec.get("depth"), depth_scale=rec.get("depth_scale") if not bag else None,
+        depth=rec.get("depth"), depth_scale=rec.get("depth_scale"),
         intrinsics=rec.get("intrinsics"), camera_pose=rec.get("camera_pose"), affordance=aff,
         weights=rec.get("weights"), mask=rec.get("mask"), background=rec.get("background"), instances=None,
         bag=bag, depth_topic=rec.get("depth_topic"), info_topic=rec.get("info_topic"),
