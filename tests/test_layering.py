@@ -25,10 +25,11 @@ LAYERS: dict[str, int] = {
     "affordance": 3, "planner": 3,
     "datasets": 4,
     "robot": 3,
-    "evaluation": 5, "sim": 5, "training": 5, "viz": 5, "view": 5, "benchmarks": 5,
+    "evaluation": 5, "sim": 5, "training": 5, "viz": 5, "view": 5,
     "cell": 6,
     "service": 7, "client": 7,
-    "cli": 8,
+    "benchmarks": 8,  # times the planner, the network and the service
+    "cli": 9,
 }
 #: the public API re-exports from the core; it may import anything but the CLI
 TOP = "__init__"
