@@ -94,11 +94,25 @@ def resolution_timings(resolutions=RESOLUTIONS, grippers=("two-cup", "four-cup")
     return out
 
 
+def peak_rss_mb() -> float:
+    """This process's peak resident memory, MB: ``VmHWM`` of ``/proc/self/status`` where there is one
+    (``getrusage``'s ``ru_maxrss`` survives ``exec``, so a child started by a large parent would report the
+    parent's peak), else ``ru_maxrss``."""
+    import resource
+
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
 def resolution_worker(argv: list[str]) -> None:
     """The child process of :func:`resolution_timings`: ``FRAME.npz REPEATS NETWORK(0/1) GRIPPER...``;
     prints one JSON line."""
-    import resource
-
     from multicup.geometry.camera import Intrinsics
     from multicup.gripper import load_gripper
     from multicup.planner.pipeline import plan
@@ -120,8 +134,7 @@ def resolution_worker(argv: list[str]) -> None:
 
         fn = maps_fn("model")
         net_ms = _median_ms(lambda: fn(obs.depth, obs.intrinsics, obs.T_world_camera), repeats)
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    sys.stdout.write(json.dumps({"plan_ms": times, "network_ms": net_ms, "working_factor": factor, "peak_mb": peak}) + "\n")
+    sys.stdout.write(json.dumps({"plan_ms": times, "network_ms": net_ms, "working_factor": factor, "peak_mb": peak_rss_mb()}) + "\n")
 
 
 def cold_start(runs: int = 3, gripper: str = "two-cup", seed: int = 0) -> dict[str, float]:

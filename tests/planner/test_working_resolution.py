@@ -77,3 +77,14 @@ def test_network_at_a_working_resolution_is_the_decimated_frame_upsampled():
     np.testing.assert_array_equal(native.quality, predict(model, obs.depth, obs.intrinsics, working_pixel_m=None).quality)
     with pytest.raises(InputError, match="needs Intrinsics"):
         predict(model, obs.depth, None, working_pixel_m=NETWORK_PIXEL_M)
+
+
+def test_the_source_brings_back_the_same_maps_as_predict():
+    from multicup.affordance.source import maps_fn
+
+    s = bin_scene(seed=0, width=1280, height=960)
+    obs = s.observation
+    got = maps_fn("model")(obs.depth, obs.intrinsics)
+    ref = predict(load_default_model(), obs.depth, obs.intrinsics, working_pixel_m=NETWORK_PIXEL_M)
+    np.testing.assert_array_equal(got.affordance, ref.affordance.astype(np.float32))
+    np.testing.assert_array_equal(got.boundary, ref.boundary)

@@ -37,6 +37,7 @@ __all__ = [
     "UNetPlusPlus",
     "normalise_depth",
     "predict",
+    "predict_working",
     "NETWORK_PIXEL_M",
     "save_model",
     "load_model",
@@ -296,18 +297,13 @@ def predict(model: UNetPlusPlus, depth: np.ndarray, intrinsics=None, *,
     """
     depth = validate_depth(depth, strict=False)
     if working_pixel_m is not None:
-        from multicup.geometry.camera import Intrinsics
-        from multicup.geometry.decimate import Decimation
-
-        if not isinstance(intrinsics, Intrinsics):
-            raise InputError(f"predict(working_pixel_m=...) needs Intrinsics, got {type(intrinsics).__name__}")
-        dec = Decimation.choose(depth, intrinsics, working_pixel_m)
+        maps, dec = predict_working(model, depth, intrinsics, working_pixel_m)
         if dec.factor > 1:
-            maps = predict(model, dec.take(depth, "depth"), dec.intrinsics(intrinsics))
             valid = (np.isfinite(depth) & (depth > 0)).astype(np.float32)
             return AffordanceMaps(quality=dec.upsample(maps.quality) * valid,
                                   approachability=dec.upsample(maps.approachability) * valid,
                                   boundary=None if maps.boundary is None else dec.upsample(maps.boundary))
+        return maps
     fx = None
     if model.config.scale_channel:
         if intrinsics is None:
@@ -332,6 +328,24 @@ def predict(model: UNetPlusPlus, depth: np.ndarray, intrinsics=None, *,
         prob = torch.sigmoid(logits)[0].cpu().numpy()
     valid = x[1]
     return AffordanceMaps(quality=prob[0] * valid, approachability=prob[1] * valid, boundary=boundary)
+
+
+def predict_working(model: UNetPlusPlus, depth: np.ndarray, intrinsics, working_pixel_m: float):
+    """The network at its working resolution, the maps left there: ``(AffordanceMaps at (H', W'),
+    Decimation)`` (:mod:`multicup.geometry.decimate`; ``Decimation.upsample`` brings a map back, and
+    :func:`predict` with ``working_pixel_m`` does it for every map). For callers that need fewer maps
+    back at the input's resolution (:func:`multicup.affordance.source.maps_fn`: the affordance and the
+    boundary). ``intrinsics`` must be an :class:`~multicup.geometry.camera.Intrinsics`."""
+    from multicup.geometry.camera import Intrinsics
+    from multicup.geometry.decimate import Decimation
+
+    depth = validate_depth(depth, strict=False)
+    if not isinstance(intrinsics, Intrinsics):
+        raise InputError(f"predict(working_pixel_m=...) needs Intrinsics, got {type(intrinsics).__name__}")
+    dec = Decimation.choose(depth, intrinsics, working_pixel_m)
+    if dec.factor == 1:
+        return predict(model, depth, intrinsics), dec
+    return predict(model, dec.take(depth, "depth"), dec.intrinsics(intrinsics)), dec
 
 
 def _as_without_head(logits: torch.Tensor, multiple: int) -> torch.Tensor:

@@ -126,16 +126,30 @@ def maps_fn(
         return analytic
     if source == "model":
         try:
-            from multicup.affordance.network import NETWORK_PIXEL_M, load_default_model, load_model, predict
+            from multicup.affordance.network import (
+                NETWORK_PIXEL_M,
+                load_default_model,
+                load_model,
+                predict,
+                predict_working,
+            )
         except ImportError as exc:
             raise ConfigError(f"affordance 'model' needs multicup.affordance.network ({exc})") from None
         net = load_model(weights) if weights else load_default_model()
 
         def model(depth, intrinsics, T_world_camera=None):
             pixel = NETWORK_PIXEL_M if working_pixel_m == "default" else working_pixel_m
-            maps = predict(net, depth, intrinsics, working_pixel_m=pixel if isinstance(intrinsics, Intrinsics) else None)
-            boundary = getattr(maps, "boundary", None)
-            return SourceMaps(_in_workspace(maps.affordance, depth, mask, background),
+            if pixel is None or not isinstance(intrinsics, Intrinsics):
+                maps = predict(net, depth, intrinsics)
+                aff, boundary = maps.affordance, getattr(maps, "boundary", None)
+            else:  # only the two maps a source gives are brought back to the input's resolution
+                low, dec = predict_working(net, depth, intrinsics, pixel)
+                aff, boundary = low.affordance, low.boundary
+                if dec.factor > 1:
+                    d = np.asarray(depth)
+                    aff = dec.upsample(aff) * (np.isfinite(d) & (d > 0))
+                    boundary = None if boundary is None else dec.upsample(boundary)
+            return SourceMaps(_in_workspace(np.asarray(aff, np.float32), depth, mask, background),
                               None if boundary is None else np.asarray(boundary, np.float32))
 
         return model
