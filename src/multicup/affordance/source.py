@@ -147,7 +147,8 @@ def maps_fn(
                 aff, boundary = low.affordance, low.boundary
                 if dec.factor > 1:
                     d = np.asarray(depth)
-                    aff = dec.upsample(aff) * (np.isfinite(d) & (d > 0))
+                    aff = dec.upsample(aff.astype(np.float32, copy=False))
+                    aff *= np.isfinite(d) & (d > 0)  # as predict(working_pixel_m=) does
                     boundary = None if boundary is None else dec.upsample(boundary)
             return SourceMaps(_in_workspace(np.asarray(aff, np.float32), depth, mask, background),
                               None if boundary is None else np.asarray(boundary, np.float32))
