@@ -176,30 +176,29 @@ def cold_start(runs: int = 3, gripper: str = "two-cup", seed: int = 0) -> dict[s
 
 def service_overhead(repeats: int = 21, gripper: str = "two-cup", seed: int = 0) -> dict[str, float]:
     """Round trip through ``multicup serve`` on loopback minus the plan time the reply reports, for the
-    640x480 synthetic bin with its affordance sent along (a service in a thread of this process, the
-    network not loaded). Returns ``overhead_ms`` (median), ``round_trip_ms`` and ``plan_ms`` (medians).
-    Needs the serve extra."""
+    640x480 synthetic bin with its affordance sent along. The service runs as its own process, as in a
+    cell (in a thread of this one it would share the interpreter lock with the client), and is stopped
+    by SIGTERM. Returns ``overhead_ms`` (median), ``round_trip_ms`` and ``plan_ms`` (medians). Needs the
+    serve extra."""
+    import signal
     import socket
-    import threading
 
     from multicup.client import Client
     from multicup.datasets.procedural import bin_scene
-    from multicup.service.handler import PlanService
-    from multicup.service.server import serve
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     address = f"tcp://127.0.0.1:{port}"
-    stop, ready = threading.Event(), threading.Event()
-    t = threading.Thread(target=serve, args=(address, PlanService(gripper, load_model=False), stop),
-                         kwargs={"ready": ready, "log": lambda line: None}, daemon=True)
-    t.start()
-    ready.wait(30)
+    proc = subprocess.Popen([sys.executable, "-m", "multicup.cli", "serve", "--bind", address, "--gripper", gripper],
+                            stderr=subprocess.PIPE, text=True)
     scene = bin_scene(seed=seed)
     obs = scene.observation
     rt, pl = [], []
     try:
+        line = proc.stderr.readline()  # "listening on ..." once the model is loaded and the socket bound
+        if "listening on" not in line:
+            raise RuntimeError(f"multicup serve did not start: {line.strip()}")
         with Client(address, timeout_s=60) as c:
             for i in range(repeats + 1):
                 t0 = time.perf_counter()
@@ -209,7 +208,7 @@ def service_overhead(repeats: int = 21, gripper: str = "two-cup", seed: int = 0)
                     rt.append((time.perf_counter() - t0) * 1e3)
                     pl.append(float(doc["timing_ms"]["total"]))
     finally:
-        stop.set()
-        t.join(10)
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(30)
     over = np.asarray(rt) - np.asarray(pl)
     return {"overhead_ms": float(np.median(over)), "round_trip_ms": float(np.median(rt)), "plan_ms": float(np.median(pl))}

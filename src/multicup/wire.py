@@ -67,15 +67,18 @@ def encode_array(a: np.ndarray) -> dict:
     a = np.ascontiguousarray(a)
     if a.dtype.name not in DTYPES:
         raise WireError(f"cannot send an array of dtype {a.dtype.name}: use one of {', '.join(DTYPES)}")
-    return {"data": a.tobytes(), "dtype": a.dtype.str if a.dtype.name != "bool" else "bool", "shape": list(a.shape)}
+    # a byte view, not a copy: msgpack packs any buffer as bin (the array must not change before pack())
+    data = memoryview(a.reshape(-1)).cast("B") if a.size else b""
+    return {"data": data, "dtype": a.dtype.str if a.dtype.name != "bool" else "bool", "shape": list(a.shape)}
 
 
 def decode_array(obj: Any, name: str, ndim: int | None = None) -> np.ndarray:
-    """``{"data", "dtype", "shape"}`` -> a new numpy array; :class:`WireError` naming ``name`` otherwise."""
+    """``{"data", "dtype", "shape"}`` -> a read-only numpy array on those bytes; :class:`WireError` naming
+    ``name`` otherwise."""
     if not isinstance(obj, dict) or not {"data", "dtype", "shape"} <= set(obj):
         raise WireError(f"{name} must be a map with data (bytes), dtype and shape")
     data, dtype, shape = obj["data"], obj["dtype"], obj["shape"]
-    if not isinstance(data, (bytes, bytearray)):
+    if not isinstance(data, (bytes, bytearray, memoryview)):
         raise WireError(f"{name}.data must be bytes, got {type(data).__name__}")
     try:
         dt = np.dtype(dtype) if isinstance(dtype, str) else None
@@ -93,7 +96,7 @@ def decode_array(obj: Any, name: str, ndim: int | None = None) -> np.ndarray:
         raise WireError(f"{name} has {n} elements, more than {MAX_ARRAY_ELEMENTS}")
     if len(data) != n * dt.itemsize:
         raise WireError(f"{name}: shape {list(shape)} of {dt.name} needs {n * dt.itemsize} bytes, got {len(data)}")
-    return np.frombuffer(data, dtype=dt).reshape(shape).copy()  # (one copy: a writable array of its own)
+    return np.frombuffer(data, dtype=dt).reshape(shape)  # read-only, on the message's bytes (no copy)
 
 
 def error_reply(kind: str, message: str) -> dict:

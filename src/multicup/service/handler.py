@@ -68,8 +68,9 @@ class PlanService:
             self._model_fn()
 
     # -- the verbs ---------------------------------------------------------------------------------
-    def handle(self, raw: bytes) -> bytes:
-        """One request's bytes -> the reply's bytes (an error reply for anything that fails)."""
+    def handle(self, raw: bytes | memoryview) -> bytes:
+        """One request's bytes (or a buffer of them) -> the reply's bytes (an error reply for anything
+        that fails)."""
         self.requests += 1
         try:
             req = unpack(raw)

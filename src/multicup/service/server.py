@@ -57,11 +57,11 @@ def serve(bind: str, service: PlanService, stop: threading.Event, *, log: Callab
         while not stop.is_set():
             if not dict(poller.poll(poll_ms)):
                 continue
-            frames = sock.recv_multipart(copy=True)
+            frames = sock.recv_multipart(copy=False)  # zmq frames: their buffers are read without a copy
             if len(frames) != 1:
                 reply = pack(error_reply("MalformedMessage", f"a request is one message frame, got {len(frames)}"))
             else:
-                reply = service.handle(frames[0])
+                reply = service.handle(frames[0].buffer)
             sock.send(reply)
             answered += 1
     finally:
