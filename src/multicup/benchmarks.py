@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from multicup.errors import InputError
+from multicup.errors import InputError, MulticupError
 
 #: Camera resolutions of ``multicup bench``: VGA, RealSense D4xx, Zivid 2, PhoXi M.
 RESOLUTIONS = ((640, 480), (1280, 720), (1920, 1200), (2064, 1544))
@@ -198,7 +198,7 @@ def service_overhead(repeats: int = 21, gripper: str = "two-cup", seed: int = 0)
     try:
         line = proc.stderr.readline()  # "listening on ..." once the model is loaded and the socket bound
         if "listening on" not in line:
-            raise RuntimeError(f"multicup serve did not start: {line.strip()}")
+            raise MulticupError(f"multicup serve did not start: {line.strip()}")
         with Client(address, timeout_s=60) as c:
             for i in range(repeats + 1):
                 t0 = time.perf_counter()
@@ -209,6 +209,10 @@ def service_overhead(repeats: int = 21, gripper: str = "two-cup", seed: int = 0)
                     pl.append(float(doc["timing_ms"]["total"]))
     finally:
         proc.send_signal(signal.SIGTERM)
-        proc.wait(30)
+        try:
+            proc.wait(30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
     over = np.asarray(rt) - np.asarray(pl)
     return {"overhead_ms": float(np.median(over)), "round_trip_ms": float(np.median(rt)), "plan_ms": float(np.median(pl))}

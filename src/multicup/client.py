@@ -66,6 +66,11 @@ class Client:
         self._sock.setsockopt(zmq.SNDTIMEO, int(self.timeout_s * 1000))
         self._sock.connect(self.address)
 
+    def _reset(self) -> None:
+        """A REQ socket without its reply cannot send again: close it and connect a fresh one."""
+        self._sock.close(0)
+        self._connect()
+
     def close(self) -> None:
         """Close the socket (also on leaving a ``with`` block)."""
         if self._sock is not None:
@@ -82,13 +87,19 @@ class Client:
     def request(self, message: dict) -> dict:
         """Send one request map and return its reply map (raises ServiceError for an error reply)."""
         zmq = self._zmq
+        raw = pack(message)
         try:
-            self._sock.send(pack(message))
+            self._sock.send(raw)
             reply = unpack(self._sock.recv())
         except zmq.Again:
-            self._sock.close(0)  # a REQ socket without its reply cannot send again: start afresh
-            self._connect()
+            self._reset()
             raise ServiceError("Timeout", f"no reply from {self.address} within {self.timeout_s:g} s") from None
+        except zmq.ZMQError as exc:
+            self._reset()
+            raise ServiceError("Transport", f"{self.address}: {exc}") from None
+        except BaseException:  # e.g. Ctrl-C while waiting: the socket would be stuck between send and recv
+            self._reset()
+            raise
         if "error" in reply:
             err = reply["error"] if isinstance(reply["error"], dict) else {}
             raise ServiceError(str(err.get("type", "Error")), str(err.get("message", reply["error"])))
@@ -102,18 +113,20 @@ class Client:
         """Version, grippers, the planner's configuration and the model."""
         return self.request({"verb": "metadata"})
 
-    def plan(self, depth: np.ndarray, intrinsics, gripper: str | dict = "two-cup", affordance: Any = None,
+    def plan(self, depth: np.ndarray, intrinsics, gripper: str | dict | None = None, affordance: Any = None,
              T_world_camera: np.ndarray | None = None, mask: np.ndarray | None = None,
              instances: np.ndarray | None = None, workspace=None, config: dict | None = None, *,
-             roi=None, frame_id: str | int = "") -> dict:
+             roi=None, frame_id: str | int = "", depth_scale: float | None = None) -> dict:
         """Plan on one depth image; returns the ``plan.json`` document with ``frame_id`` and
         ``active_cups_bitmask``.
 
         Parameters
         ----------
-        depth : (H, W) float, metres (0 = invalid)
+        depth : (H, W) float, metres (0 = invalid); or an integer image (e.g. a RealSense ``uint16``) with
+            ``depth_scale``
         intrinsics : Intrinsics or (3, 3) camera matrix
-        gripper : bundled preset name or a gripper spec map (the YAML's keys)
+        gripper : bundled preset name or a gripper spec map (the YAML's keys); None (default): the
+            service's default gripper (``multicup serve --gripper``)
         affordance : None or "model" (the service's network), "analytic", or an (H, W) float map
         T_world_camera : (4, 4) float, optional
         mask : (H, W) bool, optional, workspace pixels
@@ -122,12 +135,24 @@ class Client:
         config : dict, optional, PlannerConfig fields to override
         roi : (4,) int, optional, keyword-only, a pixel region u0, v0, u1, v1
         frame_id : str or int, keyword-only, echoed in the reply
+        depth_scale : float, keyword-only, metres per unit of an integer ``depth`` (0.001 for millimetres);
+            the service scales it
         """
         d = np.asarray(depth)
-        if d.ndim != 2 or d.dtype.kind != "f":
-            raise InputError(f"depth must be an (H, W) float image in metres, got {d.dtype} {d.shape}")
-        msg: dict[str, Any] = {"verb": "plan", "frame_id": frame_id, "depth": encode_array(d.astype(np.float32)),
-                               "intrinsics": _intrinsics(intrinsics), "gripper": gripper}
+        if d.ndim != 2:
+            raise InputError(f"depth must be an (H, W) image, got shape {d.shape}")
+        if depth_scale is None:
+            if d.dtype.kind != "f":
+                raise InputError(f"depth must be a float image in metres, got {d.dtype} (or give depth_scale)")
+            wire_depth = encode_array(d.astype(np.float32, copy=False))
+        else:
+            if d.dtype.kind not in "ui" or isinstance(depth_scale, bool) or not depth_scale > 0:
+                raise InputError(f"depth_scale {depth_scale!r} needs an integer depth image and a scale > 0")
+            wire_depth = encode_array(d) | {"scale": float(depth_scale)}
+        msg: dict[str, Any] = {"verb": "plan", "frame_id": frame_id, "depth": wire_depth,
+                               "intrinsics": _intrinsics(intrinsics)}
+        if gripper is not None:
+            msg["gripper"] = gripper
         if affordance is None or isinstance(affordance, str):
             msg["affordance"] = affordance or "model"
         else:

@@ -249,3 +249,16 @@ def test_a_damaged_nested_frame_is_skipped_with_its_name(tree, tmp_path):
     frames = suctionnet_frames(bad, skipped)
     assert [f.name for f in frames] == ["scene_0005_realsense_0000"]
     assert skipped[0]["frame"] == "scene_0005_realsense_0001" and "MATLAB" in skipped[0]["reason"]
+
+
+def test_affordance_takes_the_depth_scale_from_meta_mat(shared_data, tmp_path):
+    """``multicup affordance`` reads the GraspNet frame's depth scale from its meta.mat (1 / factor_depth)."""
+    from multicup.cli import main
+
+    g = shared_data / "graspnet_example"
+    if not (g / "meta.mat").exists():
+        pytest.skip(f"the GraspNet example frame is not in {g}")
+    out = tmp_path / "aff.png"
+    assert main(["affordance", "--depth", str(g / "depth.png"), "--intrinsics", str(g / "meta.mat"),
+                 "--backend", "analytic", "--out", str(out)]) == 0
+    assert out.exists()

@@ -84,3 +84,10 @@ def test_bad_arguments_are_refused():
         d.upsample(np.zeros((4, 6)))
     with pytest.raises(InputError, match="intrinsics"):
         d.intrinsics(_camera(5, 6))
+
+
+def test_upsampled_maps_are_writable_even_from_one_pixel():
+    d = Decimation(4, (3, 3))  # one working pixel: a broadcast would be a read-only view
+    up = d.upsample(np.ones((1, 1), np.float32))
+    up *= 2
+    np.testing.assert_array_equal(up, np.full((3, 3), 2.0))

@@ -81,3 +81,22 @@ def test_limits_on_hand_made_grasps():
 def test_bad_limits_are_config_errors(kw, text):
     with pytest.raises(ConfigError, match=text):
         make_config(**kw)
+
+
+def test_a_box_that_every_multi_cup_grasp_overhangs_falls_back_to_a_single_cup():
+    from multicup.datasets.procedural import two_boxes_scene
+
+    s = two_boxes_scene()  # two boxes 50 mm apart along x; a box ending at x = 18 mm cuts the right one
+    box = (-0.1, -0.1, -0.1, 0.018, 0.1, 0.5)
+    p = multicup.plan(s.observation, s.affordance, "two-cup", PlannerConfig(workspace_m=box))
+    assert p.mode == "single"
+    assert _outside(_grasps(p), box) == []
+    assert multicup.plan(s.observation, s.affordance, "two-cup").mode == "multi"  # without the box: both boxes
+
+
+def test_limits_at_a_working_resolution():
+    s = cell_scene(seed=0, width=1280, height=960)  # f = 2
+    roi = tuple(2 * x for x in _tote_roi(cell_scene(seed=0)))
+    p = multicup.plan(s.observation, s.affordance, "two-cup", PlannerConfig(workspace_m=BIN_INNER_BOX_M, roi_px=roi))
+    assert p.counts["working_factor"] == 2 and p.mode == "multi"
+    assert _outside(_grasps(p), BIN_INNER_BOX_M) == []

@@ -103,12 +103,30 @@ def test_the_service_network_and_limits(server):
     with Client(server.address, timeout_s=30) as c:
         doc = c.plan(obs.depth, obs.intrinsics.matrix, T_world_camera=obs.T_world_camera)  # affordance: the network
         assert doc["mode"] in ("multi", "single") and "SG-U-Net++" in doc["affordance_source"]
-        boxed = c.plan(obs.depth, obs.intrinsics, affordance=s.affordance, T_world_camera=obs.T_world_camera,
-                       workspace=[-1, -1, -1, 1, 1, 1], roi=[0, 0, 639, 479], config={"max_alternatives": 2})
-        assert len(boxed["alternatives"]) <= 2
-        nothing = c.plan(obs.depth, obs.intrinsics, affordance=s.affordance, T_world_camera=obs.T_world_camera,
-                         workspace=[5, 5, 5, 6, 6, 6])
+        kw = dict(affordance=s.affordance, T_world_camera=obs.T_world_camera)
+        free = c.plan(obs.depth, obs.intrinsics, **kw, config={"max_alternatives": 2})
+        assert free["mode"] == "multi" and len(free["alternatives"]) <= 2
+        # a box that cuts the right-hand box: every two-cup grasp overhangs it, a single cup remains
+        box = [-0.1, -0.1, -0.1, 0.018, 0.1, 0.5]
+        cut = c.plan(obs.depth, obs.intrinsics, **kw, workspace=box)
+        assert cut["mode"] == "single"
+        for g in [cut["best"], *cut["alternatives"]]:
+            cups = np.asarray(g["cup_centers"])[np.asarray(g["active_cups"])]
+            assert (cups[:, 0] <= 0.018).all()
+        # a pixel region of the left half of the image: no active cup projects right of it
+        roi = c.plan(obs.depth, obs.intrinsics, **kw, roi=[0, 0, 319, 479])
+        T_cw = np.linalg.inv(obs.T_world_camera)
+        for g in [roi["best"], *roi["alternatives"]]:
+            cups = np.asarray(g["cup_centers"])[np.asarray(g["active_cups"])]
+            vu = obs.intrinsics.project(cups @ T_cw[:3, :3].T + T_cw[:3, 3])
+            assert (vu[:, 1] <= 319.5).all()
+        nothing = c.plan(obs.depth, obs.intrinsics, **kw, workspace=[5, 5, 5, 6, 6, 6])
         assert nothing["mode"] == "none" and nothing["active_cups_bitmask"] is None
+        # millimetre depth with its scale: the same plan as metres
+        mm = np.round(obs.depth * 1000).astype(np.uint16)
+        a = c.plan(mm, obs.intrinsics, **kw, depth_scale=0.001)
+        b = c.plan(mm.astype(np.float32) * np.float32(0.001), obs.intrinsics, **kw)
+        assert _strip(a) == _strip(b)
 
 
 def _raw(address: str, frames: list[bytes], timeout_s: float = 20) -> dict:
@@ -157,6 +175,7 @@ BAD = [
     ("pose not rigid", [pack(_plan_msg(T_world_camera=(np.eye(4) * 2).tolist()))], "InputError"),
     ("unknown setting", [pack(_plan_msg(config={"voxel": 1}))], "ConfigError"),
     ("bool setting", [pack(_plan_msg(config={"voxel_size_m": True}))], "ConfigError"),
+    ("bytes setting name", [pack(_plan_msg(config={b"voxel_size_m": 0.005}))], "ConfigError"),
     ("bad workspace", [pack(_plan_msg(workspace=[0, 0, 0, 1]))], "InputError"),
     ("bad roi", [pack(_plan_msg(roi=[0, 0, 1.5, 2]))], "InputError"),
     ("unknown gripper", [pack(_plan_msg(gripper="nine-cup"))], "ConfigError"),
@@ -190,7 +209,6 @@ def test_a_message_over_the_limit_is_dropped_not_fatal(server):
         with pytest.raises(ServiceError) as e:
             c.request(big)
         assert e.value.kind == "Timeout"
-        c.timeout_s = 20
     with Client(server.address, timeout_s=20) as c:
         assert c.health()["status"] == "ok"
 
@@ -245,10 +263,13 @@ def test_client_errors_without_a_server():
             c.plan(np.zeros((4, 4), np.float32), np.eye(2))
 
 
-def test_sigint_stops_the_server_cleanly():
-    s = Server()
-    with Client(s.address, timeout_s=20) as c:
+def test_sigint_stops_the_server_cleanly_and_its_default_gripper_is_used():
+    s = Server("--gripper", "four-cup")
+    sc = two_boxes_scene()
+    with Client(s.address, timeout_s=30) as c:
         assert c.health()["status"] == "ok"
+        doc = c.plan(sc.observation.depth, sc.observation.intrinsics, affordance=sc.affordance)  # no gripper given
+        assert doc["gripper"] == "four-cup" and len(doc["best"]["active_cups"]) == 4
     assert s.stop(signal.SIGINT) == 0
 
 

@@ -207,7 +207,8 @@ def _register_affordance(sub) -> None:
         ),
     )
     p.add_argument("--depth", required=True, metavar="FILE", help="depth image: 16-bit PNG (with --depth-scale) or .npy in metres")
-    p.add_argument("--depth-scale", type=float, default=None, metavar="S", help="metres per stored depth unit (e.g. 0.0001 Suction FCN, 0.001 RealSense)")
+    p.add_argument("--depth-scale", type=float, default=None, metavar="S", help="metres per stored depth unit (e.g. 0.0001 Suction FCN, 0.001 RealSense; with a GraspNet "
+                        "meta.mat as --intrinsics: 1 / its factor_depth)")
     p.add_argument("--intrinsics", required=True, metavar="FILE", help="3x3 camera matrix: .txt, .npy or .json")
     p.add_argument("--mask", default=None, metavar="FILE", help="workspace mask (.png or .npy, non-zero = inside)")
     p.add_argument("--background", default=None, metavar="FILE", help="depth of the empty bin (same format and scale as --depth)")
@@ -228,17 +229,24 @@ def run_affordance(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
     from multicup.affordance.analytic import AffordanceMaps, AnalyticParams, analytic_affordance, workspace_keep
-    from multicup.datasets.files import read_camera_pose, read_depth, read_intrinsics, read_workspace
+    from multicup.datasets.files import (
+        intrinsics_depth_scale,
+        read_camera_pose,
+        read_depth,
+        read_intrinsics,
+        read_workspace,
+    )
     from multicup.outputs import check_output_file, write_output_set
 
     if args.backend == "analytic" and args.weights:
         raise InputError("--weights applies to --backend model only")
     out = check_output_file(args.out, (".png",))
     save_maps = check_output_file(args.save_maps, (".npz",), what="--save-maps") if args.save_maps is not None else None
-    depth = read_depth(args.depth, args.depth_scale)
+    depth_scale = args.depth_scale if args.depth_scale is not None else intrinsics_depth_scale(args.intrinsics)
+    depth = read_depth(args.depth, depth_scale)
     H, W = depth.shape
     intrinsics = read_intrinsics(args.intrinsics, W, H)
-    mask, background = read_workspace(args.mask, args.background, depth.shape, args.depth_scale)
+    mask, background = read_workspace(args.mask, args.background, depth.shape, depth_scale)
     T = read_camera_pose(args.camera_pose) if args.camera_pose else None
 
     t0 = time.perf_counter()

@@ -161,6 +161,7 @@ class Decimation:
         short = (H - out.shape[0], W - out.shape[1])
         if short != (0, 0):  # the last block row / column is shorter than f: its pixels repeat the edge
             out = np.pad(out, ((0, short[0]), (0, short[1])) + ((0, 0),) * (a.ndim - 2), mode="edge")
-        return out
+        # (reshaping a broadcast of a 1x1 image gives a read-only view: always return an array of its own)
+        return out if out.flags.writeable else np.array(out)
 
 

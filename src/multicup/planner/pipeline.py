@@ -132,10 +132,16 @@ def plan(
         cloud = affordable_cloud(observation, aff, cfg)
     counts["affordable_points"] = int(cloud.mask.sum())
 
+    limited = cfg.workspace_m is not None or cfg.roi_px is not None
+
+    def within(grasps: list[Grasp]) -> list[Grasp]:
+        """The grasps whose active cups all lie inside the workspace limits (all of them without limits)."""
+        if not limited:
+            return grasps
+        return [g for g in grasps if grasp_within_limits(g, cfg.workspace_m, cfg.roi_px, full_intrinsics,
+                                                         observation.T_world_camera)]
+
     def result(mode: str, grasps: list[Grasp], objects: ObjectMap | None) -> Plan:
-        if cfg.workspace_m is not None or cfg.roi_px is not None:
-            grasps = [g for g in grasps if grasp_within_limits(g, cfg.workspace_m, cfg.roi_px, full_intrinsics,
-                                                               observation.T_world_camera)]
         counts["returned"] = len(grasps)
         if objects is not None and objects.labels.shape != full_shape:
             objects = dataclasses.replace(objects, labels=np.ascontiguousarray(dec.upsample(objects.labels)))
@@ -163,10 +169,12 @@ def plan(
             grasps = plan_multi(PlanScene(cloud, grid, objects, surface_job), cfg, gripper, plog)
         surface = surface_job.result()
         omap = objects.result() if objects is not None else None
+    # limits before and after the final step (the pool keeps the alternatives; refinement moves cups a little)
+    grasps = within(grasps)
     if grasps:
-        grasps = final_grasps(grasps, surface, cfg, gripper, plog, multi=True, objects=omap)
-        if grasps:  # (none left when the seal check switched every grasp down to one cup)
+        grasps = within(final_grasps(grasps, surface, cfg, gripper, plog, multi=True, objects=omap))
+        if grasps:  # (none left when the seal check switched every grasp down to one cup, or all overhang)
             return result("multi", grasps, omap)
     with plog.stage("single_cup"):
-        single = plan_single_cup(aff, cloud, surface, current, SingleCupSettings.from_config(cfg, gripper))
-    return result("single", final_grasps(single, surface, cfg, gripper, plog, multi=False, objects=omap), omap)
+        single = within(plan_single_cup(aff, cloud, surface, current, SingleCupSettings.from_config(cfg, gripper)))
+    return result("single", within(final_grasps(single, surface, cfg, gripper, plog, multi=False, objects=omap)), omap)

@@ -178,6 +178,9 @@ class PlanService:
             raise InputError(f"config must be a map of PlannerConfig fields, got {type(over).__name__}")
         if not over and req.get("workspace") is None and req.get("roi") is None:
             return self.config
+        for k in over:
+            if not isinstance(k, str):
+                raise ConfigError(f"config keys must be PlannerConfig field names (strings), got {k!r}")
         for k, v in over.items():  # booleans are not numbers (JSON-ish inputs are strict)
             if isinstance(v, bool) and not isinstance(getattr(self.config, str(k), None), bool):
                 raise ConfigError(f"invalid planner setting {k}: a number is expected, got {v!r}")

@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+import logging
 import threading
 from typing import Callable
 
@@ -30,11 +31,13 @@ def _zmq():
     return zmq
 
 
-def serve(bind: str, service: PlanService, stop: threading.Event, *, log: Callable[[str], None] = print,
+def serve(bind: str, service: PlanService, stop: threading.Event, *, log: Callable[[str], None] | None = None,
           poll_ms: int = 100, max_message_bytes: int = MAX_MESSAGE_BYTES,
           ready: threading.Event | None = None) -> int:
     """Serve ``service`` on ``bind`` (e.g. ``tcp://127.0.0.1:5557``) until ``stop`` is set; returns the
-    number of requests answered. Raises MulticupError when the address cannot be bound."""
+    number of requests answered (``log``: where the start and stop lines go, default the module's logger).
+    Raises MulticupError when the address cannot be bound."""
+    log = log or logging.getLogger(__name__).info
     zmq = _zmq()
     ctx = zmq.Context()
     sock = ctx.socket(zmq.REP)
