@@ -178,8 +178,9 @@ def service_overhead(repeats: int = 21, gripper: str = "two-cup", seed: int = 0)
     """Round trip through ``multicup serve`` on loopback minus the plan time the reply reports, for the
     640x480 synthetic bin with its affordance sent along. The service runs as its own process, as in a
     cell (in a thread of this one it would share the interpreter lock with the client), and is stopped
-    by SIGTERM. Returns ``overhead_ms`` (median), ``round_trip_ms`` and ``plan_ms`` (medians). Needs the
-    serve extra."""
+    by SIGTERM. Returns medians: ``overhead_ms`` (round trip minus plan), ``round_trip_ms``, ``plan_ms``,
+    ``service_ms`` (the service's own work: its ``service_ms`` minus the plan) and ``transport_ms`` (the
+    round trip minus the reply's ``service_ms``: encoding, ZeroMQ, decoding). Needs the serve extra."""
     import signal
     import socket
 
@@ -194,7 +195,7 @@ def service_overhead(repeats: int = 21, gripper: str = "two-cup", seed: int = 0)
                             stderr=subprocess.PIPE, text=True)
     scene = bin_scene(seed=seed)
     obs = scene.observation
-    rt, pl = [], []
+    rt, pl, sv = [], [], []
     try:
         line = proc.stderr.readline()  # "listening on ..." once the model is loaded and the socket bound
         if "listening on" not in line:
@@ -207,6 +208,7 @@ def service_overhead(repeats: int = 21, gripper: str = "two-cup", seed: int = 0)
                 if i:  # the first request warms the service
                     rt.append((time.perf_counter() - t0) * 1e3)
                     pl.append(float(doc["timing_ms"]["total"]))
+                    sv.append(float(doc["service_ms"]))
     finally:
         proc.send_signal(signal.SIGTERM)
         try:
@@ -215,4 +217,6 @@ def service_overhead(repeats: int = 21, gripper: str = "two-cup", seed: int = 0)
             proc.kill()
             proc.wait()
     over = np.asarray(rt) - np.asarray(pl)
-    return {"overhead_ms": float(np.median(over)), "round_trip_ms": float(np.median(rt)), "plan_ms": float(np.median(pl))}
+    return {"overhead_ms": float(np.median(over)), "round_trip_ms": float(np.median(rt)), "plan_ms": float(np.median(pl)),
+            "service_ms": float(np.median(np.asarray(sv) - np.asarray(pl))),
+            "transport_ms": float(np.median(np.asarray(rt) - np.asarray(sv)))}

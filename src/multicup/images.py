@@ -65,9 +65,13 @@ def validate_depth(depth: object, name: str = "depth", *, strict: bool = True) -
                          "(scale raw depth to metres first)")
     if not strict:
         return depth.astype(np.float32, copy=False)
-    if np.any(np.isinf(depth)):
-        raise InputError(f"{name} has infinite values (use 0 or NaN for invalid pixels)")
-    d = np.nan_to_num(depth.astype(np.float32), nan=0.0)
+    with np.errstate(over="ignore"):  # a value beyond float32 becomes inf, refused below
+        d = depth.astype(np.float32)  # a copy of its own
+    finite = np.isfinite(d)
+    if not finite.all():  # (the common case, no NaN, skips the rest of this branch)
+        if np.any(np.isinf(d)):
+            raise InputError(f"{name} has infinite values (use 0 or NaN for invalid pixels)")
+        d[~finite] = 0.0
     if np.any(d < 0):
         raise InputError(f"{name} has negative values (min {float(d.min()):.4g} m)")
     if not np.any(d > 0):

@@ -73,7 +73,8 @@ def scene():
 
 
 def _strip(doc: dict) -> dict:
-    return {k: v for k, v in doc.items() if k not in ("timing_ms", "frame_id", "active_cups_bitmask", "affordance_source")}
+    return {k: v for k, v in doc.items()
+            if k not in ("timing_ms", "frame_id", "active_cups_bitmask", "affordance_source", "service_ms")}
 
 
 def test_health_and_metadata(server):
@@ -93,6 +94,7 @@ def test_a_plan_over_the_socket_equals_the_in_process_plan(server, scene, grippe
                      T_world_camera=obs.T_world_camera, frame_id="frame-7")
     local = plan_document(multicup.plan(obs, scene.affordance, gripper), multicup.load_gripper(gripper))
     assert doc["frame_id"] == "frame-7"
+    assert doc["service_ms"] >= doc["timing_ms"]["total"] > 0
     assert _strip(doc) == _strip(local)  # best grasp, every alternative, counts, objects: the same numbers
     assert doc["active_cups_bitmask"] == doc["best"]["robot"]["active_cups_bitmask"]
 

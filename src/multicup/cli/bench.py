@@ -128,7 +128,8 @@ def run(args: argparse.Namespace) -> int:
         o = service_overhead(args.service_requests, args.grippers[0])
         console.print(f"service ({args.grippers[0]}, 640x480 synthetic bin, affordance sent): round trip "
                       f"{o['round_trip_ms']:.1f} ms, reported plan {o['plan_ms']:.1f} ms, overhead {o['overhead_ms']:.1f} ms "
-                      f"(medians of {args.service_requests})", highlight=False)
+                      f"(the service's own work {o['service_ms']:.1f} ms, encoding and transport {o['transport_ms']:.1f} ms; "
+                      f"medians of {args.service_requests})", highlight=False)
     if args.skip_dense:
         return 0
     for name, obs, aff in workloads:

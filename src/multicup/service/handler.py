@@ -12,8 +12,10 @@ Verbs:
 * ``health`` -> ``{"status": "ok", "version", "uptime_s", "requests", "errors"}``;
 * ``metadata`` -> ``{"version", "grippers" (bundled), "default_gripper", "config" (the PlannerConfig
   defaults), "model" (the network's description or null), "working_pixel_m"}``;
-* ``plan`` -> the ``plan.json`` document (:func:`multicup.robot.plan_document`) plus ``frame_id`` (echoed)
-  and ``active_cups_bitmask`` (of the best grasp, null without one). Fields: ``docs/integration.md``.
+* ``plan`` -> the ``plan.json`` document (:func:`multicup.robot.plan_document`) plus ``frame_id`` (echoed),
+  ``active_cups_bitmask`` (of the best grasp, null without one) and ``service_ms`` (the service's time for
+  the request, from its bytes to the document; ``timing_ms.total`` is the planner's part). Fields:
+  ``docs/integration.md``.
 """
 
 from __future__ import annotations
@@ -72,6 +74,7 @@ class PlanService:
         """One request's bytes (or a buffer of them) -> the reply's bytes (an error reply for anything
         that fails)."""
         self.requests += 1
+        t0 = time.perf_counter()
         try:
             req = unpack(raw)
             verb = req.get("verb")
@@ -88,6 +91,8 @@ class PlanService:
             reply = error_reply("InternalError", f"{type(exc).__name__}: {exc}")
         if "error" in reply:
             self.errors += 1
+        elif req.get("verb") == "plan":
+            reply["service_ms"] = (time.perf_counter() - t0) * 1e3  # decoding, checks, plan, document
         try:
             return pack(reply)
         except Exception as exc:  # pragma: no cover - a reply that cannot be packed is a bug
