@@ -20,11 +20,9 @@ Poses are world frame, metres, with ``quaternion_xyzw`` beside each rotation.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-from multicup.geometry.rotations import rotation_to_quaternion_xyzw
+from multicup.geometry.rotations import euler_zyx_deg, rotation_to_quaternion_xyzw, rpy_matrix
 from multicup.gripper import GripperSpec
 from multicup.types import Grasp, Plan
 
@@ -38,31 +36,6 @@ def pose_matrix(position: np.ndarray, rotation: np.ndarray) -> np.ndarray:
     T[:3, :3] = rotation
     T[:3, 3] = position
     return T
-
-
-def rpy_matrix(roll_deg: float, pitch_deg: float, yaw_deg: float) -> np.ndarray:
-    """``Rz(yaw) Ry(pitch) Rx(roll)``, degrees -> (3, 3)."""
-    r, p, y = np.radians([roll_deg, pitch_deg, yaw_deg])
-    Rx = np.array([[1, 0, 0], [0, math.cos(r), -math.sin(r)], [0, math.sin(r), math.cos(r)]])
-    Ry = np.array([[math.cos(p), 0, math.sin(p)], [0, 1, 0], [-math.sin(p), 0, math.cos(p)]])
-    Rz = np.array([[math.cos(y), -math.sin(y), 0], [math.sin(y), math.cos(y), 0], [0, 0, 1]])
-    return Rz @ Ry @ Rx
-
-
-def euler_zyx_deg(R: np.ndarray) -> tuple[float, float, float]:
-    """``(a, b, c)`` degrees with ``R = Rz(a) Ry(b) Rx(c)``; ``b`` in [-90, 90], ``c = 0`` at gimbal lock.
-
-    >>> [round(x, 6) for x in euler_zyx_deg(rpy_matrix(10.0, 20.0, 30.0))]
-    [30.0, 20.0, 10.0]
-    """
-    R = np.asarray(R, np.float64)
-    sb = -R[2, 0]
-    b = math.asin(max(-1.0, min(1.0, sb)))
-    if abs(sb) > 1.0 - 1e-12:  # gimbal lock: only a - c (b = +90) or a + c (b = -90) is defined
-        a, c = math.atan2(-R[0, 1], R[1, 1]), 0.0
-    else:
-        a, c = math.atan2(R[1, 0], R[0, 0]), math.atan2(R[2, 1], R[2, 2])
-    return math.degrees(a), math.degrees(b), math.degrees(c)
 
 
 def tcp_z_approach(grasp: Grasp) -> np.ndarray:

@@ -161,6 +161,7 @@ BAD = [
     ("no verb", [pack({"x": 1})], "MalformedMessage"),
     ("unknown verb", [pack({"verb": "dance"})], "MalformedMessage"),
     ("unknown field", [pack(_plan_msg(colour=1))], "MalformedMessage"),
+    ("health with a field", [pack({"verb": "health", "verbose": True})], "MalformedMessage"),
     ("no depth", [pack({"verb": "plan", "intrinsics": {}})], "InputError"),
     ("depth bytes short", [pack(_plan_msg(depth={"data": b"\0" * 10, "dtype": "float32", "shape": [8, 8]}))],
      "MalformedMessage"),

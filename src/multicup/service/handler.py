@@ -80,6 +80,8 @@ class PlanService:
             verb = req.get("verb")
             if verb not in VERBS:
                 raise WireError(f"verb must be one of {', '.join(VERBS)}, got {verb!r}")
+            if verb != "plan" and set(req) - {"verb"}:  # a misspelt field must not be ignored
+                raise WireError(f"{verb} takes no fields, got {', '.join(sorted(map(str, set(req) - {'verb'})))}")
             reply = getattr(self, f"_{verb}")(req)
         except WireError as exc:
             reply = error_reply("MalformedMessage", exc)
