@@ -10,16 +10,9 @@ from hypothesis import strategies as st
 import multicup
 from multicup.cli import main
 from multicup.datasets.procedural import two_boxes_scene
+from multicup.geometry.rotations import euler_zyx_deg, rpy_matrix
 from multicup.gripper import gripper_from_dict, load_gripper
-from multicup.robot import (
-    active_cups_bitmask,
-    euler_zyx_deg,
-    flange_pose,
-    plan_document,
-    robot_fields,
-    rpy_matrix,
-    tcp_z_approach,
-)
+from multicup.robot import active_cups_bitmask, flange_pose, plan_document, robot_fields, tcp_z_approach
 from multicup.types import Grasp
 
 
