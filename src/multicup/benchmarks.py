@@ -1,5 +1,6 @@
-"""Benchmarks behind ``multicup bench`` (issue 17): the planner and the network at several camera
-resolutions of one synthetic bin, and the cold start of a fresh ``multicup plan`` process.
+"""Benchmarks behind ``multicup bench`` (issues 17 and 18): the planner and the network at several camera
+resolutions of one synthetic bin, the cold start of a fresh ``multicup plan`` process, and the overhead
+of a request through ``multicup serve``.
 
 Times are medians of wall-clock runs after one warm-up; the ratios to 640x480 come from the same
 call, so they compare runs that shared the machine's state (the box is noisy: ``docs/benchmarks.md``).
@@ -113,7 +114,9 @@ def peak_rss_mb() -> float:
 def resolution_worker(argv: list[str]) -> None:
     """The child process of :func:`resolution_timings`: ``FRAME.npz REPEATS NETWORK(0/1) GRIPPER...``;
     prints one JSON line."""
+    from multicup.config import PlannerConfig
     from multicup.geometry.camera import Intrinsics
+    from multicup.geometry.decimate import decimation_factor
     from multicup.gripper import load_gripper
     from multicup.planner.pipeline import plan
     from multicup.types import Observation
@@ -123,11 +126,11 @@ def resolution_worker(argv: list[str]) -> None:
     depth = z["depth"]
     obs = Observation(depth, Intrinsics.from_matrix(z["K"], depth.shape[1], depth.shape[0]), z["T"])
     aff = z["affordance"]
-    times, factor = {}, 1
+    times = {}
     for g in grippers:
         gripper = load_gripper(g)
         times[g] = _median_ms(lambda gripper=gripper: plan(obs, aff, gripper), repeats)
-        factor = plan(obs, aff, gripper).counts["working_factor"]
+    factor = decimation_factor(obs.depth, obs.intrinsics, PlannerConfig().working_pixel_m)
     net_ms = None
     if network:
         from multicup.affordance.source import maps_fn
@@ -145,7 +148,7 @@ def cold_start(runs: int = 3, gripper: str = "two-cup", seed: int = 0) -> dict[s
     -------
     dict with ``cold_ms`` (median over ``runs`` processes of the reported plan time), ``process_s``
     (median wall time of the whole process: imports, reading, planning, writing), ``warm_ms`` (median
-    of 7 warm plans here) and ``ratio`` (cold / warm).
+    reported plan time of 7 warm plans here, after one warm-up) and ``ratio`` (cold / warm).
     """
     from multicup.datasets.procedural import bin_scene
     from multicup.gripper import load_gripper
@@ -153,7 +156,10 @@ def cold_start(runs: int = 3, gripper: str = "two-cup", seed: int = 0) -> dict[s
 
     s = bin_scene(seed=seed)
     obs = s.observation
-    warm = _median_ms(lambda: plan(obs, s.affordance, load_gripper(gripper)), 7)
+    spec = load_gripper(gripper)
+    plan(obs, s.affordance, spec)  # warm-up
+    # the same figure on both sides: the plan time the plan reports (timing_ms.total)
+    warm = float(np.median([plan(obs, s.affordance, spec).timing_ms["total"] for _ in range(7)]))
     cold, wall = [], []
     with tempfile.TemporaryDirectory(prefix="multicup-bench-") as tmp:
         d = Path(tmp)

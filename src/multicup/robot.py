@@ -63,15 +63,14 @@ def _pose_dict(T: np.ndarray, q: np.ndarray) -> dict:
     return {"position": T[:3, 3].tolist(), "rotation": T[:3, :3].tolist(), "quaternion_xyzw": q.tolist()}
 
 
-def robot_fields(grasp: Grasp, gripper: GripperSpec, *, flange_from_tcp: np.ndarray | None = None) -> dict:
-    """The ``robot`` object of one grasp in ``plan.json`` (module docstring); ``flange_from_tcp``, the
-    inverse of :func:`tcp_in_flange`, may be given to spare its computation per grasp."""
-    return _robot_fields([grasp], gripper, flange_from_tcp)[0]
+def robot_fields(grasp: Grasp, gripper: GripperSpec) -> dict:
+    """The ``robot`` object of one grasp in ``plan.json`` (module docstring)."""
+    return _robot_fields([grasp], gripper)[0]
 
 
-def _robot_fields(grasps: list[Grasp], gripper: GripperSpec, flange_from_tcp: np.ndarray | None) -> list[dict]:
-    """:func:`robot_fields` of several grasps, their quaternions in one batch."""
-    inv = np.linalg.inv(tcp_in_flange(gripper)) if flange_from_tcp is None else flange_from_tcp
+def _robot_fields(grasps: list[Grasp], gripper: GripperSpec) -> list[dict]:
+    """:func:`robot_fields` of several grasps: the flange offset inverted once, the quaternions in one batch."""
+    inv = np.linalg.inv(tcp_in_flange(gripper))
     Tz = [tcp_z_approach(g) for g in grasps]
     Tf = [T @ inv for T in Tz]
     q = rotation_to_quaternion_xyzw(np.stack([T[:3, :3] for T in Tz + Tf])) if grasps else np.zeros((0, 4))
@@ -98,7 +97,7 @@ def plan_document(plan: Plan, gripper: GripperSpec, extra: dict | None = None) -
     objects = data.pop("objects")
     grasps = ([plan.best] if plan.best is not None else []) + list(plan.alternatives)
     dicts = ([data["best"]] if plan.best is not None else []) + data["alternatives"]
-    for d, r in zip(dicts, _robot_fields(grasps, gripper, None), strict=True):
+    for d, r in zip(dicts, _robot_fields(grasps, gripper), strict=True):
         d["robot"] = r
     if extra:
         data.update(extra)

@@ -91,3 +91,16 @@ def test_upsampled_maps_are_writable_even_from_one_pixel():
     up = d.upsample(np.ones((1, 1), np.float32))
     up *= 2
     np.testing.assert_array_equal(up, np.full((3, 3), 2.0))
+
+
+def test_upsample_map_zeroes_the_invalid_input_pixels():
+    depth = np.full((6, 6), 0.5, np.float32)
+    depth[0, 1] = 0.0
+    depth[5, 5] = np.nan
+    d = Decimation(3, (6, 6))
+    x = np.arange(4, dtype=np.float32).reshape(2, 2) + 1
+    out = d.upsample_map(x, depth)
+    expect = d.upsample(x).copy()
+    expect[0, 1] = expect[5, 5] = 0
+    np.testing.assert_array_equal(out, expect)
+    np.testing.assert_array_equal(d.take(out), [[1, 2], [3, 4]])  # the kept pixels are valid here

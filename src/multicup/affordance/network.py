@@ -260,8 +260,8 @@ def normalise_depth(depth: np.ndarray, depth_scale: float = 0.1, fx: float | Non
 
 #: The network's working pixel footprint in the library's sources (:func:`multicup.affordance.source.
 #: maps_fn`, ``multicup plan``, ``multicup affordance``, the picking cell): 2 mm, a 640x480 bin frame at
-#: half resolution. Measured in ``docs/benchmarks.md``: 166 -> 40 ms at 640x480 on the 2-core CPU; the
-#: held-out figures of ``docs/objects.md`` at 320x240 are the network at this pitch.
+#: half resolution (41.7 ms there on the 2-core CPU: ``docs/benchmarks.md``). Chosen on validation scenes
+#: (``docs/algorithm.md``, "Working resolution"); the network was trained on 1.3-3.4 mm pixels.
 NETWORK_PIXEL_M = 0.002
 
 
@@ -299,9 +299,8 @@ def predict(model: UNetPlusPlus, depth: np.ndarray, intrinsics=None, *,
     if working_pixel_m is not None:
         maps, dec = predict_working(model, depth, intrinsics, working_pixel_m)
         if dec.factor > 1:
-            valid = (np.isfinite(depth) & (depth > 0)).astype(np.float32)
-            return AffordanceMaps(quality=dec.upsample(maps.quality) * valid,
-                                  approachability=dec.upsample(maps.approachability) * valid,
+            return AffordanceMaps(quality=dec.upsample_map(maps.quality, depth),
+                                  approachability=dec.upsample_map(maps.approachability, depth),
                                   boundary=None if maps.boundary is None else dec.upsample(maps.boundary))
         return maps
     fx = None

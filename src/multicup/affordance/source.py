@@ -120,8 +120,7 @@ def maps_fn(
             maps = analytic_affordance(dec.take(depth, "depth"), dec.intrinsics(intrinsics), T_world_camera=T_world_camera,
                                        mask=None if mask is None else dec.take(mask, "mask"),
                                        background=None if background is None else dec.take(background, "background"))
-            valid = np.isfinite(depth) & (depth > 0)
-            return SourceMaps((dec.upsample(maps.affordance) * valid).astype(np.float32))
+            return SourceMaps(dec.upsample_map(maps.affordance, depth).astype(np.float32, copy=False))
 
         return analytic
     if source == "model":
@@ -146,9 +145,7 @@ def maps_fn(
                 low, dec = predict_working(net, depth, intrinsics, pixel)
                 aff, boundary = low.affordance, low.boundary
                 if dec.factor > 1:
-                    d = np.asarray(depth)
-                    aff = dec.upsample(aff.astype(np.float32, copy=False))
-                    aff *= np.isfinite(d) & (d > 0)  # as predict(working_pixel_m=) does
+                    aff = dec.upsample_map(aff, depth)
                     boundary = None if boundary is None else dec.upsample(boundary)
             return SourceMaps(_in_workspace(np.asarray(aff, np.float32), depth, mask, background),
                               None if boundary is None else np.asarray(boundary, np.float32))

@@ -1,7 +1,8 @@
 """``multicup bench``: median time of each planner stage, and the dense/sparse ratio, on a synthetic
 640x480 bin scene and (when present) the real Suction FCN frame; then the plan and the network at
-several camera resolutions of the synthetic bin (ratios to 640x480 from the same run) and the cold start
-of a fresh ``multicup plan`` process (:mod:`multicup.benchmarks`). See ``docs/benchmarks.md``."""
+several camera resolutions of the synthetic bin (ratios to 640x480 from the same run), the cold start
+of a fresh ``multicup plan`` process and the overhead of ``multicup serve`` (:mod:`multicup.benchmarks`).
+See ``docs/benchmarks.md``."""
 
 from __future__ import annotations
 

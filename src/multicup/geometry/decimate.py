@@ -21,12 +21,13 @@ The rule (a choice of ours; the paper works at one resolution):
   ``(cy - c) / f`` (working pixel ``u'`` is input pixel ``f u' + c``);
 * maps computed at the working resolution go back to the input's with :meth:`Decimation.upsample`
   (input pixel ``u`` takes working pixel ``min(u // f, W' - 1)``, its block's), and
-  ``take(upsample(x)) == x`` exactly.
+  ``take(upsample(x)) == x`` exactly; :meth:`Decimation.upsample_map` also sets 0 where the input's
+  depth is invalid (a per-pixel map of a depth image: the affordance).
 
 Detail smaller than the working pitch (a seam one input pixel wide) can fall between the kept pixels;
 the target is chosen so that the working pitch is still finer than a cup's rim needs (1 mm for the
-planner, about 10 pixels across a 10 mm cup radius; 2 mm for the network, whose training crops saw
-1-2 mm pixels: ``docs/benchmarks.md``).
+planner, about 10 pixels across a 10 mm cup radius; 2 mm for the network, trained on 1.3-3.4 mm pixels;
+the choice and its validation figures: ``docs/algorithm.md``, "Working resolution").
 
 Examples
 --------
@@ -164,4 +165,15 @@ class Decimation:
         # (reshaping a broadcast of a 1x1 image gives a read-only view: always return an array of its own)
         return out if out.flags.writeable else np.array(out)
 
-
+    def upsample_map(self, image: np.ndarray, depth: np.ndarray) -> np.ndarray:
+        """:meth:`upsample` of a per-pixel map of ``depth`` ((H, W), metres), 0 where that depth is invalid
+        (NaN, 0 or negative): float (H, W[, C])."""
+        d = np.asarray(depth)
+        if d.shape != self.shape:
+            raise InputError(f"depth is {d.shape}, the decimated image is {self.shape}")
+        valid = np.isfinite(d) & (d > 0)
+        out = self.upsample(np.asarray(image, dtype=np.result_type(np.asarray(image).dtype, np.float32)))
+        if self.factor == 1:
+            out = out.copy()
+        out *= valid if out.ndim == 2 else valid[..., None]
+        return out

@@ -29,7 +29,7 @@ from multicup.config import PlannerConfig, make_config
 from multicup.errors import ConfigError, InputError, MulticupError
 from multicup.geometry.camera import Intrinsics
 from multicup.gripper import GripperSpec, bundled_grippers, gripper_from_dict, load_gripper
-from multicup.robot import active_cups_bitmask, plan_document
+from multicup.robot import plan_document
 from multicup.types import Observation
 from multicup.wire import WireError, decode_array, error_reply, pack, unpack
 
@@ -132,7 +132,7 @@ class PlanService:
         result = plan(obs, aff, gripper, cfg, boundary=boundary, instances=instances)
         doc = plan_document(result, gripper, {"affordance_source": desc})
         doc["frame_id"] = frame_id
-        doc["active_cups_bitmask"] = active_cups_bitmask(result.best.active_cups) if result.best is not None else None
+        doc["active_cups_bitmask"] = doc["best"]["robot"]["active_cups_bitmask"] if doc["best"] is not None else None
         return doc
 
     # -- the fields of a plan request --------------------------------------------------------------
