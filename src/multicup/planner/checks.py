@@ -180,6 +180,11 @@ class CheckResult:
     distance_error: np.ndarray
 
 
+#: Samples across a disabled cup's pixel window, per side (the collision check), and the coarse pass's.
+CUP_SAMPLES = 11
+CUP_COARSE = (2, 5, 8)
+
+
 def disabled_cup_collisions(
     cands: Candidates, surface: SceneSurface, cup_radius: float, contact_heights: np.ndarray, tolerance: float
 ) -> np.ndarray:
@@ -188,8 +193,11 @@ def disabled_cup_collisions(
     A scene point collides with a disabled cup when it lies within the cup radius of the cup axis and
     more than ``tolerance`` above the plane of the active cups' contact points (measured along
     ``n_g``; ``contact_heights`` (N,) is that plane's offset from the cup plane). Points come from
-    the whole depth image (not only affordable pixels), looked up in a pixel window around the
-    projection of the cup centre.
+    the whole depth image (not only affordable pixels): ``CUP_SAMPLES`` x ``CUP_SAMPLES`` pixels evenly
+    over the window of half-side ``r = ceil(cup_radius f / z) + 1`` pixels (at most 64) around the
+    projection of the cup centre, at the cup's own depth ``z``. The window depends on the cup alone, so a
+    candidate's outcome does not depend on the others checked with it (the selection relies on that,
+    :mod:`multicup.planner.selection`).
     """
     N, K, _ = cands.cup_centers.shape
     ok = np.ones(N, bool)
@@ -202,36 +210,34 @@ def disabled_cup_collisions(
     T = surface.T_camera_world
     C_cam = C @ T[:3, :3].T + T[:3, 3]
     vu = surface.intrinsics.project(C_cam)
-    z = np.maximum(C_cam[:, 2], 1e-3)
-    r_px = int(np.ceil(cup_radius * max(surface.intrinsics.fx, surface.intrinsics.fy) / z.min())) + 1
-    r_px = min(r_px, 64)
-    stride = max(1, r_px // 5)  # about 11 x 11 samples over the cup's footprint
+    z = np.maximum(np.nan_to_num(C_cam[:, 2], nan=1.0), 1e-3)
+    f = max(surface.intrinsics.fx, surface.intrinsics.fy)
+    r_px = np.minimum(np.ceil(cup_radius * f / z) + 1, 64.0)
     base = contact_heights[n_idx]
-    grid = np.arange(-r_px, r_px + 1, stride)
-    # Coarse pass on every third sample of the same pixel grid (centre included): a hit there is a hit
-    # of the full check, so only the cups that pass it need the full grid (same result, less work).
-    centre = len(grid) // 2
-    coarse = grid[np.arange(centre % 3, len(grid), 3)]
     # (the test runs in the camera frame: heights and distances do not depend on the frame)
     axis_cam = axis @ T[:3, :3].T
-    bad = _cup_hits(surface, vu, C_cam, axis_cam, base, cup_radius, tolerance, coarse)
+    t = np.linspace(-1.0, 1.0, CUP_SAMPLES)
+    # Coarse pass on a sub-grid of the same samples (centre included): a hit there is a hit of the full
+    # check, so only the cups that pass it need the full grid (same result, less work).
+    bad = _cup_hits(surface, vu, r_px, C_cam, axis_cam, base, cup_radius, tolerance, t[list(CUP_COARSE)])
     rest = np.flatnonzero(~bad)
     if len(rest):
-        bad[rest] = _cup_hits(surface, vu[rest], C_cam[rest], axis_cam[rest], base[rest], cup_radius, tolerance, grid)
+        bad[rest] = _cup_hits(surface, vu[rest], r_px[rest], C_cam[rest], axis_cam[rest], base[rest], cup_radius,
+                              tolerance, t)
     ok[n_idx[bad]] = False
     return ok
 
 
-def _cup_hits(surface: SceneSurface, vu: np.ndarray, C: np.ndarray, axis: np.ndarray, base: np.ndarray,
-              cup_radius: float, tolerance: float, offsets: np.ndarray) -> np.ndarray:
-    """(M,) bool: some scene point at pixel offsets ``offsets`` x ``offsets`` around each cup's projection
-    ``vu`` lies within the cup radius of its axis and more than ``tolerance`` above ``base`` (cup
-    centres ``C`` and ``axis`` in the camera frame)."""
+def _cup_hits(surface: SceneSurface, vu: np.ndarray, r_px: np.ndarray, C: np.ndarray, axis: np.ndarray,
+              base: np.ndarray, cup_radius: float, tolerance: float, t: np.ndarray) -> np.ndarray:
+    """(M,) bool: some scene point at the pixels ``vu + r_px (t_i, t_j)`` (rounded; ``t`` fractions of the
+    window in [-1, 1]) lies within the cup radius of its axis and more than ``tolerance`` above ``base``
+    (cup centres ``C`` and ``axis`` in the camera frame)."""
     H, W = surface.image_shape
-    dv, du = np.meshgrid(offsets, offsets, indexing="ij")
-    vv = np.rint(vu[:, 0])[:, None] + dv.ravel()[None]
-    uu = np.rint(vu[:, 1])[:, None] + du.ravel()[None]
-    inside = (vv >= 0) & (vv < H) & (uu >= 0) & (uu < W) & np.isfinite(vv) & np.isfinite(uu)
+    tv, tu = np.meshgrid(t, t, indexing="ij")
+    vv = np.rint(vu[:, :1] + r_px[:, None] * tv.ravel()[None])
+    uu = np.rint(vu[:, 1:] + r_px[:, None] * tu.ravel()[None])
+    inside = (vv >= 0) & (vv < H) & (uu >= 0) & (uu < W)  # (False where NaN)
     vv = np.where(inside, vv, 0).astype(np.int64)
     uu = np.where(inside, uu, 0).astype(np.int64)
     rel = surface.camera_points(vv, uu) - C[:, None, :]  # (M, S, 3)
