@@ -63,3 +63,10 @@ def test_kernel_spans_the_farthest_cup():
     # every kernel holds both codes, so no cup fell outside
     assert np.allclose(dk.reshape(73, -1).sum(axis=1), 3.0)
     assert ks.n_kernels < len(R)  # orientations that round alike share one kernel
+
+
+def test_map_rows_are_the_rows_of_the_whole_table():
+    m = orientation_map(5.0, 11.5)
+    rows = np.array([0, 5, 700, 1296, 5])
+    assert np.array_equal(m.rows(rows), m.feasible[rows])
+    assert m.rows(np.zeros(0, np.int64)).shape == (0, len(m.bins.directions))

@@ -16,6 +16,7 @@ from scipy import ndimage
 
 from multicup.geometry.edges import mark_pairs, neighbour_pairs
 from multicup.geometry.transforms import apply_rotation, apply_transform
+from multicup.planner.gaps import merge_across_gaps
 from multicup.types import ObjectMap
 
 #: The former name of the clustering's result (one object-map type serves clustering and instances).
@@ -140,8 +141,6 @@ def cluster_affordable(
     if cut_c is not None:
         _fill_cut(labels, cut_c)
     if merge_gaps is not None and n > 1:
-        from multicup.planner.gaps import merge_across_gaps
-
         labels = merge_across_gaps(labels, merge_gaps[r0:r1, c0:c1], None if cut is None else cut[r0:r1, c0:c1], cloud_f, normals_f,
                                    jump_m=jump_m, crease_deg=crease_deg)
     if fragment_px is not None:

@@ -15,7 +15,7 @@ circle ``(-pi, pi]`` at the same interval, as the paper's text says (its index r
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cached_property, lru_cache
 
 import numpy as np
 
@@ -52,17 +52,34 @@ class DirectionBins:
 class OrientationMap:
     """The offline map ``M: (ii, jj) -> {(ii', jj')}`` as a boolean adjacency over unique directions.
 
+    The planner reads only the rows of the normal bins it samples from (:meth:`rows`), computed when
+    asked: a fresh process does not pay for the whole ``(D, D)`` table (D = 1297 at 5 degrees).
+
     Attributes
     ----------
     bins : DirectionBins
     eps1 : float, radians
-    feasible : (D, D) bool
-        ``feasible[a, b]``: gripper axis direction ``b`` is within ``eps1`` of normal direction ``a``.
     """
 
     bins: DirectionBins
     eps1: float
-    feasible: np.ndarray
+
+    def rows(self, entries: np.ndarray) -> np.ndarray:
+        """(E, D) bool: ``feasible[entries]``, each row the same numbers as in :attr:`feasible`."""
+        d = self.bins.directions
+        out = np.zeros((len(entries), len(d)), bool)
+        for r, e in enumerate(np.asarray(entries, np.int64).tolist()):
+            # one matrix-vector product per row: the same arithmetic whichever rows are asked for
+            out[r] = d @ d[e] > np.cos(self.eps1)
+        return out
+
+    @cached_property
+    def feasible(self) -> np.ndarray:
+        """(D, D) bool, read-only: ``feasible[a, b]``, gripper axis direction ``b`` within ``eps1`` of normal
+        direction ``a``."""
+        table = self.rows(np.arange(len(self.bins.directions)))
+        table.setflags(write=False)
+        return table
 
 
 def _n_bins(step_rad: float) -> tuple[int, int]:
@@ -94,13 +111,9 @@ def direction_bins(step_deg: float) -> DirectionBins:
 
 @lru_cache(maxsize=16)
 def orientation_map(step_deg: float, eps1_deg: float) -> OrientationMap:
-    """Build (once per ``(step, eps1)``, cached) the map from normal bins to feasible gripper-axis bins."""
-    bins = direction_bins(step_deg)
-    eps1 = np.deg2rad(eps1_deg)
-    cos = bins.directions @ bins.directions.T
-    feasible = cos > np.cos(eps1)
-    feasible.setflags(write=False)
-    return OrientationMap(bins, eps1, feasible)
+    """The map from normal bins to feasible gripper-axis bins, once per ``(step, eps1)`` (cached; its rows
+    are computed when read)."""
+    return OrientationMap(direction_bins(step_deg), float(np.deg2rad(eps1_deg)))
 
 
 def normal_bins(normals: np.ndarray, bins: DirectionBins) -> np.ndarray:
@@ -193,7 +206,7 @@ def sample_orientations(
     n_keep = max(1, int(np.ceil(top_fraction * len(uniq))))
     order = np.lexsort((uniq, -counts))  # by count, descending; ties by bin index (deterministic)
     entries = np.sort(uniq[order[:n_keep]])
-    axes = np.flatnonzero(omap.feasible[entries].any(axis=0))
+    axes = np.flatnonzero(omap.rows(entries).any(axis=0))
     gammas = gamma_samples(step_deg, symmetry_order)
     axis_index = np.repeat(axes, len(gammas))
     theta = bins.theta[axis_index]
