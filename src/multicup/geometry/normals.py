@@ -135,29 +135,33 @@ def normals_from_depth(depth: np.ndarray, intrinsics, step: int = 2, window: int
     zs = smooth_depth(z, window) if smoothed is None else smoothed
     H, W = z.shape
     s = step
-    u = (np.arange(W, dtype=np.float32) - np.float32(intrinsics.cx)) / np.float32(intrinsics.fx)
-    v = (np.arange(H, dtype=np.float32) - np.float32(intrinsics.cy)) / np.float32(intrinsics.fy)
-    X, Y, Z = zs * u[None, :], zs * v[:, None], zs
-    inner = (slice(s, H - s), slice(s, W - s))
-
-    def d_u(a):
-        return (a[:, 2 * s :] - a[:, : -2 * s])[s : H - s]
-
-    def d_v(a):
-        return (a[2 * s :, :] - a[: -2 * s, :])[:, s : W - s]
-
-    ax, ay, az = d_u(X), d_u(Y), d_u(Z)
-    bx, by, bz = d_v(X), d_v(Y), d_v(Z)
-    nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
-    with np.errstate(invalid="ignore", divide="ignore"):
-        inv = 1.0 / np.sqrt(nx * nx + ny * ny + nz * nz)
-        toward = nx * X[inner] + ny * Y[inner] + nz * Z[inner]
-    scale = np.where(toward > 0, -inv, inv)
-    scale[~(np.isfinite(toward) & np.isfinite(inv))] = np.nan
     n = np.full((H, W, 3), np.nan, dtype=np.float32)
-    n[inner + (0,)] = nx * scale
-    n[inner + (1,)] = ny * scale
-    n[inner + (2,)] = nz * scale
+    if H <= 2 * s or W <= 2 * s:
+        return n
+    # With X = z u, Y = z v, Z = z (u, v the pixel's ray), the central differences are
+    #   d_u P = (u dz_u + (s / fx) S_u, v dz_u, dz_u),   d_v P = (u dz_v, v dz_v + (s / fy) S_v, dz_v)
+    # (dz the difference and S the sum of the two neighbours' depths), and their cross product, scaled
+    # by -fx fy / s < 0 to face the camera, is
+    #   n = (fx S_v dz_u,  fy S_u dz_v,  -(u n_x + v n_y) - s S_u S_v);
+    # its dot product with the point, -z s S_u S_v, is negative for every valid pixel.
+    zu = zs[s:H - s]
+    zv = zs[:, s:W - s]
+    dzu = zu[:, 2 * s:] - zu[:, :-2 * s]
+    su = zu[:, 2 * s:] + zu[:, :-2 * s]
+    dzv = zv[2 * s:] - zv[:-2 * s]
+    sv = zv[2 * s:] + zv[:-2 * s]
+    u = ((np.arange(s, W - s, dtype=np.float32) - np.float32(intrinsics.cx)) / np.float32(intrinsics.fx))[None, :]
+    v = ((np.arange(s, H - s, dtype=np.float32) - np.float32(intrinsics.cy)) / np.float32(intrinsics.fy))[:, None]
+    nx = np.float32(intrinsics.fx) * sv * dzu
+    ny = np.float32(intrinsics.fy) * su * dzv
+    nz = -(u * nx + v * ny) - np.float32(s) * su * sv
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        inv = 1.0 / np.sqrt(nx * nx + ny * ny + nz * nz)
+    inv[~np.isfinite(zs[s:H - s, s:W - s])] = np.nan  # the pixel itself invalid
+    inner = (slice(s, H - s), slice(s, W - s))
+    n[inner + (0,)] = nx * inv
+    n[inner + (1,)] = ny * inv
+    n[inner + (2,)] = nz * inv
     return n
 
 
