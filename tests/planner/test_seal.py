@@ -181,3 +181,26 @@ def test_a_cup_over_a_lower_box_stands_off():
     assert s.probabilities[1] < s.probabilities[0] - 0.1  # the shipped fit: -0.37 per mm of standoff
     strict = dataclasses.replace(SETTINGS, min_probability=0.9)
     assert cup_seals(surface, centres, np.repeat(UP, 2, axis=0), strict).reasons == ("sealed", "standoff")
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.integers(-1, 3), st.floats(0.0, 1.0)), min_size=0, max_size=8))
+def test_expected_objects_equals_the_numpy_products(cups):
+    labels = np.array([c[0] for c in cups], np.int64)
+    p = np.array([c[1] for c in cups], np.float64)
+    q = 1.0 - p
+    E = sum(1.0 - float(np.prod(q[labels == o])) for o in np.unique(labels[labels >= 0]))
+    assert expected_objects(labels, p) == (round(E, 12), round(1.0 - float(np.prod(q)), 12))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.lists(st.one_of(st.none(), st.floats(-0.05, 0.05)), min_size=1, max_size=6), min_size=1, max_size=12))
+def test_grouped_spread_equals_the_spread_of_each_grasp(groups):
+    from multicup.planner.seal import CupMeasures, grouped_spread_m
+
+    s = np.array([np.nan if x is None else x for g in groups for x in g], np.float64)
+    ends = np.cumsum([len(g) for g in groups])
+    z = np.zeros(len(s))
+    m = CupMeasures(z, z.astype(bool), z.astype(bool), z, z, s)
+    each = np.concatenate([m.part(int(e) - len(g), int(e)).spread_m() for g, e in zip(groups, ends, strict=True)])
+    assert np.array_equal(grouped_spread_m(s, ends), each)

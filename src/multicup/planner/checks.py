@@ -180,6 +180,8 @@ class CheckResult:
     distance_error: np.ndarray
 
 
+#: Samples across a cup footprint's pixel window, per side (at most; the refinement's plane fits).
+FOOTPRINT_SAMPLES = 16
 #: Samples across a disabled cup's pixel window, per side (the collision check), and the coarse pass's.
 CUP_SAMPLES = 11
 CUP_COARSE = (2, 5, 8)
@@ -305,7 +307,7 @@ def image_footprints(surface: SceneSurface, centres: np.ndarray, radius: float, 
     z = np.maximum(np.nan_to_num(C_cam[:, 2], nan=1.0), 1e-3)
     f = max(surface.intrinsics.fx, surface.intrinsics.fy)
     r_px = window_px or min(64, int(np.ceil(1.3 * radius * f / z.min())) + 1)
-    step = stride or max(1, r_px // 8)  # about 16 x 16 samples over the window
+    step = stride or max(1, int(round(2 * r_px / (FOOTPRINT_SAMPLES - 1))))  # about 16 x 16 samples over the window
     H, W = surface.image_shape
     dv, du = np.mgrid[-r_px : r_px + 1 : step, -r_px : r_px + 1 : step]
     vv = np.rint(np.nan_to_num(vu[:, 0], nan=-1e6))[:, None] + dv.ravel()[None]

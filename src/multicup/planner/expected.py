@@ -35,7 +35,7 @@ from multicup.config import PlannerConfig
 from multicup.gripper import GripperSpec
 from multicup.planner.checks import SceneSurface
 from multicup.planner.ranking import score
-from multicup.planner.seal import SealSettings, judge, measure_cups
+from multicup.planner.seal import SealSettings, grouped_spread_m, judge, measure_cups
 from multicup.types import Grasp, ObjectMap, ScoreTerms, SealReport
 
 
@@ -49,10 +49,20 @@ def expected_objects(labels: np.ndarray, probabilities: np.ndarray) -> tuple[flo
     >>> expected_objects(np.array([0, 0]), np.array([0.9, 0.9]))
     (0.99, 0.99)
     """
-    labels = np.asarray(labels)
-    q = 1.0 - np.asarray(probabilities, np.float64)
-    E = sum(1.0 - float(np.prod(q[labels == o])) for o in np.unique(labels[labels >= 0]))
-    return round(E, 12), round(1.0 - float(np.prod(q)), 12)
+    # plain Python floats (a grasp has a few cups): the same products, in the same order, as numpy's
+    labs = np.asarray(labels).reshape(-1).tolist()
+    q = [1.0 - p for p in np.asarray(probabilities, np.float64).reshape(-1).tolist()]
+    E = 0.0
+    for o in sorted({x for x in labs if x >= 0}):
+        miss = 1.0
+        for x, qi in zip(labs, q, strict=True):
+            if x == o:
+                miss *= qi
+        E += 1.0 - miss
+    miss = 1.0
+    for qi in q:
+        miss *= qi
+    return round(E, 12), round(1.0 - miss, 12)
 
 
 def active_labels(grasp: Grasp) -> np.ndarray:
@@ -98,7 +108,7 @@ def seal_pool(grasps: list[Grasp], surface: SceneSurface, objects: ObjectMap | N
                             settings.rim_radius_m, settings.ring_points, settings.max_deformation_m,
                             contact_labels=np.concatenate(labs), label_image=label_image)
     ends = np.cumsum([len(a) for a in acts])
-    spread = np.concatenate([measures.part(int(e) - len(a), int(e)).spread_m() for a, e in zip(acts, ends, strict=True)])
+    spread = grouped_spread_m(measures.standoff_m, ends)
     all_reasons, all_p = judge(measures, settings, spread)
     out = []
     for index, (g, act, labels, stop) in enumerate(zip(grasps, acts, labs, ends, strict=True)):

@@ -128,11 +128,12 @@ def refine_grasps(grasps: list[Grasp], surface: SceneSurface, settings: RefineSe
         cp, n, _ = image_footprints(surface, centres[gi, ki], cup_radius, axis[gi])
         return centres, axis, cp, n
 
-    _, axis0, _, n0 = footprints(P, R)
+    start = footprints(P, R)  # the original pose: the angles to beat, and the first iteration's footprints
+    _, axis0, _, n0 = start
     ang0 = np.arccos(np.clip(np.einsum("mc,mc->m", n0, axis0[gi]), -1, 1))
     P1, R1 = P.copy(), R.copy()
-    for _ in range(settings.iterations):
-        centres, axis, cp, n = footprints(P1, R1)
+    for it in range(settings.iterations):
+        centres, axis, cp, n = start if it == 0 else footprints(P1, R1)
         ok = np.isfinite(n).all(axis=1)
         acc = np.zeros((G, 3))
         np.add.at(acc, gi[ok], n[ok])

@@ -165,6 +165,18 @@ class CupMeasures:
         return np.nan_to_num(self.standoff_m - np.nanmin(self.standoff_m), nan=0.0)
 
 
+def grouped_spread_m(standoff_m: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    """:meth:`CupMeasures.spread_m` of consecutive groups of cups at once (the grasps of a batch): group
+    ``g`` holds cups ``ends[g - 1]:ends[g]`` (each group non-empty); (M,) float64, metres."""
+    s = np.asarray(standoff_m, np.float64)
+    ends = np.asarray(ends, np.int64)
+    if len(s) == 0:
+        return np.zeros(0)
+    starts = np.concatenate(([0], ends[:-1]))
+    low = np.fmin.reduceat(s, starts)  # NaN only where a group has no finite standoff
+    return np.nan_to_num(s - np.repeat(low, ends - starts), nan=0.0)
+
+
 def measure_cups(surface: SceneSurface, centres: np.ndarray, axes: np.ndarray, rim_radius_m: float, ring_points: int,
                  max_deformation_m: float, *, contact_labels: np.ndarray | None = None,
                  label_image: np.ndarray | None = None) -> CupMeasures:
