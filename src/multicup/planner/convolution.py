@@ -138,7 +138,7 @@ def sparse_convolution(grid: VoxelGrid, kernels: KernelSet, voxel_ok: np.ndarray
     d_inv = d_inv.reshape(diff.shape)
     # For every distinct difference: the occupied voxels p whose partner p + d is occupied.
     partner = Vp[occ_lin[None, :] + d_uniq[:, None]]  # (n_d, P) bool
-    d_of, p_of = np.nonzero(partner)  # sorted by d
+    d_of, p_of = np.divmod(np.flatnonzero(partner), partner.shape[1])  # sorted by d (np.nonzero's order, ~3x faster)
     counts = np.bincount(d_of, minlength=len(d_uniq))
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
     # Expand every (kernel, pair) into its list of p.

@@ -92,7 +92,7 @@ def affordable_cloud(observation: Observation, affordance: np.ndarray, cfg: Plan
         depth_s[crop] = smooth_depth(depth[crop], cfg.normal_window_px)
         normals_cam[crop] = normals_from_depth(depth[crop], K_crop, cfg.normal_step_px, cfg.normal_window_px, depth_s[crop])
         mask[crop] = (depth[crop] > 0) & np.isfinite(normals_cam[crop][..., 0]) & (affordance[crop] > cfg.affordance_threshold)
-    vv, uu = np.nonzero(mask)
+    vv, uu = np.divmod(np.flatnonzero(mask), W)  # np.nonzero's pixels in its order, faster on a 2-D mask
     surface_pts = K.unproject_pixels(depth, vv, uu)
     return AffordableCloud(depth, K, T, region, normals_cam, mask, depth_s,
                            apply_transform(T, surface_pts), apply_rotation(T, normals_cam[vv, uu]))
