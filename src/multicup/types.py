@@ -339,7 +339,7 @@ class Plan:
     best : Grasp or None
     alternatives : list of Grasp, ranked, the next goals a motion planner would try
     counts : dict of int, candidates left after each stage
-    timing_ms : dict of float, milliseconds per stage and ``total``
+    timing_ms : dict of float, milliseconds per stage and ``total`` (the whole :func:`multicup.plan` call)
     gripper : str
     T_world_camera : (4, 4) float64
     frame : str, the frame positions are given in ("world")

@@ -97,6 +97,7 @@ def plan(
     >>> p.mode, p.best.n_objects
     ('multi', 2)
     """
+    plog = PlanLog()  # (first: ``timing_ms["total"]`` is the whole call, the checks of the inputs included)
     gripper = _as_gripper(gripper)
     cfg = PlannerConfig() if config is None else config
     if not isinstance(cfg, PlannerConfig):
@@ -108,7 +109,6 @@ def plan(
     aff = validate_affordance(affordance, observation.shape)
     bnd = None if boundary is None else validate_boundary(boundary, observation.shape)
     inst = None if instances is None else validate_instances(instances, observation.shape)
-    plog = PlanLog()
     counts = plog.counts
     current = default_current_pose(observation) if T_world_tcp_current is None else np.asarray(T_world_tcp_current, float)
     full_shape = observation.shape
