@@ -98,10 +98,14 @@ def validate_affordance(aff: object, shape: tuple[int, int] | None = None, name:
         raise InputError(f"{name} must be {tuple(shape)} to match the depth, got {aff.shape}")
     if not np.issubdtype(aff.dtype, np.floating) and aff.dtype != np.bool_:
         raise InputError(f"{name} must be float in [0, 1], got dtype {aff.dtype}")
-    aff = aff.astype(np.float32)
-    if not np.all(np.isfinite(aff)):
+    out = np.array(aff, dtype=np.float32)  # a copy of its own, whatever came in
+    if out.size == 0:
+        return out
+    lo, hi = float(out.min()), float(out.max())  # (NaN or an infinity anywhere shows in one of them)
+    if not (np.isfinite(lo) and np.isfinite(hi)):
         raise InputError(f"{name} has non-finite values")
-    lo, hi = float(aff.min()), float(aff.max())
     if lo < -1e-6 or hi > 1 + 1e-6:
         raise InputError(f"{name} values must lie in [0, 1], got [{lo:.4g}, {hi:.4g}]")
-    return np.clip(aff, 0.0, 1.0)
+    if lo < 0 or hi > 1:
+        np.clip(out, 0.0, 1.0, out=out)
+    return out
