@@ -84,12 +84,17 @@ class Client:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def request(self, message: dict) -> dict:
-        """Send one request map and return its reply map (raises ServiceError for an error reply)."""
+    def request(self, message: dict, frames: list | None = None) -> dict:
+        """Send one request map (and ``frames``, the buffers of the arrays it sends in frames of their own,
+        :func:`multicup.wire.encode_array`) and return its reply map (raises ServiceError for an error
+        reply)."""
         zmq = self._zmq
         raw = pack(message)
         try:
-            self._sock.send(raw)
+            if frames:  # (copy=False: ZeroMQ sends the arrays' own bytes; a REQ socket waits for the reply)
+                self._sock.send_multipart([raw, *frames], copy=False)
+            else:
+                self._sock.send(raw)
             reply = unpack(self._sock.recv())
         except zmq.Again:
             self._reset()
@@ -141,14 +146,15 @@ class Client:
         d = np.asarray(depth)
         if d.ndim != 2:
             raise InputError(f"depth must be an (H, W) image, got shape {d.shape}")
+        frames: list = []  # the large arrays travel in frames of their own, never copied into msgpack
         if depth_scale is None:
             if d.dtype.kind != "f":
                 raise InputError(f"depth must be a float image in metres, got {d.dtype} (or give depth_scale)")
-            wire_depth = encode_array(d.astype(np.float32, copy=False))
+            wire_depth = encode_array(d.astype(np.float32, copy=False), frames)
         else:
             if d.dtype.kind not in "ui" or isinstance(depth_scale, bool) or not depth_scale > 0:
                 raise InputError(f"depth_scale {depth_scale!r} needs an integer depth image and a scale > 0")
-            wire_depth = encode_array(d) | {"scale": float(depth_scale)}
+            wire_depth = encode_array(d, frames) | {"scale": float(depth_scale)}
         msg: dict[str, Any] = {"verb": "plan", "frame_id": frame_id, "depth": wire_depth,
                                "intrinsics": _intrinsics(intrinsics)}
         if gripper is not None:
@@ -156,17 +162,17 @@ class Client:
         if affordance is None or isinstance(affordance, str):
             msg["affordance"] = affordance or "model"
         else:
-            msg["affordance"] = encode_array(np.asarray(affordance, np.float32))
+            msg["affordance"] = encode_array(np.asarray(affordance, np.float32), frames)
         if T_world_camera is not None:
             msg["T_world_camera"] = np.asarray(T_world_camera, np.float64).tolist()
         if mask is not None:
-            msg["mask"] = encode_array(np.asarray(mask).astype(bool))
+            msg["mask"] = encode_array(np.asarray(mask).astype(bool), frames)
         if instances is not None:
-            msg["instances"] = encode_array(np.asarray(instances).astype(np.int32))
+            msg["instances"] = encode_array(np.asarray(instances).astype(np.int32), frames)
         if workspace is not None:
             msg["workspace"] = [float(x) for x in workspace]
         if roi is not None:
             msg["roi"] = [int(x) for x in roi]
         if config:
             msg["config"] = dict(config)
-        return self.request(msg)
+        return self.request(msg, frames)

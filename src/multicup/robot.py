@@ -59,35 +59,44 @@ def active_cups_bitmask(active_cups) -> int:
     return int(sum(1 << k for k, a in enumerate(np.asarray(active_cups, bool).tolist()) if a))
 
 
-def _pose_dict(T: np.ndarray, q: np.ndarray) -> dict:
-    return {"position": T[:3, 3].tolist(), "rotation": T[:3, :3].tolist(), "quaternion_xyzw": q.tolist()}
-
-
 def robot_fields(grasp: Grasp, gripper: GripperSpec) -> dict:
     """The ``robot`` object of one grasp in ``plan.json`` (module docstring)."""
     return _robot_fields([grasp], gripper)[0]
 
 
 def _robot_fields(grasps: list[Grasp], gripper: GripperSpec) -> list[dict]:
-    """:func:`robot_fields` of several grasps: the flange offset inverted once, the quaternions in one batch."""
+    """:func:`robot_fields` of several grasps, in one batch: the poses stacked, the flange offset inverted
+    once, the quaternions together; the dicts built from Python lists."""
+    if not grasps:
+        return []
     inv = np.linalg.inv(tcp_in_flange(gripper))
-    Tz = [tcp_z_approach(g) for g in grasps]
-    Tf = [T @ inv for T in Tz]
-    q = rotation_to_quaternion_xyzw(np.stack([T[:3, :3] for T in Tz + Tf])) if grasps else np.zeros((0, 4))
+    G = len(grasps)
+    Tz = np.zeros((G, 4, 4))
+    Tz[:, 3, 3] = 1.0
+    Tz[:, :3, :3] = np.stack([np.asarray(g.rotation, np.float64) for g in grasps]) @ FLIP_Z  # (a product: no -0.0)
+    Tz[:, :3, 3] = np.stack([np.asarray(g.position, np.float64) for g in grasps])
+    Tf = Tz @ inv
+    q = rotation_to_quaternion_xyzw(np.concatenate([Tz[:, :3, :3], Tf[:, :3, :3]])).tolist()
+    tz, tf = Tz.tolist(), Tf.tolist()
     out = []
     for i, g in enumerate(grasps):
-        a, b, c = euler_zyx_deg(Tz[i][:3, :3])
-        x, y, z = (Tz[i][:3, 3] * 1e3).tolist()
+        a, b, c = euler_zyx_deg(Tz[i, :3, :3])
+        x, y, z = (Tz[i, :3, 3] * 1e3).tolist()
         d = {
-            "tcp_z_approach": _pose_dict(Tz[i], q[i]),
+            "tcp_z_approach": _pose_lists(tz[i], q[i]),
             "tcp_mm_euler_zyx_deg": {"x": x, "y": y, "z": z, "a": a, "b": b, "c": c},
-            "flange": _pose_dict(Tf[i], q[len(grasps) + i]),
+            "flange": _pose_lists(tf[i], q[G + i]),
             "active_cups_bitmask": active_cups_bitmask(g.active_cups),
         }
         if gripper.cup_channels is not None:
             d["active_channels"] = [gripper.cup_channels[k] for k in np.flatnonzero(g.active_cups)]
         out.append(d)
     return out
+
+
+def _pose_lists(T: list, q: list) -> dict:
+    """The pose object of ``plan.json`` from a (4, 4) pose and its quaternion as nested lists."""
+    return {"position": [T[0][3], T[1][3], T[2][3]], "rotation": [T[0][:3], T[1][:3], T[2][:3]], "quaternion_xyzw": q}
 
 
 def plan_document(plan: Plan, gripper: GripperSpec, extra: dict | None = None) -> dict:

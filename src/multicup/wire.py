@@ -1,13 +1,18 @@
 """The wire format of ``multicup serve`` and :mod:`multicup.client`: msgpack maps, arrays as raw bytes.
 
-One request and one reply per ZeroMQ message (REQ/REP), each a msgpack map with string keys. An array
-travels as ``{"data": bytes, "dtype": str, "shape": [int, ...]}`` (C order, the dtype a numpy name such as
-``"float32"`` or ``"<u2"``). Every reply is either a result map or ``{"error": {"type": str, "message":
-str}}``. The verbs and their fields are in ``docs/integration.md``.
+One request and one reply per ZeroMQ message (REQ/REP). The message's first frame is a msgpack map with
+string keys. An array travels either inside it, as ``{"data": bytes, "dtype": str, "shape": [int, ...]}``
+(C order, the dtype a numpy name such as ``"float32"`` or ``"<u2"``), or in a frame of its own after the
+map, as ``{"frame": k, "dtype": str, "shape": [...]}`` with ``k >= 1`` the frame's index: its raw bytes
+are never copied into or out of msgpack (:class:`Frames`; :class:`multicup.client.Client` sends arrays of
+``FRAME_MIN_BYTES`` or more that way). Every extra frame must be named by exactly one array. Every reply
+is a single frame: either a result map or ``{"error": {"type": str, "message": str}}``. The verbs and their
+fields are in ``docs/integration.md``.
 
 Decoding never trusts the sender: :func:`unpack` and :func:`decode_array` raise :class:`WireError` (one
 line, naming the field) for bytes that are not msgpack, a message that is not a map, an unknown dtype, a
-shape whose size does not match the bytes, or an array larger than ``MAX_ARRAY_ELEMENTS``.
+shape whose size does not match the bytes, an array larger than ``MAX_ARRAY_ELEMENTS``, or a frame that
+is missing, named twice or not named at all.
 """
 
 from __future__ import annotations
@@ -21,6 +26,8 @@ from multicup.errors import MulticupError
 
 #: Largest array accepted (elements): a 8192x6144 frame.
 MAX_ARRAY_ELEMENTS = 8192 * 6144
+#: Arrays of at least this many bytes travel in a frame of their own (when the sender keeps a frame list).
+FRAME_MIN_BYTES = 64 * 1024
 #: Dtypes an array may have on the wire.
 DTYPES = ("float32", "float64", "uint8", "uint16", "int16", "int32", "int64", "uint32", "bool")
 
@@ -62,24 +69,70 @@ def unpack(raw: bytes) -> dict:
     return obj
 
 
-def encode_array(a: np.ndarray) -> dict:
-    """(array) -> ``{"data", "dtype", "shape"}`` (C order)."""
+def encode_array(a: np.ndarray, frames: list | None = None) -> dict:
+    """(array) -> ``{"data", "dtype", "shape"}`` (C order); with a ``frames`` list, an array of
+    ``FRAME_MIN_BYTES`` or more is appended to it as a byte view and becomes ``{"frame", "dtype", "shape"}``
+    (``frame``: its index in the message, the map being frame 0). Either way the array's bytes are viewed,
+    not copied: it must not change before the message is sent."""
     a = np.ascontiguousarray(a)
     if a.dtype.name not in DTYPES:
         raise WireError(f"cannot send an array of dtype {a.dtype.name}: use one of {', '.join(DTYPES)}")
-    # a byte view, not a copy: msgpack packs any buffer as bin (the array must not change before pack())
+    # a byte view, not a copy: msgpack packs any buffer as bin, ZeroMQ sends it as a frame
     data = memoryview(a.reshape(-1)).cast("B") if a.size else b""
-    return {"data": data, "dtype": a.dtype.str if a.dtype.name != "bool" else "bool", "shape": list(a.shape)}
+    head = {"dtype": a.dtype.str if a.dtype.name != "bool" else "bool", "shape": list(a.shape)}
+    if frames is not None and a.nbytes >= FRAME_MIN_BYTES:
+        frames.append(data)
+        return {"frame": len(frames)} | head
+    return {"data": data} | head
 
 
-def decode_array(obj: Any, name: str, ndim: int | None = None) -> np.ndarray:
-    """``{"data", "dtype", "shape"}`` -> a read-only numpy array on those bytes; :class:`WireError` naming
-    ``name`` otherwise."""
-    if not isinstance(obj, dict) or not {"data", "dtype", "shape"} <= set(obj):
-        raise WireError(f"{name} must be a map with data (bytes), dtype and shape")
-    data, dtype, shape = obj["data"], obj["dtype"], obj["shape"]
+class Frames:
+    """The frames of one message after its map (frame 1, 2, ...), as buffers; :meth:`take` hands each out
+    once, :meth:`check_all_taken` refuses any left over (a sender's bug must not pass unnoticed)."""
+
+    def __init__(self, buffers=()) -> None:
+        self.buffers = list(buffers)
+        self._taken: set[int] = set()
+
+    def __len__(self) -> int:
+        return len(self.buffers)
+
+    def total_bytes(self) -> int:
+        """The bytes of all the frames."""
+        return sum(memoryview(b).nbytes for b in self.buffers)
+
+    def take(self, k: Any, name: str):
+        """Frame ``k`` (1-based: the map is frame 0) for the array ``name``; :class:`WireError` when there is
+        no such frame or another array took it."""
+        if isinstance(k, bool) or not isinstance(k, int):
+            raise WireError(f"{name}.frame must be an integer frame index, got {k!r}")
+        if not 1 <= k <= len(self.buffers):
+            raise WireError(f"{name}.frame is {k}, the message has {len(self.buffers)} frame(s) after its map")
+        if k in self._taken:
+            raise WireError(f"{name}.frame {k} is already another array's")
+        self._taken.add(k)
+        return self.buffers[k - 1]
+
+    def check_all_taken(self) -> None:
+        """:class:`WireError` naming the frames no array took."""
+        left = sorted(set(range(1, len(self.buffers) + 1)) - self._taken)
+        if left:
+            raise WireError(f"frame(s) {', '.join(map(str, left))} after the map belong to no array")
+
+
+def decode_array(obj: Any, name: str, ndim: int | None = None, frames: Frames | None = None) -> np.ndarray:
+    """``{"data", "dtype", "shape"}`` (or ``{"frame", "dtype", "shape"}`` with the message's ``frames``) -> a
+    read-only numpy array on those bytes; :class:`WireError` naming ``name`` otherwise."""
+    if not isinstance(obj, dict) or not {"dtype", "shape"} <= set(obj) or ("data" in obj) == ("frame" in obj):
+        raise WireError(f"{name} must be a map with data (bytes) or frame (an index), dtype and shape")
+    if "frame" in obj:
+        data = (frames if frames is not None else Frames()).take(obj["frame"], name)
+    else:
+        data = obj["data"]
+    dtype, shape = obj["dtype"], obj["shape"]
     if not isinstance(data, (bytes, bytearray, memoryview)):
         raise WireError(f"{name}.data must be bytes, got {type(data).__name__}")
+    data = memoryview(data).cast("B") if isinstance(data, memoryview) and data.format != "B" else data
     try:
         dt = np.dtype(dtype) if isinstance(dtype, str) else None
     except TypeError:

@@ -152,6 +152,14 @@ def _plan_msg(**over) -> dict:
     return msg
 
 
+_DEPTH_BYTES = np.full((8, 8), 0.6, np.float32).tobytes()
+
+
+def _framed(k) -> dict:
+    """An 8x8 float32 array sent in frame ``k``."""
+    return {"frame": k, "dtype": "<f4", "shape": [8, 8]}
+
+
 BAD = [
     ("not msgpack", [b"\xc1\xc1garbage"], "MalformedMessage"),
     ("empty", [b""], "MalformedMessage"),
@@ -190,6 +198,15 @@ BAD = [
     ("scale a bool", [pack(_plan_msg(depth=encode_array(np.full((8, 8), 0.6, np.float32)) | {"scale": True}))],
      "InputError"),
     ("frame_id a map", [pack(_plan_msg(frame_id={"a": 1}))], "InputError"),
+    # arrays in frames of their own (multicup.wire)
+    ("frame missing", [pack(_plan_msg(depth=_framed(1)))], "MalformedMessage"),
+    ("frame index 0", [pack(_plan_msg(depth=_framed(0))), _DEPTH_BYTES], "MalformedMessage"),
+    ("frame index a bool", [pack(_plan_msg(depth=_framed(True))), _DEPTH_BYTES], "MalformedMessage"),
+    ("frame short", [pack(_plan_msg(depth=_framed(1))), _DEPTH_BYTES[:100]], "MalformedMessage"),
+    ("frame named twice", [pack(_plan_msg(depth=_framed(1), affordance=_framed(1))), _DEPTH_BYTES], "MalformedMessage"),
+    ("frame left over", [pack(_plan_msg(depth=_framed(1))), _DEPTH_BYTES, _DEPTH_BYTES], "MalformedMessage"),
+    ("data and frame", [pack(_plan_msg(depth=_framed(1) | {"data": _DEPTH_BYTES})), _DEPTH_BYTES], "MalformedMessage"),
+    ("frames over the limit", [pack(_plan_msg())] + [b"\0" * (3 * 1024 * 1024)] * 3, "MalformedMessage"),
 ]
 
 
@@ -204,6 +221,28 @@ def test_malformed_messages_get_structured_errors_and_the_server_stays_healthy(s
         with pytest.raises(ServiceError, match="InputError") as e:
             c.request({"verb": "plan", "intrinsics": {}})
         assert e.value.kind == "InputError"
+
+
+def test_arrays_in_frames_of_their_own_plan_as_arrays_inside_the_map(server):
+    inline = _raw(server.address, [pack(_plan_msg(config={"single_cup_only": True}))])
+    d, a = np.full((8, 8), 0.6, np.float32), np.ones((8, 8), np.float32)
+    framed = _raw(server.address, [pack(_plan_msg(depth=_framed(2), affordance=_framed(1), config={"single_cup_only": True})),
+                                   a.tobytes(), d.tobytes()])
+    assert "error" not in inline and "error" not in framed, (inline, framed)
+    assert _strip(inline) == _strip(framed)
+
+
+def test_the_client_sends_large_arrays_in_frames_and_small_ones_inline():
+    from multicup.wire import FRAME_MIN_BYTES, Frames, decode_array
+
+    frames: list = []
+    big = np.arange(FRAME_MIN_BYTES // 4, dtype=np.float32)
+    small = np.arange(10, dtype=np.int32)
+    eb, es = encode_array(big, frames), encode_array(small, frames)
+    assert eb["frame"] == 1 and "data" not in eb and len(frames) == 1 and "data" in es
+    f = Frames(frames)
+    assert np.array_equal(decode_array(eb, "big", 1, f), big) and np.array_equal(decode_array(es, "small", 1, f), small)
+    f.check_all_taken()
 
 
 def test_a_message_over_the_limit_is_dropped_not_fatal(server):

@@ -31,7 +31,7 @@ from multicup.geometry.camera import Intrinsics
 from multicup.gripper import GripperSpec, bundled_grippers, gripper_from_dict, load_gripper
 from multicup.robot import plan_document
 from multicup.types import Observation
-from multicup.wire import WireError, decode_array, error_reply, pack, unpack
+from multicup.wire import Frames, WireError, decode_array, error_reply, pack, unpack
 
 VERBS = ("health", "metadata", "plan")
 #: Fields a plan request may carry (anything else is an error: a misspelt field must not be ignored).
@@ -70,19 +70,24 @@ class PlanService:
             self._model_fn()
 
     # -- the verbs ---------------------------------------------------------------------------------
-    def handle(self, raw: bytes | memoryview) -> bytes:
-        """One request's bytes (or a buffer of them) -> the reply's bytes (an error reply for anything
-        that fails)."""
+    def handle(self, raw: bytes | memoryview, frames=()) -> bytes:
+        """One request's map (bytes, or a buffer of them) and the buffers of the message's later frames (the
+        arrays sent in frames of their own, :mod:`multicup.wire`) -> the reply's bytes (an error reply for
+        anything that fails)."""
         self.requests += 1
         t0 = time.perf_counter()
+        req: dict = {}
         try:
+            extra = Frames(frames)
             req = unpack(raw)
             verb = req.get("verb")
             if verb not in VERBS:
                 raise WireError(f"verb must be one of {', '.join(VERBS)}, got {verb!r}")
             if verb != "plan" and set(req) - {"verb"}:  # a misspelt field must not be ignored
                 raise WireError(f"{verb} takes no fields, got {', '.join(sorted(map(str, set(req) - {'verb'})))}")
-            reply = getattr(self, f"_{verb}")(req)
+            if verb != "plan" and len(extra):
+                raise WireError(f"{verb} takes no frames after its map, got {len(extra)}")
+            reply = self._plan(req, extra) if verb == "plan" else getattr(self, f"_{verb}")(req)
         except WireError as exc:
             reply = error_reply("MalformedMessage", exc)
         except MulticupError as exc:
@@ -113,7 +118,7 @@ class PlanService:
                 "config": self.config.model_dump(mode="json"), "model": describe("model", self.weights),
                 "working_pixel_m": {"planner": self.config.working_pixel_m, "network": NETWORK_PIXEL_M}}
 
-    def _plan(self, req: dict) -> dict:
+    def _plan(self, req: dict, frames: Frames) -> dict:
         from multicup.planner.pipeline import plan
 
         unknown = set(req) - PLAN_FIELDS
@@ -122,13 +127,14 @@ class PlanService:
         frame_id = req.get("frame_id", "")
         if isinstance(frame_id, bool) or not isinstance(frame_id, (str, int)):
             raise InputError(f"frame_id must be a string or an integer, got {type(frame_id).__name__}")
-        obs = self._observation(req)
+        obs = self._observation(req, frames)
         gripper = self._gripper(req.get("gripper"))
-        cfg = self._config(req)
-        aff, boundary, desc = self._affordance(req, obs)
+        cfg = self._config(req, frames)
+        aff, boundary, desc = self._affordance(req, obs, frames)
         instances = None
         if req.get("instances") is not None:
-            instances = decode_array(req["instances"], "instances", 2)
+            instances = decode_array(req["instances"], "instances", 2, frames)
+        frames.check_all_taken()  # before planning: a frame no field names is the sender's bug
         result = plan(obs, aff, gripper, cfg, boundary=boundary, instances=instances)
         doc = plan_document(result, gripper, {"affordance_source": desc})
         doc["frame_id"] = frame_id
@@ -136,11 +142,11 @@ class PlanService:
         return doc
 
     # -- the fields of a plan request --------------------------------------------------------------
-    def _observation(self, req: dict) -> Observation:
+    def _observation(self, req: dict, frames: Frames) -> Observation:
         if "depth" not in req:
             raise InputError("plan request has no depth")
         d = req["depth"]
-        depth = decode_array(d, "depth", 2)
+        depth = decode_array(d, "depth", 2, frames)
         scale = d.get("scale", 1.0) if isinstance(d, dict) else 1.0
         if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not (np.isfinite(scale) and scale > 0):
             raise InputError(f"depth.scale must be a positive number of metres per unit, got {scale!r}")
@@ -163,7 +169,7 @@ class PlanService:
         T = req.get("T_world_camera")
         if T is None:
             return Observation(depth, K)
-        T = _matrix(T, "T_world_camera", (4, 4))
+        T = _matrix(T, "T_world_camera", (4, 4), frames)
         return Observation(depth, K, T)
 
     def _gripper(self, g: Any) -> GripperSpec:
@@ -179,7 +185,7 @@ class PlanService:
             return gripper_from_dict(g, source="request")
         raise InputError(f"gripper must be a preset name or a spec map, got {type(g).__name__}")
 
-    def _config(self, req: dict) -> PlannerConfig:
+    def _config(self, req: dict, frames: Frames) -> PlannerConfig:
         over = req.get("config") or {}
         if not isinstance(over, dict):
             raise InputError(f"config must be a map of PlannerConfig fields, got {type(over).__name__}")
@@ -193,7 +199,7 @@ class PlanService:
                 raise ConfigError(f"invalid planner setting {k}: a number is expected, got {v!r}")
         kw = self.config.model_dump() | over
         if req.get("workspace") is not None:
-            kw["workspace_m"] = tuple(_matrix(req["workspace"], "workspace", (6,)).tolist())
+            kw["workspace_m"] = tuple(_matrix(req["workspace"], "workspace", (6,), frames).tolist())
         if req.get("roi") is not None:
             roi = req["roi"]
             if not (isinstance(roi, (list, tuple)) and len(roi) == 4
@@ -209,12 +215,12 @@ class PlanService:
             self._network = maps_fn("model", weights=self.weights)
         return self._network
 
-    def _affordance(self, req: dict, obs: Observation):
+    def _affordance(self, req: dict, obs: Observation, frames: Frames):
         from multicup.affordance.source import describe, maps_fn
         from multicup.affordance.workspace import workspace_keep
 
         src = req.get("affordance", "model")
-        mask = decode_array(req["mask"], "mask", 2) if req.get("mask") is not None else None
+        mask = decode_array(req["mask"], "mask", 2, frames) if req.get("mask") is not None else None
         if mask is not None and mask.shape != obs.shape:
             raise InputError(f"mask is {mask.shape}, the depth is {obs.shape}")
         boundary = None
@@ -224,7 +230,7 @@ class PlanService:
         elif src == "analytic":
             aff, desc = maps_fn("analytic")(obs.depth, obs.intrinsics, obs.T_world_camera).affordance, describe("analytic")
         elif isinstance(src, dict):
-            aff = decode_array(src, "affordance", 2).astype(np.float32)
+            aff = decode_array(src, "affordance", 2, frames).astype(np.float32, copy=False)  # (plan() copies it)
             if aff.shape != obs.shape:
                 raise InputError(f"affordance is {aff.shape}, the depth is {obs.shape}")
             desc = "affordance map sent with the request"
@@ -235,10 +241,10 @@ class PlanService:
         return aff, boundary, desc
 
 
-def _matrix(v: Any, name: str, shape: tuple[int, ...]) -> np.ndarray:
+def _matrix(v: Any, name: str, shape: tuple[int, ...], frames: Frames | None = None) -> np.ndarray:
     """A nested list (or a wire array) of numbers -> float64 array of ``shape``; InputError otherwise."""
     if isinstance(v, dict):
-        a = decode_array(v, name).astype(np.float64)
+        a = decode_array(v, name, None, frames).astype(np.float64)
     else:
         def numbers(x):
             if isinstance(x, (list, tuple)):

@@ -2,8 +2,10 @@
 :meth:`multicup.service.handler.PlanService.handle` and sends its reply.
 
 * One request is served at a time (the planner uses both cores); concurrent clients queue fairly.
-* A message of more than one frame gets an error reply. A message larger than ``max_message_bytes``
-  never reaches the service: ZeroMQ drops the connection that sent it, and the sender's request times out.
+* A message is a map and, optionally, arrays in frames of their own after it (:mod:`multicup.wire`).
+  A frame larger than ``max_message_bytes`` never reaches the service: ZeroMQ drops the connection that
+  sent it, and the sender's request times out. A message whose frames together exceed it gets an error
+  reply.
 * :func:`serve` returns when ``stop`` is set. The CLI sets it on SIGINT and SIGTERM. The socket is
   polled every ``poll_ms``, so the service stops within that time of the signal, or after the request in
   progress.
@@ -61,10 +63,12 @@ def serve(bind: str, service: PlanService, stop: threading.Event, *, log: Callab
             if not dict(poller.poll(poll_ms)):
                 continue
             frames = sock.recv_multipart(copy=False)  # zmq frames: their buffers are read without a copy
-            if len(frames) != 1:
-                reply = pack(error_reply("MalformedMessage", f"a request is one message frame, got {len(frames)}"))
+            size = sum(len(f.buffer) for f in frames)  # (ZeroMQ's own limit applies to each frame)
+            if size > max_message_bytes:
+                reply = pack(error_reply("MalformedMessage", f"the message holds {size} bytes, more than the "
+                                                             f"limit of {int(max_message_bytes)}"))
             else:
-                reply = service.handle(frames[0].buffer)
+                reply = service.handle(frames[0].buffer, [f.buffer for f in frames[1:]])
             sock.send(reply)
             answered += 1
     finally:
