@@ -21,7 +21,6 @@ from concurrent.futures import ThreadPoolExecutor
 from contextlib import ExitStack
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from multicup.config import PlannerConfig
 from multicup.errors import ConfigError, InputError
@@ -34,7 +33,7 @@ from multicup.planner.finish import final_grasps
 from multicup.planner.limits import grasp_within_limits, inside_limits, roi_mask
 from multicup.planner.multi_cup import plan_multi
 from multicup.planner.objects import object_map, validate_boundary, validate_instances
-from multicup.planner.scene import PlanScene, affordable_cloud, check_extent, scene_surface
+from multicup.planner.scene import PlanScene, affordable_cloud, check_extent, point_tree, scene_surface
 from multicup.planner.single_cup import SingleCupSettings, default_current_pose, plan_single_cup
 from multicup.planner.stages import Job, Lazy, PlanLog
 from multicup.types import Grasp, ObjectMap, Observation, Plan
@@ -159,7 +158,7 @@ def plan(
         pool = stack.enter_context(ThreadPoolExecutor(1)) if cfg.workers > 1 else None
         objects = Job(pool, plog, "clustering", object_map, cloud, cfg, bnd, inst,
                                 gripper.cup_radius_m) if multi else None
-        tree = Job(pool, plog, "kd_tree", cKDTree, cloud.points)
+        tree = Job(pool, plog, "kd_tree", point_tree, cloud.points)
         with plog.stage("voxel_grid"):
             grid = voxelize(cloud.points, cfg.voxel_size_m, cfg.voxel_point_threshold)
         counts["occupied_voxels"] = int(grid.occupancy.sum())

@@ -134,10 +134,17 @@ def check_extent(cloud: AffordableCloud, cfg: PlannerConfig, max_cells: int = MA
     raise InputError(f"{what}: {hint}")
 
 
+def point_tree(points: np.ndarray) -> cKDTree:
+    """The k-d tree of the exact checks' nearest-point queries, over ``points`` (P, 3). Built unbalanced
+    and without shrunk node boxes: half the build time of scipy's defaults on a 640x480 frame's
+    affordable points, and a nearest-point query's answer does not depend on the tree's shape."""
+    return cKDTree(points, balanced_tree=False, compact_nodes=False)
+
+
 def scene_surface(cloud: AffordableCloud, tree: cKDTree | None = None) -> SceneSurface:
     """The exact checks' view of the scene: the affordable points and their normals (world frame), a
     k-d tree over the points (built when not given) and the whole depth image with its camera."""
-    return SceneSurface(cloud.points, cloud.normals, cKDTree(cloud.points) if tree is None else tree, cloud.depth,
+    return SceneSurface(cloud.points, cloud.normals, point_tree(cloud.points) if tree is None else tree, cloud.depth,
                         cloud.intrinsics, cloud.T_world_camera)
 
 
