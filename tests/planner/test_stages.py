@@ -1,5 +1,6 @@
 """The planner's bookkeeping (stage log, jobs) and its parameter objects."""
 
+import threading
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -10,7 +11,7 @@ from multicup.planner.checks import CheckSettings
 from multicup.planner.refine import RefineSettings
 from multicup.planner.selection import POOL, pool_size
 from multicup.planner.single_cup import SingleCupSettings
-from multicup.planner.stages import Job, Lazy, PlanLog
+from multicup.planner.stages import Job, Lazy, Once, PlanLog
 
 
 def test_plan_log_accumulates_stages_and_adds_the_total():
@@ -30,6 +31,30 @@ def test_job_gives_the_same_value_with_or_without_a_pool_and_logs_its_time():
         assert job.result() == 5 and "sum" in log.ms
         if pool is not None:
             pool.shutdown()
+
+
+def test_once_runs_once_on_whichever_thread_asks_first():
+    # the caller first: the pool is busy, so the caller computes it and the queued call finds it done
+    pool = ThreadPoolExecutor(1)
+    gate = threading.Event()
+    pool.submit(gate.wait)
+    calls, log = [], PlanLog()
+    once = Once(pool, log, "tree", lambda x: calls.append(threading.get_ident()) or x * 2, 21)
+    assert not once.ready()
+    assert once.result() == 42 and once.ready() and calls == [threading.get_ident()]
+    gate.set()
+    pool.shutdown()
+    assert calls == [threading.get_ident()] and list(log.ms) == ["tree"]
+    # the pool first: the caller waits for its value
+    pool = ThreadPoolExecutor(1)
+    calls, log = [], PlanLog()
+    once = Once(pool, log, "tree", lambda: calls.append(threading.get_ident()) or 7)
+    pool.shutdown()  # (waits for the queued call)
+    assert once.ready() and once.result() == 7 and len(calls) == 1 and calls[0] != threading.get_ident()
+    # without a pool: on first use
+    calls = []
+    once = Once(None, PlanLog(), "tree", lambda: calls.append(1) or 3)
+    assert calls == [] and once.result() == 3 and once.result() == 3 and calls == [1]
 
 
 def test_lazy_builds_once():

@@ -126,6 +126,8 @@ def plan_multi(scene: PlanScene, config: PlannerConfig, gripper: GripperSpec, lo
     if len(hits) == 0:
         counts["normal_check"] = 0
         return []
+    if not scene.objects.ready():  # rather than wait idle: the exact checks' surface (its k-d tree) now
+        scene.surface.result()
     with log.stage("clustering_wait"):
         objects = scene.objects.result()
     with log.stage("ranking"):

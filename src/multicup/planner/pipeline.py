@@ -35,7 +35,7 @@ from multicup.planner.multi_cup import plan_multi
 from multicup.planner.objects import object_map, validate_boundary, validate_instances
 from multicup.planner.scene import PlanScene, affordable_cloud, check_extent, point_tree, scene_surface
 from multicup.planner.single_cup import SingleCupSettings, default_current_pose, plan_single_cup
-from multicup.planner.stages import Job, Lazy, PlanLog
+from multicup.planner.stages import Job, Lazy, Once, PlanLog
 from multicup.types import Grasp, ObjectMap, Observation, Plan
 
 
@@ -158,7 +158,8 @@ def plan(
         pool = stack.enter_context(ThreadPoolExecutor(1)) if cfg.workers > 1 else None
         objects = Job(pool, plog, "clustering", object_map, cloud, cfg, bnd, inst,
                                 gripper.cup_radius_m) if multi else None
-        tree = Job(pool, plog, "kd_tree", point_tree, cloud.points)
+        # (queued after the clustering; the main thread builds it itself if it would otherwise wait)
+        tree = Once(pool, plog, "kd_tree", point_tree, cloud.points)
         with plog.stage("voxel_grid"):
             grid = voxelize(cloud.points, cfg.voxel_size_m, cfg.voxel_point_threshold)
         counts["occupied_voxels"] = int(grid.occupancy.sum())

@@ -7,6 +7,7 @@ Nothing here changes a result: :class:`PlanLog` fills ``Plan.timing_ms`` and ``P
 
 from __future__ import annotations
 
+import threading
 import time
 from concurrent.futures import Executor
 from contextlib import contextmanager
@@ -51,9 +52,12 @@ class PlanLog:
 
 
 class Deferred(Protocol[T_co]):
-    """A value that may still be computing; :meth:`result` waits for it."""
+    """A value that may still be computing; :meth:`result` waits for it, :meth:`ready` says whether it
+    would."""
 
     def result(self) -> T_co: ...
+
+    def ready(self) -> bool: ...
 
 
 class Job(Generic[T]):
@@ -75,6 +79,41 @@ class Job(Generic[T]):
         """The value (waits for the pool thread)."""
         return self._future.result() if self._future is not None else self._value
 
+    def ready(self) -> bool:
+        """The value is there (:meth:`result` would not wait)."""
+        return self._future is None or self._future.done()
+
+
+class Once(Generic[T]):
+    """``fn(*args)`` computed once, by whichever thread asks first: queued on ``pool`` (when given) and
+    computed by the caller of :meth:`result` if the pool has not started it by then, so that a thread with
+    nothing else to do takes it over. Its run time is logged under ``stage`` once."""
+
+    def __init__(self, pool: Executor | None, log: PlanLog, stage: str, fn: Callable[..., T], *args) -> None:
+        self._lock = threading.Lock()
+        self._done = False
+        self._value: T | None = None
+        self._call = (log, stage, fn, args)
+        if pool is not None:
+            pool.submit(self.result)
+
+    def result(self) -> T:
+        """The value: computed now if no thread has started it, else waited for."""
+        with self._lock:
+            if not self._done:
+                log, stage, fn, args = self._call
+                t = time.perf_counter()
+                try:
+                    self._value = fn(*args)
+                    self._done = True
+                finally:
+                    log.add(stage, time.perf_counter() - t)
+        return self._value  # type: ignore[return-value]
+
+    def ready(self) -> bool:
+        """The value is there."""
+        return self._done
+
 
 class Lazy(Generic[T]):
     """A value built by ``fn()`` on first use."""
@@ -87,3 +126,7 @@ class Lazy(Generic[T]):
         if not self._done:
             self._value, self._done = self._fn(), True
         return self._value
+
+    def ready(self) -> bool:
+        """The value was built."""
+        return self._done
