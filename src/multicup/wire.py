@@ -26,6 +26,8 @@ from multicup.errors import MulticupError
 
 #: Largest array accepted (elements): a 8192x6144 frame.
 MAX_ARRAY_ELEMENTS = 8192 * 6144
+#: Most frames a message may have after its map (a plan request has at most five array fields).
+MAX_FRAMES = 8
 #: Arrays of at least this many bytes travel in a frame of their own (when the sender keeps a frame list).
 FRAME_MIN_BYTES = 64 * 1024
 #: Dtypes an array may have on the wire.
@@ -117,7 +119,8 @@ class Frames:
         """:class:`WireError` naming the frames no array took."""
         left = sorted(set(range(1, len(self.buffers) + 1)) - self._taken)
         if left:
-            raise WireError(f"frame(s) {', '.join(map(str, left))} after the map belong to no array")
+            shown = ", ".join(map(str, left[:5])) + (f" and {len(left) - 5} more" if len(left) > 5 else "")
+            raise WireError(f"frame(s) {shown} after the map belong to no array")
 
 
 def decode_array(obj: Any, name: str, ndim: int | None = None, frames: Frames | None = None) -> np.ndarray:
@@ -149,7 +152,13 @@ def decode_array(obj: Any, name: str, ndim: int | None = None, frames: Frames | 
         raise WireError(f"{name} has {n} elements, more than {MAX_ARRAY_ELEMENTS}")
     if len(data) != n * dt.itemsize:
         raise WireError(f"{name}: shape {list(shape)} of {dt.name} needs {n * dt.itemsize} bytes, got {len(data)}")
-    return np.frombuffer(data, dtype=dt).reshape(shape)  # read-only, on the message's bytes (no copy)
+    if isinstance(data, memoryview):
+        data = data.toreadonly()  # (a ZeroMQ frame's buffer is writable)
+    a = np.frombuffer(data, dtype=dt).reshape(shape)  # read-only, on the message's bytes (no copy)
+    if not a.flags.aligned:  # (a frame may start at any address)
+        a = a.copy()
+        a.flags.writeable = False
+    return a
 
 
 def error_reply(kind: str, message: str) -> dict:

@@ -108,18 +108,20 @@ def _fake_world(seed: int, N: int, n_keys: int, pass_rate: float):
     return cands, rank, rng.permutation(N), fake_checks
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(seed=st.integers(0, 2**31 - 1), N=st.integers(1, 1500), n_keys=st.integers(1, 40),
-       pass_rate=st.sampled_from([0.02, 0.2, 0.6, 1.0]), want=st.integers(1, 80))
-def test_batched_walk_equals_the_literal_walk_for_any_keys_and_pass_rates(seed, N, n_keys, pass_rate, want):
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2**31 - 1), N=st.integers(1, 3000), n_keys=st.integers(1, 40),
+       pass_rate=st.sampled_from([0.0, 0.02, 0.2, 0.6, 1.0]), want=st.integers(0, 80),
+       sep=st.sampled_from([0.0, 0.004, 0.004 * 2**0.5, 0.0095, 0.02]), part=st.floats(0.05, 1.0))
+def test_batched_walk_equals_the_literal_walk_for_any_keys_and_pass_rates(seed, N, n_keys, pass_rate, want, sep, part):
     cands, rank, order, fake = _fake_world(seed, N, n_keys, pass_rate)
+    order = order[: max(1, int(part * N))]  # the ranking may hold a part of the candidates only
     real = selection.exact_checks
     selection.exact_checks = fake
     try:
-        fast = selection.select_grasps(cands, rank, order, None, None, want=want, min_separation_m=0.0095)
-        ref = selection.select_grasps_reference(cands, rank, order, None, None, want=want, min_separation_m=0.0095)
+        fast = selection.select_grasps(cands, rank, order, None, None, want=want, min_separation_m=sep)
+        ref = selection.select_grasps_reference(cands, rank, order, None, None, want=want, min_separation_m=sep)
     finally:
         selection.exact_checks = real
     assert _same(fast, ref)
     assert len(fast.grasps) <= want
-    assert ref.checked <= fast.checked <= N
+    assert (ref.checked <= fast.checked <= len(order)) or want == 0

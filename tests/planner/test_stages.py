@@ -57,6 +57,28 @@ def test_once_runs_once_on_whichever_thread_asks_first():
     assert calls == [] and once.result() == 3 and once.result() == 3 and calls == [1]
 
 
+def test_once_fails_once_and_every_later_call_raises_the_same_error():
+    import pytest
+
+    pool = ThreadPoolExecutor(1)
+    gate = threading.Event()
+    pool.submit(gate.wait)
+    calls, log = [], PlanLog()
+
+    def fail():
+        calls.append(1)
+        raise ValueError("no tree")
+
+    once = Once(pool, log, "tree", fail)
+    with pytest.raises(ValueError, match="no tree"):
+        once.result()
+    gate.set()
+    pool.shutdown()  # the queued call finds it done and computes nothing
+    with pytest.raises(ValueError, match="no tree"):
+        once.result()
+    assert calls == [1] and list(log.ms) == ["tree"]
+
+
 def test_lazy_builds_once():
     calls = []
     lazy = Lazy(lambda: calls.append(1) or len(calls))

@@ -207,6 +207,7 @@ BAD = [
     ("frame left over", [pack(_plan_msg(depth=_framed(1))), _DEPTH_BYTES, _DEPTH_BYTES], "MalformedMessage"),
     ("data and frame", [pack(_plan_msg(depth=_framed(1) | {"data": _DEPTH_BYTES})), _DEPTH_BYTES], "MalformedMessage"),
     ("frames over the limit", [pack(_plan_msg())] + [b"\0" * (3 * 1024 * 1024)] * 3, "MalformedMessage"),
+    ("too many frames", [pack(_plan_msg())] + [b""] * 5000, "MalformedMessage"),
 ]
 
 
@@ -233,7 +234,7 @@ def test_arrays_in_frames_of_their_own_plan_as_arrays_inside_the_map(server):
 
 
 def test_the_client_sends_large_arrays_in_frames_and_small_ones_inline():
-    from multicup.wire import FRAME_MIN_BYTES, Frames, decode_array
+    from multicup.wire import FRAME_MIN_BYTES, Frames, WireError, decode_array
 
     frames: list = []
     big = np.arange(FRAME_MIN_BYTES // 4, dtype=np.float32)
@@ -241,8 +242,16 @@ def test_the_client_sends_large_arrays_in_frames_and_small_ones_inline():
     eb, es = encode_array(big, frames), encode_array(small, frames)
     assert eb["frame"] == 1 and "data" not in eb and len(frames) == 1 and "data" in es
     f = Frames(frames)
-    assert np.array_equal(decode_array(eb, "big", 1, f), big) and np.array_equal(decode_array(es, "small", 1, f), small)
+    got = decode_array(eb, "big", 1, f)
+    assert np.array_equal(got, big) and np.array_equal(decode_array(es, "small", 1, f), small)
+    assert not got.flags.writeable  # (on the sender's own bytes here, on ZeroMQ's frame in the service)
     f.check_all_taken()
+    # a frame at an odd address comes back as an aligned copy, read-only too
+    odd = memoryview(bytearray(b"\0" + big.tobytes()))[1:]
+    a = decode_array({"frame": 1, "dtype": "<f4", "shape": [len(big)]}, "odd", 1, Frames([odd]))
+    assert a.flags.aligned and not a.flags.writeable and np.array_equal(a, big)
+    with pytest.raises(WireError, match="frame\\(s\\) 1, 2, 3, 4, 5 and 2 more"):
+        Frames([b""] * 7).check_all_taken()
 
 
 def test_a_message_over_the_limit_is_dropped_not_fatal(server):

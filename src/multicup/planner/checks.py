@@ -180,8 +180,9 @@ class CheckResult:
     distance_error: np.ndarray
 
 
-#: Samples across a cup footprint's pixel window, per side (at most; the refinement's plane fits).
-FOOTPRINT_SAMPLES = 16
+#: Samples across a cup footprint's pixel window, per side (at most, odd: the centre is one; the
+#: refinement's plane fits).
+FOOTPRINT_SAMPLES = 17
 #: Samples across a disabled cup's pixel window, per side (the collision check), and the coarse pass's.
 CUP_SAMPLES = 11
 CUP_COARSE = (2, 5, 8)
@@ -307,9 +308,12 @@ def image_footprints(surface: SceneSurface, centres: np.ndarray, radius: float, 
     z = np.maximum(np.nan_to_num(C_cam[:, 2], nan=1.0), 1e-3)
     f = max(surface.intrinsics.fx, surface.intrinsics.fy)
     r_px = window_px or min(64, int(np.ceil(1.3 * radius * f / z.min())) + 1)
-    step = stride or max(1, int(round(2 * r_px / (FOOTPRINT_SAMPLES - 1))))  # about 16 x 16 samples over the window
     H, W = surface.image_shape
-    dv, du = np.mgrid[-r_px : r_px + 1 : step, -r_px : r_px + 1 : step]
+    if stride:
+        off = np.arange(-r_px, r_px + 1, stride)
+    else:  # at most FOOTPRINT_SAMPLES a side, evenly and symmetrically over the window, the centre included
+        off = np.unique(np.rint(np.linspace(-r_px, r_px, min(2 * r_px + 1, FOOTPRINT_SAMPLES))).astype(np.int64))
+    dv, du = np.meshgrid(off, off, indexing="ij")
     vv = np.rint(np.nan_to_num(vu[:, 0], nan=-1e6))[:, None] + dv.ravel()[None]
     uu = np.rint(np.nan_to_num(vu[:, 1], nan=-1e6))[:, None] + du.ravel()[None]
     inside = (vv >= 0) & (vv < H) & (uu >= 0) & (uu < W)

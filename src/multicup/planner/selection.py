@@ -27,6 +27,8 @@ WALK_CHUNK = 1024
 SPECULATE_MAX = 8
 #: A batch holds at least this many candidates where the walk has them.
 MIN_BATCH = 32
+#: How far down the ranking a batch looks for its candidates.
+LOOKAHEAD = 4096
 #: Alternatives kept per set of contact labels, and their minimum TCP separation (in voxels).
 PER_KEY = 3
 MIN_SEP_VOXELS = 2.0
@@ -201,9 +203,10 @@ def _batch(rule: _Diversity, order: np.ndarray, start: int, done: np.ndarray, si
     reach, at most ``size`` in all. They are guessed from the pass rate seen so far: each key takes as
     many as it still needs (``PER_KEY`` less those kept) over that rate (at most ``SPECULATE_MAX`` times
     as many); a batch short of ``MIN_BATCH`` is topped up with the next candidates in order (a check has
-    a fixed cost). The guess decides what is checked, never what is kept."""
+    a fixed cost). It looks at most ``LOOKAHEAD`` candidates down the ranking. The guess decides what is
+    checked, never what is kept."""
     mult = 2 if pass_rate is None else int(min(SPECULATE_MAX, np.ceil(1.0 / max(float(pass_rate), 1e-9))))
-    rest = order[start + 1:]
+    rest = order[start + 1:start + 1 + LOOKAHEAD]  # (bounded: a long walk of failing candidates stays linear)
     cand = rest[rule.open(rest) & ~done[rest]]
     k = rule.kid[cand]
     # each candidate's rank among the candidates of its key, in walk order (the first counts for its key)

@@ -93,21 +93,28 @@ class Once(Generic[T]):
         self._lock = threading.Lock()
         self._done = False
         self._value: T | None = None
+        self._error: BaseException | None = None
         self._call = (log, stage, fn, args)
         if pool is not None:
             pool.submit(self.result)
 
     def result(self) -> T:
-        """The value: computed now if no thread has started it, else waited for."""
+        """The value: computed now if no thread has started it, else waited for. A failure is computed once
+        too: every later call raises the same exception."""
         with self._lock:
             if not self._done:
                 log, stage, fn, args = self._call
                 t = time.perf_counter()
                 try:
                     self._value = fn(*args)
-                    self._done = True
+                except BaseException as exc:
+                    self._error = exc
+                    raise
                 finally:
+                    self._done = True
                     log.add(stage, time.perf_counter() - t)
+            if self._error is not None:
+                raise self._error
         return self._value  # type: ignore[return-value]
 
     def ready(self) -> bool:

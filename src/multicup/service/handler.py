@@ -130,11 +130,10 @@ class PlanService:
         obs = self._observation(req, frames)
         gripper = self._gripper(req.get("gripper"))
         cfg = self._config(req, frames)
-        aff, boundary, desc = self._affordance(req, obs, frames)
         instances = None
         if req.get("instances") is not None:
             instances = decode_array(req["instances"], "instances", 2, frames)
-        frames.check_all_taken()  # before planning: a frame no field names is the sender's bug
+        aff, boundary, desc = self._affordance(req, obs, frames, check_frames=True)
         result = plan(obs, aff, gripper, cfg, boundary=boundary, instances=instances)
         doc = plan_document(result, gripper, {"affordance_source": desc})
         doc["frame_id"] = frame_id
@@ -215,7 +214,7 @@ class PlanService:
             self._network = maps_fn("model", weights=self.weights)
         return self._network
 
-    def _affordance(self, req: dict, obs: Observation, frames: Frames):
+    def _affordance(self, req: dict, obs: Observation, frames: Frames, *, check_frames: bool = False):
         from multicup.affordance.source import describe, maps_fn
         from multicup.affordance.workspace import workspace_keep
 
@@ -223,14 +222,17 @@ class PlanService:
         mask = decode_array(req["mask"], "mask", 2, frames) if req.get("mask") is not None else None
         if mask is not None and mask.shape != obs.shape:
             raise InputError(f"mask is {mask.shape}, the depth is {obs.shape}")
+        sent = decode_array(src, "affordance", 2, frames) if isinstance(src, dict) else None
+        if check_frames:  # every array is decoded: a frame no field names is the sender's bug (before any work)
+            frames.check_all_taken()
         boundary = None
         if src == "model":
             maps = self._model_fn()(obs.depth, obs.intrinsics, obs.T_world_camera)
             aff, boundary, desc = maps.affordance, maps.boundary, describe("model", self.weights)
         elif src == "analytic":
             aff, desc = maps_fn("analytic")(obs.depth, obs.intrinsics, obs.T_world_camera).affordance, describe("analytic")
-        elif isinstance(src, dict):
-            aff = decode_array(src, "affordance", 2, frames).astype(np.float32, copy=False)  # (plan() copies it)
+        elif sent is not None:
+            aff = sent.astype(np.float32, copy=False)  # (plan() copies it)
             if aff.shape != obs.shape:
                 raise InputError(f"affordance is {aff.shape}, the depth is {obs.shape}")
             desc = "affordance map sent with the request"

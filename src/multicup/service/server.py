@@ -4,8 +4,9 @@
 * One request is served at a time (the planner uses both cores); concurrent clients queue fairly.
 * A message is a map and, optionally, arrays in frames of their own after it (:mod:`multicup.wire`).
   A frame larger than ``max_message_bytes`` never reaches the service: ZeroMQ drops the connection that
-  sent it, and the sender's request times out. A message whose frames together exceed it gets an error
-  reply.
+  sent it, and the sender's request times out. A message whose frames together exceed it, or with more
+  than ``multicup.wire.MAX_FRAMES`` frames after its map, gets an error reply; its frames are read one at
+  a time and, past the limit, dropped.
 * :func:`serve` returns when ``stop`` is set. The CLI sets it on SIGINT and SIGTERM. The socket is
   polled every ``poll_ms``, so the service stops within that time of the signal, or after the request in
   progress.
@@ -19,7 +20,7 @@ from typing import Callable
 
 from multicup.errors import MulticupError
 from multicup.service.handler import PlanService
-from multicup.wire import error_reply, pack
+from multicup.wire import MAX_FRAMES, error_reply, pack
 
 #: Largest request accepted by default (bytes): a 4000x3000 float32 depth with an affordance map.
 MAX_MESSAGE_BYTES = 256 * 1024 * 1024
@@ -62,13 +63,12 @@ def serve(bind: str, service: PlanService, stop: threading.Event, *, log: Callab
         while not stop.is_set():
             if not dict(poller.poll(poll_ms)):
                 continue
-            frames = sock.recv_multipart(copy=False)  # zmq frames: their buffers are read without a copy
-            size = sum(len(f.buffer) for f in frames)  # (ZeroMQ's own limit applies to each frame)
-            if size > max_message_bytes:
-                reply = pack(error_reply("MalformedMessage", f"the message holds {size} bytes, more than the "
-                                                             f"limit of {int(max_message_bytes)}"))
+            frames, problem = _receive(sock, zmq, max_message_bytes)
+            if problem is not None:
+                reply = pack(error_reply("MalformedMessage", problem))
             else:
                 reply = service.handle(frames[0].buffer, [f.buffer for f in frames[1:]])
+            del frames
             sock.send(reply)
             answered += 1
     finally:
@@ -76,3 +76,26 @@ def serve(bind: str, service: PlanService, stop: threading.Event, *, log: Callab
         ctx.term()
     log(f"stopped after {answered} requests")
     return answered
+
+
+def _receive(sock, zmq, max_bytes: int) -> tuple[list, str | None]:
+    """The frames of one message (ZeroMQ frames, their buffers not copied), or ``([], problem)`` for a
+    message of more than ``MAX_FRAMES`` frames after its map or of more than ``max_bytes`` in all. The
+    frames are read one at a time, and past a limit the rest are read and dropped, not kept (ZeroMQ's own
+    size limit applies to each frame alone)."""
+    frames: list = []
+    size, n, problem = 0, 0, None
+    while True:
+        f = sock.recv(copy=False)
+        n += 1
+        size += len(f.buffer)
+        if problem is None:
+            if n > MAX_FRAMES + 1:
+                problem = f"a message holds its map and at most {MAX_FRAMES} frames of arrays"
+            elif size > max_bytes:
+                problem = f"the message holds more than the limit of {int(max_bytes)} bytes"
+            else:
+                frames.append(f)
+        if not sock.getsockopt(zmq.RCVMORE):
+            break
+    return ([], problem) if problem is not None else (frames, None)
