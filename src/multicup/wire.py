@@ -26,7 +26,7 @@ from multicup.errors import MulticupError
 
 #: Largest array accepted (elements): a 8192x6144 frame.
 MAX_ARRAY_ELEMENTS = 8192 * 6144
-#: Most frames a message may have after its map (a plan request has at most five array fields).
+#: Most frames a message may have after its map (a plan request has at most six array fields).
 MAX_FRAMES = 8
 #: Arrays of at least this many bytes travel in a frame of their own (when the sender keeps a frame list).
 FRAME_MIN_BYTES = 64 * 1024
@@ -98,10 +98,6 @@ class Frames:
 
     def __len__(self) -> int:
         return len(self.buffers)
-
-    def total_bytes(self) -> int:
-        """The bytes of all the frames."""
-        return sum(memoryview(b).nbytes for b in self.buffers)
 
     def take(self, k: Any, name: str):
         """Frame ``k`` (1-based: the map is frame 0) for the array ``name``; :class:`WireError` when there is

@@ -201,6 +201,9 @@ def test_grouped_spread_equals_the_spread_of_each_grasp(groups):
     s = np.array([np.nan if x is None else x for g in groups for x in g], np.float64)
     ends = np.cumsum([len(g) for g in groups])
     z = np.zeros(len(s))
-    m = CupMeasures(z, z.astype(bool), z.astype(bool), z, z, s)
-    each = np.concatenate([m.part(int(e) - len(g), int(e)).spread_m() for g, e in zip(groups, ends, strict=True)])
+
+    def grasp(a: int, b: int) -> CupMeasures:  # one grasp's cups out of the batch
+        return CupMeasures(z[a:b], z[a:b].astype(bool), z[a:b].astype(bool), z[a:b], z[a:b], s[a:b])
+
+    each = np.concatenate([grasp(int(e) - len(g), int(e)).spread_m() for g, e in zip(groups, ends, strict=True)])
     assert np.array_equal(grouped_spread_m(s, ends), each)

@@ -183,9 +183,20 @@ class CheckResult:
 #: Samples across a cup footprint's pixel window, per side (at most, odd: the centre is one; the
 #: refinement's plane fits).
 FOOTPRINT_SAMPLES = 17
+#: Largest half-side of a cup's pixel window (the checks and the footprints).
+MAX_WINDOW_PX = 64
 #: Samples across a disabled cup's pixel window, per side (the collision check), and the coarse pass's.
 CUP_SAMPLES = 11
 CUP_COARSE = (2, 5, 8)
+
+
+def cup_window_px(intrinsics: Intrinsics, centres_cam: np.ndarray, reach_m: float) -> np.ndarray:
+    """(M,) int64: the half-side ``ceil(reach_m f / z) + 1`` pixels (at most ``MAX_WINDOW_PX``) of the
+    window that covers ``reach_m`` around each camera-frame point (``f = max(fx, fy)``, ``z`` its depth,
+    at least 1 mm; 1 m where it is NaN)."""
+    z = np.maximum(np.nan_to_num(np.asarray(centres_cam, np.float64)[:, 2], nan=1.0), 1e-3)
+    f = max(intrinsics.fx, intrinsics.fy)
+    return np.minimum(np.ceil(reach_m * f / z).astype(np.int64) + 1, MAX_WINDOW_PX)
 
 
 def disabled_cup_collisions(
@@ -213,9 +224,7 @@ def disabled_cup_collisions(
     T = surface.T_camera_world
     C_cam = C @ T[:3, :3].T + T[:3, 3]
     vu = surface.intrinsics.project(C_cam)
-    z = np.maximum(np.nan_to_num(C_cam[:, 2], nan=1.0), 1e-3)
-    f = max(surface.intrinsics.fx, surface.intrinsics.fy)
-    r_px = np.minimum(np.ceil(cup_radius * f / z) + 1, 64.0)
+    r_px = cup_window_px(surface.intrinsics, C_cam, cup_radius).astype(np.float64)
     base = contact_heights[n_idx]
     # (the test runs in the camera frame: heights and distances do not depend on the frame)
     axis_cam = axis @ T[:3, :3].T
@@ -305,9 +314,8 @@ def image_footprints(surface: SceneSurface, centres: np.ndarray, radius: float, 
     C_cam = centres @ T[:3, :3].T + T[:3, 3]
     up_cam = np.asarray(up, np.float64) @ T[:3, :3].T
     vu = surface.intrinsics.project(C_cam)
-    z = np.maximum(np.nan_to_num(C_cam[:, 2], nan=1.0), 1e-3)
-    f = max(surface.intrinsics.fx, surface.intrinsics.fy)
-    r_px = window_px or min(64, int(np.ceil(1.3 * radius * f / z.min())) + 1)
+    # one window for all (the nearest cup's, the largest)
+    r_px = window_px or int(cup_window_px(surface.intrinsics, C_cam, 1.3 * radius).max(initial=1))
     H, W = surface.image_shape
     if stride:
         off = np.arange(-r_px, r_px + 1, stride)

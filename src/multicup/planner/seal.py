@@ -151,12 +151,6 @@ class CupMeasures:
     tilt_deg: np.ndarray
     standoff_m: np.ndarray
 
-    def part(self, start: int, stop: int) -> "CupMeasures":
-        """The measures of cups ``start:stop`` (one grasp's cups out of a batch)."""
-        sl = slice(start, stop)
-        return CupMeasures(self.scores[sl], self.complete[sl], self.other_object[sl], self.max_offset_m[sl],
-                           self.tilt_deg[sl], self.standoff_m[sl])
-
     def spread_m(self) -> np.ndarray:
         """(M,) float64, metres: each cup's standoff less the smallest of the M cups' (one grasp's cups;
         0 where the standoff is unknown)."""

@@ -98,6 +98,7 @@ def select_grasps(
     ang = np.zeros(N)
     dist = np.zeros(N)
     kept: list[int] = []
+    checked = passed = 0
     order = np.asarray(order, np.int64)
     pos = 0
     while pos < len(order) and len(kept) < want:
@@ -108,8 +109,10 @@ def select_grasps(
             if not rule.admits(i):  # refused by a grasp kept earlier in this chunk
                 continue
             if not done[i]:
-                idx = _batch(rule, order, pos + j, done, CHECK_BATCH, ok[done].mean() if done.any() else None)
+                idx = _batch(rule, order, pos + j, done, CHECK_BATCH, passed / checked if checked else None)
                 res = exact_checks(cands.take(idx), surface, checks)
+                checked += len(idx)
+                passed += int(res.ok.sum())
                 done[idx] = True
                 ok[idx] = res.ok
                 ang[idx] = np.degrees(np.nanmax(res.angle_error, axis=1))
@@ -121,7 +124,7 @@ def select_grasps(
                     break
         pos += len(chunk)
     out = [_grasp(cands, rank, i, ang[i], dist[i]) for i in kept]
-    return Selection(out, int(done.sum()), int((done & ok).sum()))
+    return Selection(out, checked, passed)
 
 
 def select_grasps_reference(cands: Candidates, rank: Scores, order: np.ndarray, surface: SceneSurface,

@@ -133,7 +133,11 @@ class PlanService:
         instances = None
         if req.get("instances") is not None:
             instances = decode_array(req["instances"], "instances", 2, frames)
-        aff, boundary, desc = self._affordance(req, obs, frames, check_frames=True)
+        mask = decode_array(req["mask"], "mask", 2, frames) if req.get("mask") is not None else None
+        src = req.get("affordance", "model")
+        sent = decode_array(src, "affordance", 2, frames) if isinstance(src, dict) else None
+        frames.check_all_taken()  # every array is decoded: a frame no field names is the sender's bug (before any work)
+        aff, boundary, desc = self._affordance(src, sent, mask, obs)
         result = plan(obs, aff, gripper, cfg, boundary=boundary, instances=instances)
         doc = plan_document(result, gripper, {"affordance_source": desc})
         doc["frame_id"] = frame_id
@@ -214,17 +218,14 @@ class PlanService:
             self._network = maps_fn("model", weights=self.weights)
         return self._network
 
-    def _affordance(self, req: dict, obs: Observation, frames: Frames, *, check_frames: bool = False):
+    def _affordance(self, src: Any, sent: np.ndarray | None, mask: np.ndarray | None, obs: Observation):
+        """The affordance (and boundary) of request field ``src``: the service's network, the analytic
+        backend, or ``sent``, the map decoded from it; limited to ``mask``."""
         from multicup.affordance.source import describe, maps_fn
         from multicup.affordance.workspace import workspace_keep
 
-        src = req.get("affordance", "model")
-        mask = decode_array(req["mask"], "mask", 2, frames) if req.get("mask") is not None else None
         if mask is not None and mask.shape != obs.shape:
             raise InputError(f"mask is {mask.shape}, the depth is {obs.shape}")
-        sent = decode_array(src, "affordance", 2, frames) if isinstance(src, dict) else None
-        if check_frames:  # every array is decoded: a frame no field names is the sender's bug (before any work)
-            frames.check_all_taken()
         boundary = None
         if src == "model":
             maps = self._model_fn()(obs.depth, obs.intrinsics, obs.T_world_camera)
