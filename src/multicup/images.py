@@ -14,6 +14,8 @@ Depth comes in two strengths:
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from multicup.errors import InputError
@@ -67,14 +69,16 @@ def validate_depth(depth: object, name: str = "depth", *, strict: bool = True) -
         return depth.astype(np.float32, copy=False)
     with np.errstate(over="ignore"):  # a value beyond float32 becomes inf, refused below
         d = depth.astype(np.float32)  # a copy of its own
-    finite = np.isfinite(d)
-    if not finite.all():  # (the common case, no NaN, skips the rest of this branch)
+    lo, hi = float(d.min()), float(d.max())  # (two reductions, no temporaries: NaN and inf show in them)
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        finite = np.isfinite(d)
         if np.any(np.isinf(d)):
             raise InputError(f"{name} has infinite values (use 0 or NaN for invalid pixels)")
         d[~finite] = 0.0
-    if np.any(d < 0):
-        raise InputError(f"{name} has negative values (min {float(d.min()):.4g} m)")
-    if not np.any(d > 0):
+        lo, hi = float(d.min()), float(d.max())
+    if lo < 0:
+        raise InputError(f"{name} has negative values (min {lo:.4g} m)")
+    if not hi > 0:
         raise InputError(f"{name} has no valid pixel (all 0 or NaN)")
     return d
 

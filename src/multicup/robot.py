@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from multicup.geometry.rotations import euler_zyx_deg, rotation_to_quaternion_xyzw, rpy_matrix
+from multicup.geometry.rotations import euler_zyx_deg, quaternion_xyzw_of_rows, rpy_matrix
 from multicup.gripper import GripperSpec
 from multicup.types import Grasp, Plan
 
@@ -56,7 +56,8 @@ def flange_pose(grasp: Grasp, gripper: GripperSpec) -> np.ndarray:
 
 def active_cups_bitmask(active_cups) -> int:
     """``sum(2**k)`` over the active cups ``k`` (cup 0 is bit 0)."""
-    return int(sum(1 << k for k, a in enumerate(np.asarray(active_cups, bool).tolist()) if a))
+    flags = active_cups if isinstance(active_cups, list) else np.asarray(active_cups, bool).tolist()
+    return sum(1 << k for k, a in enumerate(flags) if a)
 
 
 def robot_fields(grasp: Grasp, gripper: GripperSpec) -> dict:
@@ -66,37 +67,38 @@ def robot_fields(grasp: Grasp, gripper: GripperSpec) -> dict:
 
 def _robot_fields(grasps: list[Grasp], gripper: GripperSpec) -> list[dict]:
     """:func:`robot_fields` of several grasps, in one batch: the poses stacked, the flange offset inverted
-    once, the quaternions together; the dicts built from Python lists."""
+    once; the dicts, Euler angles and quaternions made from Python lists."""
     if not grasps:
         return []
     inv = np.linalg.inv(tcp_in_flange(gripper))
     G = len(grasps)
     Tz = np.zeros((G, 4, 4))
     Tz[:, 3, 3] = 1.0
-    Tz[:, :3, :3] = np.stack([np.asarray(g.rotation, np.float64) for g in grasps]) @ FLIP_Z  # (a product: no -0.0)
-    Tz[:, :3, 3] = np.stack([np.asarray(g.position, np.float64) for g in grasps])
+    Tz[:, :3, :3] = np.array([g.rotation for g in grasps], np.float64) @ FLIP_Z  # (a product: no -0.0)
+    Tz[:, :3, 3] = np.array([g.position for g in grasps], np.float64)
     Tf = Tz @ inv
-    q = rotation_to_quaternion_xyzw(np.concatenate([Tz[:, :3, :3], Tf[:, :3, :3]])).tolist()
     tz, tf = Tz.tolist(), Tf.tolist()
     out = []
-    for i, g in enumerate(grasps):
-        a, b, c = euler_zyx_deg(Tz[i, :3, :3])
-        x, y, z = (Tz[i, :3, 3] * 1e3).tolist()
+    for i, g in enumerate(grasps):  # (Python floats from here: a dozen numpy calls per grasp cost more)
+        T = tz[i]
+        a, b, c = euler_zyx_deg(T[:3])  # (the rows' fourth element, the position, is not read)
+        active = np.asarray(g.active_cups, bool).tolist()
         d = {
-            "tcp_z_approach": _pose_lists(tz[i], q[i]),
-            "tcp_mm_euler_zyx_deg": {"x": x, "y": y, "z": z, "a": a, "b": b, "c": c},
-            "flange": _pose_lists(tf[i], q[G + i]),
-            "active_cups_bitmask": active_cups_bitmask(g.active_cups),
+            "tcp_z_approach": _pose_lists(T),
+            "tcp_mm_euler_zyx_deg": {"x": T[0][3] * 1e3, "y": T[1][3] * 1e3, "z": T[2][3] * 1e3, "a": a, "b": b, "c": c},
+            "flange": _pose_lists(tf[i]),
+            "active_cups_bitmask": active_cups_bitmask(active),
         }
         if gripper.cup_channels is not None:
-            d["active_channels"] = [gripper.cup_channels[k] for k in np.flatnonzero(g.active_cups)]
+            d["active_channels"] = [gripper.cup_channels[k] for k, on in enumerate(active) if on]
         out.append(d)
     return out
 
 
-def _pose_lists(T: list, q: list) -> dict:
-    """The pose object of ``plan.json`` from a (4, 4) pose and its quaternion as nested lists."""
-    return {"position": [T[0][3], T[1][3], T[2][3]], "rotation": [T[0][:3], T[1][:3], T[2][:3]], "quaternion_xyzw": q}
+def _pose_lists(T: list) -> dict:
+    """The pose object of ``plan.json`` from a (4, 4) pose as nested lists."""
+    R = [T[0][:3], T[1][:3], T[2][:3]]
+    return {"position": [T[0][3], T[1][3], T[2][3]], "rotation": R, "quaternion_xyzw": quaternion_xyzw_of_rows(R)}
 
 
 def plan_document(plan: Plan, gripper: GripperSpec, extra: dict | None = None) -> dict:

@@ -10,7 +10,7 @@ import numpy as np
 
 from multicup.errors import InputError
 from multicup.geometry.camera import Intrinsics
-from multicup.geometry.rotations import rotation_to_quaternion_xyzw
+from multicup.geometry.rotations import quaternion_xyzw_of_rows
 from multicup.geometry.transforms import default_T_world_camera, validate_transform
 from multicup.images import validate_depth
 
@@ -312,15 +312,17 @@ class Grasp:
     def to_dict(self) -> dict:
         """JSON-ready dict (SI units, lists); ``scores`` as :meth:`scores_dict`."""
         f64 = np.float64
-        return {  # (tolist gives the same Python floats as float(x) per element, faster)
+        R = np.asarray(self.rotation, f64).tolist()  # (tolist: the same Python floats as float(x), faster)
+        active = np.asarray(self.active_cups, bool).tolist()
+        return {
             "mode": self.mode,
             "position": np.asarray(self.position, f64).tolist(),
-            "rotation": np.asarray(self.rotation, f64).tolist(),
-            "quaternion_xyzw": rotation_to_quaternion_xyzw(self.rotation).tolist(),
-            "axis": np.asarray(self.axis, f64).tolist(),
+            "rotation": R,
+            "quaternion_xyzw": quaternion_xyzw_of_rows(R),
+            "axis": [R[0][2], R[1][2], R[2][2]],
             "cup_centers": np.asarray(self.cup_centers, f64).tolist(),
-            "active_cups": np.asarray(self.active_cups, bool).tolist(),
-            "n_active": int(np.sum(self.active_cups)),
+            "active_cups": active,
+            "n_active": sum(active),
             "n_objects": int(self.n_objects),
             "contact_labels": [int(x) for x in self.contact_labels],
             "score": float(self.score),

@@ -89,6 +89,16 @@ def _shepperd(m00, m01, m02, m10, m11, m12, m20, m21, m22) -> tuple[float, float
     return (m02 + m20) / s, (m12 + m21) / s, 0.25 * s, (m10 - m01) / s
 
 
+def quaternion_xyzw_of_rows(M: list) -> list[float]:
+    """One rotation as nested lists (its three rows of Python floats) -> its unit quaternion
+    ``[x, y, z, w]`` with ``w >= 0``, as Python floats: the few-matrix path of
+    :func:`rotation_to_quaternion_xyzw`, for callers that already hold lists (``plan.json``)."""
+    x, y, z, w = _shepperd(*M[0], *M[1], *M[2])
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    n = -n if w / n < 0 else n
+    return [x / n, y / n, z / n, w / n]
+
+
 def rotation_to_quaternion_xyzw(R: np.ndarray) -> np.ndarray:
     """Convert rotation matrices to unit quaternions ``[x, y, z, w]`` with ``w >= 0``.
 
@@ -103,12 +113,7 @@ def rotation_to_quaternion_xyzw(R: np.ndarray) -> np.ndarray:
     R = np.asarray(R, dtype=np.float64)
     m = R.reshape(-1, 3, 3)
     if m.shape[0] <= 16:  # a few matrices: Python floats beat a dozen numpy calls
-        out = []
-        for M in m.tolist():
-            x, y, z, w = _shepperd(*M[0], *M[1], *M[2])
-            n = math.sqrt(x * x + y * y + z * z + w * w)
-            n = -n if w / n < 0 else n
-            out.append((x / n, y / n, z / n, w / n))
+        out = [quaternion_xyzw_of_rows(M) for M in m.tolist()]
         return np.array(out, np.float64).reshape(R.shape[:-2] + (4,))
     else:
         m00, m01, m02 = m[:, 0, 0], m[:, 0, 1], m[:, 0, 2]
@@ -169,15 +174,16 @@ def rpy_matrix(roll_deg: float, pitch_deg: float, yaw_deg: float) -> np.ndarray:
 
 def euler_zyx_deg(R: np.ndarray) -> tuple[float, float, float]:
     """``(a, b, c)`` degrees with ``R = Rz(a) Ry(b) Rx(c)``; ``b`` in [-90, 90], ``c = 0`` at gimbal lock.
+    ``R``: a (3, 3) array, or its rows as nested lists.
 
     >>> [round(x, 6) for x in euler_zyx_deg(rpy_matrix(10.0, 20.0, 30.0))]
     [30.0, 20.0, 10.0]
     """
-    R = np.asarray(R, np.float64)
-    sb = -R[2, 0]
+    (r0, r1, r2) = R if isinstance(R, list) else np.asarray(R, np.float64).tolist()  # (Python floats: faster)
+    sb = -r2[0]
     b = math.asin(max(-1.0, min(1.0, sb)))
     if abs(sb) > 1.0 - 1e-12:  # gimbal lock: only a - c (b = +90) or a + c (b = -90) is defined
-        a, c = math.atan2(-R[0, 1], R[1, 1]), 0.0
+        a, c = math.atan2(-r0[1], r1[1]), 0.0
     else:
-        a, c = math.atan2(R[1, 0], R[0, 0]), math.atan2(R[2, 1], R[2, 2])
+        a, c = math.atan2(r1[0], r0[0]), math.atan2(r2[1], r2[2])
     return math.degrees(a), math.degrees(b), math.degrees(c)
