@@ -3,6 +3,7 @@ for malformed messages, bounded memory over many requests, clean shutdown. The s
 process and is stopped by its PID."""
 
 import os
+import platform
 import signal
 import socket
 import subprocess
@@ -297,6 +298,28 @@ def test_many_requests_and_concurrent_clients_keep_memory_bounded(server):
     assert failures == []
     rss1 = _rss_kb(server.proc.pid)
     assert rss1 <= 1.10 * rss0, (rss0, rss1)
+
+
+def _minor_faults(pid: int) -> int:
+    with open(f"/proc/{pid}/stat") as f:
+        return int(f.read().rsplit(")", 1)[1].split()[7])  # minflt, the 10th field
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/stat") or platform.libc_ver()[0] != "glibc",
+                    reason="counts glibc's page faults through /proc")
+def test_the_server_keeps_its_memory_between_requests(server, scene):
+    # multicup serve keeps what it frees (multicup.service.allocator): after warm-up a request reuses the
+    # pages of the last one. With glibc's defaults a 640x480 request faulted 3300-6900 pages (13-27 MB
+    # unmapped and faulted in again each time); kept, 6-14.
+    obs = scene.observation
+    with Client(server.address, timeout_s=30) as c:
+        for _ in range(3):
+            c.plan(obs.depth, obs.intrinsics, affordance=scene.affordance, T_world_camera=obs.T_world_camera)
+        f0 = _minor_faults(server.proc.pid)
+        for _ in range(5):
+            c.plan(obs.depth, obs.intrinsics, affordance=scene.affordance, T_world_camera=obs.T_world_camera)
+        per_request = (_minor_faults(server.proc.pid) - f0) / 5
+    assert per_request < 500, per_request
 
 
 def test_client_errors_without_a_server():

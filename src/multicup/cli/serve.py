@@ -1,6 +1,7 @@
 """``multicup serve``: the planning service on a ZeroMQ REP socket until SIGINT or SIGTERM (exit 0).
 
-The network is loaded once at start; each request is one msgpack map (``docs/integration.md``,
+The network is loaded once at start, and the process keeps the memory it frees for the next request
+(:mod:`multicup.service.allocator`); each request is one msgpack map (``docs/integration.md``,
 :mod:`multicup.wire`); the client is :class:`multicup.client.Client`. The service is
 :mod:`multicup.service`.
 """
@@ -25,11 +26,13 @@ def register(sub) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from multicup.errors import InputError
+    from multicup.service.allocator import keep_freed_memory
     from multicup.service.handler import PlanService
     from multicup.service.server import serve
 
     if not args.max_message_mb > 0:
         raise InputError(f"--max-message-mb must be > 0, got {args.max_message_mb}")
+    keep_freed_memory()  # a service process keeps its arrays' memory between requests (the module says why)
     service = PlanService(args.gripper, weights=args.weights)
     stop = threading.Event()
 

@@ -68,8 +68,8 @@ def serve(bind: str, service: PlanService, stop: threading.Event, *, log: Callab
                 reply = pack(error_reply("MalformedMessage", problem))
             else:
                 reply = service.handle(frames[0].buffer, [f.buffer for f in frames[1:]])
-            del frames
             sock.send(reply)
+            del frames  # (after the reply: freeing the request's buffers is not on the client's clock)
             answered += 1
     finally:
         sock.close(0)
