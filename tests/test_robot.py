@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 import multicup
 from multicup.cli import main
 from multicup.datasets.procedural import two_boxes_scene
-from multicup.geometry.rotations import euler_zyx_deg, rpy_matrix
+from multicup.geometry.rotations import euler_zyx_deg, rotation_to_quaternion_xyzw, rpy_matrix
 from multicup.gripper import gripper_from_dict, load_gripper
 from multicup.robot import active_cups_bitmask, flange_pose, plan_document, robot_fields, tcp_z_approach
 from multicup.types import Grasp
@@ -95,6 +95,31 @@ def test_plan_document_gives_every_grasp_its_robot_pose():
         z = np.asarray(d["robot"]["tcp_z_approach"]["rotation"])[:, 2]
         np.testing.assert_allclose(z, -g.axis, atol=1e-12)
         assert d["robot"]["active_cups_bitmask"] == active_cups_bitmask(g.active_cups)
+
+
+def test_the_batched_robot_fields_equal_the_literal_per_grasp_ones():
+    # plan_document builds the robot fields of all grasps at once in Python floats; each must equal the
+    # literal construction of its grasp (numpy 4x4 products, the vectorised quaternion, Euler of the array)
+    s = two_boxes_scene()
+    gr = _gripper(flange={"tcp_xyz_m": [0.01, -0.02, 0.15], "tcp_rpy_deg": [3.0, -2.0, 90.0]},
+                  cup_channels=["DO3", "DO4"])
+    p = multicup.plan(s.observation, s.affordance, gr)
+    grasps = [p.best, *p.alternatives]
+    assert len(grasps) > 1
+    doc = plan_document(p, gr)
+    for d, g in zip([doc["best"], *doc["alternatives"]], grasps, strict=True):
+        r = d["robot"]
+        for key, T in (("tcp_z_approach", tcp_z_approach(g)), ("flange", flange_pose(g, gr))):
+            np.testing.assert_allclose(r[key]["position"], T[:3, 3], rtol=0, atol=1e-15)
+            np.testing.assert_allclose(r[key]["rotation"], T[:3, :3], rtol=0, atol=1e-15)
+            q = rotation_to_quaternion_xyzw(np.repeat(T[None, :3, :3], 20, axis=0))[0]
+            np.testing.assert_allclose(r[key]["quaternion_xyzw"], q, rtol=0, atol=1e-15)
+        e = r["tcp_mm_euler_zyx_deg"]
+        Tz = tcp_z_approach(g)
+        np.testing.assert_allclose([e["x"], e["y"], e["z"]], Tz[:3, 3] * 1e3, rtol=0, atol=1e-12)
+        np.testing.assert_allclose([e["a"], e["b"], e["c"]], euler_zyx_deg(Tz[:3, :3]), rtol=0, atol=1e-12)
+        assert r["active_cups_bitmask"] == sum(1 << k for k in np.flatnonzero(g.active_cups))
+        assert r["active_channels"] == [gr.cup_channels[k] for k in np.flatnonzero(g.active_cups)]
 
 
 def test_cli_plan_writes_the_robot_fields_and_refuses_bad_limits(tmp_path, capsys):

@@ -56,8 +56,7 @@ def flange_pose(grasp: Grasp, gripper: GripperSpec) -> np.ndarray:
 
 def active_cups_bitmask(active_cups) -> int:
     """``sum(2**k)`` over the active cups ``k`` (cup 0 is bit 0)."""
-    flags = active_cups if isinstance(active_cups, list) else np.asarray(active_cups, bool).tolist()
-    return sum(1 << k for k, a in enumerate(flags) if a)
+    return sum(1 << k for k, a in enumerate(np.asarray(active_cups, bool).tolist()) if a)
 
 
 def robot_fields(grasp: Grasp, gripper: GripperSpec) -> dict:

@@ -50,17 +50,42 @@ def test_validate_transform_decides_as_allclose(a, b, c, noise, flip, row, seed)
             validate_transform(T)
 
 
+@pytest.mark.parametrize("delta, ok", [(-1e-9, True), (1e-9, False)])
+def test_validate_transform_tolerance_is_allclose_at_its_edges(delta, ok):
+    tol_diag, tol_off = 1e-4 + 1e-5, 1e-4  # allclose: atol + rtol |b|, b = 1 on the diagonal, 0 off it
+    cases = []
+    T = np.eye(4)
+    T[0, :3] *= np.sqrt(1 + tol_diag + delta)  # (R R^T)[0, 0] = 1 + tol + delta
+    cases.append(T)
+    T = np.eye(4)
+    T[0, 1] = tol_off + delta  # (R R^T)[0, 1] = the shear (its diagonal moves by its square, 1e-8)
+    cases.append(T)
+    T = np.eye(4)
+    T[3, 3] = 1 + tol_diag + delta
+    cases.append(T)
+    T = np.eye(4)
+    T[3, 0] = tol_off + delta
+    cases.append(T)
+    for T in cases:
+        assert _literal_transform_ok(T) == ok
+        if ok:
+            validate_transform(T)
+        else:
+            with pytest.raises(InputError):
+                validate_transform(T)
+
+
 def test_validate_transform_names_what_is_wrong():
     T = np.eye(4)
     T[3, 0] = 0.5
     with pytest.raises(InputError, match=r"last row must be \[0, 0, 0, 1\], got \[0.5, 0.0, 0.0, 1.0\]"):
         validate_transform(T, "T_world_camera")
     T = np.diag([1.0, 1.0, -1.0, 1.0])  # a mirror
-    with pytest.raises(InputError, match="not a proper rotation"):
+    with pytest.raises(InputError, match=r"not a proper rotation .*: max \|R R\^T - I\| = 0, det = -1"):
         validate_transform(T)
     T = np.eye(4)
     T[0, 0] = 1.01  # not orthonormal
-    with pytest.raises(InputError, match="not a proper rotation"):
+    with pytest.raises(InputError, match=r"max \|R R\^T - I\| = 0.0201, det = 1.01"):
         validate_transform(T)
     with pytest.raises(InputError, match="non-finite"):
         validate_transform(np.full((4, 4), np.nan))
@@ -80,28 +105,44 @@ def test_validate_depth_keeps_its_rules():
             validate_depth(bad)
 
 
+def _literal_euler(R):
+    """The former array form: ``R = Rz(a) Ry(b) Rx(c)`` read off the matrix's elements."""
+    sb = -R[2, 0]
+    b = np.arcsin(np.clip(sb, -1.0, 1.0))
+    if abs(sb) > 1.0 - 1e-12:
+        a, c = np.arctan2(-R[0, 1], R[1, 1]), 0.0
+    else:
+        a, c = np.arctan2(R[1, 0], R[0, 0]), np.arctan2(R[2, 1], R[2, 2])
+    return float(np.degrees(a)), float(np.degrees(b)), float(np.degrees(c))
+
+
 @settings(max_examples=100, deadline=None)
-@given(a=angles, b=st.floats(-90.0, 90.0), c=angles)
+@given(a=angles, b=st.sampled_from([None, 90.0, -90.0]) | st.floats(-90.0, 90.0), c=angles)
 def test_quaternion_and_euler_of_rows_equal_the_array_forms(a, b, c):
-    R = rpy_matrix(a, b, c)
+    R = rpy_matrix(a, 0.0 if b is None else b, c)
     q = quaternion_xyzw_of_rows(R.tolist())
-    assert q == rotation_to_quaternion_xyzw(R).tolist()  # the few-matrix path: the same floats
-    batch = rotation_to_quaternion_xyzw(np.repeat(R[None], 20, axis=0))  # the vectorised path
-    np.testing.assert_allclose(batch[0], q, atol=1e-12)
-    assert euler_zyx_deg(R.tolist()) == euler_zyx_deg(R)
-    assert euler_zyx_deg([row + [9.0] for row in R.tolist()]) == euler_zyx_deg(R)  # (a pose's rows: the 4th is not read)
+    batch = rotation_to_quaternion_xyzw(np.repeat(R[None], 20, axis=0))  # the vectorised path (> 16 matrices)
+    np.testing.assert_allclose(batch[0], q, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(euler_zyx_deg(R.tolist()), _literal_euler(R), rtol=0, atol=1e-12)
+    T = np.eye(4)
+    T[:3, :3] = R
+    assert euler_zyx_deg(T) == euler_zyx_deg(T.tolist()) == euler_zyx_deg(R)  # a pose: its rotation block
 
 
 @settings(max_examples=50, deadline=None)
-@given(a=angles, b=angles, c=angles, active=st.lists(st.booleans(), min_size=2, max_size=6))
+@given(a=angles, b=angles, c=angles, active=st.lists(st.integers(0, 2), min_size=2, max_size=6))
 def test_grasp_to_dict_equals_its_literal_fields(a, b, c, active):
     R = rpy_matrix(a, b, c)
     K = len(active)
-    g = Grasp("multi", np.array([0.1, 0.2, 0.3]), R, np.arange(3 * K, dtype=float).reshape(K, 3), np.array(active),
-              1, (0,), 0.5)
+    g = Grasp("multi", np.array([0.1, 0.2, 0.3]), R, np.arange(3 * K, dtype=float).reshape(K, 3),
+              np.array(active, bool), 1, (0,), 0.5)
     d = g.to_dict()
     assert d["rotation"] == [[float(x) for x in row] for row in R]
     assert d["axis"] == [float(x) for x in R[:, 2]]
-    assert d["quaternion_xyzw"] == [float(x) for x in rotation_to_quaternion_xyzw(R)]
+    np.testing.assert_allclose(d["quaternion_xyzw"], rotation_to_quaternion_xyzw(np.repeat(R[None], 20, 0))[0],
+                               rtol=0, atol=1e-15)
     assert d["active_cups"] == [bool(x) for x in active]
-    assert d["n_active"] == int(np.sum(active)) and type(d["n_active"]) is int
+    assert d["n_active"] == int(np.count_nonzero(active)) and type(d["n_active"]) is int
+    # a grasp made by hand with integer flags: n_active counts the cups that active_cups lists as on
+    d = Grasp("multi", g.position, R, g.cup_centers, np.array(active), 1, (0,), 0.5).to_dict()
+    assert d["n_active"] == sum(d["active_cups"])

@@ -1,4 +1,5 @@
-"""``keep_freed_memory``: glibc takes both thresholds, and bad thresholds are refused by name."""
+"""``keep_freed_memory``: glibc takes both thresholds, a system without ``mallopt`` is left alone, and bad
+thresholds are refused by name."""
 
 import platform
 import subprocess
@@ -6,8 +7,10 @@ import sys
 
 import pytest
 
+import multicup.service.allocator as allocator
 from multicup.errors import ConfigError
 from multicup.service.allocator import keep_freed_memory
+
 
 @pytest.mark.skipif(platform.system() != "Linux" or platform.libc_ver()[0] != "glibc", reason="glibc's mallopt only")
 def test_glibc_takes_the_thresholds():
@@ -16,6 +19,18 @@ def test_glibc_takes_the_thresholds():
     r = subprocess.run([sys.executable, "-c", "from multicup.service.allocator import keep_freed_memory as k; print(k())"],
                        capture_output=True, text=True, check=True)
     assert r.stdout.strip() == "True"
+
+
+def test_without_mallopt_nothing_is_done(monkeypatch):
+    monkeypatch.setattr(allocator.sys, "platform", "darwin")
+    assert keep_freed_memory() is False
+
+    def no_libc(name):
+        raise OSError("no C library")
+
+    monkeypatch.setattr(allocator.sys, "platform", "linux")
+    monkeypatch.setattr(allocator.ctypes, "CDLL", no_libc)
+    assert keep_freed_memory() is False
 
 
 @pytest.mark.parametrize("kw, match", [({"mmap_threshold_bytes": 0}, "mmap_threshold_bytes"),

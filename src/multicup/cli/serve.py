@@ -1,7 +1,7 @@
 """``multicup serve``: the planning service on a ZeroMQ REP socket until SIGINT or SIGTERM (exit 0).
 
-The network is loaded once at start, and the process keeps the memory it frees for the next request
-(:mod:`multicup.service.allocator`); each request is one msgpack map (``docs/integration.md``,
+The network is loaded once at start, and on glibc the process keeps the memory it frees for the next
+request (:mod:`multicup.service.allocator`); each request is one msgpack map (``docs/integration.md``,
 :mod:`multicup.wire`); the client is :class:`multicup.client.Client`. The service is
 :mod:`multicup.service`.
 """

@@ -90,9 +90,16 @@ def _shepperd(m00, m01, m02, m10, m11, m12, m20, m21, m22) -> tuple[float, float
 
 
 def quaternion_xyzw_of_rows(M: list) -> list[float]:
-    """One rotation as nested lists (its three rows of Python floats) -> its unit quaternion
+    """One rotation as nested lists (its three rows of three Python floats) -> its unit quaternion
     ``[x, y, z, w]`` with ``w >= 0``, as Python floats: the few-matrix path of
-    :func:`rotation_to_quaternion_xyzw`, for callers that already hold lists (``plan.json``)."""
+    :func:`rotation_to_quaternion_xyzw`, for callers that already hold lists (``plan.json``).
+
+    Raises
+    ------
+    TypeError
+        When ``M`` is not three rows of three numbers (the caller's bug: the planner's rotations are
+        validated where they are made).
+    """
     x, y, z, w = _shepperd(*M[0], *M[1], *M[2])
     n = math.sqrt(x * x + y * y + z * z + w * w)
     n = -n if w / n < 0 else n
@@ -172,14 +179,14 @@ def rpy_matrix(roll_deg: float, pitch_deg: float, yaw_deg: float) -> np.ndarray:
     return Rz @ Ry @ Rx
 
 
-def euler_zyx_deg(R: np.ndarray) -> tuple[float, float, float]:
+def euler_zyx_deg(R: np.ndarray | list) -> tuple[float, float, float]:
     """``(a, b, c)`` degrees with ``R = Rz(a) Ry(b) Rx(c)``; ``b`` in [-90, 90], ``c = 0`` at gimbal lock.
-    ``R``: a (3, 3) array, or its rows as nested lists.
+    ``R``: a (3, 3) rotation or a (4, 4) pose (its rotation block is read), as an array or as nested lists.
 
     >>> [round(x, 6) for x in euler_zyx_deg(rpy_matrix(10.0, 20.0, 30.0))]
     [30.0, 20.0, 10.0]
     """
-    (r0, r1, r2) = R if isinstance(R, list) else np.asarray(R, np.float64).tolist()  # (Python floats: faster)
+    r0, r1, r2 = (R if isinstance(R, list) else np.asarray(R, np.float64).tolist())[:3]  # (Python floats: faster)
     sb = -r2[0]
     b = math.asin(max(-1.0, min(1.0, sb)))
     if abs(sb) > 1.0 - 1e-12:  # gimbal lock: only a - c (b = +90) or a + c (b = -90) is defined

@@ -33,16 +33,19 @@ def validate_transform(T: np.ndarray, name: str = "transform", atol: float = 1e-
         raise InputError(f"{name} must be (4, 4), got {T.shape}")
     if not np.all(np.isfinite(T)):
         raise InputError(f"{name} has non-finite values")
-    # (Python floats: on 16 numbers they beat numpy's allclose; the tolerance is allclose's, atol + 1e-5 |b|)
+    # (Python floats: on 16 numbers they beat numpy's allclose. The tolerance is allclose's, atol + 1e-5 |b|;
+    # within rounding of it the decision may differ from numpy's R @ R.T, whose BLAS rounds otherwise.)
     rows = T.tolist()
-    if any(abs(x - e) > atol + 1e-5 * e for x, e in zip(rows[3], (0.0, 0.0, 0.0, 1.0))):
+    if any(abs(x - e) > atol + 1e-5 * e for x, e in zip(rows[3], (0.0, 0.0, 0.0, 1.0), strict=True)):
         raise InputError(f"{name} last row must be [0, 0, 0, 1], got {rows[3]}")
     r0, r1, r2 = (r[:3] for r in rows[:3])
-    gram = [[sum(a * b for a, b in zip(u, v)) for v in (r0, r1, r2)] for u in (r0, r1, r2)]  # R R^T
+    gram = [[sum(a * b for a, b in zip(u, v, strict=True)) for v in (r0, r1, r2)] for u in (r0, r1, r2)]  # R R^T
     det = (r0[0] * (r1[1] * r2[2] - r1[2] * r2[1]) - r0[1] * (r1[0] * r2[2] - r1[2] * r2[0])
            + r0[2] * (r1[0] * r2[1] - r1[1] * r2[0]))
     if any(abs(gram[i][j] - (i == j)) > atol + 1e-5 * (i == j) for i in range(3) for j in range(3)) or det < 0:
-        raise InputError(f"{name} rotation part is not a proper rotation (orthonormal, det +1)")
+        worst = max(abs(gram[i][j] - (i == j)) for i in range(3) for j in range(3))
+        raise InputError(f"{name} rotation part is not a proper rotation (orthonormal, det +1): "
+                         f"max |R R^T - I| = {worst:.3g}, det = {det:.6g}")
     return T
 
 

@@ -19,7 +19,7 @@ code never calls it on its own.
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
+import sys
 
 from multicup.errors import ConfigError
 
@@ -33,18 +33,20 @@ MMAP_THRESHOLD = 32 * 1024 * 1024
 def keep_freed_memory(mmap_threshold_bytes: int = MMAP_THRESHOLD,
                       trim_threshold_bytes: int = 256 * 1024 * 1024) -> bool:
     """Serve allocations below ``mmap_threshold_bytes`` from the heap and trim it only when more than
-    ``trim_threshold_bytes`` lie free at its top. Returns True when glibc accepted both, False where glibc
-    refused either, or the C library is not glibc (nothing is changed then). Raises ConfigError for a
-    threshold that is not a positive integer."""
+    ``trim_threshold_bytes`` lie free at its top. Returns True when glibc accepted both; False where the
+    C library has no ``mallopt`` (not Linux; nothing is changed), or where it refused either (a C library
+    other than glibc may refuse both; when only the trim threshold is refused, the mmap one stays).
+    Raises ConfigError for a threshold that is not a positive integer below 2**31 (a C int)."""
     for name, v in (("mmap_threshold_bytes", mmap_threshold_bytes), ("trim_threshold_bytes", trim_threshold_bytes)):
         if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
             raise ConfigError(f"{name} must be a positive integer (bytes), got {v!r}")
         if v >= 2**31:
             raise ConfigError(f"{name} must be below 2**31 (mallopt takes an int), got {v}")
+    if not sys.platform.startswith("linux"):  # (macOS and Windows have no mallopt)
+        return False
     try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        mallopt = libc.mallopt
-    except (OSError, AttributeError):  # not glibc (musl, macOS, Windows): leave the allocator alone
+        mallopt = ctypes.CDLL(None).mallopt  # the C library the process already runs on
+    except (OSError, AttributeError):
         return False
     mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
     ok = mallopt(M_MMAP_THRESHOLD, mmap_threshold_bytes) == 1
