@@ -80,7 +80,7 @@ def _robot_fields(grasps: list[Grasp], gripper: GripperSpec) -> list[dict]:
     out = []
     for i, g in enumerate(grasps):  # (Python floats from here: a dozen numpy calls per grasp cost more)
         T = tz[i]
-        a, b, c = euler_zyx_deg(T[:3])  # (the rows' fourth element, the position, is not read)
+        a, b, c = euler_zyx_deg(T)  # (a pose's rotation block)
         active = np.asarray(g.active_cups, bool).tolist()
         d = {
             "tcp_z_approach": _pose_lists(T),
