@@ -464,9 +464,12 @@ EXTENT_CASES: list[Case] = [
      "focal length .* tiny"),
     ("focal-json-tiny", lambda g, d: plan_args(g, d, intrinsics=_json(d / "K.json", {"fx": 0.5, "fy": 0.5, "cx": 320, "cy": 240})),
      "focal length .* tiny"),
-    ("far-patch-5m", lambda g, d: plan_args(g, d, depth=_far_patch(g, d, 5.0), affordance=d / "aff_far.npy"), "give a workspace"),
-    ("far-patch-10m", lambda g, d: plan_args(g, d, depth=_far_patch(g, d, 10.0), affordance=d / "aff_far.npy"), "give a workspace"),
-    ("far-patch-19m", lambda g, d: plan_args(g, d, depth=_far_patch(g, d, 19.0), affordance=d / "aff_far.npy"), "give a workspace"),
+    ("far-patch-5m", lambda g, d: plan_args(g, d, depth=_far_patch(g, d, 5.0), affordance=d / "aff_far.npy",
+                                            workspace="none"), "give a workspace"),
+    ("far-patch-10m", lambda g, d: plan_args(g, d, depth=_far_patch(g, d, 10.0), affordance=d / "aff_far.npy",
+                                            workspace="none"), "give a workspace"),
+    ("far-patch-19m", lambda g, d: plan_args(g, d, depth=_far_patch(g, d, 19.0), affordance=d / "aff_far.npy",
+                                            workspace="none"), "give a workspace"),
     ("gripper-cups-metres-apart", lambda g, d: plan_args(g, d, gripper=_text(d / "g.yaml", "name: g\ncup_radius_m: 0.01\ncups_m: [[2, 0, 0], [-2, 0, 0]]\n")),
      "from the TCP"),
 ]
@@ -484,6 +487,21 @@ def test_unbounded_work_is_refused_before_allocation(case, inputs, tmp_path, cap
     assert_clean_refusal(rc, err, pattern)
     assert snapshot(tmp_path) == before
     assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss0 < 500_000  # no GB allocation on the way
+
+
+@pytest.mark.parametrize("z", [5.0, 19.0])
+def test_the_detected_workspace_leaves_a_far_patch_out(z, inputs, tmp_path, capsys):
+    """The default workspace (detected from the depth) plans the bin and ignores a patch metres behind it,
+    which ``--workspace none`` refuses (above)."""
+    import json
+
+    from multicup.cli import main
+
+    argv = plan_args(inputs, tmp_path, depth=_far_patch(inputs, tmp_path, z), affordance=tmp_path / "aff_far.npy")
+    assert main([str(a) for a in argv]) == 0
+    doc = json.loads((tmp_path / "out" / "plan.json").read_text())
+    assert doc["best"] is not None
+    assert doc["surroundings"]["kind"] != "none"
 
 
 def test_voxelize_refuses_a_huge_grid_before_allocating():

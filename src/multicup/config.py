@@ -138,6 +138,15 @@ class PlannerConfig(BaseModel):
     roi_px : (u0, v0, u1, v1) int or None, pixels of the input image
         Beyond the paper: a pixel region, columns then rows, inclusive; the same rules as ``workspace_m``
         (a cup centre must project into it).
+    auto_workspace : bool
+        Beyond the paper: find the support surface and a container's walls and rim from the depth
+        (:mod:`multicup.geometry.surroundings`) and plan only on what lies inside the container and off its
+        floor, or above the support and within its extent; no returned grasp has an active cup elsewhere.
+        Not used where ``workspace_m`` or the user's instances are given (they rule; ``roi_px`` still
+        applies on top). On by default; off in paper mode.
+    support_clearance_m : float, metres
+        A pixel must lie at least this far above the detected floor or support to be picked (more where
+        the floor's own noise is larger: three robust standard deviations of it).
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -190,6 +199,8 @@ class PlannerConfig(BaseModel):
     working_pixel_m: float | None = Field(0.001, gt=0, le=0.05)
     workspace_m: tuple[float, float, float, float, float, float] | None = None
     roi_px: tuple[int, int, int, int] | None = None
+    auto_workspace: bool = True
+    support_clearance_m: float = Field(0.005, ge=0, le=0.1)
 
     @field_validator("device")
     @classmethod
@@ -235,11 +246,12 @@ class PlannerConfig(BaseModel):
         """The paper-faithful configuration: decimal encoding, full gamma circle, the paper's ranking order,
         no disabled-cup check, no refinement, the paper's clustering (no boundary cut, no merge across
         gaps of missing depth, no fragment rule), the paper's checks and ranking only (no seal check,
-        ``maxObj`` before ``J``), and the input's resolution (no working resolution)."""
+        ``maxObj`` before ``J``), the input's resolution (no working resolution) and no detected
+        workspace (no support or container detection)."""
         base = dict(encoding="decimal", disabled_cup_check=False, exploit_symmetry=False, prefer_more_cups=False,
                     refine=False, rank_normal_alignment=False, boundary_threshold=1.0, merge_across_gaps=False,
                     min_object_footprints=0.0, leak_cup_radii=0.0, seal_check=False,
-                    rank_expected_objects=False, working_pixel_m=None)
+                    rank_expected_objects=False, working_pixel_m=None, auto_workspace=False)
         base.update(overrides)
         return make_config(**base)
 

@@ -11,6 +11,7 @@ import numpy as np
 from multicup.errors import InputError
 from multicup.geometry.camera import Intrinsics
 from multicup.geometry.rotations import quaternion_xyzw_of_rows
+from multicup.geometry.surroundings import Surroundings
 from multicup.geometry.transforms import default_T_world_camera, validate_transform
 from multicup.images import validate_depth
 
@@ -347,6 +348,9 @@ class Plan:
     frame : str, the frame positions are given in ("world")
     objects : ObjectMap or None, the object map the multi-cup grasps were ranked with (None when none
         was made: no affordable pixel, or ``single_cup_only``); ``contact_labels`` index its objects
+    surroundings : Surroundings or None, the support and container the planner detected
+        (``PlannerConfig.auto_workspace``; :mod:`multicup.geometry.surroundings`), ``keep`` at the input's
+        resolution; None where detection did not run
     """
 
     mode: str
@@ -358,6 +362,7 @@ class Plan:
     T_world_camera: np.ndarray
     frame: str = "world"
     objects: ObjectMap | None = None
+    surroundings: Surroundings | None = None
 
     def to_dict(self) -> dict:
         """The ``plan.json`` layout."""
@@ -370,5 +375,7 @@ class Plan:
             "alternatives": [g.to_dict() for g in self.alternatives],
             "counts": {k: int(v) for k, v in self.counts.items()},
             "timing_ms": {k: float(v) for k, v in self.timing_ms.items()},
+            "surroundings": (self.surroundings.summary(self.T_world_camera)
+                             if self.surroundings is not None else None),
             "objects": self.objects.summary() if self.objects is not None else None,
         }

@@ -42,6 +42,9 @@ def plan_figure_png(
     intrinsics : Intrinsics of the image
     background : (H, W) depth in metres or (H, W, 3) uint8 colour, drawn under the affordance
     show_objects : bool, outline the objects of ``plan.objects`` (where it has any)
+
+    Where the plan holds its detected surroundings, what they leave out is dimmed and drawn without
+    affordance (the planner never saw it).
     """
     import matplotlib
 
@@ -58,6 +61,9 @@ def plan_figure_png(
         intrinsics = dec.intrinsics(intrinsics)
         if plan.objects is not None:
             plan = dataclasses.replace(plan, objects=dataclasses.replace(plan.objects, labels=dec.take(plan.objects.labels)))
+        if plan.surroundings is not None:
+            plan = dataclasses.replace(plan, surroundings=dataclasses.replace(
+                plan.surroundings, keep=dec.take(plan.surroundings.keep)))
         H, W = affordance.shape
     # one pixel per image pixel; tiny frames (a 1x1 test image) get at least 1 inch so the title fits
     fig, ax = plt.subplots(figsize=(max(W, 100) / 100, max(H, 100) / 100), dpi=100)
@@ -69,6 +75,10 @@ def plan_figure_png(
             ax.imshow(np.where(valid, bg, hi), cmap="gray_r", vmin=lo, vmax=hi)
         else:
             ax.imshow(bg)
+    keep = plan.surroundings.keep if plan.surroundings is not None and plan.surroundings.keep.shape == (H, W) else None
+    if keep is not None:  # what the detected workspace leaves out is dimmed, and none of it is affordable
+        ax.imshow(np.ma.masked_where(keep, np.ones((H, W))), cmap="gray", vmin=0, vmax=1, alpha=0.55)
+        affordance = np.where(keep, affordance, 0.0)
     ax.imshow(np.ma.masked_less(affordance, 0.05), cmap="viridis", alpha=0.6, vmin=0, vmax=1)
     if show_objects and plan.objects is not None and plan.objects.n_objects:
         edges = object_outlines(plan.objects.labels)

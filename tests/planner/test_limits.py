@@ -37,8 +37,16 @@ def _tote_roi(scene) -> tuple[int, int, int, int]:
 
 
 def test_without_limits_the_planner_grasps_outside_the_tote(scene):
-    p = multicup.plan(scene.observation, scene.affordance, "two-cup")
+    p = multicup.plan(scene.observation, scene.affordance, "two-cup", PlannerConfig(auto_workspace=False))
     assert len(_outside(_grasps(p), BIN_INNER_BOX_M)) > 0  # the arm bases and the part are affordable
+
+
+def test_the_detected_workspace_keeps_every_active_cup_inside_the_tote(scene):
+    for gripper in ("two-cup", "four-cup"):
+        p = multicup.plan(scene.observation, scene.affordance, gripper)  # the default: the detected workspace
+        assert p.surroundings is not None and p.surroundings.kind == "container"
+        assert p.mode == "multi"
+        assert _outside(_grasps(p), BIN_INNER_BOX_M) == []
 
 
 def test_a_workspace_box_keeps_every_active_cup_inside(scene):

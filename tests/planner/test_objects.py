@@ -112,8 +112,7 @@ def test_instances_override_the_clustering():
     assert plan.objects.n_objects == 1 and plan.objects.instance_ids.tolist() == [7]
     assert plan.best.n_objects == 1
     none = multicup.plan(scene.observation, scene.affordance, TWO, instances=np.zeros_like(one))
-    assert none.objects.n_objects == 0 and (none.objects.labels == -1).all()
-    assert none.mode == "single"  # no object under any affordable pixel: the single-cup fallback
+    assert none.mode == "none" and none.best is None  # label 0 is no object: never picked
 
 
 def _banded(width_px: int = 11, offset_m: float = 0.0):

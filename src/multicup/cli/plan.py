@@ -23,9 +23,12 @@ def add_planner_options(p: argparse.ArgumentParser) -> None:
                    help="neither the per-cup seal check nor the ranking by expected objects: the paper's checks and "
                         "maxObj-first ranking (--paper implies it)")
     p.add_argument("--paper", action="store_true", help="paper-faithful settings: decimal encoding, full gamma circle, paper ranking, no disabled-cup check")
-    p.add_argument("--workspace", default=None, metavar="x0,y0,z0,x1,y1,z1",
-                   help="plan only inside this box of the world frame (metres): points outside are not affordable and "
-                        "no active cup lies outside (write --workspace=-0.2,... when it starts with a minus sign)")
+    p.add_argument("--workspace", default=None, metavar="auto|none|x0,y0,z0,x1,y1,z1",
+                   help="'auto' (default, 'none' with --mask or --background): find the support surface and a "
+                        "container's walls and rim in the depth and plan only on what lies in the container or above "
+                        "the support (never on them); 'none': plan everywhere; or a "
+                        "box of the world frame (metres): points outside are not affordable and no active cup lies "
+                        "outside (write --workspace=-0.2,... when it starts with a minus sign)")
     p.add_argument("--roi", default=None, metavar="u0,v0,u1,v1",
                    help="plan only inside this pixel region of the depth image (columns then rows, inclusive)")
 
@@ -53,8 +56,13 @@ def planner_config(args: argparse.Namespace):
         kw["boundary_threshold"] = args.boundary_threshold
     if getattr(args, "no_merge_across_gaps", False):
         kw["merge_across_gaps"] = False
-    if getattr(args, "workspace", None):
-        kw["workspace_m"] = _numbers(args.workspace, 6, "--workspace")
+    workspace = getattr(args, "workspace", None)
+    if workspace is None and (getattr(args, "mask", None) or getattr(args, "background", None)):
+        workspace = "none"  # the user's mask or empty-bin depth already says where the workspace is
+    if workspace in ("auto", "none"):
+        kw["auto_workspace"] = workspace == "auto"
+    elif workspace is not None:
+        kw["workspace_m"] = _numbers(workspace, 6, "--workspace")
     if getattr(args, "roi", None):
         kw["roi_px"] = _numbers(args.roi, 4, "--roi", int)
     cfg = PlannerConfig.paper(**kw) if args.paper else make_config(**kw)

@@ -64,3 +64,19 @@ def grasp_within_limits(grasp: Grasp, box_m=None, roi_px=None, intrinsics: Intri
             if not np.all((u >= u0 - 0.5) & (u <= u1 + 0.5) & (v >= v0 - 0.5) & (v <= v1 + 0.5)):
                 return False
     return True
+
+
+def cups_on_mask(grasp: Grasp, mask: np.ndarray, intrinsics: Intrinsics, T_world_camera: np.ndarray) -> bool:
+    """True when every active cup centre projects onto a True pixel of ``mask`` (H, W) bool of the image
+    ``intrinsics`` describe (a centre outside the image or behind the camera: False)."""
+    c = np.asarray(grasp.cup_centers, np.float64)[np.asarray(grasp.active_cups, bool)]
+    T_cw = np.linalg.inv(np.asarray(T_world_camera, np.float64))
+    p = apply_transform(T_cw, c)
+    if np.any(p[:, 2] <= 0):
+        return False
+    vu = np.rint(intrinsics.project(p)).astype(np.int64)
+    H, W = mask.shape
+    v, u = vu[:, 0], vu[:, 1]
+    if np.any((v < 0) | (v >= H) | (u < 0) | (u >= W)):
+        return False
+    return bool(mask[v, u].all())

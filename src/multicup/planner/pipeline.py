@@ -1,7 +1,9 @@
 """The whole planner (paper Algorithm 1): affordance + depth -> best grasp and ranked alternatives.
 
 0. the working resolution: a frame much finer than ``PlannerConfig.working_pixel_m`` keeps every
-   f-th row and column (:mod:`multicup.geometry.decimate`), with its maps;
+   f-th row and column (:mod:`multicup.geometry.decimate`), with its maps; then the workspace: the
+   detected support and container (:mod:`multicup.geometry.surroundings`), the user's box and region
+   (:mod:`.limits`), or the user's instances (label 0 is never picked);
 1. front end: normals around the affordable pixels and the affordable points (:mod:`.scene`);
 2. the voxel grid of the affordable points; on a second thread meanwhile, the object map (the
    clustering, or the user's instances, :mod:`.objects`) and the k-d tree of the exact checks
@@ -21,19 +23,21 @@ from concurrent.futures import ThreadPoolExecutor
 from contextlib import ExitStack
 
 import numpy as np
+from scipy import ndimage
 
 from multicup.config import PlannerConfig
 from multicup.errors import ConfigError, InputError
 from multicup.geometry.decimate import Decimation
+from multicup.geometry.surroundings import detect_surroundings
 from multicup.geometry.voxels import voxelize
 from multicup.gripper import GripperSpec, load_gripper
 from multicup.images import validate_affordance
 from multicup.planner.convolution import check_device
 from multicup.planner.finish import final_grasps
-from multicup.planner.limits import grasp_within_limits, inside_limits, roi_mask
+from multicup.planner.limits import cups_on_mask, grasp_within_limits, inside_limits, roi_mask
 from multicup.planner.multi_cup import plan_multi
 from multicup.planner.objects import object_map, validate_boundary, validate_instances
-from multicup.planner.scene import PlanScene, affordable_cloud, check_extent, point_tree, scene_surface
+from multicup.planner.scene import PlanScene, affordable_cloud, check_extent, check_units, point_tree, scene_surface
 from multicup.planner.single_cup import SingleCupSettings, default_current_pose, plan_single_cup
 from multicup.planner.stages import Job, Lazy, Once, PlanLog
 from multicup.types import Grasp, ObjectMap, Observation, Plan
@@ -123,6 +127,17 @@ def plan(
             bnd = None if bnd is None else dec.take(bnd, "boundary")
             inst = None if inst is None else dec.take(inst, "instances")
     counts["working_factor"] = dec.factor
+    surroundings = None
+    if inst is not None:  # label 0 is no object: never picked
+        aff = np.where(inst > 0, aff, np.float32(0))
+    elif cfg.auto_workspace and cfg.workspace_m is None:
+        with plog.stage("surroundings"):
+            check_units(observation.depth, observation.intrinsics)
+            surroundings = detect_surroundings(observation.depth, observation.intrinsics,
+                                               clearance_m=cfg.support_clearance_m)
+            aff = np.where(surroundings.keep, aff, np.float32(0))
+            # a cup centre may fall on a reading-less pixel of a kept object: two pixels of slack
+            kept = ndimage.maximum_filter(surroundings.keep, size=5)
     if cfg.workspace_m is not None:
         aff = np.where(inside_limits(observation.depth, observation.intrinsics, observation.T_world_camera,
                                      cfg.workspace_m), aff, np.float32(0))
@@ -134,19 +149,25 @@ def plan(
     limited = cfg.workspace_m is not None or cfg.roi_px is not None
 
     def within(grasps: list[Grasp]) -> list[Grasp]:
-        """The grasps whose active cups all lie inside the workspace limits (all of them without limits)."""
-        if not limited:
-            return grasps
-        return [g for g in grasps if grasp_within_limits(g, cfg.workspace_m, cfg.roi_px, full_intrinsics,
-                                                         observation.T_world_camera)]
+        """The grasps whose active cups all lie inside the workspace limits and on the detected workspace
+        (all of them without either)."""
+        if limited:
+            grasps = [g for g in grasps if grasp_within_limits(g, cfg.workspace_m, cfg.roi_px, full_intrinsics,
+                                                               observation.T_world_camera)]
+        if surroundings is not None:
+            grasps = [g for g in grasps if cups_on_mask(g, kept, observation.intrinsics, observation.T_world_camera)]
+        return grasps
 
     def result(mode: str, grasps: list[Grasp], objects: ObjectMap | None) -> Plan:
         counts["returned"] = len(grasps)
         if objects is not None and objects.labels.shape != full_shape:
             objects = dataclasses.replace(objects, labels=np.ascontiguousarray(dec.upsample(objects.labels)))
         best = grasps[0] if grasps else None
+        surr = surroundings
+        if surr is not None and surr.keep.shape != full_shape:
+            surr = dataclasses.replace(surr, keep=np.ascontiguousarray(dec.upsample(surr.keep)))
         return Plan(mode if best else "none", best, grasps[1:], counts, plog.timing_ms(), gripper.name,
-                    observation.T_world_camera.copy(), objects=objects)
+                    observation.T_world_camera.copy(), objects=objects, surroundings=surr)
 
     if counts["affordable_points"] == 0:
         return result("none", [], None)

@@ -102,6 +102,32 @@ def affordable_cloud(observation: Observation, affordance: np.ndarray, cfg: Plan
 MILLIMETRE_DEPTH_M = 20.0
 
 
+def _units_hint(z: np.ndarray, K: Intrinsics) -> str | None:
+    """The likely unit mistake behind depth ``z`` (valid readings, metres as read) and intrinsics ``K``, or None."""
+    if z.size and float(np.median(z)) > MILLIMETRE_DEPTH_M:
+        return (f"the median depth is {float(np.median(z)):.4g} m: is the depth in millimetres? "
+                "use --depth-scale 0.001 (or divide a .npy by 1000)")
+    if min(K.fx, K.fy) < 0.05 * max(K.width, K.height):
+        return f"the focal length fx = {K.fx:.4g}, fy = {K.fy:.4g} is tiny: the intrinsics must be in pixels"
+    return None
+
+
+def check_units(depth: np.ndarray, intrinsics: Intrinsics) -> None:
+    """Refuse a depth image whose readings look like millimetres read as metres, or intrinsics not in
+    pixels, before the workspace is detected (whose range limit would otherwise drop the whole frame
+    in silence).
+
+    Raises
+    ------
+    InputError
+        One line naming the likely cause.
+    """
+    z = depth[depth > 0]
+    hint = _units_hint(z, intrinsics)
+    if hint is not None:
+        raise InputError(f"depth and intrinsics do not describe a bin-picking view: {hint}")
+
+
 def check_extent(cloud: AffordableCloud, cfg: PlannerConfig, max_cells: int = MAX_GRID_CELLS) -> None:
     """Refuse affordable points whose voxel grid would be too large, before it is allocated, naming the
     likely cause: depth in millimetres, a focal length not in pixels, or far patches outside the bin.
@@ -122,15 +148,10 @@ def check_extent(cloud: AffordableCloud, cfg: PlannerConfig, max_cells: int = MA
         return
     what = f"affordable points span {float(span.max()):.3g} m ({cells:.3g} voxels of {cfg.voxel_size_m} m)"
     z = cloud.depth[cloud.mask]
-    K = cloud.intrinsics
-    if float(np.median(z)) > MILLIMETRE_DEPTH_M:
-        hint = (f"the median depth is {float(np.median(z)):.4g} m: is the depth in millimetres? "
-                "use --depth-scale 0.001 (or divide a .npy by 1000)")
-    elif min(K.fx, K.fy) < 0.05 * max(K.width, K.height):
-        hint = f"the focal length fx = {K.fx:.4g}, fy = {K.fy:.4g} is tiny: the intrinsics must be in pixels"
-    else:
+    hint = _units_hint(z, cloud.intrinsics)
+    if hint is None:
         hint = (f"affordable depth from {float(z.min()):.3g} to {float(z.max()):.3g} m: give a workspace "
-                "(--mask, --background) so that only the bin is planned")
+                "(--workspace auto, --mask, --background) so that only the bin is planned")
     raise InputError(f"{what}: {hint}")
 
 
