@@ -1,4 +1,5 @@
-"""``multicup evaluate``: the paper's Table 1 on affordance datasets (Suction FCN, SuctionNet, synthetic)."""
+"""``multicup evaluate``: the paper's Table 1 on affordance datasets (Suction FCN, SuctionNet, synthetic), or the
+frames benchmark on real, labelled frames (``--dataset frames``)."""
 
 from __future__ import annotations
 
@@ -11,11 +12,16 @@ import numpy as np
 
 
 def register(sub) -> None:
-    p = sub.add_parser("evaluate", help="pose accuracy of planned grasps on affordance datasets (Table 1)",
+    p = sub.add_parser("evaluate", help="pose accuracy of planned grasps on affordance datasets (Table 1); --dataset frames: "
+                       "where grasps land on real, labelled frames",
                        description=__doc__)
-    p.add_argument("--dataset", nargs="+", required=True, choices=("suction-fcn", "suctionnet", "synthetic"),
-                   help="dataset formats, each with a --path in the same order")
+    p.add_argument("--dataset", nargs="+", required=True, choices=("suction-fcn", "suctionnet", "synthetic", "frames"),
+                   help="dataset formats, each with a --path in the same order; frames: real, labelled frames "
+                        "(docs/evaluation/frames.md), run on their own")
     p.add_argument("--path", nargs="+", required=True, help="one folder per --dataset")
+    p.add_argument("--labels", nargs="+", default=None, metavar="DIR",
+                   help="frames: one labels folder (instances, support, frames.yaml) per frames --path "
+                        "(default: the frames folder itself)")
     p.add_argument("--gripper", nargs="+", default=["two-cup", "four-cup"], help="grippers (default: two-cup four-cup)")
     p.add_argument("--no-refine", action="store_true", help="only the paper-faithful planner (no refinement)")
     p.add_argument("--refine-search", action="store_true",
@@ -40,6 +46,9 @@ def register(sub) -> None:
 def run(args: argparse.Namespace) -> int:
     from rich.progress import Progress
 
+    if "frames" in args.dataset:
+        return _run_frames(args)
+
     from multicup.errors import InputError
     from multicup.evaluation import sources
     from multicup.evaluation.report import write_report
@@ -50,6 +59,8 @@ def run(args: argparse.Namespace) -> int:
 
     if len(args.dataset) != len(args.path):
         raise InputError(f"give one --path per --dataset: {len(args.dataset)} datasets, {len(args.path)} paths")
+    if args.labels is not None:
+        raise InputError("--labels is for --dataset frames")
     grippers = [load_gripper(g) for g in args.gripper]
     if args.noise_free and "synthetic" not in args.dataset:
         raise InputError("--noise-free is for synthetic scenes: add --dataset synthetic")
@@ -109,9 +120,64 @@ def run(args: argparse.Namespace) -> int:
                            progress=lambda: bar.advance(task), boundary_matches=boundary_matches)
             res.skipped.extend(skipped)
             results.append(res)
-    command = "multicup evaluate " + " ".join(shlex.quote(a) for a in sys.argv[sys.argv.index("evaluate") + 1:]) if "evaluate" in sys.argv else "multicup evaluate ..."
-    write_report(out, results, [g.name for g in grippers], modes, command, overlays)
+    write_report(out, results, [g.name for g in grippers], modes, _command(), overlays)
     print(f"wrote {out / 'report.md'}, results.json, errors.png and {len(overlays)} overlays")
+    return 0
+
+
+def _command() -> str:
+    """The command line as run (for the report)."""
+    if "evaluate" not in sys.argv:
+        return "multicup evaluate ..."
+    return "multicup evaluate " + " ".join(shlex.quote(a) for a in sys.argv[sys.argv.index("evaluate") + 1:])
+
+
+def _run_frames(args: argparse.Namespace) -> int:
+    """``--dataset frames``: the frames benchmark (:mod:`multicup.evaluation.frames`)."""
+    from rich.progress import Progress
+
+    from multicup.datasets.frames import read_frames
+    from multicup.errors import InputError
+    from multicup.evaluation.frames import evaluate_frames
+    from multicup.evaluation.frames_report import overlay_png, write_frames_report
+    from multicup.gripper import load_gripper
+    from multicup.outputs import check_output_folder
+
+    if set(args.dataset) != {"frames"}:
+        others = " ".join(sorted(set(args.dataset) - {"frames"}))
+        raise InputError(f"--dataset frames runs on its own: run it and {others} as separate calls")
+    if len(args.dataset) != len(args.path):
+        raise InputError(f"give one --path per --dataset: {len(args.dataset)} datasets, {len(args.path)} paths")
+    labels = args.labels if args.labels is not None else args.path
+    if len(labels) != len(args.path):
+        raise InputError(f"give one --labels per frames --path: {len(args.path)} paths, {len(labels)} --labels")
+    for flag, on in (("--no-refine", args.no_refine), ("--refine-search", args.refine_search),
+                     ("--noise-free", args.noise_free), ("--camera", args.camera is not None),
+                     ("--synthetic-affordance analytic", args.synthetic_affordance != "model")):
+        if on:
+            raise InputError(f"{flag} is not for --dataset frames (the default planner on both backends)")
+    if args.limit is not None and args.limit < 1:
+        raise InputError(f"--limit must be >= 1, got {args.limit}")
+    grippers = [load_gripper(g) for g in args.gripper]
+    out = check_output_folder(args.out, ("report.md", "results.json"), folders=("overlays",))
+    frames = [f for path, lab in zip(args.path, labels, strict=True) for f in read_frames(path, lab)]
+    names = [f.name for f in frames]
+    if len(set(names)) != len(names):
+        raise InputError(f"frame {next(n for n in names if names.count(n) > 1)} appears in two --path folders")
+    frames = frames[: args.limit]
+    overlays: dict[str, bytes] = {}
+
+    def keep_overlay(fr, g, backend, p, aff):
+        if backend == "model":
+            overlays[f"overlays/{fr.name}_{g.name}.png"] = overlay_png(fr, p, g.cup_radius_m,
+                                                                       title=f"{fr.name}, {g.name}, {backend}: {p.mode}")
+
+    with Progress(transient=True) as bar:
+        task = bar.add_task("frames", total=len(frames))
+        result = evaluate_frames(frames, grippers, weights=args.weights, on_plan=keep_overlay,
+                                 progress=lambda name: bar.update(task, advance=1, description=name))
+    write_frames_report(out, result, overlays, _command())
+    print(f"wrote {out / 'report.md'}, results.json and {len(overlays)} overlays ({len(frames)} frames)")
     return 0
 
 
