@@ -7,6 +7,7 @@ import pytest
 
 import multicup
 from multicup.datasets.procedural import Box, look_down_camera, render
+from multicup.geometry.camera import Intrinsics
 from multicup.geometry.surroundings import detect_surroundings, fill_basins, hull_mask
 from tests.conftest import SHARED_DATA as SHARED
 
@@ -64,6 +65,25 @@ def test_table_with_objects_and_arm_bases_beside_it():
     assert (surr.keep & (s.segmentation == -1)).sum() == 0  # the floor
     p = multicup.plan(s.observation, s.affordance, "two-cup", AUTO)
     assert p.surroundings is not None and p.surroundings.kind == "support"
+
+
+def test_an_object_touching_an_arm_base_in_the_image_is_kept():
+    """A box at the table's edge whose image touches a robot's base (seen from above: a step of 25 cm, no
+    side face) that rises from beyond the table and leaves the view: the base is split off at the
+    height jump and dropped, the box is kept."""
+    K = Intrinsics(500.0, 500.0, 319.5, 239.5, 640, 480)
+    depth = np.full((480, 640), 0.90)  # the floor
+    depth[60:420, 80:520] = 0.60  # the table
+    depth[200:280, 440:520] = 0.56  # a box on it, at its right edge
+    depth[150:330, 520:640] = 0.31  # the base beyond the edge, 25 cm above the box
+    depth[220:260, 150:210] = 0.55  # another box, in the middle
+    surr = detect_surroundings(depth, K)
+    assert surr.kind == "support"
+    assert surr.keep[205:275, 445:515].mean() > 0.9 and surr.keep[225:255, 155:205].mean() > 0.9
+    table = np.zeros(depth.shape, bool)
+    table[65:415, 85:435] = True
+    table[215:265, 145:215] = False
+    assert surr.keep[150:330, 525:640].mean() < 0.01 and surr.keep[table].mean() < 0.01
 
 
 def test_a_band_of_missing_depth_does_not_split_the_support():

@@ -67,6 +67,9 @@ LEVEL_BIN_M = 0.004
 LEVEL_TOL_M = 0.004
 #: a fitted support plane tilts at most this far from up (degrees); beyond, the level is taken along up
 MAX_PLANE_TILT_DEG = 3.0
+#: A height step (metres) between neighbouring raised cells that separates two parts (an object and a
+#: robot's base it touches in the image).
+JUMP_M = 0.03
 #: Grid cells of missing depth a support's pieces may be apart and still be one support (either side).
 BRIDGE_CELLS = 3
 
@@ -431,6 +434,30 @@ def _fit_plane(P: np.ndarray, mask: np.ndarray, up: np.ndarray) -> tuple[np.ndar
     return nrm, off
 
 
+def _outside_fraction(lab: np.ndarray, n: int, area: np.ndarray, extent: np.ndarray) -> np.ndarray:
+    """(n + 1,) the share of each label's area outside ``extent`` (index 0: the background, 0)."""
+    total = np.bincount(lab.ravel(), weights=area.ravel(), minlength=n + 1)
+    out = np.bincount(lab[~extent].ravel(), weights=area[~extent].ravel(), minlength=n + 1)
+    frac = out / np.maximum(total, 1e-12)
+    frac[0] = 0.0
+    return frac
+
+
+def _raised_parts(raised: np.ndarray, hp: np.ndarray) -> tuple[np.ndarray, int]:
+    """Label the raised cells (above the support) as parts that meet without a height jump of more than
+    :data:`JUMP_M`: an object that touches a robot's base or a fixture in the image, but lies far below
+    it, is a part of its own (a jump seen from above; a side face that climbs in small steps joins
+    them). Cells on a jump take the label of the nearest cell off it."""
+    hz = np.where(raised, np.nan_to_num(hp), 0.0)
+    jump = raised & (ndimage.maximum_filter(hz, size=3) - ndimage.minimum_filter(hz, size=3) > JUMP_M)
+    core = raised & ~jump
+    lab, nlab = ndimage.label(core, structure=np.ones((3, 3)))
+    if nlab and jump.any():
+        idx = ndimage.distance_transform_edt(~core, return_distances=False, return_indices=True)
+        lab = np.where(raised, lab[tuple(idx)], 0)
+    return lab, nlab
+
+
 def _support(P, n, h, flat, valid, area, rc, depth, intr, everything, up, g, shape, clearance_m,
              max_range_m) -> Surroundings:
     """The support case: the nearest large plane with things on it whose extent holds the principal point."""
@@ -463,11 +490,13 @@ def _support(P, n, h, flat, valid, area, rc, depth, intr, everything, up, g, sha
     lab, nlab = ndimage.label(raised, structure=np.ones((3, 3)))
     region = ext_d.copy()
     if nlab:
-        total = np.bincount(lab.ravel(), weights=area.ravel(), minlength=nlab + 1)
-        out = np.bincount(lab[~ext_d].ravel(), weights=area[~ext_d].ravel(), minlength=nlab + 1)
-        beyond = out > 0.5 * np.maximum(total, 1e-12)
-        beyond[0] = False
-        region = (ext_d & ~beyond[lab]) | (raised & ~beyond[lab])
+        beyond = _outside_fraction(lab, nlab, area, ext_d) > 0.5
+        # a part that is mostly beyond may be an object touching a robot's base in the image: split it at
+        # height jumps, and keep the pieces that lie mostly within the support's extent
+        split, nsplit = _raised_parts(raised & beyond[lab], hp)
+        inside = _outside_fraction(split, nsplit, area, ext) < 0.5
+        inside[0] = False
+        region = (ext_d & ~beyond[lab]) | (raised & ~beyond[lab]) | inside[split]
     full_h = _heights_full(depth, intr, nrm, max_range_m)
     keep = _up(region, g, shape) & everything & (full_h > off + clearance_m)
     return Surroundings("support", keep, nrm, floor_height_m=off, region_px=_bbox(ext, g, shape),
