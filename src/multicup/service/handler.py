@@ -192,7 +192,8 @@ class PlanService:
         over = req.get("config") or {}
         if not isinstance(over, dict):
             raise InputError(f"config must be a map of PlannerConfig fields, got {type(over).__name__}")
-        if not over and req.get("workspace") is None and req.get("roi") is None:
+        masked = req.get("mask") is not None
+        if not over and req.get("workspace") is None and req.get("roi") is None and not masked:
             return self.config
         for k in over:
             if not isinstance(k, str):
@@ -201,6 +202,8 @@ class PlanService:
             if isinstance(v, bool) and not isinstance(getattr(self.config, str(k), None), bool):
                 raise ConfigError(f"invalid planner setting {k}: a number is expected, got {v!r}")
         kw = self.config.model_dump() | over
+        if masked and "auto_workspace" not in over:  # the client's mask says where the workspace is
+            kw["auto_workspace"] = False
         if req.get("workspace") is not None:
             kw["workspace_m"] = tuple(_matrix(req["workspace"], "workspace", (6,), frames).tolist())
         if req.get("roi") is not None:
