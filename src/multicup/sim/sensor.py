@@ -13,7 +13,10 @@ Intel RealSense SR300 / D4xx-class camera looking into a tote from 0.5-0.9 m (se
   ``grazing_full_deg`` between the viewing ray and the surface normal.
 - **Dropout**: random elliptical blobs (a Poisson number per image), isolated speckle pixels, and
   "dark material" objects (with a segmentation) that lose a fraction of their pixels in patches.
-- **Range limits** and **quantisation** (0.1 mm steps by default).
+- **Flying pixels**: pixels on the far side of a depth jump, within ``flying_pixel_width_px`` of it, read
+  a depth between the foreground's and their own with a probability (:func:`far_side_of_step`).
+- **Range limits** and **quantisation** (``SensorNoiseConfig``: 1 mm steps, as the D4xx frames the ranges
+  were fitted to, see :mod:`multicup.sim.sensor_stats`).
 
 Holes are 0 in the output. The input image is never modified.
 """
@@ -37,13 +40,13 @@ class SensorNoiseConfig(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    sigma_const_m_range: Range = (0.0003, 0.0008)
-    sigma_quad_per_m_range: Range = (0.0015, 0.0040)
+    sigma_const_m_range: Range = (0.0002, 0.0008)
+    sigma_quad_per_m_range: Range = (0.0012, 0.0070)
     correlated_fraction_range: Range = (0.2, 0.6)
     correlation_length_px_range: Range = (8.0, 32.0)
     baseline_m_range: Range = (0.02, 0.05)
     edge_jump_m: float = 0.01
-    edge_hole_probability_range: Range = (0.3, 0.8)
+    edge_hole_probability_range: Range = (0.0, 0.3)
     grazing_start_deg_range: Range = (65.0, 78.0)
     grazing_full_deg: float = 85.0
     blob_count_mean_range: Range = (0.0, 6.0)
@@ -51,9 +54,11 @@ class SensorNoiseConfig(BaseModel):
     speckle_probability_range: Range = (0.0, 0.003)
     dark_object_probability: float = 0.05
     dark_object_dropout_range: Range = (0.3, 0.9)
+    flying_pixel_probability_range: Range = (0.1, 0.6)
+    flying_pixel_width_px_range: Range = (1.0, 2.0)
     min_range_m: float = 0.2
-    max_range_m: float = 1.5
-    quantisation_m: float = 1e-4
+    max_range_m: float = 3.0
+    quantisation_m: float = 1e-3
     reference_width_px: int = 640
 
     @model_validator(mode="after")
@@ -92,6 +97,8 @@ class SensorParams:
     speckle_probability: float = 0.001
     dark_object_probability: float = 0.0
     dark_object_dropout: float = 0.6
+    flying_pixel_probability: float = 0.0
+    flying_pixel_width_px: float = 1.0
     min_range_m: float = 0.2
     max_range_m: float = 1.5
     quantisation_m: float = 1e-4
@@ -123,10 +130,21 @@ def sample_sensor_params(rng: np.random.Generator, config: SensorNoiseConfig, wi
         speckle_probability=u(config.speckle_probability_range),
         dark_object_probability=config.dark_object_probability,
         dark_object_dropout=u(config.dark_object_dropout_range),
+        **_flying_params(rng, config, px),
         min_range_m=config.min_range_m,
         max_range_m=config.max_range_m,
         quantisation_m=config.quantisation_m,
     )
+
+
+def _flying_params(rng: np.random.Generator, config: SensorNoiseConfig, px: float) -> dict:
+    """The flying-pixel parameters; no random draw when the term is off (so older scenes keep their draws)."""
+    if config.flying_pixel_probability_range[1] <= 0:
+        return {}
+    return {
+        "flying_pixel_probability": float(rng.uniform(*config.flying_pixel_probability_range)),
+        "flying_pixel_width_px": float(rng.uniform(*config.flying_pixel_width_px_range)) * px,
+    }
 
 
 def depth_sigma(depth: np.ndarray, params: SensorParams) -> np.ndarray:
@@ -272,6 +290,37 @@ def blob_mask(
     return mask
 
 
+def far_side_of_step(depth: np.ndarray, jump_m: float, width_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels on the far side of a depth step, within ``width_px`` of it, and the near side's depth there.
+
+    Along rows and columns, a valid pixel whose neighbour ``d <= width_px`` pixels away is valid and more
+    than ``jump_m`` nearer is on a step's far side; the nearest such neighbour (smallest ``d``, then the
+    nearest depth) gives the foreground depth.
+
+    Parameters
+    ----------
+    depth : (H, W) float, metres, 0 = invalid
+
+    Returns
+    -------
+    far_side : (H, W) bool
+    foreground : (H, W) float64, metres; 0 where ``far_side`` is False
+    """
+    z = np.asarray(depth, dtype=np.float64)
+    h, w = z.shape
+    fg = np.zeros_like(z)
+    for d in range(1, max(int(math.floor(width_px)), 1) + 1):
+        best = np.full_like(z, np.inf)
+        for dv, du in ((d, 0), (-d, 0), (0, d), (0, -d)):
+            nb = np.zeros_like(z)
+            nb[max(0, dv) : h + min(0, dv), max(0, du) : w + min(0, du)] = z[
+                max(0, -dv) : h + min(0, -dv), max(0, -du) : w + min(0, -du)]
+            step = (nb > 0) & (z - nb > jump_m)
+            best = np.where(step & (nb < best), nb, best)
+        fg = np.where((fg == 0) & np.isfinite(best), best, fg)
+    return (fg > 0) & (z > 0), fg
+
+
 def apply_sensor_model(
     depth_clean: np.ndarray,
     intrinsics: Intrinsics,
@@ -339,6 +388,13 @@ def apply_sensor_model(
     noise = math.sqrt(1.0 - c) * rng.standard_normal(shape)
     noise += math.sqrt(c) * smooth_noise(rng, shape, params.correlation_length_px)
     out = z + depth_sigma(z, params) * noise
+    if params.flying_pixel_probability > 0:
+        # Flying pixels: far-side pixels at a step read a depth between the two sides (mixed returns or
+        # matching windows that straddle the edge). Drawn last, so the other effects keep their draws.
+        far_side, fg = far_side_of_step(z, params.edge_jump_m, params.flying_pixel_width_px)
+        fly = far_side & (rng.random(shape) < params.flying_pixel_probability)
+        t = rng.uniform(0.1, 0.9, size=shape)
+        out = np.where(fly, fg + t * (z - fg), out)
     if params.quantisation_m > 0:
         out = np.round(out / params.quantisation_m) * params.quantisation_m
     keep = valid & ~holes & (out >= params.min_range_m) & (out <= params.max_range_m)
