@@ -8,7 +8,8 @@ import pytest
 import multicup
 from multicup.datasets.procedural import Box, look_down_camera, render
 from multicup.geometry.camera import Intrinsics
-from multicup.geometry.surroundings import detect_surroundings, fill_basins, hull_mask
+from multicup.geometry.height_grid import fill_basins, hull_mask
+from multicup.geometry.surroundings import detect_surroundings
 from tests.conftest import SHARED_DATA as SHARED
 
 AUTO = multicup.PlannerConfig()  # the default: the workspace detected from the depth

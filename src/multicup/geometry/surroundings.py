@@ -6,12 +6,12 @@ and rim, neighbouring totes, the floor metres below, robot parts. None of it is 
 finds, from the depth image alone (no mask, no limits), the region where objects may be picked
 (:attr:`Surroundings.keep`):
 
-1. **Up.** The dominant direction of the camera-facing surface normals (:func:`up_direction`): the table
+1. **Up.** The dominant direction of the camera-facing surface normals (:func:`multicup.geometry.height_grid.up_direction`): the table
    or floor normal, whatever the camera's tilt. Heights are measured along it (``h = up . p``, camera frame,
    larger = nearer the camera along up).
 2. **A container** is a *basin* of the height map: a region enclosed by higher ground (the rim), found by
    filling the height map from the image border (grayscale reconstruction by erosion,
-   :func:`fill_basins`). The basin deeper than ``MIN_BASIN_DEPTH_M`` and larger than
+   :func:`multicup.geometry.height_grid.fill_basins`). The basin deeper than ``MIN_BASIN_DEPTH_M`` and larger than
    ``MIN_CONTAINER_AREA_M2`` that holds the principal point (the camera looks at its workspace), else the
    one nearest to it, is the container. Its walls are the steep pixels connected to its outline through
    steep pixels; its rim lies outside the basin. A container cut by the image border drains to the border
@@ -21,13 +21,16 @@ finds, from the depth image alone (no mask, no limits), the region where objects
    as dips): then it is the top of an object layer, and a tote packed so full that its floor is hidden
    keeps its box tops. A level whose seams the sensor does not resolve at all reads as a bare floor.
 4. **Without a container, the support** is a flat level of at least ``MIN_SUPPORT_AREA_M2`` whose extent
-   (its outline with the holes filled) holds the principal point: the nearest such level that has things
-   standing on it (a seat on the floor, objects on the seat), else the farthest. What rises from beyond
-   the support's extent (a robot's base, a fixture, a chair back) is not an object.
+   (the convex hull of its cells; bands of missing depth up to ``BRIDGE_CELLS`` wide do not split it)
+   holds the principal point: the nearest such level that has things standing on it (a seat on the
+   floor, objects on the seat), else the farthest. What rises from beyond the support's extent (a robot's
+   base, a fixture, a chair back) is not an object; a part mostly beyond it is first split at height
+   jumps of ``JUMP_M``, and its pieces that lie mostly within the extent (an object touching a robot's
+   base in the image) are kept.
 
 Where neither is found, the kind is ``"none"`` and every pixel is kept. The region is found on a coarse
-grid (about ``GRID_WIDTH`` columns); the height rule (``h > floor + clearance``) is applied at the full
-resolution. Pure functions; deterministic.
+grid (about ``GRID_WIDTH`` columns, :mod:`multicup.geometry.height_grid`); the height rule
+(``h > floor + clearance``) is applied at the full resolution. Pure functions; deterministic.
 """
 
 from __future__ import annotations
@@ -40,8 +43,22 @@ import numpy as np
 from scipy import ndimage
 
 from multicup.geometry.camera import Intrinsics
+from multicup.geometry.height_grid import (
+    LEVEL_TOL_M,
+    bbox_px,
+    component_at,
+    expand,
+    fill_basins,
+    fit_level_plane,
+    flat_levels,
+    grid_cloud,
+    heights_full,
+    noise_clearance,
+    outside_fraction,
+    up_direction,
+)
 
-__all__ = ["Surroundings", "detect_surroundings", "fill_basins", "hull_mask", "up_direction"]
+__all__ = ["Surroundings", "detect_surroundings"]
 
 #: columns of the coarse grid the regions are found on
 GRID_WIDTH = 160
@@ -62,16 +79,9 @@ FLAT_DEG = 20.0
 STEEP_DEG = 50.0
 #: kept patches smaller than this are sensor noise or wall slivers, not objects (square metres: 2 x 2 cm)
 MIN_OBJECT_AREA_M2 = 0.0004
-#: height bins of the level search (metres) and the tolerance of a level (metres, plus sensor noise)
-LEVEL_BIN_M = 0.004
-LEVEL_TOL_M = 0.004
-#: a fitted support plane tilts at most this far from up (degrees); beyond, the level is taken along up
-MAX_PLANE_TILT_DEG = 3.0
 #: A height step (metres) between neighbouring raised cells that separates two parts (an object and a
 #: robot's base it touches in the image).
 JUMP_M = 0.03
-#: Grid cells of missing depth a support's pieces may be apart and still be one support (either side).
-BRIDGE_CELLS = 3
 
 
 @dataclass(frozen=True)
@@ -121,143 +131,6 @@ class Surroundings:
                 "kept_fraction": round(float(self.keep.mean()), 4) if self.keep.size else 0.0}
 
 
-def up_direction(normals: np.ndarray) -> np.ndarray:
-    """The dominant camera-facing direction of unit normals (P, 3), camera frame -> (3,) unit.
-
-    Starts from the viewing axis (``-z``) and takes the mean of the normals within 40, then 25, then 15
-    degrees of the estimate: the largest flat surface wins, whatever the tilt (up to about 35 degrees)."""
-    v = np.array([0.0, 0.0, -1.0])
-    for deg in (40.0, 25.0, 15.0):
-        sel = normals @ v > np.cos(np.radians(deg))
-        if sel.sum() < 10:
-            break
-        m = normals[sel].mean(axis=0)
-        v = m / np.linalg.norm(m)
-    return v
-
-
-def fill_basins(height: np.ndarray) -> np.ndarray:
-    """Fill every basin of a height map (H, W) up to its spill level (grayscale reconstruction by erosion
-    from the border): ``filled >= height``, equal on the border and wherever water would drain."""
-    h = np.asarray(height, np.float64)
-    marker = np.full_like(h, h.max())
-    marker[0], marker[-1], marker[:, 0], marker[:, -1] = h[0], h[-1], h[:, 0], h[:, -1]
-    foot = np.ones((3, 3), bool)
-    for _ in range(4 * max(h.shape)):
-        prev = marker
-        for _ in range(8):
-            marker = np.maximum(h, ndimage.grey_erosion(marker, footprint=foot, mode="nearest"))
-        if np.array_equal(marker, prev):
-            break
-    return marker
-
-
-def _grid_cloud(depth: np.ndarray, intr: Intrinsics, g: int, max_range_m: float):
-    """Points (h, w, 3) of the g x g cells (the mean depth of each cell at its centre; NaN where invalid),
-    their normals (NaN where not defined) and the validity mask."""
-    H, W = depth.shape
-    h, w = -(-H // g), -(-W // g)
-    ok = np.isfinite(depth) & (depth > 0) & (depth < max_range_m)
-    pad = np.zeros((h * g, w * g), np.float64)
-    cnt = np.zeros((h * g, w * g), np.float64)
-    pad[:H, :W] = np.where(ok, depth, 0.0)
-    cnt[:H, :W] = ok
-    # each cell the mean of its valid readings (valid when at least half are): the sensor's noise averaged
-    s_ = pad.reshape(h, g, w, g).sum(axis=(1, 3))
-    n_ = cnt.reshape(h, g, w, g).sum(axis=(1, 3))
-    valid = n_ >= 0.5 * g * g
-    z = np.where(valid, s_ / np.maximum(n_, 1), np.nan)
-    v, u = np.mgrid[0:h, 0:w] * g + (g - 1) / 2.0
-    P = np.stack([(u - intr.cx) * z / intr.fx, (v - intr.cy) * z / intr.fy, z], axis=-1)
-    du = np.full_like(P, np.nan)
-    dv = np.full_like(P, np.nan)
-    du[:, 1:-1] = P[:, 2:] - P[:, :-2]
-    dv[1:-1] = P[2:] - P[:-2]
-    n = np.cross(du, dv)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        n /= np.linalg.norm(n, axis=-1, keepdims=True)
-        # across a depth jump the cross product is a wall between foreground and background: not a surface
-        pitch = 2.0 * g * z / intr.fx
-        jump = np.fmax(np.abs(du[..., 2]), np.abs(dv[..., 2])) > 6.0 * pitch
-    n[jump] = np.nan
-    flip = np.sum(n * P, axis=-1) > 0
-    n[flip] *= -1.0
-    return P, n, valid
-
-
-def _levels(h: np.ndarray, weight: np.ndarray, min_weight: float) -> list[float]:
-    """Heights (metres) of the flat levels: the peaks of the area-weighted height histogram that hold at
-    least ``min_weight`` within one tolerance, lowest first."""
-    if h.size == 0:
-        return []
-    lo, hi = float(h.min()), float(h.max())
-    nb = int((hi - lo) / LEVEL_BIN_M) + 3
-    hist = np.bincount(((h - lo) / LEVEL_BIN_M).astype(int) + 1, weights=weight, minlength=nb)
-    win = np.convolve(hist, np.ones(3), mode="same")
-    cand = [i for i in range(1, nb - 1) if win[i] >= min_weight and win[i] >= win[i - 1] and win[i] >= win[i + 1]]
-    peaks: list[int] = []
-    for i in sorted(cand, key=lambda i: -win[i]):  # the strongest of peaks within two bins (plateaus too)
-        if all(abs(i - j) > 2 for j in peaks):
-            peaks.append(i)
-    peaks.sort()
-    out = []
-    for i in peaks:
-        c = lo + (i - 0.5) * LEVEL_BIN_M
-        near = np.abs(h - c) < 1.5 * LEVEL_BIN_M
-        out.append(float(np.median(h[near])) if near.any() else c)
-    return out
-
-
-def hull_mask(mask: np.ndarray) -> np.ndarray:
-    """The convex hull of a mask's pixels (H, W) bool -> (H, W) bool (empty in, empty out)."""
-    rr, cc = np.nonzero(mask)
-    out = np.zeros(mask.shape, bool)
-    if rr.size < 3 or np.ptp(rr) == 0 or np.ptp(cc) == 0:
-        out[rr, cc] = True
-        return out
-    from scipy.spatial import ConvexHull
-
-    pts = np.column_stack([rr, cc]).astype(np.float64)
-    eq = ConvexHull(pts).equations  # (F, 3): a . x + b <= 0 inside
-    r0, r1, c0, c1 = rr.min(), rr.max() + 1, cc.min(), cc.max() + 1
-    gr, gc = np.mgrid[r0:r1, c0:c1]
-    inside = np.all(gr[..., None] * eq[:, 0] + gc[..., None] * eq[:, 1] + eq[:, 2] <= 0.5, axis=-1)
-    out[r0:r1, c0:c1] = inside
-    return out
-
-
-def _component_at(mask: np.ndarray, rc: tuple[int, int], area: np.ndarray, min_area: float, *, hull: bool = False,
-                  bridge: np.ndarray | None = None):
-    """The component of ``mask`` whose extent holds pixel ``rc`` (else the nearest one within a quarter of
-    the image), with its extent, if its area is at least ``min_area``; else None. The extent is the
-    component with its holes filled, or with ``hull`` its convex hull (a support whose outline objects
-    break still holds them). Cells of ``bridge`` within :data:`BRIDGE_CELLS` of the mask connect its
-    pieces without joining them (a band of missing depth across a table does not split it)."""
-    link = mask
-    if bridge is not None:
-        link = mask | (bridge & ndimage.binary_dilation(mask, iterations=BRIDGE_CELLS))
-    lab, n = ndimage.label(link, structure=np.ones((3, 3)))
-    lab = np.where(mask, lab, 0)
-    if n == 0:
-        return None
-    sizes = ndimage.sum(area, lab, index=np.arange(1, n + 1))
-    ok = np.flatnonzero(sizes >= min_area) + 1
-    if ok.size == 0:
-        return None
-    r, c = rc
-    best, best_d = None, 0.25 * np.hypot(*mask.shape)
-    for k in ok:
-        comp = lab == k
-        ext = hull_mask(comp) if hull else ndimage.binary_fill_holes(comp)
-        if ext[r, c]:
-            return comp, ext
-        rr, cc = np.nonzero(ext)
-        dist = float(np.min(np.hypot(rr - r, cc - c)))
-        if dist < best_d:
-            best, best_d = (comp, ext), dist
-    return best
-
-
 def detect_surroundings(depth: np.ndarray, intrinsics: Intrinsics, *, clearance_m: float = 0.005,
                         max_range_m: float = 5.0) -> Surroundings:
     """Find the support, a container and the pixels where objects may be picked (module docstring).
@@ -275,7 +148,7 @@ def detect_surroundings(depth: np.ndarray, intrinsics: Intrinsics, *, clearance_
     """
     H, W = depth.shape
     g = max(1, int(round(W / GRID_WIDTH)))
-    P, n, valid = _grid_cloud(depth, intrinsics, g, max_range_m)
+    P, n, valid = grid_cloud(depth, intrinsics, g, max_range_m)
     hn = np.isfinite(n[..., 0])
     everything = np.isfinite(depth) & (depth > 0) & (depth < max_range_m)
     if hn.sum() < 50:
@@ -302,7 +175,7 @@ def detect_surroundings(depth: np.ndarray, intrinsics: Intrinsics, *, clearance_
     # (the border keeps its own heights: a tote cut by the border still drains there)
     rims[0], rims[-1], rims[:, 0], rims[:, -1] = hf[0], hf[-1], hf[:, 0], hf[:, -1]
     basin = fill_basins(rims) - hf > MIN_BASIN_DEPTH_M
-    found = _component_at(basin, rc, area, MIN_CONTAINER_AREA_M2)
+    found = component_at(basin, rc, area, MIN_CONTAINER_AREA_M2)
     if found is not None:
         return _without_specks(_container(found[1], P, n, h, flat, steep, valid, area, depth, intrinsics, everything, up, g, (H, W),
                           clearance_m, max_range_m), g, area)
@@ -324,30 +197,8 @@ def _without_specks(s: Surroundings, g: int, area: np.ndarray) -> Surroundings:
         return s
     sizes = ndimage.sum(area, lab, index=np.arange(1, n + 1))
     small = np.concatenate([[False], sizes < MIN_OBJECT_AREA_M2])
-    drop = _up(small[lab], g, (H, W))
+    drop = expand(small[lab], g, (H, W))
     return dataclasses.replace(s, keep=s.keep & ~drop)
-
-
-def _heights_full(depth, intr: Intrinsics, up: np.ndarray, max_range_m: float) -> np.ndarray:
-    """Heights ``up . p`` of every pixel (H, W) float32 (NaN where invalid)."""
-    H, W = depth.shape
-    z = np.where(np.isfinite(depth) & (depth > 0) & (depth < max_range_m), depth, np.nan).astype(np.float32)
-    u = ((np.arange(W, dtype=np.float32) - intr.cx) / intr.fx * up[0]).astype(np.float32)
-    v = ((np.arange(H, dtype=np.float32) - intr.cy) / intr.fy * up[1]).astype(np.float32)
-    return z * (u[None, :] + v[:, None] + np.float32(up[2]))
-
-
-def _up(mask: np.ndarray, g: int, shape: tuple[int, int]) -> np.ndarray:
-    """A grid mask repeated over its g x g blocks, cut to ``shape``."""
-    return np.repeat(np.repeat(mask, g, axis=0), g, axis=1)[:shape[0], :shape[1]]
-
-
-def _bbox(mask: np.ndarray, g: int, shape) -> tuple[int, int, int, int] | None:
-    rr, cc = np.nonzero(mask)
-    if rr.size == 0:
-        return None
-    return (int(cc.min() * g), int(rr.min() * g), int(min(cc.max() * g + g - 1, shape[1] - 1)),
-            int(min(rr.max() * g + g - 1, shape[0] - 1)))
 
 
 def _container(R, P, n, h, flat, steep, valid, area, depth, intr, everything, up, g, shape, clearance_m,
@@ -367,13 +218,13 @@ def _container(R, P, n, h, flat, steep, valid, area, depth, intr, everything, up
     smooth = ndimage.maximum_filter(hz, size=3) - ndimage.minimum_filter(hz, size=3) < 2 * LEVEL_TOL_M
     sel = inside & flat & valid & smooth
     min_level = max(0.005 * area[R].sum(), 20 * float(np.median(area[sel])) if sel.any() else 0.0)
-    levels = _levels(h[sel], area[sel], min_level)
+    levels = flat_levels(h[sel], area[sel], min_level)
     ring_out = ndimage.binary_dilation(R, iterations=2) & ~R & valid
-    region_full = _up(inside, g, shape)
-    common = dict(region_px=_bbox(R, g, shape), area_m2=float(area[R].sum()))
+    region_full = expand(inside, g, shape)
+    common = dict(region_px=bbox_px(R, g, shape), area_m2=float(area[R].sum()))
     if not levels:
         return Surroundings("container", region_full & everything, up, **common)
-    nrm, off = _fit_plane(P, sel & (np.abs(h - levels[0]) < 2 * LEVEL_TOL_M), up)
+    nrm, off = fit_level_plane(P, sel & (np.abs(h - levels[0]) < 2 * LEVEL_TOL_M), up)
     hp = np.where(valid, np.nan_to_num(P) @ nrm - off, np.nan)
     hn = np.isfinite(n[..., 0])
     tol = 2 * LEVEL_TOL_M
@@ -394,53 +245,13 @@ def _container(R, P, n, h, flat, steep, valid, area, depth, intr, everything, up
         if lower > higher and lower >= 3:
             tops[sl] |= piece
     is_objects = bool(tops.sum() > 0.5 * level.sum())
-    clearance = _clearance(hp, inside & flat, clearance_m)
-    low = _heights_full(depth, intr, nrm, max_range_m) <= off + clearance
-    keep_tops = _up(ndimage.binary_dilation(tops, iterations=1), g, shape)
+    clearance = noise_clearance(hp, inside & flat, clearance_m)
+    low = heights_full(depth, intr, nrm, max_range_m) <= off + clearance
+    keep_tops = expand(ndimage.binary_dilation(tops, iterations=1), g, shape)
     keep = region_full & everything & ~(low & ~keep_tops)
     rim_h = float(np.median(hp[ring_out])) if ring_out.any() else None
     return Surroundings("container", keep, nrm, floor_height_m=off, floor_is_objects=is_objects,
                         rim_height_m=rim_h, clearance_m=clearance, **common)
-
-
-def _clearance(hp: np.ndarray, mask: np.ndarray, clearance_m: float) -> float:
-    """The height above a fitted plane that clears its sensor noise (metres): at least ``clearance_m``,
-    else three robust standard deviations (1.4826 MAD) of the plane's points within 15 mm of it."""
-    r = hp[mask & (np.abs(hp) < 0.015)]
-    if r.size < 20:
-        return clearance_m
-    return max(clearance_m, 3.0 * 1.4826 * float(np.median(np.abs(r - np.median(r)))))
-
-
-def _fit_plane(P: np.ndarray, mask: np.ndarray, up: np.ndarray) -> tuple[np.ndarray, float]:
-    """Least-squares plane through the grid points of ``mask``, twice, the second time without the points
-    farther than ``LEVEL_TOL_M`` from the first: (normal (3,) unit toward ``up``, offset) with
-    ``normal . p = offset`` on the plane."""
-    pts = P[mask]
-    keep = np.ones(len(pts), bool)
-    nrm, off = up, float(np.median(pts @ up))
-    for _ in range(2):
-        q = pts[keep]
-        c = q.mean(axis=0)
-        nrm = np.linalg.svd(q - c, full_matrices=False)[2][2]
-        nrm = nrm if nrm @ up > 0 else -nrm
-        off = float(nrm @ c)
-        if nrm @ up < np.cos(np.radians(MAX_PLANE_TILT_DEG)):  # pieces of several levels: keep up
-            nrm, off = up, float(np.median(pts @ up))
-            break
-        keep = np.abs(pts @ nrm - off) < LEVEL_TOL_M
-        if keep.sum() < 10:
-            break
-    return nrm, off
-
-
-def _outside_fraction(lab: np.ndarray, n: int, area: np.ndarray, extent: np.ndarray) -> np.ndarray:
-    """(n + 1,) the share of each label's area outside ``extent`` (index 0: the background, 0)."""
-    total = np.bincount(lab.ravel(), weights=area.ravel(), minlength=n + 1)
-    out = np.bincount(lab[~extent].ravel(), weights=area[~extent].ravel(), minlength=n + 1)
-    frac = out / np.maximum(total, 1e-12)
-    frac[0] = 0.0
-    return frac
 
 
 def _raised_parts(raised: np.ndarray, hp: np.ndarray) -> tuple[np.ndarray, int]:
@@ -462,17 +273,17 @@ def _support(P, n, h, flat, valid, area, rc, depth, intr, everything, up, g, sha
              max_range_m) -> Surroundings:
     """The support case: the nearest large plane with things on it whose extent holds the principal point."""
     sel = flat & valid
-    levels = _levels(h[sel], area[sel], MIN_SUPPORT_AREA_M2 / 2)
+    levels = flat_levels(h[sel], area[sel], MIN_SUPPORT_AREA_M2 / 2)
     chosen = None
     hn = np.isfinite(n[..., 0])
     for L in levels:  # lowest (farthest) first; a nearer level with things on it replaces it
-        seed = _component_at(flat & valid & (np.abs(h - L) < 2 * LEVEL_TOL_M), rc, area, MIN_SUPPORT_AREA_M2 / 2)
+        seed = component_at(flat & valid & (np.abs(h - L) < 2 * LEVEL_TOL_M), rc, area, MIN_SUPPORT_AREA_M2 / 2)
         if seed is None:
             continue
-        nrm, off = _fit_plane(P, seed[0], up)
+        nrm, off = fit_level_plane(P, seed[0], up)
         hp = np.where(valid, np.nan_to_num(P) @ nrm - off, np.nan)
         on_plane = valid & hn & (np.abs(hp) < 2 * LEVEL_TOL_M) & (np.where(hn, n @ nrm, -1) > np.cos(np.radians(FLAT_DEG)))
-        found = _component_at(on_plane, rc, area, MIN_SUPPORT_AREA_M2 / 5, hull=True, bridge=~valid | ~hn)
+        found = component_at(on_plane, rc, area, MIN_SUPPORT_AREA_M2 / 5, hull=True, bridge=~valid | ~hn)
         if found is None or area[found[1]].sum() < MIN_SUPPORT_AREA_M2:
             continue
         comp, ext = found
@@ -482,7 +293,7 @@ def _support(P, n, h, flat, valid, area, rc, depth, intr, everything, up, g, sha
     if chosen is None:
         return Surroundings("none", everything, up)
     nrm, off, hp, comp, ext = chosen
-    clearance_m = _clearance(hp, comp | ext, clearance_m)
+    clearance_m = noise_clearance(hp, comp | ext, clearance_m)
     # what rises from beyond the support's extent (most of its area outside) is not an object; an object
     # that overhangs the extent a little is kept whole
     ext_d = ndimage.binary_dilation(ext, iterations=2)
@@ -490,14 +301,14 @@ def _support(P, n, h, flat, valid, area, rc, depth, intr, everything, up, g, sha
     lab, nlab = ndimage.label(raised, structure=np.ones((3, 3)))
     region = ext_d.copy()
     if nlab:
-        beyond = _outside_fraction(lab, nlab, area, ext_d) > 0.5
+        beyond = outside_fraction(lab, nlab, area, ext_d) > 0.5
         # a part that is mostly beyond may be an object touching a robot's base in the image: split it at
         # height jumps, and keep the pieces that lie mostly within the support's extent
         split, nsplit = _raised_parts(raised & beyond[lab], hp)
-        inside = _outside_fraction(split, nsplit, area, ext) < 0.5
+        inside = outside_fraction(split, nsplit, area, ext) < 0.5
         inside[0] = False
         region = (ext_d & ~beyond[lab]) | (raised & ~beyond[lab]) | inside[split]
-    full_h = _heights_full(depth, intr, nrm, max_range_m)
-    keep = _up(region, g, shape) & everything & (full_h > off + clearance_m)
-    return Surroundings("support", keep, nrm, floor_height_m=off, region_px=_bbox(ext, g, shape),
+    full_h = heights_full(depth, intr, nrm, max_range_m)
+    keep = expand(region, g, shape) & everything & (full_h > off + clearance_m)
+    return Surroundings("support", keep, nrm, floor_height_m=off, region_px=bbox_px(ext, g, shape),
                         area_m2=float(area[ext].sum()), clearance_m=clearance_m)
