@@ -29,3 +29,24 @@ def test_bench_cli_rejects_a_bad_resolution_in_one_line(capsys):
     assert main(["bench", "--resolutions", "big", "--skip-dense", "--cold-start-runs", "0"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "resolution must be WIDTHxHEIGHT" in err[0]
+
+
+def test_cold_start_reports_a_fresh_process_s_first_plan():
+    from multicup.benchmarks import cold_start
+
+    c = cold_start(runs=1)
+    assert set(c) == {"cold_ms", "process_s", "warm_ms", "ratio"}
+    assert c["cold_ms"] > 0 and c["warm_ms"] > 0 and c["process_s"] > c["cold_ms"] / 1e3
+    assert c["ratio"] == pytest.approx(c["cold_ms"] / c["warm_ms"])
+
+
+def test_service_overhead_runs_the_service_in_its_own_process_and_stops_it():
+    pytest.importorskip("zmq")
+    import multiprocessing
+
+    from multicup.benchmarks import service_overhead
+
+    o = service_overhead(repeats=2)
+    assert set(o) == {"overhead_ms", "round_trip_ms", "plan_ms", "service_ms", "transport_ms"}
+    assert o["round_trip_ms"] > o["plan_ms"] > 0
+    assert multiprocessing.active_children() == []  # no service process outlives the benchmark

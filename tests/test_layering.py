@@ -11,6 +11,7 @@ and ``viz``).
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 import pytest
@@ -103,3 +104,22 @@ def test_the_checker_sees_upward_imports():
     """The reader finds absolute, relative and lazy imports (so the test above can fail)."""
     text = "import numpy\nimport multicup.sim.world\ndef f():\n    from multicup import cell\n    from ..cli import main\n"
     assert [d for _, d in _parts_in(text, ("planner",))] == ["sim", "cell", "cli"]
+
+
+def _cli_runs(text: str) -> list[int]:
+    """Lines of string constants in module source ``text`` that name the CLI module (``-m multicup.cli``):
+    running the CLI in a child process is a dependency on it too."""
+    pattern = re.compile(r"\bmulticup\.cli\b")
+    return [node.lineno for node in ast.walk(ast.parse(text))
+            if isinstance(node, ast.Constant) and isinstance(node.value, str) and pattern.search(node.value)]
+
+
+@pytest.mark.parametrize("path", [p for p in _modules() if _part(p) != "cli"], ids=lambda p: str(p.relative_to(SRC)))
+def test_the_library_never_runs_the_cli(path: Path):
+    lines = _cli_runs(path.read_text(encoding="utf-8"))
+    assert not lines, f"{path.relative_to(SRC)}: lines {lines} run multicup.cli; call the library instead"
+
+
+def test_the_checker_sees_a_cli_run():
+    text = 'import sys\ncmd = [sys.executable, "-m", "multicup.cli", "plan"]\nname = "multicup.client"\n'
+    assert _cli_runs(text) == [2]

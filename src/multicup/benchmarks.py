@@ -1,6 +1,6 @@
-"""Benchmarks behind ``multicup bench`` (issues 17 and 18): the planner and the network at several camera
-resolutions of one synthetic bin, the cold start of a fresh ``multicup plan`` process, and the overhead
-of a request through ``multicup serve``.
+"""Benchmarks behind ``multicup bench``: the planner and the network at several camera resolutions of one
+synthetic bin, the cold start of a fresh process's first plan, and the overhead of a request through the
+planning service (``multicup serve``).
 
 Times are medians of wall-clock runs after one warm-up; the ratios to 640x480 come from the same
 call, so they compare runs that shared the machine's state (the box is noisy: ``docs/benchmarks.md``).
@@ -10,7 +10,6 @@ Nothing here asserts a time; the tests check the shapes of the results only.
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 import tempfile
@@ -140,14 +139,38 @@ def resolution_worker(argv: list[str]) -> None:
     sys.stdout.write(json.dumps({"plan_ms": times, "network_ms": net_ms, "working_factor": factor, "peak_mb": peak_rss_mb()}) + "\n")
 
 
+def _first_plan(folder: str, gripper: str, results) -> None:
+    """In a fresh process: read the frame ``folder`` holds (``depth.npy``, ``affordance.npy``, ``K.npy``,
+    ``pose.npy``), plan it once and put the plan's reported time (ms) on ``results`` (a queue)."""
+    from multicup.geometry.camera import Intrinsics
+    from multicup.planner.pipeline import plan
+    from multicup.types import Observation
+
+    d = Path(folder)
+    depth = np.load(d / "depth.npy")
+    obs = Observation(depth, Intrinsics.from_matrix(np.load(d / "K.npy"), depth.shape[1], depth.shape[0]),
+                      np.load(d / "pose.npy"))
+    results.put(float(plan(obs, np.load(d / "affordance.npy"), gripper).timing_ms["total"]))
+
+
+def _spawn():
+    """A multiprocessing context that starts fresh interpreters (nothing inherited from this process)."""
+    import multiprocessing
+
+    return multiprocessing.get_context("spawn")
+
+
 def cold_start(runs: int = 3, gripper: str = "two-cup", seed: int = 0) -> dict[str, float]:
-    """The plan time that fresh ``multicup plan`` processes report (``plan.json`` ``timing_ms.total``)
-    on the 640x480 synthetic bin with its affordance given, against the same plan warm in this process.
+    """The plan time that the first plan of fresh processes reports (``timing_ms.total``) on the 640x480
+    synthetic bin with its affordance given, against the same plan warm in this process.
+
+    Each run is a fresh interpreter (multiprocessing's ``spawn``) that imports the planner, reads the
+    frame's arrays from files and plans once, as a process started for one frame would.
 
     Returns
     -------
     dict with ``cold_ms`` (median over ``runs`` processes of the reported plan time), ``process_s``
-    (median wall time of the whole process: imports, reading, planning, writing), ``warm_ms`` (median
+    (median wall time of the whole process: start, imports, reading, planning), ``warm_ms`` (median
     reported plan time of 7 warm plans here, after one warm-up) and ``ratio`` (cold / warm).
     """
     from multicup.datasets.procedural import bin_scene
@@ -161,33 +184,68 @@ def cold_start(runs: int = 3, gripper: str = "two-cup", seed: int = 0) -> dict[s
     # the same figure on both sides: the plan time the plan reports (timing_ms.total)
     warm = float(np.median([plan(obs, s.affordance, spec).timing_ms["total"] for _ in range(7)]))
     cold, wall = [], []
+    ctx = _spawn()
     with tempfile.TemporaryDirectory(prefix="multicup-bench-") as tmp:
         d = Path(tmp)
         np.save(d / "depth.npy", obs.depth.astype(np.float32))
         np.save(d / "affordance.npy", s.affordance.astype(np.float32))
         np.save(d / "K.npy", obs.intrinsics.matrix)
         np.save(d / "pose.npy", obs.T_world_camera)
-        for i in range(runs):
-            out = d / f"out{i}"
-            cmd = [sys.executable, "-m", "multicup.cli", "plan", "--depth", str(d / "depth.npy"), "--intrinsics",
-                   str(d / "K.npy"), "--camera-pose", str(d / "pose.npy"), "--affordance", str(d / "affordance.npy"),
-                   "--gripper", gripper, "--out", str(out)]
+        for _ in range(runs):
+            results = ctx.Queue()
+            proc = ctx.Process(target=_first_plan, args=(str(d), gripper, results))
             t = time.perf_counter()
-            subprocess.run(cmd, check=True, capture_output=True, env=os.environ | {"MPLBACKEND": "Agg"})
+            proc.start()
+            try:
+                cold.append(_get(results, proc, "the cold-start process"))
+                proc.join(60)
+            finally:
+                _stop(proc)
             wall.append(time.perf_counter() - t)
-            cold.append(float(json.loads((out / "plan.json").read_text())["timing_ms"]["total"]))
     c = float(np.median(cold))
     return {"cold_ms": c, "process_s": float(np.median(wall)), "warm_ms": warm, "ratio": c / warm}
 
 
+def _get(results, proc, what: str, timeout_s: float = 300.0):
+    """The next item ``proc`` puts on ``results``; a MulticupError when it ends or times out first."""
+    import queue
+
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            return results.get(timeout=0.2)
+        except queue.Empty:
+            if not proc.is_alive():
+                raise MulticupError(f"{what} ended with exit code {proc.exitcode} before it answered") from None
+    raise MulticupError(f"{what} did not answer within {timeout_s:.0f} s")
+
+
+def _stop(proc) -> None:
+    """End ``proc``: SIGTERM, then SIGKILL after 30 s; nothing outlives the benchmark."""
+    if proc.is_alive():
+        proc.terminate()
+        proc.join(30)
+    if proc.is_alive():
+        proc.kill()
+        proc.join()
+
+
+def _service(address: str, gripper: str, lines) -> None:
+    """In a fresh process: ``multicup serve``'s service on ``address``, its log lines put on ``lines``."""
+    from multicup.service.server import run_service
+
+    run_service(address, gripper, log=lines.put)
+
+
 def service_overhead(repeats: int = 21, gripper: str = "two-cup", seed: int = 0) -> dict[str, float]:
-    """Round trip through ``multicup serve`` on loopback minus the plan time the reply reports, for the
-    640x480 synthetic bin with its affordance sent along. The service runs as its own process, as in a
-    cell (in a thread of this one it would share the interpreter lock with the client), and is stopped
-    by SIGTERM. Returns medians: ``overhead_ms`` (round trip minus plan), ``round_trip_ms``, ``plan_ms``,
-    ``service_ms`` (the service's own work: its ``service_ms`` minus the plan) and ``transport_ms`` (the
-    round trip minus the reply's ``service_ms``: encoding, ZeroMQ, decoding). Needs the serve extra."""
-    import signal
+    """Round trip through the planning service on loopback minus the plan time the reply reports, for the
+    640x480 synthetic bin with its affordance sent along. The service runs as its own process
+    (:func:`multicup.service.server.run_service`, as ``multicup serve`` runs it, in a fresh interpreter),
+    as in a cell (in a thread of this one it would share the interpreter lock with the client), and is
+    stopped by SIGTERM. Returns medians: ``overhead_ms`` (round trip minus plan), ``round_trip_ms``,
+    ``plan_ms``, ``service_ms`` (the service's own work: its ``service_ms`` minus the plan) and
+    ``transport_ms`` (the round trip minus the reply's ``service_ms``: encoding, ZeroMQ, decoding). Needs
+    the serve extra."""
     import socket
 
     from multicup.client import Client
@@ -197,15 +255,17 @@ def service_overhead(repeats: int = 21, gripper: str = "two-cup", seed: int = 0)
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     address = f"tcp://127.0.0.1:{port}"
-    proc = subprocess.Popen([sys.executable, "-m", "multicup.cli", "serve", "--bind", address, "--gripper", gripper],
-                            stderr=subprocess.PIPE, text=True)
+    ctx = _spawn()
+    lines = ctx.Queue()
+    proc = ctx.Process(target=_service, args=(address, gripper, lines))
+    proc.start()
     scene = bin_scene(seed=seed)
     obs = scene.observation
     rt, pl, sv = [], [], []
     try:
-        line = proc.stderr.readline()  # "listening on ..." once the model is loaded and the socket bound
+        line = _get(lines, proc, "the service")  # "listening on ..." once the model is loaded and the socket bound
         if "listening on" not in line:
-            raise MulticupError(f"multicup serve did not start: {line.strip()}")
+            raise MulticupError(f"the service did not start: {line.strip()}")
         with Client(address, timeout_s=60) as c:
             for i in range(repeats + 1):
                 t0 = time.perf_counter()
@@ -216,12 +276,7 @@ def service_overhead(repeats: int = 21, gripper: str = "two-cup", seed: int = 0)
                     pl.append(float(doc["timing_ms"]["total"]))
                     sv.append(float(doc["service_ms"]))
     finally:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        _stop(proc)
     over = np.asarray(rt) - np.asarray(pl)
     return {"overhead_ms": float(np.median(over)), "round_trip_ms": float(np.median(rt)), "plan_ms": float(np.median(pl)),
             "service_ms": float(np.median(np.asarray(sv) - np.asarray(pl))),

@@ -1,7 +1,7 @@
 """``multicup bench``: median time of each planner stage, and the dense/sparse ratio, on a synthetic
 640x480 bin scene and (when present) the real Suction FCN frame; then the plan and the network at
 several camera resolutions of the synthetic bin (ratios to 640x480 from the same run), the cold start
-of a fresh ``multicup plan`` process and the overhead of ``multicup serve`` (:mod:`multicup.benchmarks`).
+of fresh processes (their first plan) and the overhead of ``multicup serve`` (:mod:`multicup.benchmarks`).
 See ``docs/benchmarks.md``."""
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ def register(sub) -> None:
     p.add_argument("--resolutions", nargs="*", default=None, metavar="WxH",
                    help="camera resolutions of the synthetic bin (default: 640x480 1280x720 1920x1200 2064x1544; "
                         "none: skip)")
-    p.add_argument("--cold-start-runs", type=int, default=3, help="fresh multicup plan processes timed (0: skip)")
+    p.add_argument("--cold-start-runs", type=int, default=3, help="fresh processes whose first plan is timed (0: skip)")
     p.add_argument("--skip-dense", action="store_true", help="skip the dense/sparse comparison (the slow part)")
     p.add_argument("--service-requests", type=int, default=21,
                    help="requests timed through multicup serve on loopback (0: skip; needs the serve extra)")
@@ -120,8 +120,8 @@ def run(args: argparse.Namespace) -> int:
         from multicup.benchmarks import cold_start
 
         c = cold_start(args.cold_start_runs, args.grippers[0])
-        console.print(f"cold start ({args.grippers[0]}, 640x480 synthetic bin, affordance given): fresh multicup plan "
-                      f"processes report {c['cold_ms']:.1f} ms (median of {args.cold_start_runs}; whole process "
+        console.print(f"cold start ({args.grippers[0]}, 640x480 synthetic bin, affordance given): the first plans of "
+                      f"fresh processes report {c['cold_ms']:.1f} ms (median of {args.cold_start_runs}; whole process "
                       f"{c['process_s']:.2f} s), warm {c['warm_ms']:.1f} ms: ratio {c['ratio']:.2f}", highlight=False)
     if args.service_requests:
         from multicup.benchmarks import service_overhead

@@ -9,9 +9,7 @@ request (:mod:`multicup.service.allocator`); each request is one msgpack map (``
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
-import threading
 
 
 def register(sub) -> None:
@@ -26,21 +24,10 @@ def register(sub) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from multicup.errors import InputError
-    from multicup.service.allocator import keep_freed_memory
-    from multicup.service.handler import PlanService
-    from multicup.service.server import serve
+    from multicup.service.server import run_service
 
     if not args.max_message_mb > 0:
         raise InputError(f"--max-message-mb must be > 0, got {args.max_message_mb}")
-    keep_freed_memory()  # a service process keeps its arrays' memory between requests (the module says why)
-    service = PlanService(args.gripper, weights=args.weights)
-    stop = threading.Event()
-
-    def on_signal(signum, frame):  # noqa: ARG001
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
-    serve(args.bind, service, stop, log=lambda line: print(f"multicup serve: {line}", file=sys.stderr, flush=True),
-          max_message_bytes=int(args.max_message_mb * 1024 * 1024))
+    run_service(args.bind, args.gripper, weights=args.weights, max_message_bytes=int(args.max_message_mb * 1024 * 1024),
+                log=lambda line: print(f"multicup serve: {line}", file=sys.stderr, flush=True))
     return 0

@@ -7,14 +7,15 @@
   sent it, and the sender's request times out. A message whose frames together exceed it, or with more
   than ``multicup.wire.MAX_FRAMES`` frames after its map, gets an error reply; its frames are read one at
   a time and, past the limit, dropped.
-* :func:`serve` returns when ``stop`` is set. The CLI sets it on SIGINT and SIGTERM. The socket is
-  polled every ``poll_ms``, so the service stops within that time of the signal, or after the request in
-  progress.
+* :func:`serve` returns when ``stop`` is set. :func:`run_service` (what ``multicup serve`` runs) sets it
+  on SIGINT and SIGTERM. The socket is polled every ``poll_ms``, so the service stops within that time of
+  the signal, or after the request in progress.
 """
 
 from __future__ import annotations
 
 import logging
+import signal
 import threading
 from typing import Callable
 
@@ -76,6 +77,26 @@ def serve(bind: str, service: PlanService, stop: threading.Event, *, log: Callab
         ctx.term()
     log(f"stopped after {answered} requests")
     return answered
+
+
+def run_service(bind: str, gripper: str = "two-cup", *, weights=None, max_message_bytes: int = MAX_MESSAGE_BYTES,
+                log: Callable[[str], None] | None = None) -> int:
+    """Run the planning service of ``multicup serve`` in this process until SIGINT or SIGTERM: keep freed
+    memory (:mod:`multicup.service.allocator`), load the network once (:class:`PlanService` with the
+    default ``gripper`` and ``weights``), then :func:`serve` on ``bind``. Returns the number of requests
+    answered. Must run in the main thread (it installs the signal handlers)."""
+    from multicup.service.allocator import keep_freed_memory
+
+    keep_freed_memory()  # a service process keeps its arrays' memory between requests (the module says why)
+    service = PlanService(gripper, weights=weights)
+    stop = threading.Event()
+
+    def on_signal(signum, frame):  # noqa: ARG001
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    return serve(bind, service, stop, log=log, max_message_bytes=max_message_bytes)
 
 
 def _receive(sock, zmq, max_bytes: int) -> tuple[list, str | None]:
