@@ -16,7 +16,6 @@ from multicup.errors import InputError
 from multicup.evaluation.frames import (
     CATEGORIES,
     categorise_cups,
-    cup_pixels,
     evaluate_frames,
     object_coverage,
     true_object_count,
@@ -25,6 +24,7 @@ from multicup.evaluation.frames import (
 from multicup.evaluation.frames_report import overlay_png, report_markdown, totals, write_frames_report
 from multicup.geometry.camera import Intrinsics
 from multicup.gripper import load_gripper
+from multicup.planner.limits import cup_pixels
 from multicup.types import Grasp, Observation, Plan
 
 REPO = Path(__file__).resolve().parents[2]

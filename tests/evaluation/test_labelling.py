@@ -10,6 +10,7 @@ import pytest
 import yaml
 from PIL import Image
 
+from multicup.datasets.frames import read_frames, read_manifest
 from multicup.errors import InputError
 from multicup.evaluation import labelling as L
 from multicup.evaluation import labelset as LS
@@ -139,7 +140,7 @@ def test_unreadable_files(tmp_path):
         L.load_spec(tmp_path / "missing.yaml")
     (tmp_path / "frames.yaml").write_text("frames: []\n")
     with pytest.raises(InputError, match="key 'frames'"):
-        L.load_manifest(tmp_path)
+        read_manifest(tmp_path)
 
 
 # --- the set and the CLI -------------------------------------------------------------------------
@@ -188,8 +189,8 @@ def test_label_frames_cli_bad_input_is_one_line(tmp_path, capsys):
 def _committed() -> list[tuple[str, str]]:
     out = []
     for manifest in sorted(LABELS.glob("*/frames.yaml")):
-        for entry in L.load_manifest(manifest).frames:
-            out.append((manifest.parent.name, entry.name))
+        for entry in read_manifest(manifest):
+            out.append((manifest.parent.name, entry["name"]))
     return out
 
 
@@ -203,8 +204,8 @@ def test_committed_labels_render_to_the_committed_pngs(label_set, name):
     if not frames.is_dir():
         pytest.skip(f"frames of {label_set} not found at {frames} (set MULTICUP_SHARED_DATA)")
     labels_dir = LABELS / label_set
-    entry = next(e for e in L.load_manifest(labels_dir).frames if e.name == name)
-    lab = L.render_frame(entry, labels_dir, frames)
+    frame = next(f for f in read_frames(frames, labels_dir, labels=False) if f.name == name)
+    lab = L.render_frame(frame, labels_dir)
     _, inst_path, sup_path = L.label_paths(labels_dir, name)
     inst, sup = L.read_label_png(inst_path), L.read_label_png(sup_path)
     assert inst.dtype == np.uint16 and sup.dtype == np.uint8

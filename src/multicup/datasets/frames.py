@@ -102,13 +102,14 @@ def read_support(path: str | Path, shape: tuple[int, int]) -> np.ndarray:
     return arr.astype(np.uint8)
 
 
-def read_frames(frames_dir: str | Path, labels_dir: str | Path | None = None) -> list[RealFrame]:
+def read_frames(frames_dir: str | Path, labels_dir: str | Path | None = None, *, labels: bool = True) -> list[RealFrame]:
     """Read every frame of a frames folder with its labels.
 
     Parameters
     ----------
     frames_dir : folder of the depth / colour / intrinsics files
     labels_dir : folder of the labels and the optional ``frames.yaml`` (default: ``frames_dir``)
+    labels : read the label images (False: the sensor's files only, e.g. to make the labels)
 
     Returns
     -------
@@ -127,8 +128,9 @@ def read_frames(frames_dir: str | Path, labels_dir: str | Path | None = None) ->
     if not ldir.is_dir():
         raise InputError(f"labels folder not found: {ldir}")
     manifest = ldir / MANIFEST_NAME
-    entries = _manifest_entries(manifest) if manifest.is_file() else _folder_entries(fdir)
-    frames = [_read_entry(fdir, ldir, i, e, manifest.name if manifest.is_file() else None) for i, e in enumerate(entries)]
+    entries = read_manifest(manifest) if manifest.is_file() else _folder_entries(fdir)
+    frames = [_read_entry(fdir, ldir, i, e, manifest.name if manifest.is_file() else None, labels)
+              for i, e in enumerate(entries)]
     names = [f.name for f in frames]
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
@@ -136,8 +138,14 @@ def read_frames(frames_dir: str | Path, labels_dir: str | Path | None = None) ->
     return frames
 
 
-def _manifest_entries(path: Path) -> list[dict]:
+def read_manifest(path: str | Path) -> list[dict]:
+    """The entries of a ``frames.yaml`` (a file, or the folder holding it), checked for their keys (the
+    files they name are read by :func:`read_frames`)."""
     import yaml
+
+    path = Path(path)
+    if path.is_dir():
+        path = path / MANIFEST_NAME
 
     try:
         data = yaml.safe_load(path.read_text(encoding="utf-8"))
@@ -150,7 +158,7 @@ def _manifest_entries(path: Path) -> list[dict]:
         raise InputError(f"{path}: unknown top-level key {extra[0]!r} (only 'frames')")
     frames = data["frames"]
     if not isinstance(frames, list) or not frames:
-        raise InputError(f"{path}: 'frames' must be a non-empty list")
+        raise InputError(f"{path}: key 'frames' must be a non-empty list")
     for i, e in enumerate(frames):
         if not isinstance(e, dict):
             raise InputError(f"{path}: frames[{i}] must be a mapping, got {type(e).__name__}")
@@ -175,7 +183,7 @@ def _folder_entries(fdir: Path) -> list[dict]:
     return out
 
 
-def _read_entry(fdir: Path, ldir: Path, i: int, e: dict, manifest: str | None) -> RealFrame:
+def _read_entry(fdir: Path, ldir: Path, i: int, e: dict, manifest: str | None, labels: bool = True) -> RealFrame:
     from multicup.datasets.files import (
         intrinsics_depth_scale,
         read_camera_pose,
@@ -240,8 +248,8 @@ def _read_entry(fdir: Path, ldir: Path, i: int, e: dict, manifest: str | None) -
         except InputError as exc:
             raise fail("color", str(exc)) from None
     inst_p, sup_p = ldir / f"{name}.instances.png", ldir / f"{name}.support.png"
-    instances = read_instances(inst_p, (H, W)) if inst_p.is_file() else None
-    support = read_support(sup_p, (H, W)) if sup_p.is_file() else None
+    instances = read_instances(inst_p, (H, W)) if labels and inst_p.is_file() else None
+    support = read_support(sup_p, (H, W)) if labels and sup_p.is_file() else None
     return RealFrame(name, depth, intr, T, color, instances, support)
 
 

@@ -25,6 +25,7 @@ from multicup.datasets.frames import SUPPORT_CONTAINER, SUPPORT_SURFACE, RealFra
 from multicup.errors import InputError
 from multicup.geometry.camera import Intrinsics
 from multicup.gripper import GripperSpec
+from multicup.planner.limits import cup_pixels
 from multicup.planner.pipeline import plan as plan_grasp
 from multicup.types import Grasp, Observation, Plan
 
@@ -32,26 +33,6 @@ from multicup.types import Grasp, Observation, Plan
 CATEGORIES = ("object", "support", "container", "elsewhere")
 #: The backends the benchmark compares: the shipped network and the network-free one.
 BACKENDS = ("model", "analytic")
-
-
-def cup_pixels(points_world: np.ndarray, intrinsics: Intrinsics, T_world_camera: np.ndarray) -> np.ndarray:
-    """The pixel under each point: (K, 2) int64 ``(v, u)``, rounded; ``(-1, -1)`` outside the image or behind
-    the camera.
-
-    Parameters
-    ----------
-    points_world : (K, 3) float, metres, world frame (e.g. a grasp's ``cup_centers``)
-    intrinsics : Intrinsics of the (H, W) image
-    T_world_camera : (4, 4) float
-    """
-    p = np.asarray(points_world, np.float64).reshape(-1, 3)
-    T_camera_world = np.linalg.inv(np.asarray(T_world_camera, np.float64))
-    vu = intrinsics.project(p @ T_camera_world[:3, :3].T + T_camera_world[:3, 3])
-    ok = np.isfinite(vu).all(axis=1)
-    px = np.rint(np.nan_to_num(vu, nan=-1.0, posinf=-1.0, neginf=-1.0))
-    H, W = intrinsics.shape
-    ok &= (px[:, 0] >= 0) & (px[:, 0] < H) & (px[:, 1] >= 0) & (px[:, 1] < W)
-    return np.where(ok[:, None], px, -1).astype(np.int64)
 
 
 def categorise_cups(points_world: np.ndarray, intrinsics: Intrinsics, T_world_camera: np.ndarray,

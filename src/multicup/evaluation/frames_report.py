@@ -10,8 +10,9 @@ from typing import Mapping
 import numpy as np
 
 from multicup.datasets.frames import SUPPORT_CONTAINER, SUPPORT_SURFACE, RealFrame
-from multicup.evaluation.frames import CATEGORIES, FramesResult, PlanRow, categorise_cups, cup_pixels
+from multicup.evaluation.frames import CATEGORIES, FramesResult, PlanRow, categorise_cups
 from multicup.outputs import bytes_writer, json_writer, write_output_set
+from multicup.planner.limits import cup_pixels
 from multicup.types import Plan
 
 #: Widest overlay (pixels); larger frames are scaled down.
@@ -213,7 +214,8 @@ def _resize(arr: np.ndarray, size: tuple[int, int], nearest: bool) -> np.ndarray
     return np.asarray(Image.fromarray(arr).resize(size, Image.BILINEAR))
 
 
-def _base_image(frame: RealFrame) -> np.ndarray:
+def frame_picture(frame: RealFrame) -> np.ndarray:
+    """The frame's colour image, (H, W, 3) uint8, or its depth in grey (near = bright) when it has none."""
     if frame.color is not None:
         return np.asarray(frame.color, np.uint8)
     d = frame.depth
@@ -235,7 +237,7 @@ def overlay_png(frame: RealFrame, plan: Plan, cup_radius_m: float, title: str = 
     H, W = frame.intrinsics.shape
     s = min(1.0, OVERLAY_MAX_WIDTH / W)
     size = (max(1, round(W * s)), max(1, round(H * s)))
-    img = _resize(_base_image(frame), size, nearest=False).astype(np.float32)
+    img = _resize(frame_picture(frame), size, nearest=False).astype(np.float32)
     if frame.support is not None:
         sup = _resize(frame.support, size, nearest=True)
         for value, tint in ((SUPPORT_SURFACE, SUPPORT_TINT), (SUPPORT_CONTAINER, CONTAINER_TINT)):

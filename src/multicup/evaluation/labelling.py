@@ -13,9 +13,9 @@ Rendering gives two images of the depth's size:
 - support : (H, W) uint8, 0 = elsewhere, 1 = support surface, 2 = container walls and rim; object
   pixels are 0 (objects win).
 
-A set of frames is described by a manifest ``frames.yaml`` (the depth, its scale, the intrinsics and
-the colour image of every frame, relative to the frames folder); :func:`multicup.evaluation.labelset.label_set` renders every
-frame of a manifest, writes its PNGs beside the specs and an overlay picture for checking by eye.
+A set of frames is described by a manifest ``frames.yaml`` in the labels folder (read with the frames by
+:func:`multicup.datasets.frames.read_frames`); :func:`multicup.evaluation.labelset.label_set` renders every
+frame of a set, writes its PNGs beside the specs and an overlay picture for checking by eye.
 """
 
 from __future__ import annotations
@@ -28,9 +28,9 @@ from typing import Annotated, Literal
 import numpy as np
 import yaml
 from PIL import Image, ImageDraw
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError
 
-from multicup.datasets.files import read_depth, read_intrinsics
+from multicup.datasets.frames import RealFrame
 from multicup.errors import InputError
 from multicup.geometry.camera import Intrinsics
 from multicup.outputs import atomic_write_with
@@ -41,7 +41,6 @@ log = logging.getLogger(__name__)
 ELSEWHERE, SUPPORT, CONTAINER = 0, 1, 2
 #: Fewest valid class-1 pixels a plane is fitted to.
 MIN_PLANE_PIXELS = 50
-MANIFEST = "frames.yaml"
 
 
 # --- the spec -------------------------------------------------------------------------------------
@@ -93,35 +92,6 @@ class LabelSpec(_Frozen):
     refine: Refine | None = None
 
 
-class FrameEntry(_Frozen):
-    """One frame of a manifest; paths are relative to the frames folder.
-
-    ``depth_scale`` is metres per stored unit; readings beyond ``max_depth_m`` (metres) are missing.
-    """
-
-    name: str = Field(min_length=1)
-    depth: str
-    depth_scale: float = Field(gt=0)
-    max_depth_m: float | None = Field(default=None, gt=0)
-    intrinsics: str
-    color: str | None = None
-
-
-class Manifest(_Frozen):
-    """A set's ``frames.yaml``: its frames, with unique names."""
-
-    frames: list[FrameEntry] = Field(min_length=1)
-
-    @field_validator("frames")
-    @classmethod
-    def _unique(cls, frames: list[FrameEntry]) -> list[FrameEntry]:
-        names = [f.name for f in frames]
-        dup = sorted({n for n in names if names.count(n) > 1})
-        if dup:
-            raise ValueError(f"frame names must be unique, repeated: {', '.join(dup)}")
-        return frames
-
-
 def _read_yaml(path: Path, what: str) -> object:
     if not path.is_file():
         raise InputError(f"{what} {path} does not exist")
@@ -167,14 +137,6 @@ def load_spec(path: str | Path) -> LabelSpec:
     """Read and validate a label spec YAML file (see :func:`parse_spec`)."""
     p = Path(path)
     return parse_spec(_read_yaml(p, "label spec"), str(p))
-
-
-def load_manifest(path: str | Path) -> Manifest:
-    """Read and validate a set's ``frames.yaml`` (a file, or the labels folder holding it)."""
-    p = Path(path)
-    if p.is_dir():
-        p = p / MANIFEST
-    return _validated(Manifest, _read_yaml(p, "manifest"), "manifest", p)
 
 
 # --- rendering ------------------------------------------------------------------------------------
@@ -364,27 +326,17 @@ def read_label_png(path: str | Path) -> np.ndarray:
         raise InputError(f"cannot read label image {p}: {exc}") from None
 
 
-def read_frame_depth(entry: FrameEntry, frames_dir: str | Path) -> tuple[np.ndarray, Intrinsics]:
-    """A manifest frame's depth, (H, W) float32 metres (0 = missing, beyond ``max_depth_m`` too), and intrinsics."""
-    root = Path(frames_dir)
-    depth = read_depth(root / entry.depth, entry.depth_scale)
-    if entry.max_depth_m is not None:
-        depth = np.where(depth > entry.max_depth_m, np.float32(0), depth).astype(np.float32)
-    intr = read_intrinsics(root / entry.intrinsics, depth.shape[1], depth.shape[0])
-    return depth, intr
-
-
 def label_paths(labels_dir: str | Path, name: str) -> tuple[Path, Path, Path]:
     """``(<name>.yaml, <name>.instances.png, <name>.support.png)`` in ``labels_dir``."""
     d = Path(labels_dir)
     return d / f"{name}.yaml", d / f"{name}.instances.png", d / f"{name}.support.png"
 
 
-def render_frame(entry: FrameEntry, labels_dir: str | Path, frames_dir: str | Path) -> Labels:
-    """Render one manifest frame's spec (``<labels_dir>/<name>.yaml``) against its depth."""
-    spec_path = label_paths(labels_dir, entry.name)[0]
+def render_frame(frame: RealFrame, labels_dir: str | Path) -> Labels:
+    """Render one frame's spec (``<labels_dir>/<name>.yaml``) against its depth (``frame`` from
+    :func:`multicup.datasets.frames.read_frames`)."""
+    spec_path = label_paths(labels_dir, frame.name)[0]
     spec = load_spec(spec_path)
-    if spec.frame != entry.name:
-        raise InputError(f"label spec {spec_path}: key 'frame' is {spec.frame!r}, the manifest names {entry.name!r}")
-    depth, intr = read_frame_depth(entry, frames_dir)
-    return render_labels(spec, depth, intr)
+    if spec.frame != frame.name:
+        raise InputError(f"label spec {spec_path}: key 'frame' is {spec.frame!r}, the manifest names {frame.name!r}")
+    return render_labels(spec, frame.depth, frame.intrinsics)

@@ -15,19 +15,10 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
+from multicup.datasets.frames import read_frames
 from multicup.errors import InputError
-from multicup.evaluation.labelling import (
-    CONTAINER,
-    SUPPORT,
-    FrameEntry,
-    Labels,
-    label_paths,
-    load_manifest,
-    load_spec,
-    read_frame_depth,
-    render_frame,
-    write_png,
-)
+from multicup.evaluation.frames_report import frame_picture
+from multicup.evaluation.labelling import CONTAINER, SUPPORT, Labels, label_paths, load_spec, render_frame, write_png
 
 log = logging.getLogger(__name__)
 
@@ -53,48 +44,26 @@ def label_set(labels_dir: str | Path, frames_dir: str | Path, overlays_dir: str 
     overlays_dir : folder for ``<name>.overlay.png`` (colour image, objects tinted and numbered), or None
     write : write the label PNGs (False: render only, e.g. to compare with committed files)
     """
-    manifest = load_manifest(labels_dir)
     results = []
-    for entry in manifest.frames:
-        labels = render_frame(entry, labels_dir, frames_dir)
-        _, inst_path, sup_path = label_paths(labels_dir, entry.name)
+    for frame in read_frames(frames_dir, labels_dir, labels=False):
+        labels = render_frame(frame, labels_dir)
+        _, inst_path, sup_path = label_paths(labels_dir, frame.name)
         if write:
             write_png(inst_path, labels.instances)
             write_png(sup_path, labels.support)
         overlay = None
         if overlays_dir is not None:
-            background = _background(entry, frames_dir, labels.instances.shape)
-            spec = load_spec(label_paths(labels_dir, entry.name)[0])
-            overlay = write_png(Path(overlays_dir) / f"{entry.name}.overlay.png",
-                                render_overlay(background, labels, [o.name for o in spec.objects]))
+            spec = load_spec(label_paths(labels_dir, frame.name)[0])
+            overlay = write_png(Path(overlays_dir) / f"{frame.name}.overlay.png",
+                                render_overlay(frame_picture(frame), labels, [o.name for o in spec.objects]))
         n = int(labels.instances.max(initial=0))
         pixels = np.bincount(labels.instances.ravel(), minlength=n + 1)[1:]
-        results.append(FrameResult(entry.name, labels, pixels, overlay))
-        log.info("%s: %d objects, %d pixels refined", entry.name, n, labels.refined)
+        results.append(FrameResult(frame.name, labels, pixels, overlay))
+        log.info("%s: %d objects, %d pixels refined", frame.name, n, labels.refined)
     return results
 
 
 # --- overlay --------------------------------------------------------------------------------------
-
-
-def _background(entry: FrameEntry, frames_dir: str | Path, shape: tuple[int, int]) -> np.ndarray:
-    """The frame's colour image, (H, W, 3) uint8, or its depth as grey when it has none of that size."""
-    root = Path(frames_dir)
-    if entry.color is not None:
-        try:
-            with Image.open(root / entry.color) as im:
-                rgb = np.array(im.convert("RGB"))
-            if rgb.shape[:2] == tuple(shape):
-                return rgb
-            log.warning("%s: colour image %s is %s, the depth %s; overlay on the depth", entry.name,
-                        entry.color, rgb.shape[:2], shape)
-        except OSError as exc:
-            log.warning("%s: cannot read colour image %s (%s); overlay on the depth", entry.name, entry.color, exc)
-    depth, _ = read_frame_depth(entry, root)
-    valid = depth > 0
-    lo, hi = (np.percentile(depth[valid], [2, 98]) if valid.any() else (0.0, 1.0))
-    grey = np.where(valid, 255 - 200 * np.clip((depth - lo) / max(hi - lo, 1e-6), 0, 1), 0).astype(np.uint8)
-    return np.repeat(grey[..., None], 3, axis=2)
 
 
 def object_colours(n: int) -> np.ndarray:

@@ -66,17 +66,27 @@ def grasp_within_limits(grasp: Grasp, box_m=None, roi_px=None, intrinsics: Intri
     return True
 
 
+def cup_pixels(points_world: np.ndarray, intrinsics: Intrinsics, T_world_camera: np.ndarray) -> np.ndarray:
+    """The pixel under each point: (K, 2) int64 ``(v, u)``, rounded; ``(-1, -1)`` outside the image or behind
+    the camera.
+
+    Parameters
+    ----------
+    points_world : (K, 3) float, metres, world frame (e.g. a grasp's ``cup_centers``)
+    intrinsics : Intrinsics of the (H, W) image
+    T_world_camera : (4, 4) float
+    """
+    p = np.asarray(points_world, np.float64).reshape(-1, 3)
+    vu = intrinsics.project(apply_transform(np.linalg.inv(np.asarray(T_world_camera, np.float64)), p))
+    ok = np.isfinite(vu).all(axis=1)
+    px = np.rint(np.nan_to_num(vu, nan=-1.0, posinf=-1.0, neginf=-1.0))
+    H, W = intrinsics.shape
+    ok &= (px[:, 0] >= 0) & (px[:, 0] < H) & (px[:, 1] >= 0) & (px[:, 1] < W)
+    return np.where(ok[:, None], px, -1).astype(np.int64)
+
+
 def cups_on_mask(grasp: Grasp, mask: np.ndarray, intrinsics: Intrinsics, T_world_camera: np.ndarray) -> bool:
     """True when every active cup centre projects onto a True pixel of ``mask`` (H, W) bool of the image
     ``intrinsics`` describe (a centre outside the image or behind the camera: False)."""
-    c = np.asarray(grasp.cup_centers, np.float64)[np.asarray(grasp.active_cups, bool)]
-    T_cw = np.linalg.inv(np.asarray(T_world_camera, np.float64))
-    p = apply_transform(T_cw, c)
-    if np.any(p[:, 2] <= 0):
-        return False
-    vu = np.rint(intrinsics.project(p)).astype(np.int64)
-    H, W = mask.shape
-    v, u = vu[:, 0], vu[:, 1]
-    if np.any((v < 0) | (v >= H) | (u < 0) | (u >= W)):
-        return False
-    return bool(mask[v, u].all())
+    px = cup_pixels(np.asarray(grasp.cup_centers)[np.asarray(grasp.active_cups, bool)], intrinsics, T_world_camera)
+    return bool(np.all(px[:, 0] >= 0) and mask[px[:, 0], px[:, 1]].all())
