@@ -15,6 +15,7 @@ from multicup.errors import InputError
 from multicup.evaluation import labelling as L
 from multicup.evaluation import labelset as LS
 from multicup.geometry.camera import Intrinsics
+from multicup.geometry.planes import robust_plane
 from tests.conftest import SHARED_DATA
 
 LABELS = Path(__file__).resolve().parents[2] / "data" / "labels"
@@ -89,7 +90,7 @@ def test_fit_plane_ignores_outliers():
     xy = rng.uniform(-0.2, 0.2, (500, 2))
     z = 1.0 + 0.1 * xy[:, 0] + rng.normal(0, 0.0005, 500)
     z[:60] -= 0.05  # boxes on the plane
-    normal, origin = L.fit_plane(np.column_stack([xy, z]))
+    normal, origin = robust_plane(np.column_stack([xy, z]))
     expected = np.array([0.1, 0.0, -1.0]) / np.linalg.norm([0.1, 0.0, -1.0])
     assert np.allclose(normal, expected, atol=0.01)
     assert abs(float(normal @ (np.array([0.0, 0.0, 1.0]) - origin))) < 0.002

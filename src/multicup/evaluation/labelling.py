@@ -33,6 +33,7 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationErr
 from multicup.datasets.frames import RealFrame
 from multicup.errors import InputError
 from multicup.geometry.camera import Intrinsics
+from multicup.geometry.planes import robust_plane
 from multicup.outputs import atomic_write_with
 
 log = logging.getLogger(__name__)
@@ -180,49 +181,11 @@ def rasterise(spec: LabelSpec, shape: tuple[int, int]) -> tuple[np.ndarray, np.n
     return np.asarray(inst, dtype=np.int32).astype(np.uint16), np.asarray(sup, dtype=np.uint8).copy()
 
 
-def fit_plane(points: np.ndarray, *, iterations: int = 6, floor_m: float = 0.001) -> tuple[np.ndarray, np.ndarray]:
-    """Robust least-squares plane: total least squares, refitted to the inliers within 3 scaled MADs.
-
-    Parameters
-    ----------
-    points : (P, 3) float, metres, camera frame, P >= 3, all finite
-    iterations : int, refits
-    floor_m : float, metres, the smallest inlier band (noise-free points would otherwise shrink it to 0)
-
-    Returns
-    -------
-    normal : (3,) float64, unit, pointing towards the camera (its origin)
-    origin : (3,) float64, metres, a point of the plane
-
-    Examples
-    --------
-    >>> uu, vv = np.meshgrid(np.arange(5.0), np.arange(4.0))
-    >>> pts = np.stack([uu.ravel(), vv.ravel(), np.full(20, 2.0)], axis=1)
-    >>> normal, origin = fit_plane(pts)
-    >>> (np.round(normal, 6) + 0.0).tolist(), round(float(origin[2]), 6)
-    ([0.0, 0.0, -1.0], 2.0)
-    """
-    pts = np.asarray(points, dtype=np.float64)
-    keep = np.ones(len(pts), bool)
-    for _ in range(iterations):
-        origin = pts[keep].mean(axis=0)
-        normal = np.linalg.svd(pts[keep] - origin, full_matrices=False)[2][-1]
-        dist = np.abs((pts - origin) @ normal)
-        band = max(3.0 * 1.4826 * float(np.median(dist[keep])), floor_m)
-        new = dist <= band
-        if new.sum() < 3 or np.array_equal(new, keep):
-            break
-        keep = new
-    if normal @ origin > 0:  # the camera (origin) must lie on the positive side
-        normal = -normal
-    return normal, origin
-
-
 def refine_instances(instances: np.ndarray, support: np.ndarray, depth: np.ndarray, intrinsics: Intrinsics,
                      min_height_m: float) -> tuple[np.ndarray, int]:
     """Reset object pixels whose depth lies within ``min_height_m`` of the support plane.
 
-    The plane is fitted (:func:`fit_plane`) to the pixels of class 1 that are no object and have a
+    The plane is fitted (:func:`multicup.geometry.planes.robust_plane`) to the pixels of class 1 that are no object and have a
     valid depth. Object pixels without a valid depth are kept.
 
     Parameters
@@ -249,7 +212,7 @@ def refine_instances(instances: np.ndarray, support: np.ndarray, depth: np.ndarr
                          f"got {int(plane_px.sum())}: draw a support region or drop 'refine'")
     vv, uu = np.nonzero(plane_px)
     stride = max(1, len(vv) // 200_000)
-    normal, origin = fit_plane(intrinsics.unproject_pixels(depth, vv[::stride], uu[::stride]))
+    normal, origin = robust_plane(intrinsics.unproject_pixels(depth, vv[::stride], uu[::stride]))
     ov, ou = np.nonzero((instances > 0) & (depth > 0))
     height = (intrinsics.unproject_pixels(depth, ov, ou) - origin) @ normal
     flat = np.abs(height) < min_height_m

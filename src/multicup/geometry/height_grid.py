@@ -14,6 +14,7 @@ import numpy as np
 from scipy import ndimage
 
 from multicup.geometry.camera import Intrinsics
+from multicup.geometry.planes import least_squares_plane
 
 #: height bins of the level search (metres) and the tolerance of a level (metres, plus sensor noise)
 LEVEL_BIN_M = 0.004
@@ -200,9 +201,7 @@ def fit_level_plane(P: np.ndarray, mask: np.ndarray, up: np.ndarray) -> tuple[np
     keep = np.ones(len(pts), bool)
     nrm, off = up, float(np.median(pts @ up))
     for _ in range(2):
-        q = pts[keep]
-        c = q.mean(axis=0)
-        nrm = np.linalg.svd(q - c, full_matrices=False)[2][2]
+        c, nrm = least_squares_plane(pts[keep])
         nrm = nrm if nrm @ up > 0 else -nrm
         off = float(nrm @ c)
         if nrm @ up < np.cos(np.radians(MAX_PLANE_TILT_DEG)):  # pieces of several levels: keep up

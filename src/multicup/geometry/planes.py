@@ -1,4 +1,4 @@
-"""Local plane fits under a suction cup's footprint."""
+"""Plane fits: batches of least-squares planes (under suction cups' footprints), one robust plane, RANSAC."""
 
 from __future__ import annotations
 
@@ -47,6 +47,50 @@ def fit_planes(points: np.ndarray, groups: list[np.ndarray], up: np.ndarray | No
     centroids[ok], normals[ok] = mean[ok], n[ok]
     rms[ok] = np.sqrt(np.maximum(w[ok, 0], 0.0))
     return centroids, normals, rms
+
+
+def least_squares_plane(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The least-squares plane through ``points`` (P, 3), P >= 3 (:func:`fit_planes` of one group):
+    ``(centroid (3,), unit normal (3,))``, the normal's sign as the eigen-solver gives it."""
+    c, n, _ = fit_planes(points, [np.arange(len(points))])
+    return c[0], n[0]
+
+
+def robust_plane(points: np.ndarray, *, iterations: int = 6, floor_m: float = 0.001) -> tuple[np.ndarray, np.ndarray]:
+    """Robust least-squares plane: total least squares, refitted to the inliers within 3 scaled MADs.
+
+    Parameters
+    ----------
+    points : (P, 3) float, metres, camera frame, P >= 3, all finite
+    iterations : int, refits
+    floor_m : float, metres, the smallest inlier band (noise-free points would otherwise shrink it to 0)
+
+    Returns
+    -------
+    normal : (3,) float64, unit, pointing towards the camera (its origin)
+    origin : (3,) float64, metres, a point of the plane
+
+    Examples
+    --------
+    >>> uu, vv = np.meshgrid(np.arange(5.0), np.arange(4.0))
+    >>> pts = np.stack([uu.ravel(), vv.ravel(), np.full(20, 2.0)], axis=1)
+    >>> normal, origin = robust_plane(pts)
+    >>> (np.round(normal, 6) + 0.0).tolist(), round(float(origin[2]), 6)
+    ([0.0, 0.0, -1.0], 2.0)
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    keep = np.ones(len(pts), bool)
+    for _ in range(iterations):
+        origin, normal = least_squares_plane(pts[keep])
+        dist = np.abs((pts - origin) @ normal)
+        band = max(3.0 * 1.4826 * float(np.median(dist[keep])), floor_m)
+        new = dist <= band
+        if new.sum() < 3 or np.array_equal(new, keep):
+            break
+        keep = new
+    if normal @ origin > 0:  # the camera (origin) must lie on the positive side
+        normal = -normal
+    return normal, origin
 
 
 def footprint_planes(
