@@ -1,5 +1,6 @@
 # Two commands set everything up on a fresh machine:
-#   make demo   - create .venv if missing, install multicup (torch pinned by constraints.txt), run the demo
+#   make demo   - create .venv if missing, install multicup with onnxruntime (torch and numba pinned by
+#                 constraints.txt), run the demo
 #   make test   - same install plus the ray, serve, ros and viz extras (Ray trials, the ZeroMQ service, ROS bags, the 3D view), then ruff
 #                 (lint) and the test suite with the library's doctests
 PYTHON ?= python3
@@ -16,7 +17,7 @@ $(PY):
 	$(PY) -m pip install -q --upgrade pip
 
 $(STAMP): pyproject.toml constraints.txt | $(PY)
-	$(PY) -m pip install -q -c constraints.txt -e '.[dev,sim]'
+	$(PY) -m pip install -q -c constraints.txt -e '.[dev,sim,onnx]'
 	@touch $(STAMP)
 
 install: $(STAMP)
@@ -24,7 +25,7 @@ install: $(STAMP)
 # the tests also run the picking cell on a local Ray instance (the optional ray extra) and the planning
 # service over ZeroMQ (the serve extra)
 $(TEST_STAMP): $(STAMP)
-	$(PY) -m pip install -q -c constraints.txt -e '.[dev,sim,ray,serve,ros,viz]'
+	$(PY) -m pip install -q -c constraints.txt -e '.[dev,sim,onnx,ray,serve,ros,viz]'
 	@touch $(TEST_STAMP)
 
 demo: install

@@ -108,3 +108,42 @@ def test_limits_at_a_working_resolution():
     p = multicup.plan(s.observation, s.affordance, "two-cup", PlannerConfig(workspace_m=BIN_INNER_BOX_M, roi_px=roi))
     assert p.counts["working_factor"] == 2 and p.mode == "multi"
     assert _outside(_grasps(p), BIN_INNER_BOX_M) == []
+
+
+def test_cups_on_mask_slack_equals_a_grown_mask():
+    """The window looked at under each cup is the mask grown by a (2 s + 1) maximum filter, border included."""
+    from scipy import ndimage
+
+    from multicup.datasets.procedural import two_boxes_scene
+    from multicup.planner.limits import cups_on_mask
+
+    s = two_boxes_scene()
+    obs = s.observation
+    p = multicup.plan(obs, s.affordance, multicup.load_gripper("four-cup"), PlannerConfig(auto_workspace=False))
+    grasps = [p.best, *p.alternatives]
+    rng = np.random.default_rng(0)
+    for trial in range(30):
+        mask = rng.random(obs.shape) < rng.uniform(0.001, 0.05)
+        if trial % 5 == 0:  # a mask that reaches the border only
+            mask[:] = False
+            mask[0, :] = mask[:, -1] = True
+        for slack in (0, 1, 2):
+            grown = ndimage.maximum_filter(mask, size=2 * slack + 1) if slack else mask
+            for g in grasps:
+                assert cups_on_mask(g, mask, obs.intrinsics, obs.T_world_camera, slack_px=slack) == \
+                    cups_on_mask(g, grown, obs.intrinsics, obs.T_world_camera)
+
+
+def test_cups_on_mask_slack_reaches_exactly_that_far():
+    from multicup.datasets.procedural import two_boxes_scene
+    from multicup.planner.limits import cup_pixels, cups_on_mask
+
+    s = two_boxes_scene()
+    obs = s.observation
+    g = multicup.plan(obs, s.affordance, multicup.load_gripper("two-cup"), PlannerConfig(auto_workspace=False)).best
+    px = cup_pixels(np.asarray(g.cup_centers)[g.active_cups], obs.intrinsics, obs.T_world_camera)
+    for off in (1, 2, 3):
+        mask = np.zeros(obs.shape, bool)
+        mask[px[:, 0] + off, px[:, 1] - off] = True  # each cup's pixel moved off diagonally
+        got = [cups_on_mask(g, mask, obs.intrinsics, obs.T_world_camera, slack_px=s) for s in (0, 1, 2, 3)]
+        assert got == [s >= off for s in (0, 1, 2, 3)]

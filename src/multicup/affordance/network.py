@@ -271,8 +271,8 @@ def predict(model: UNetPlusPlus, depth: np.ndarray, intrinsics=None, *,
 
     Parameters
     ----------
-    model : UNetPlusPlus
-        Put in eval mode (and channels-last memory format) by this call.
+    model : UNetPlusPlus, put in eval mode (and channels-last memory format) by this call; or an
+        :class:`multicup.affordance.onnx_model.OnnxNetwork` (the same logits within 1e-4)
     depth : (H, W) float32 or float64, metres, 0 or NaN = invalid
     intrinsics : Intrinsics (or anything with ``fx``), optional
         The camera's; needed by models with ``config.scale_channel``, ignored by the others.
@@ -313,13 +313,16 @@ def predict(model: UNetPlusPlus, depth: np.ndarray, intrinsics=None, *,
                              f"{depth.shape[1]}x{depth.shape[0]}: scale them to the depth image")
         fx = float(intrinsics.fx)
     x = normalise_depth(depth, model.config.depth_scale, fx)
-    model.eval()
-    cl = torch.channels_last
-    if not model.head.weight.is_contiguous(memory_format=cl):
-        model.to(memory_format=cl)  # measured faster with oneDNN on CPU (docs/model.md)
     with torch.inference_mode():
-        inp = torch.from_numpy(x)[None].to(next(model.parameters()).device).contiguous(memory_format=cl)
-        logits = model(inp).float()
+        if isinstance(model, nn.Module):
+            model.eval()
+            cl = torch.channels_last
+            if not model.head.weight.is_contiguous(memory_format=cl):
+                model.to(memory_format=cl)  # measured faster with oneDNN on CPU (docs/model.md)
+            inp = torch.from_numpy(x)[None].to(next(model.parameters()).device).contiguous(memory_format=cl)
+            logits = model(inp).float()
+        else:  # an exported graph (multicup.affordance.onnx_model.OnnxNetwork): numpy in, numpy out
+            logits = torch.from_numpy(model(x[None]))
         boundary = None
         if model.config.boundary_head:
             boundary = torch.sigmoid(logits[0, BOUNDARY_CHANNEL]).cpu().numpy()

@@ -17,7 +17,7 @@ from multicup.errors import MulticupError
 
 # Sub-command modules, in the order `multicup --help` lists them.
 _COMMAND_MODULES = ("demo", "plan", "view", "serve", "bench", "scenes", "affordance", "evaluate", "evaluate_model", "simulate",
-                    "calibrate", "label_frames")
+                    "calibrate", "label_frames", "export_onnx")
 
 
 def build_parser() -> argparse.ArgumentParser:

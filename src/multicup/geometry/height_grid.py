@@ -14,6 +14,7 @@ import numpy as np
 from scipy import ndimage
 
 from multicup.geometry.camera import Intrinsics
+from multicup.geometry.compiled import cell_sums, priority_flood
 from multicup.geometry.planes import least_squares_plane
 
 #: height bins of the level search (metres) and the tolerance of a level (metres, plus sensor noise)
@@ -42,7 +43,17 @@ def up_direction(normals: np.ndarray) -> np.ndarray:
 
 def fill_basins(height: np.ndarray) -> np.ndarray:
     """Fill every basin of a height map (H, W) up to its spill level (grayscale reconstruction by erosion
-    from the border): ``filled >= height``, equal on the border and wherever water would drain."""
+    from the border, 8-connected): ``filled >= height``, equal on the border and wherever water would
+    drain. Computed by a priority flood (:func:`multicup.geometry.compiled.priority_flood`)."""
+    h = np.ascontiguousarray(height, np.float64)
+    if h.size and not np.isfinite(h).all():
+        raise ValueError("fill_basins needs a finite height map")
+    return priority_flood(h)
+
+
+def fill_basins_reference(height: np.ndarray) -> np.ndarray:
+    """The numpy form of :func:`fill_basins` (iterated 3x3 erosions until nothing changes), the reference
+    that the tests hold the compiled form to."""
     h = np.asarray(height, np.float64)
     marker = np.full_like(h, h.max())
     marker[0], marker[-1], marker[:, 0], marker[:, -1] = h[0], h[-1], h[:, 0], h[:, -1]
@@ -59,6 +70,13 @@ def fill_basins(height: np.ndarray) -> np.ndarray:
 def grid_cloud(depth: np.ndarray, intr: Intrinsics, g: int, max_range_m: float):
     """Points (h, w, 3) of the g x g cells (the mean depth of each cell at its centre; NaN where invalid),
     their normals (NaN where not defined) and the validity mask."""
+    # each cell the mean of its valid readings (valid when at least half are): the sensor's noise averaged
+    s_, n_ = cell_sums(np.ascontiguousarray(depth), int(g), float(max_range_m))
+    return _grid_points(s_, n_, intr, g)
+
+
+def cell_sums_reference(depth: np.ndarray, g: int, max_range_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """The numpy form of :func:`multicup.geometry.compiled.cell_sums` (the tests' reference)."""
     H, W = depth.shape
     h, w = -(-H // g), -(-W // g)
     ok = np.isfinite(depth) & (depth > 0) & (depth < max_range_m)
@@ -66,9 +84,11 @@ def grid_cloud(depth: np.ndarray, intr: Intrinsics, g: int, max_range_m: float):
     cnt = np.zeros((h * g, w * g), np.float64)
     pad[:H, :W] = np.where(ok, depth, 0.0)
     cnt[:H, :W] = ok
-    # each cell the mean of its valid readings (valid when at least half are): the sensor's noise averaged
-    s_ = pad.reshape(h, g, w, g).sum(axis=(1, 3))
-    n_ = cnt.reshape(h, g, w, g).sum(axis=(1, 3))
+    return pad.reshape(h, g, w, g).sum(axis=(1, 3)), cnt.reshape(h, g, w, g).sum(axis=(1, 3))
+
+
+def _grid_points(s_: np.ndarray, n_: np.ndarray, intr: Intrinsics, g: int):
+    h, w = s_.shape
     valid = n_ >= 0.5 * g * g
     z = np.where(valid, s_ / np.maximum(n_, 1), np.nan)
     v, u = np.mgrid[0:h, 0:w] * g + (g - 1) / 2.0

@@ -26,6 +26,7 @@ from multicup.geometry.camera import Intrinsics
 from multicup.geometry.voxels import voxel_means
 from multicup.gripper import GripperSpec
 from multicup.types import Candidates
+from multicup.planner.compiled import table_all
 
 
 @dataclass(frozen=True, eq=False)
@@ -100,6 +101,18 @@ def voxel_normal_check(
     -------
     (N,) bool, True where every active cup's voxel normal is within ``eps1`` of the axis.
     """
+    if len(contacts) == 0:
+        return np.zeros(0, bool)
+    if table is None:
+        table = normal_table(voxel_normals, axes, eps1)
+    ids = np.where(contacts >= 0, contacts, len(voxel_normals))
+    return table_all(np.ascontiguousarray(table), ids, np.ascontiguousarray(axis_slot, np.int64))
+
+
+def voxel_normal_check_reference(contacts: np.ndarray, axis_slot: np.ndarray, voxel_normals: np.ndarray,
+                                 axes: np.ndarray, eps1: float, table: np.ndarray | None = None) -> np.ndarray:
+    """The numpy form of :func:`voxel_normal_check` (one fancy-indexed gather per cup), the tests'
+    reference for the compiled :func:`multicup.planner.compiled.table_all`."""
     if len(contacts) == 0:
         return np.zeros(0, bool)
     if table is None:

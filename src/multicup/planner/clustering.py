@@ -217,9 +217,17 @@ def _fill_cut(labels: np.ndarray, cut: np.ndarray) -> None:
     left = cut & (labels == 0)
     if not left.any() or not (labels > 0).any():
         return
-    dist, (iv, iu) = ndimage.distance_transform_edt(labels == 0, return_indices=True)
-    take = left & (dist <= CUT_FILL_PX)
-    labels[take] = labels[iv[take], iu[take]]
+    # the nearest labelled pixel within reach lies in the left pixels' bounding box grown by the reach
+    rows, cols = np.nonzero(left)
+    g = int(np.ceil(CUT_FILL_PX)) + 1
+    r0, r1 = max(rows.min() - g, 0), min(rows.max() + g + 1, labels.shape[0])
+    c0, c1 = max(cols.min() - g, 0), min(cols.max() + g + 1, labels.shape[1])
+    win = labels[r0:r1, c0:c1]
+    if not (win > 0).any():
+        return
+    dist, (iv, iu) = ndimage.distance_transform_edt(win == 0, return_indices=True)
+    take = left[r0:r1, c0:c1] & (dist <= CUT_FILL_PX)
+    win[take] = win[iv[take], iu[take]]
 
 
 def object_statistics(label_map: np.ndarray, region: tuple[int, int, int, int], cloud_crop: np.ndarray,

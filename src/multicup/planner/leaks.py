@@ -58,10 +58,12 @@ def split_at_leaks(labels: np.ndarray, core: np.ndarray, cut: np.ndarray, radius
     seeds, k = ndimage.label(core & (ndimage.distance_transform_edt(~cut) > radius_px))
     if k < 2:
         return labels, n
+    # a seed is a connected part of ``core``, so it lies in one region: the region of any of its pixels
     on = seeds > 0
-    pairs = np.unique(np.stack([labels[on], seeds[on]], axis=1), axis=0)
-    pairs = pairs[pairs[:, 0] > 0]
-    per_region = np.bincount(pairs[:, 0], minlength=n + 1)
+    region_of = np.zeros(k + 1, np.int64)
+    region_of[seeds[on]] = labels[on]
+    per_region = np.bincount(region_of[1:], minlength=n + 1)
+    per_region[0] = 0
     split = np.flatnonzero(per_region >= 2)
     if len(split) == 0:
         return labels, n
@@ -72,7 +74,7 @@ def split_at_leaks(labels: np.ndarray, core: np.ndarray, cut: np.ndarray, radius
         sl = boxes[region_id - 1]
         reg = labels[sl] == region_id
         mk = np.where(reg, seeds[sl], 0)
-        ids = np.unique(mk[mk > 0])
+        ids = np.flatnonzero(region_of == region_id)  # the region's seeds, ascending
         # every pixel of the region joins its nearest seed of the region
         _, (iv, iu) = ndimage.distance_transform_edt(mk == 0, return_indices=True)
         nearest = np.searchsorted(ids, mk[iv, iu])  # 0..len(ids)-1

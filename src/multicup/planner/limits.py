@@ -85,8 +85,16 @@ def cup_pixels(points_world: np.ndarray, intrinsics: Intrinsics, T_world_camera:
     return np.where(ok[:, None], px, -1).astype(np.int64)
 
 
-def cups_on_mask(grasp: Grasp, mask: np.ndarray, intrinsics: Intrinsics, T_world_camera: np.ndarray) -> bool:
+def cups_on_mask(grasp: Grasp, mask: np.ndarray, intrinsics: Intrinsics, T_world_camera: np.ndarray,
+                 slack_px: int = 0) -> bool:
     """True when every active cup centre projects onto a True pixel of ``mask`` (H, W) bool of the image
-    ``intrinsics`` describe (a centre outside the image or behind the camera: False)."""
+    ``intrinsics`` describe, or within ``slack_px`` pixels of one (a square window: the mask grown by a
+    ``2 slack_px + 1`` maximum filter, looked at only under the cups); a centre outside the image or
+    behind the camera: False."""
     px = cup_pixels(np.asarray(grasp.cup_centers)[np.asarray(grasp.active_cups, bool)], intrinsics, T_world_camera)
-    return bool(np.all(px[:, 0] >= 0) and mask[px[:, 0], px[:, 1]].all())
+    if not np.all(px[:, 0] >= 0):
+        return False
+    if slack_px <= 0:
+        return bool(mask[px[:, 0], px[:, 1]].all())
+    return all(mask[max(v - slack_px, 0):v + slack_px + 1, max(u - slack_px, 0):u + slack_px + 1].any()
+               for v, u in px.tolist())

@@ -23,7 +23,6 @@ from concurrent.futures import ThreadPoolExecutor
 from contextlib import ExitStack
 
 import numpy as np
-from scipy import ndimage
 
 from multicup.config import PlannerConfig
 from multicup.errors import ConfigError, InputError
@@ -136,8 +135,6 @@ def plan(
             surroundings = detect_surroundings(observation.depth, observation.intrinsics,
                                                clearance_m=cfg.support_clearance_m)
             aff = np.where(surroundings.keep, aff, np.float32(0))
-            # a cup centre may fall on a reading-less pixel of a kept object: two pixels of slack
-            kept = ndimage.maximum_filter(surroundings.keep, size=5)
     if cfg.workspace_m is not None:
         aff = np.where(inside_limits(observation.depth, observation.intrinsics, observation.T_world_camera,
                                      cfg.workspace_m), aff, np.float32(0))
@@ -155,7 +152,9 @@ def plan(
             grasps = [g for g in grasps if grasp_within_limits(g, cfg.workspace_m, cfg.roi_px, full_intrinsics,
                                                                observation.T_world_camera)]
         if surroundings is not None:
-            grasps = [g for g in grasps if cups_on_mask(g, kept, observation.intrinsics, observation.T_world_camera)]
+            # a cup centre may fall on a reading-less pixel of a kept object: two pixels of slack
+            grasps = [g for g in grasps if cups_on_mask(g, surroundings.keep, observation.intrinsics,
+                                                        observation.T_world_camera, slack_px=2)]
         return grasps
 
     def result(mode: str, grasps: list[Grasp], objects: ObjectMap | None) -> Plan:
