@@ -1,6 +1,6 @@
 # Two commands set everything up on a fresh machine:
-#   make demo   - create .venv if missing, install multicup with onnxruntime (torch and numba pinned by
-#                 constraints.txt), run the demo
+#   make demo   - create .venv if missing, install multicup with onnxruntime (torch pinned by constraints.txt),
+#                 run the demo
 #   make test   - same install plus the ray, serve, ros and viz extras (Ray trials, the ZeroMQ service, ROS bags, the 3D view), then ruff
 #                 (lint) and the test suite with the library's doctests
 PYTHON ?= python3

@@ -30,6 +30,7 @@ LAYERS: dict[str, int] = {
     "cell": 6,
     "service": 7, "client": 7,
     "benchmarks": 8,  # times the planner, the network and the service
+    "perf": 8,  # the A/B benchmark across checkouts
     "cli": 9,
 }
 #: the public API re-exports from the core; it may import anything but the CLI

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import os
 import resource
+import sys
 import time
 from pathlib import Path
 
@@ -30,6 +31,15 @@ def register(sub) -> None:
     p.add_argument("--skip-dense", action="store_true", help="skip the dense/sparse comparison (the slow part)")
     p.add_argument("--service-requests", type=int, default=21,
                    help="requests timed through multicup serve on loopback (0: skip; needs the serve extra)")
+    p.add_argument("--against", nargs="+", default=None, metavar="REF",
+                   help="A/B mode: time the real frames and the synthetic bins in each REF (a git commit of this "
+                        "checkout, or a folder with src/multicup) and in this tree, fresh processes alternating, and "
+                        "print medians and ratios (this tree / the first REF); nothing else is timed")
+    p.add_argument("--rounds", type=int, default=3, help="A/B rounds (one process per tree each; default: 3)")
+    p.add_argument("--bins", type=int, default=1, help="synthetic 640x480 bins among the A/B and real-frame "
+                   "workloads (default: 1)")
+    p.add_argument("--skip-real", action="store_true", help="skip the real frames' table of a plain run")
+    p.add_argument("--json", default=None, metavar="FILE", help="also write the A/B or real-frame table as JSON")
     p.set_defaults(func=run)
 
 
@@ -85,7 +95,14 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--service-requests must be >= 0, got {args.service_requests}")
     if args.cold_start_runs < 0:
         raise InputError(f"--cold-start-runs must be >= 0, got {args.cold_start_runs}")
+    if args.rounds < 1:
+        raise InputError(f"--rounds must be >= 1, got {args.rounds}")
+    if args.bins < 0:
+        raise InputError(f"--bins must be >= 0, got {args.bins}")
     resolutions = RESOLUTIONS if args.resolutions is None else [parse_resolution(r) for r in args.resolutions]
+    data = Path(args.data or os.environ.get("MULTICUP_SHARED_DATA") or Path(__file__).resolve().parents[4] / "shared" / "data")
+    if args.against:
+        return _ab(args, data)
     import torch
     from rich.console import Console
     from rich.table import Table
@@ -95,7 +112,6 @@ def run(args: argparse.Namespace) -> int:
     from multicup.planner.pipeline import plan
 
     console = Console()
-    data = Path(args.data or os.environ.get("MULTICUP_SHARED_DATA") or Path(__file__).resolve().parents[4] / "shared" / "data")
     cfg = PlannerConfig()
     console.print(f"multicup bench: {args.repeats} runs per workload, torch threads {torch.get_num_threads()}, cpus {os.cpu_count()}", highlight=False)
     workloads = list(_workloads(data))
@@ -114,6 +130,15 @@ def run(args: argparse.Namespace) -> int:
             console.print(f"  mode {runs[0].mode}; counts: " + ", ".join(f"{k} {v}" for k, v in c.items()), highlight=False)
     sparse_peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     console.print(f"peak resident memory after all sparse plans: {sparse_peak_mb:.0f} MB", highlight=False)
+    if not args.skip_real:
+        from multicup.perf.ab import run_ab, this_tree
+        from multicup.perf.workloads import find_workloads
+
+        found = find_workloads(data if data.is_dir() else None, args.bins)
+        for line in found.skipped:
+            console.print(f"skipped: {line}", highlight=False)
+        res = run_ab([this_tree()], found.items, rounds=1, repeats=args.repeats, grippers=tuple(args.grippers))
+        _print_ab(console, res, args, f"real frames and synthetic bins, one fresh process, median of {args.repeats}")
     if resolutions:
         _print_resolutions(console, resolutions, args.grippers, args.repeats)
     if args.cold_start_runs:
@@ -160,3 +185,58 @@ def _print_resolutions(console, resolutions, grippers, repeats: int) -> None:
         net = f"{r.network_ms:.1f} ({r.network_ms / base.network_ms:.2f})" if r.network_ms is not None else "-"
         table.add_row(f"{r.width}x{r.height}", str(r.working_factor), *cells, net, f"{r.peak_mb:.0f}")
     console.print(table)
+
+
+def _ab(args: argparse.Namespace, data: Path) -> int:
+    from contextlib import ExitStack
+
+    from rich.console import Console
+
+    from multicup.perf.ab import checkout, run_ab, summary, this_tree
+    from multicup.perf.workloads import find_workloads
+
+    console = Console() if sys.stdout.isatty() else Console(width=160)
+    found = find_workloads(data if data.is_dir() else None, args.bins)
+    for line in found.skipped:
+        console.print(f"skipped: {line}", highlight=False)
+    with ExitStack() as stack:
+        trees = [stack.enter_context(checkout(ref)) for ref in args.against] + [this_tree()]
+        console.print(f"multicup bench --against: {len(found.items)} workloads, {args.rounds} rounds of one process per "
+                      f"tree (alternating), median of {args.repeats} runs each; trees: "
+                      + ", ".join(f"{t.label} ({t.src})" for t in trees), highlight=False)
+        res = run_ab(trees, found.items, rounds=args.rounds, repeats=args.repeats, grippers=tuple(args.grippers),
+                     progress=lambda m: console.print(m, highlight=False))
+    _print_ab(console, res, args, f"A/B, {args.rounds} rounds, medians over rounds (ms); ratio = {res.trees[-1]} / {res.trees[0]}")
+    s = summary(res, {w.name for w in found.items if w.affordance is None})
+    console.print(f"geometric means of the ratios: network on the real frames {s['network_real']:.2f}, plan on the "
+                  f"real frames with network maps {s['plan_real']:.2f}, plan on the others {s['plan_other']:.2f}, end to "
+                  f"end (network + plan) on the real frames {s['end_to_end_real']:.2f}", highlight=False)
+    return 0
+
+
+def _print_ab(console, res, args, title: str) -> None:
+    from rich.table import Table
+
+    from multicup.outputs import atomic_write_text
+
+    table = Table(title=title)
+    table.add_column("workload", no_wrap=True)
+    for t in res.trees:
+        table.add_column(f"{t} ms (min-max)", justify="right")
+    if len(res.trees) > 1:
+        table.add_column("ratio", justify="right")
+        table.add_column("same best", justify="center")
+    for row in res.rows():
+        cells = [f"{m:.1f} ({lo:.0f}-{hi:.0f})" for m, (lo, hi) in zip(row["ms"], row["range"], strict=True)]
+        if len(res.trees) > 1:
+            same = "-" if row["same_best"] is None else ("yes" if row["same_best"] else "NO")
+            cells += [f"{row['ratio']:.2f}", same]
+        table.add_row(row["key"], *cells)
+    console.print(table)
+    console.print("peak resident memory per tree: " + ", ".join(f"{t} {m:.0f} MB" for t, m in zip(res.trees, res.peak_mb, strict=True)),
+                  highlight=False)
+    if args.json:
+        import json
+
+        atomic_write_text(args.json, json.dumps(res.to_dict(), indent=1) + "\n")
+        console.print(f"wrote {args.json}", highlight=False)

@@ -12,9 +12,10 @@ from __future__ import annotations
 
 import numpy as np
 from scipy import ndimage
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import breadth_first_order, minimum_spanning_tree
 
 from multicup.geometry.camera import Intrinsics
-from multicup.geometry.compiled import cell_sums, priority_flood
 from multicup.geometry.planes import least_squares_plane
 
 #: height bins of the level search (metres) and the tolerance of a level (metres, plus sensor noise)
@@ -44,16 +45,59 @@ def up_direction(normals: np.ndarray) -> np.ndarray:
 def fill_basins(height: np.ndarray) -> np.ndarray:
     """Fill every basin of a height map (H, W) up to its spill level (grayscale reconstruction by erosion
     from the border, 8-connected): ``filled >= height``, equal on the border and wherever water would
-    drain. Computed by a priority flood (:func:`multicup.geometry.compiled.priority_flood`)."""
+    drain.
+
+    The spill level of a cell is the lowest, over the 8-connected paths from it to the border, of the
+    highest cell on the path (a minimax path), and minimax paths run along a minimum spanning tree: of
+    the grid graph whose edges weigh the higher of their two cells, plus a root joined to every border
+    cell by that cell's height. The tree is scipy's (Kruskal), the maxima toward the root are taken by
+    pointer jumping; only comparisons of the heights are made, so the result equals the iterated erosions
+    of :func:`fill_basins_reference` exactly (the tests hold it to them), in ``O(N log N)``.
+    """
     h = np.ascontiguousarray(height, np.float64)
     if h.size and not np.isfinite(h).all():
         raise ValueError("fill_basins needs a finite height map")
-    return priority_flood(h)
+    H, W = h.shape
+    if H <= 2 or W <= 2:
+        return h.copy()
+    n = H * W
+    idx = np.arange(n).reshape(H, W)
+    a, b = [], []
+    for dr, dc in ((0, 1), (1, 0), (1, 1), (1, -1)):  # each 8-neighbour pair once
+        c0, c1 = max(0, -dc), W - max(0, dc)
+        a.append(idx[:H - dr, c0:c1].ravel())
+        b.append(idx[dr:, c0 + dc:c1 + dc].ravel())
+    border = np.concatenate([idx[0], idx[-1], idx[1:-1, 0], idx[1:-1, -1]])
+    flat = h.ravel()
+    a, b = np.concatenate(a), np.concatenate(b)
+    w = np.concatenate([np.maximum(flat[a], flat[b]), flat[border]])
+    a, b = np.concatenate([a, np.full(len(border), n)]), np.concatenate([b, border])
+    # the tree by the weights' ranks (1, 2, ...: a sparse graph has no zero-weight edges, and ranks keep
+    # every comparison of the heights exact)
+    levels, rank = np.unique(w, return_inverse=True)
+    tree = minimum_spanning_tree(coo_matrix((rank + 1.0, (a, b)), shape=(n + 1, n + 1))).tocoo()
+    sym = coo_matrix((tree.data, (tree.row, tree.col)), shape=tree.shape)
+    order, parent = breadth_first_order((sym + sym.T).tocsr(), n, directed=False, return_predecessors=True)
+    # each node's edge to its parent: the highest level met so far on its way to the root
+    up = np.zeros(n + 1)
+    child_is_col = parent[tree.col] == tree.row
+    up[tree.col[child_is_col]] = tree.data[child_is_col]
+    up[tree.row[~child_is_col]] = tree.data[~child_is_col]
+    jump = np.full(n + 1, n)
+    jump[order[1:]] = parent[order[1:]]
+    while True:  # pointer jumping: up[v] becomes the maximum over the whole path to the root
+        np.maximum(up, up[jump], out=up)
+        nxt = jump[jump]
+        if np.array_equal(nxt, jump):
+            break
+        jump = nxt
+    spill = levels[up[:n].astype(np.int64) - 1]
+    return np.maximum(flat, spill).reshape(H, W)
 
 
 def fill_basins_reference(height: np.ndarray) -> np.ndarray:
-    """The numpy form of :func:`fill_basins` (iterated 3x3 erosions until nothing changes), the reference
-    that the tests hold the compiled form to."""
+    """The first form of :func:`fill_basins` (iterated 3x3 erosions until nothing changes), the reference
+    that the tests hold the spanning-tree form to."""
     h = np.asarray(height, np.float64)
     marker = np.full_like(h, h.max())
     marker[0], marker[-1], marker[:, 0], marker[:, -1] = h[0], h[-1], h[:, 0], h[:, -1]
@@ -71,12 +115,28 @@ def grid_cloud(depth: np.ndarray, intr: Intrinsics, g: int, max_range_m: float):
     """Points (h, w, 3) of the g x g cells (the mean depth of each cell at its centre; NaN where invalid),
     their normals (NaN where not defined) and the validity mask."""
     # each cell the mean of its valid readings (valid when at least half are): the sensor's noise averaged
-    s_, n_ = cell_sums(np.ascontiguousarray(depth), int(g), float(max_range_m))
+    s_, n_ = cell_sums(depth, g, max_range_m)
     return _grid_points(s_, n_, intr, g)
 
 
+def cell_sums(depth: np.ndarray, g: int, max_range_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per g x g cell of a depth image (H, W) float metres: the sum of its valid readings (finite, > 0, below
+    ``max_range_m``) and their count, both (ceil(H / g), ceil(W / g)) float64. The readings are summed in
+    their own precision's array and accumulated in float64 (equal to :func:`cell_sums_reference` to
+    rounding; the counts exactly)."""
+    H, W = depth.shape
+    h, w = -(-H // g), -(-W // g)
+    ok = (depth > 0) & (depth < max_range_m)  # (False for NaN)
+    z = np.where(ok, depth, depth.dtype.type(0))
+    if (H, W) != (h * g, w * g):
+        z = np.pad(z, ((0, h * g - H), (0, w * g - W)))
+        ok = np.pad(ok, ((0, h * g - H), (0, w * g - W)))
+    return (z.reshape(h, g, w, g).sum(axis=(1, 3), dtype=np.float64),
+            ok.reshape(h, g, w, g).sum(axis=(1, 3), dtype=np.float64))
+
+
 def cell_sums_reference(depth: np.ndarray, g: int, max_range_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """The numpy form of :func:`multicup.geometry.compiled.cell_sums` (the tests' reference)."""
+    """The first form of :func:`cell_sums` (a padded float64 copy of the image), the tests' reference."""
     H, W = depth.shape
     h, w = -(-H // g), -(-W // g)
     ok = np.isfinite(depth) & (depth > 0) & (depth < max_range_m)

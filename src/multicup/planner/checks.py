@@ -26,7 +26,6 @@ from multicup.geometry.camera import Intrinsics
 from multicup.geometry.voxels import voxel_means
 from multicup.gripper import GripperSpec
 from multicup.types import Candidates
-from multicup.planner.compiled import table_all
 
 
 @dataclass(frozen=True, eq=False)
@@ -105,14 +104,22 @@ def voxel_normal_check(
         return np.zeros(0, bool)
     if table is None:
         table = normal_table(voxel_normals, axes, eps1)
-    ids = np.where(contacts >= 0, contacts, len(voxel_normals))
-    return table_all(np.ascontiguousarray(table), ids, np.ascontiguousarray(axis_slot, np.int64))
+    # one flat gather per cup, each over the candidates that still pass only
+    A = table.shape[1]
+    flat = np.ascontiguousarray(table).ravel()
+    slot = np.asarray(axis_slot, np.int64)
+    ids = np.where(contacts >= 0, contacts, len(voxel_normals)).astype(np.int64, copy=False)
+    ok = flat[ids[:, 0] * A + slot]
+    for k in range(1, contacts.shape[1]):
+        live = np.flatnonzero(ok)
+        ok[live] = flat[ids[live, k] * A + slot[live]]
+    return ok
 
 
 def voxel_normal_check_reference(contacts: np.ndarray, axis_slot: np.ndarray, voxel_normals: np.ndarray,
                                  axes: np.ndarray, eps1: float, table: np.ndarray | None = None) -> np.ndarray:
-    """The numpy form of :func:`voxel_normal_check` (one fancy-indexed gather per cup), the tests'
-    reference for the compiled :func:`multicup.planner.compiled.table_all`."""
+    """The first form of :func:`voxel_normal_check` (a 2-D gather per cup over every candidate), the tests'
+    reference."""
     if len(contacts) == 0:
         return np.zeros(0, bool)
     if table is None:

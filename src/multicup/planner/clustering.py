@@ -136,8 +136,7 @@ def cluster_affordable(
         fill = surf & (labels == 0)
         if not fill.any():
             break
-        grown = ndimage.maximum_filter(labels, size=3)
-        labels[fill] = grown[fill]
+        labels = grow_into(labels, fill)
     if cut_c is not None:
         _fill_cut(labels, cut_c)
     if merge_gaps is not None and n > 1:
@@ -208,6 +207,33 @@ def absorb_fragments(labels: np.ndarray, mask: np.ndarray, need_px: np.ndarray, 
     win = out[r0:r1, c0:c1]
     win[take] = labels[r0:r1, c0:c1][ri[take], ci[take]]
     win[f & ~take] = 0
+    return out
+
+
+def grow_into(labels: np.ndarray, fill: np.ndarray) -> np.ndarray:
+    """One 3x3 growth step: every ``fill`` pixel of ``labels`` (h, w) int takes the largest label of its 3x3
+    neighbourhood (clipped at the border), read before the step; the other pixels keep theirs. A new
+    array, computed at the ``fill`` pixels only; equal to :func:`grow_reference` (a whole-image maximum
+    filter)."""
+    out = labels.copy()
+    r, c = np.nonzero(fill)
+    if len(r) == 0:
+        return out
+    h, w = labels.shape
+    m = labels[r, c]
+    for dr in (-1, 0, 1):
+        rr = np.clip(r + dr, 0, h - 1)
+        for dc in (-1, 0, 1):
+            if dr or dc:  # (a clipped neighbour is a pixel of the clipped window: the same maximum)
+                np.maximum(m, labels[rr, np.clip(c + dc, 0, w - 1)], out=m)
+    out[r, c] = m
+    return out
+
+
+def grow_reference(labels: np.ndarray, fill: np.ndarray) -> np.ndarray:
+    """The first form of :func:`grow_into` (``maximum_filter`` over the whole image), the tests' reference."""
+    out = labels.copy()
+    out[fill] = ndimage.maximum_filter(labels, size=3)[fill]
     return out
 
 

@@ -122,7 +122,10 @@ def check_units(depth: np.ndarray, intrinsics: Intrinsics) -> None:
     InputError
         One line naming the likely cause.
     """
-    z = depth[depth > 0]
+    sub = depth[::4, ::4]  # (every 4th row and column: the median of a frame's scale, not of its pixels)
+    z = sub[sub > 0]
+    if z.size < 100:
+        z = depth[depth > 0]
     hint = _units_hint(z, intrinsics)
     if hint is not None:
         raise InputError(f"depth and intrinsics do not describe a bin-picking view: {hint}")

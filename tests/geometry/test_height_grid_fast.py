@@ -1,5 +1,5 @@
-"""The geometry layer's compiled kernels equal their numpy references: known answers, hypothesis-drawn
-inputs and the real RealSense frames (skipped when absent)."""
+"""The height grid's fast forms equal their first (reference) forms: known answers, hypothesis-drawn inputs
+and the real RealSense frames (skipped when absent)."""
 
 import numpy as np
 import pytest
@@ -7,17 +7,16 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from multicup.geometry.compiled import cell_sums, priority_flood
-from multicup.geometry.height_grid import cell_sums_reference, fill_basins, fill_basins_reference, grid_cloud
+from multicup.geometry.height_grid import cell_sums, cell_sums_reference, fill_basins, fill_basins_reference, grid_cloud
 
 
-def test_priority_flood_known_answer():
+def test_fill_basins_known_answer():
     # a 5x5 map: a pit of 0 inside a ring of 3 with a notch of 2 fills to 2; the border keeps its heights
     h = np.full((5, 5), 1.0)
     h[1:4, 1:4] = 3.0
     h[2, 2] = 0.0
     h[1, 2] = 2.0
-    f = priority_flood(h)
+    f = fill_basins(h)
     assert f[2, 2] == 2.0 and f[1, 2] == 2.0 and f[1, 1] == 3.0
     assert np.array_equal(f[0], h[0]) and np.array_equal(f[:, -1], h[:, -1])
     assert np.array_equal(f, fill_basins_reference(h))
