@@ -77,3 +77,17 @@ def test_bench_against_a_bad_ref_is_one_line(capsys):
     assert main(["bench", "--against", "no-such-commit-xyz", "--bins", "0"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no-such-commit-xyz" in err[0]
+
+
+def test_stage_profiles_cover_every_stage_and_the_network():
+    from multicup.perf.stages import stage_profiles
+
+    rows = stage_profiles(_tiny(), ("two-cup", "four-cup"), repeats=1)
+    assert [(r.workload, r.gripper) for r in rows] == [("boxes", "two-cup"), ("boxes", "four-cup"),
+                                                      ("boxes_net", "two-cup"), ("boxes_net", "four-cup")]
+    for r in rows:
+        assert list(r.stages_ms)[-1] == "total" and r.stages_ms["total"] > 0
+        assert {"point_cloud", "voxel_grid", "convolution"} <= set(r.stages_ms)
+        assert (r.network_ms is None) == (r.workload == "boxes") and r.mode in ("multi", "single", "none")
+    with pytest.raises(InputError, match="repeats"):
+        stage_profiles(_tiny(), repeats=0)

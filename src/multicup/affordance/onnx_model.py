@@ -115,7 +115,7 @@ class OnnxNetwork:
     source_sha256 : str, SHA-256 of the torch weights it was exported from ("" if not recorded)
     """
 
-    def __init__(self, path: str | os.PathLike, threads: int | None = None) -> None:
+    def __init__(self, path: str | os.PathLike, threads: int | None = None, *, spinning: bool = False) -> None:
         try:
             import onnxruntime as ort
         except ImportError:
@@ -128,6 +128,9 @@ class OnnxNetwork:
         opts.intra_op_num_threads = threads if threads else _torch_threads()
         opts.inter_op_num_threads = 1
         opts.log_severity_level = 3
+        # onnxruntime's pool threads spin after a run by default: they would take the cores from the planner
+        # that runs next
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "1" if spinning else "0")
         try:
             self._session = ort.InferenceSession(str(self.path), opts, providers=["CPUExecutionProvider"])
         except Exception as exc:  # onnxruntime raises its own classes for a corrupt or foreign file

@@ -38,7 +38,8 @@ def register(sub) -> None:
     p.add_argument("--rounds", type=int, default=3, help="A/B rounds (one process per tree each; default: 3)")
     p.add_argument("--bins", type=int, default=1, help="synthetic 640x480 bins among the A/B and real-frame "
                    "workloads (default: 1)")
-    p.add_argument("--skip-real", action="store_true", help="skip the real frames' table of a plain run")
+    p.add_argument("--skip-real", action="store_true", help="skip the fresh-process table of the real frames and "
+                   "bins in a plain run (the stage tables stay)")
     p.add_argument("--json", default=None, metavar="FILE", help="also write the A/B or real-frame table as JSON")
     p.set_defaults(func=run)
 
@@ -105,38 +106,26 @@ def run(args: argparse.Namespace) -> int:
         return _ab(args, data)
     import torch
     from rich.console import Console
-    from rich.table import Table
 
     from multicup.config import PlannerConfig
     from multicup.gripper import load_gripper
-    from multicup.planner.pipeline import plan
 
-    console = Console()
+    console = Console() if sys.stdout.isatty() else Console(width=200)
     cfg = PlannerConfig()
     console.print(f"multicup bench: {args.repeats} runs per workload, torch threads {torch.get_num_threads()}, cpus {os.cpu_count()}", highlight=False)
-    workloads = list(_workloads(data))
-    for name, obs, aff in workloads:
-        for gname in args.grippers:
-            gripper = load_gripper(gname)
-            runs = [plan(obs, aff, gripper, cfg) for _ in range(args.repeats + 1)][1:]  # first run warms caches
-            stages = list(runs[0].timing_ms)
-            table = Table(title=f"{name}, {gname} (median of {args.repeats})")
-            table.add_column("stage")
-            table.add_column("ms", justify="right")
-            for st in stages:
-                table.add_row(st, f"{np.median([r.timing_ms.get(st, 0.0) for r in runs]):.1f}")
-            console.print(table)
-            c = runs[0].counts
-            console.print(f"  mode {runs[0].mode}; counts: " + ", ".join(f"{k} {v}" for k, v in c.items()), highlight=False)
+    from multicup.perf.stages import stage_profiles
+    from multicup.perf.workloads import find_workloads
+
+    found = find_workloads(data if data.is_dir() else None, args.bins)
+    for line in found.skipped:
+        console.print(f"skipped: {line}", highlight=False)
+    profiles = stage_profiles(found.items, tuple(args.grippers), args.repeats, cfg)
+    _print_stages(console, profiles, args.grippers, args.repeats)
     sparse_peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     console.print(f"peak resident memory after all sparse plans: {sparse_peak_mb:.0f} MB", highlight=False)
     if not args.skip_real:
         from multicup.perf.ab import run_ab, this_tree
-        from multicup.perf.workloads import find_workloads
 
-        found = find_workloads(data if data.is_dir() else None, args.bins)
-        for line in found.skipped:
-            console.print(f"skipped: {line}", highlight=False)
         res = run_ab([this_tree()], found.items, rounds=1, repeats=args.repeats, grippers=tuple(args.grippers))
         _print_ab(console, res, args, f"real frames and synthetic bins, one fresh process, median of {args.repeats}")
     if resolutions:
@@ -158,7 +147,7 @@ def run(args: argparse.Namespace) -> int:
                       f"medians of {args.service_requests})", highlight=False)
     if args.skip_dense:
         return 0
-    for name, obs, aff in workloads:
+    for name, obs, aff in _workloads(data):
         for gname in args.grippers:
             gripper = load_gripper(gname)
             td, ts, n, eq = _dense_vs_sparse(obs, aff, gripper, cfg, args.dense_orientations)
@@ -240,3 +229,23 @@ def _print_ab(console, res, args, title: str) -> None:
 
         atomic_write_text(args.json, json.dumps(res.to_dict(), indent=1) + "\n")
         console.print(f"wrote {args.json}", highlight=False)
+
+
+def _print_stages(console, profiles, grippers, repeats: int) -> None:
+    from rich.table import Table
+
+    for g in grippers:
+        rows = [p for p in profiles if p.gripper == g]
+        if not rows:
+            continue
+        table = Table(title=f"{g}: median ms of each stage over {repeats} plans (network: its maps, not in total)")
+        table.add_column("stage", no_wrap=True)
+        for p in rows:
+            table.add_column(p.workload.replace("_", " "), justify="right")
+        stages = list(dict.fromkeys(k for p in rows for k in p.stages_ms))
+        stages = [k for k in stages if k != "total"] + ["total"]
+        table.add_row("network", *[f"{p.network_ms:.1f}" if p.network_ms is not None else "-" for p in rows])
+        for st in stages:
+            table.add_row(st, *[f"{p.stages_ms[st]:.1f}" if st in p.stages_ms else "" for p in rows])
+        table.add_row("mode", *[p.mode for p in rows])
+        console.print(table)
