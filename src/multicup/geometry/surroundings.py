@@ -189,9 +189,9 @@ def _without_specks(s: Surroundings, g: int, area: np.ndarray) -> Surroundings:
         return s
     H, W = s.keep.shape
     h, w = area.shape
-    pad = np.zeros((h * g, w * g), np.float32)
-    pad[:H, :W] = s.keep
-    cells = pad.reshape(h, g, w, g).mean(axis=(1, 3)) > 0.25
+    keep = s.keep if (H, W) == (h * g, w * g) else np.pad(s.keep, ((0, h * g - H), (0, w * g - W)))
+    # a cell is kept when more than a quarter of its g x g pixels are (counted exactly, in integers)
+    cells = 4 * keep.reshape(h, g, w, g).sum(axis=3, dtype=np.int32).sum(axis=1) > g * g
     lab, n = ndimage.label(cells, structure=np.ones((3, 3)))
     if n == 0:
         return s
