@@ -34,7 +34,7 @@ def test_ab_table_has_a_row_per_workload_and_tree():
     for row in res.rows():
         assert len(row["ms"]) == 2 and all(m > 0 for m in row["ms"]) and math.isfinite(row["ratio"])
         assert all(lo <= hi for lo, hi in row["range"])
-        assert row["same_best"] is (None if row["key"].endswith("/network") else True)  # one tree, twice
+        assert row["same_best"] == [None if row["key"].endswith("/network") else True]  # one tree, twice
     assert all(len(v) == 2 for t in res.times.values() for v in t)  # two rounds per tree
     s = summary(res, {"boxes_net"})
     assert math.isfinite(s["network_real"]) and math.isfinite(s["end_to_end_real"]) and math.isfinite(s["plan_other"])

@@ -131,6 +131,9 @@ class OnnxNetwork:
         # onnxruntime's pool threads spin after a run by default: they would take the cores from the planner
         # that runs next
         opts.add_session_config_entry("session.intra_op.allow_spinning", "1" if spinning else "0")
+        # without its arena, onnxruntime hands a run's buffers back, and the plan that follows reuses them
+        # (with it, a process's peak memory was about 100 MB above torch's)
+        opts.enable_cpu_mem_arena = False
         try:
             self._session = ort.InferenceSession(str(self.path), opts, providers=["CPUExecutionProvider"])
         except Exception as exc:  # onnxruntime raises its own classes for a corrupt or foreign file

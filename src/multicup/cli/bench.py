@@ -214,12 +214,12 @@ def _print_ab(console, res, args, title: str) -> None:
         table.add_column(f"{t} ms (min-max)", justify="right")
     if len(res.trees) > 1:
         table.add_column("ratio", justify="right")
-        table.add_column("same best", justify="center")
+        for t in res.trees[:-1]:
+            table.add_column(f"same best as {t}", justify="center")
     for row in res.rows():
         cells = [f"{m:.1f} ({lo:.0f}-{hi:.0f})" for m, (lo, hi) in zip(row["ms"], row["range"], strict=True)]
         if len(res.trees) > 1:
-            same = "-" if row["same_best"] is None else ("yes" if row["same_best"] else "NO")
-            cells += [f"{row['ratio']:.2f}", same]
+            cells += [f"{row['ratio']:.2f}"] + ["-" if s is None else ("yes" if s else "NO") for s in row["same_best"]]
         table.add_row(row["key"], *cells)
     console.print(table)
     console.print("peak resident memory per tree: " + ", ".join(f"{t} {m:.0f} MB" for t, m in zip(res.trees, res.peak_mb, strict=True)),

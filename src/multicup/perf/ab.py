@@ -100,19 +100,20 @@ class ABResult:
     def ratio(self, key: str) -> float:
         return self.median(key, len(self.trees) - 1) / self.median(key, 0)
 
-    def same_best(self, key: str) -> bool | None:
-        """Every tree planned the same best grasp (None for a network row)."""
+    def same_best(self, key: str, tree: int = 0) -> bool | None:
+        """``tree`` planned the same best grasp as the last tree (None for a network row): the same mode,
+        objects and active cups, the TCP within 0.1 mm and the score to 1e-4."""
         if key not in self.best:
             return None
-        first = self.best[key][0]
-        return all(b == first for b in self.best[key][1:])
+        return self.best[key][tree] == self.best[key][-1]
 
     def rows(self) -> list[dict]:
         """One dict per workload: ``key``, ``ms`` (per tree), ``range`` (per tree: min, max over rounds),
-        ``ratio``, ``same_best``."""
-        return [{"key": k, "ms": [self.median(k, i) for i in range(len(self.trees))],
+        ``ratio`` (last / first tree), ``same_best`` (per tree but the last: :meth:`same_best`)."""
+        n = len(self.trees)
+        return [{"key": k, "ms": [self.median(k, i) for i in range(n)],
                  "range": [(min(v), max(v)) if v else (float("nan"),) * 2 for v in self.times[k]],
-                 "ratio": self.ratio(k), "same_best": self.same_best(k)} for k in self.times]
+                 "ratio": self.ratio(k), "same_best": [self.same_best(k, i) for i in range(n - 1)]} for k in self.times]
 
     def to_dict(self) -> dict:
         return {"trees": self.trees, "rounds": self.rounds, "peak_mb": self.peak_mb, "rows": self.rows()}
