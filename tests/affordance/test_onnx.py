@@ -28,7 +28,8 @@ def test_bundled_graph_comes_from_the_bundled_weights():
     net = onnx_model.OnnxNetwork(graph)
     assert net.source_sha256 == onnx_model.file_sha256(onnx_model.default_model_path())
     assert net.config == load_default_model().config
-    assert isinstance(onnx_model.load_network(), onnx_model.OnnxNetwork)
+    assert isinstance(onnx_model.load_network(runtime="auto"), onnx_model.OnnxNetwork)
+    assert isinstance(onnx_model.load_network(), UNetPlusPlus)  # torch unless asked (not faster here)
     assert isinstance(onnx_model.load_network(runtime="torch"), UNetPlusPlus)
 
 

@@ -3,13 +3,13 @@
 Torch stays the network's home (training, the reference, the fallback); onnxruntime only runs a graph
 exported from torch weights, with the same inputs (:func:`multicup.affordance.network.normalise_depth`)
 and the same logits within 1e-4 (the tests compare them on a synthetic frame and the real Suction FCN
-frame). On the project's 2-core box it ran the shipped network 1.1-1.25x faster than torch
-(``docs/benchmarks.md``): onnxruntime folds the batch norms into the convolutions.
+frame). On the project's 2-core box it was not faster than torch at the working pitch (0.93-1.37x
+torch's time on the real frames, ``docs/benchmarks.md``), so torch runs unless a graph is asked for.
 
 * Export needs the ``onnx`` package (to check the graph): ``pip install multicup[onnx]``.
-* Inference needs ``onnxruntime``. :func:`load_network` picks it when it is installed and an ONNX file
-  of the same weights is there (the bundled ``sgunetpp.onnx`` beside ``sgunetpp.pt``, or a ``.onnx``
-  path given as the weights); otherwise torch runs.
+* Inference needs ``onnxruntime``. :func:`load_network` runs a ``.onnx`` path given as the weights with
+  it, and with ``runtime="auto"`` the bundled ``sgunetpp.onnx`` when it was exported from the bundled
+  ``sgunetpp.pt``; otherwise torch runs.
 
 The graph takes ``(1, C, H, W)`` float32 with ``H, W`` multiples of ``config.multiple`` (the padding of
 :meth:`UNetPlusPlus.forward` is done by :class:`OnnxNetwork` in numpy) and gives ``(1, O, H, W)`` logits.
@@ -167,24 +167,29 @@ def _torch_threads() -> int:
     return max(1, torch.get_num_threads())
 
 
-def load_network(weights: str | os.PathLike | None = None, *, runtime: str = "auto") -> UNetPlusPlus | OnnxNetwork:
+def load_network(weights: str | os.PathLike | None = None, *, runtime: str | None = None) -> UNetPlusPlus | OnnxNetwork:
     """The network for inference: torch weights or an ONNX graph.
 
     Parameters
     ----------
     weights : path, optional; a ``.onnx`` graph runs with onnxruntime, anything else is a torch weights
         file (default: the bundled weights)
-    runtime : "auto" (default), "torch" or "onnx", keyword-only. "auto" runs the bundled weights with
-        onnxruntime when it is installed and the bundled ``sgunetpp.onnx`` was exported from them
-        (checked by SHA-256), else with torch; "onnx" requires that (or a ``.onnx`` path).
+    runtime : None (default), "auto", "torch" or "onnx", keyword-only. None: by the file, onnxruntime for
+        a ``.onnx`` graph, torch for anything else (the bundled weights included: on the project's 2-core
+        box onnxruntime was not faster than torch, ``docs/benchmarks.md``). "auto" runs the bundled
+        weights with onnxruntime when it is installed and the bundled ``sgunetpp.onnx`` was exported from
+        them (checked by SHA-256), else with torch; "onnx" requires that (or a ``.onnx`` path).
 
     Raises
     ------
     ModelError, ConfigError
         As :func:`multicup.affordance.network.load_model`, or for a runtime that cannot run.
     """
-    if runtime not in ("auto", "torch", "onnx"):
-        raise ConfigError(f"runtime must be 'auto', 'torch' or 'onnx', got {runtime!r}")
+    if runtime not in (None, "auto", "torch", "onnx"):
+        raise ConfigError(f"runtime must be None, 'auto', 'torch' or 'onnx', got {runtime!r}")
+    if runtime is None:
+        is_graph = weights is not None and Path(weights).suffix.lower() == ".onnx"
+        runtime = "onnx" if is_graph else "torch"
     if weights is not None and Path(weights).suffix.lower() == ".onnx":
         if runtime == "torch":
             raise ConfigError(f"weights {str(weights)!r} is an ONNX graph: it needs runtime 'onnx' or 'auto'")

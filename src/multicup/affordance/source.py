@@ -90,9 +90,8 @@ def maps_fn(
     background : (H, W) float32, metres, optional, keyword-only
         Depth of the empty bin: pixels within 2 cm of it are not affordable.
     weights : path, optional, keyword-only
-        Network weights for ``model`` (default: the shipped ones, run by onnxruntime when it is installed
-        and the bundled graph matches them); a ``.onnx`` graph runs by onnxruntime
-        (:func:`multicup.affordance.onnx_model.load_network`).
+        Network weights for ``model`` (default: the shipped ones, run by torch); a ``.onnx`` graph runs by
+        onnxruntime (:func:`multicup.affordance.onnx_model.load_network`).
     working_pixel_m : float, None or "default", metres, keyword-only
         The network's working pixel footprint (:func:`multicup.affordance.network.predict`); "default":
         ``NETWORK_PIXEL_M`` (2 mm); None: the input's resolution. The maps come back at the input's.
@@ -131,7 +130,7 @@ def maps_fn(
             from multicup.affordance.onnx_model import load_network
         except ImportError as exc:
             raise ConfigError(f"affordance 'model' needs multicup.affordance.network ({exc})") from None
-        net = load_network(weights or None)  # onnxruntime when installed with a graph of these weights
+        net = load_network(weights or None)  # onnxruntime for a .onnx graph, else torch
 
         def model(depth, intrinsics, T_world_camera=None):
             pixel = NETWORK_PIXEL_M if working_pixel_m == "default" else working_pixel_m

@@ -9,12 +9,12 @@ def register(sub) -> None:
     """Add the ``export-onnx`` sub-command to ``sub`` (an argparse subparsers action)."""
     p = sub.add_parser(
         "export-onnx",
-        help="export the SG-U-Net++ weights to an ONNX graph (run by onnxruntime when installed)",
+        help="export the SG-U-Net++ weights to an ONNX graph (for onnxruntime)",
         description=(
             "Export torch weights (default: the bundled ones) to an ONNX graph, check it, and compare its logits "
-            "with torch's on a synthetic frame. `multicup plan`, `serve` and `evaluate` run the bundled weights "
-            "with onnxruntime when it is installed and the bundled sgunetpp.onnx was exported from them; a .onnx "
-            "file can also be given as --weights. Needs the onnx package (pip install 'multicup[onnx]')."
+            "with torch's on a synthetic frame. Give the .onnx file as --weights of `multicup plan`, `serve` or "
+            "`affordance` to run it with onnxruntime (torch runs by default: it was not slower here). Needs the "
+            "onnx package (pip install 'multicup[onnx]')."
         ),
     )
     p.add_argument("--out", required=True, metavar="FILE", help="the .onnx file to write")
