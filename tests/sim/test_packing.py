@@ -240,7 +240,7 @@ def test_cli_layout_option_reaches_the_scene_and_a_bad_one_is_a_one_line_error(t
     capsys.readouterr()
     assert main(["scenes", "generate", "--n", "1", "--out", str(tmp_path / "bad"), "--layout", "stacked"]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "--layout must be one of drop, packed, mixed, got 'stacked'" in err
+    assert err.count("\n") == 1 and "--layout must be one of drop, packed, mixed, table, got 'stacked'" in err
     assert not (tmp_path / "bad").exists()
     assert main(["scenes", "generate", "--n", "1", "--out", str(tmp_path / "bad"), "--layout", "mixed",
                  "--packed-probability", "1.5"]) == 2

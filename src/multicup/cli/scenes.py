@@ -5,6 +5,8 @@ Example::
     multicup scenes generate --n 2000 --out data/scenes --seed 0 --width 320 --height 240 \\
         --objects-dir /path/to/ycb --families box,sphere,ellipsoid,cylinder,ycb
     multicup scenes generate --n 2000 --out data/mixed --seed 0 --layout mixed   # half packed totes
+    multicup scenes generate --n 500 --out data/table --seed 0 --layout table    # table tops, no tote
+    multicup scenes generate --n 500 --out data/sur --seed 0 --surroundings      # neighbouring totes, far floor
 
 Scene ``i`` depends only on ``(seed, i, settings)``, so an interrupted run resumes where it stopped
 (scenes whose ``.npz`` and ``.json`` both exist are skipped) and ``--workers`` gives the same files.
@@ -55,10 +57,20 @@ def register(subparsers) -> None:
     g.add_argument("--camera-height", type=_range, default=None, metavar="LO,HI",
                    help="camera height above the bin floor, metres (default 0.5,0.9)")
     g.add_argument("--layout", default="drop", metavar="LAYOUT",
-                   help="drop (random drops, default), packed (box SKUs in flush grids or touching fruit layers) "
-                   "or mixed (packed with probability --packed-probability per scene, else drop)")
+                   help="drop (random drops, default), packed (box SKUs in flush grids or touching fruit layers), "
+                   "mixed (packed with probability --packed-probability per scene, else drop) or table (objects "
+                   "on a table top, no tote; boxes packed with probability --packed-probability, else dropped)")
     g.add_argument("--packed-probability", type=float, default=0.5, metavar="P",
-                   help="share of packed scenes with --layout mixed (default 0.5)")
+                   help="share of packed scenes with --layout mixed or table (default 0.5)")
+    g.add_argument("--surroundings", action="store_true",
+                   help="tote layouts: add neighbouring totes (their contents too), sometimes a table around the "
+                   "totes and a floor 0.6-1.6 m below them with clutter (docs/scenes.md)")
+    g.add_argument("--neighbour-contents", choices=("object", "background"), default="object",
+                   help="with --surroundings: label the neighbouring totes' objects as objects (default) or as "
+                   "background (-1)")
+    g.add_argument("--focal-ref", type=float, default=None, metavar="F",
+                   help="fx = F x width, times a draw in 0.95-1.05 (default 0.96: RealSense 640x480; "
+                   "0.72 for a 1280x720 RealSense colour stream, e.g. with --width 320 --height 180)")
     g.add_argument("--no-noise", action="store_true", help="store the clean render as depth too")
     g.add_argument(
         "--renderer", choices=("tiny", "egl"), default="tiny",
@@ -100,15 +112,26 @@ def config_from_args(args: argparse.Namespace):
     """
     from pydantic import ValidationError
 
-    from multicup.sim.scene import LAYOUTS, SceneConfig
+    from multicup.sim.scene import SCENE_LAYOUTS, SceneConfig
 
     layout = getattr(args, "layout", "drop")
-    if layout not in LAYOUTS:
-        raise InputError(f"--layout must be one of {', '.join(LAYOUTS)}, got {layout!r}")
+    if layout not in SCENE_LAYOUTS:
+        raise InputError(f"--layout must be one of {', '.join(SCENE_LAYOUTS)}, got {layout!r}")
     packed_p = getattr(args, "packed_probability", 0.5)
     if not (math.isfinite(packed_p) and 0.0 <= packed_p <= 1.0):
         raise InputError(f"--packed-probability must lie in [0, 1], got {packed_p}")
     layout_keys = {} if layout == "drop" else {"layout": layout, "packed_probability": packed_p}
+    if getattr(args, "surroundings", False):
+        from multicup.sim.surroundings import SurroundingsConfig
+
+        layout_keys["surroundings"] = SurroundingsConfig(contents_label=getattr(args, "neighbour_contents", "object"))
+    elif getattr(args, "neighbour_contents", "object") != "object":
+        raise InputError("--neighbour-contents needs --surroundings")
+    focal_ref = getattr(args, "focal_ref", None)
+    if focal_ref is not None:
+        if not (math.isfinite(focal_ref) and focal_ref > 0):
+            raise InputError(f"--focal-ref must be a number > 0, got {focal_ref}")
+        layout_keys["focal_ref"] = focal_ref
     objects_dir = args.objects_dir
     if objects_dir is not None:
         objects_dir = Path(objects_dir).expanduser()

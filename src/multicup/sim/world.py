@@ -233,11 +233,13 @@ def label_image(body_ids: np.ndarray, labels: Mapping[int, int]) -> np.ndarray:
 
 @dataclass(frozen=True)
 class PlacedObject:
-    """An object body in a live client: ``id`` (the segmentation label, >= 1), PyBullet body id, spec."""
+    """An object body in a live client: ``id`` (the segmentation label, >= 1), PyBullet body id, spec, and
+    ``container``: 0 for the bin, k >= 1 for the k-th neighbouring tote of a scene with surroundings."""
 
     id: int
     body_id: int
     spec: ObjectSpec
+    container: int = 0
 
 
 @dataclass
@@ -253,7 +255,15 @@ class BinWorld:
     ground_body_id : int or None
         The ground plane around the bin (segmentation label -1, like nothing).
     objects : list of PlacedObject
-        Objects in the bin, labels 1..M.
+        Objects in the bin (and, in a scene with surroundings, those of the neighbouring totes that are
+        labelled as objects), labels 1..M.
+    container_body_ids : tuple of int
+        Other containers (neighbouring totes; segmentation label 0, like the bin).
+    background_body_ids : tuple of int
+        Static surroundings (a table, a far floor, clutter; label -1).
+    background_objects : list of PlacedObject
+        Object bodies labelled as background (-1): the neighbouring totes' contents with
+        ``SurroundingsConfig.contents_label="background"``.
     """
 
     client: SimClient
@@ -261,6 +271,9 @@ class BinWorld:
     bin_body_ids: tuple[int, ...]
     ground_body_id: int | None
     objects: list[PlacedObject] = field(default_factory=list)
+    container_body_ids: tuple[int, ...] = ()
+    background_body_ids: tuple[int, ...] = ()
+    background_objects: list[PlacedObject] = field(default_factory=list)
 
     def pose(self, obj: PlacedObject) -> tuple[np.ndarray, np.ndarray]:
         """World position (3,) metres and ``quaternion_xyzw`` (4,) of an object's base."""
@@ -275,7 +288,8 @@ class BinWorld:
         -------
         (H, W) int32: -1 = nothing or ground, 0 = bin, k = object with ``id`` k.
         """
-        return label_image(body_ids, {b: 0 for b in self.bin_body_ids} | {o.body_id: o.id for o in self.objects})
+        containers = {b: 0 for b in (*self.bin_body_ids, *self.container_body_ids)}
+        return label_image(body_ids, containers | {o.body_id: o.id for o in self.objects})
 
     def object_records(self) -> list[dict[str, Any]]:
         """The scene file's ``objects`` list (world frame, metres)."""
@@ -295,6 +309,7 @@ class BinWorld:
                     "quaternion_xyzw": quat.tolist(),
                 }
                 | ({"bevel_m": o.spec.bevel_m} if o.spec.bevel_m > 0 else {})
+                | ({"container": o.container} if o.container else {})
             )
         return out
 
