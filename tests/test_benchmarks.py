@@ -1,10 +1,10 @@
-"""multicup.benchmarks and ``multicup bench``: the results have the promised shape (no timing asserts)."""
+"""multicup.perf.benchmarks and ``multicup bench``: the results have the promised shape (no timing asserts)."""
 
 import pytest
 
-from multicup.benchmarks import RESOLUTIONS, parse_resolution, resolution_timings
 from multicup.cli import main
 from multicup.errors import InputError
+from multicup.perf.benchmarks import RESOLUTIONS, parse_resolution, resolution_timings
 
 
 def test_parse_resolution():
@@ -32,7 +32,7 @@ def test_bench_cli_rejects_a_bad_resolution_in_one_line(capsys):
 
 
 def test_cold_start_reports_a_fresh_process_s_first_plan():
-    from multicup.benchmarks import cold_start
+    from multicup.perf.benchmarks import cold_start
 
     c = cold_start(runs=1)
     assert set(c) == {"cold_ms", "process_s", "warm_ms", "ratio"}
@@ -44,7 +44,7 @@ def test_service_overhead_runs_the_service_in_its_own_process_and_stops_it():
     pytest.importorskip("zmq")
     import multiprocessing
 
-    from multicup.benchmarks import service_overhead
+    from multicup.perf.benchmarks import service_overhead
 
     o = service_overhead(repeats=2)
     assert set(o) == {"overhead_ms", "round_trip_ms", "plan_ms", "service_ms", "transport_ms"}

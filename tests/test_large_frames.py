@@ -6,7 +6,7 @@ import numpy as np
 from PIL import Image
 
 import multicup
-import multicup.viz as viz
+import multicup.view.pictures as viz
 from multicup.affordance.analytic import analytic_affordance
 from multicup.affordance.source import ANALYTIC_PIXEL_M, maps_fn
 from multicup.datasets.procedural import bin_scene

@@ -5,7 +5,7 @@ Every ``import`` and ``from ... import`` in ``src/multicup`` (module level or in
 import is still a dependency) is read with :mod:`ast`. A module may import from its own top-level
 package and from packages of a lower rank, never from a higher one or from another package of the
 same rank (``affordance`` and ``planner`` stay independent, as do ``evaluation``, ``sim``, ``training``
-and ``viz``).
+and ``view``).
 """
 
 from __future__ import annotations
@@ -20,17 +20,16 @@ SRC = Path(__file__).resolve().parents[1] / "src" / "multicup"
 
 #: rank of each top-level part of the package (module or sub-package); lower ranks are more basic
 LAYERS: dict[str, int] = {
-    "errors": 0, "wire": 1,
+    "errors": 0,
     "outputs": 1, "config": 1, "gripper": 1, "geometry": 1, "images": 1,
     "types": 2,
     "affordance": 3, "planner": 3,
     "datasets": 4,
     "robot": 3,
-    "evaluation": 5, "sim": 5, "training": 5, "viz": 5, "view": 5,
+    "evaluation": 5, "sim": 5, "training": 5, "view": 5,
     "cell": 6,
-    "service": 7, "client": 7,
-    "benchmarks": 8,  # times the planner, the network and the service
-    "perf": 8,  # the A/B benchmark across checkouts
+    "service": 7,  # the server, its client and its wire format
+    "perf": 8,  # the benchmarks: the planner, the network, the service, and A/B across checkouts
     "cli": 9,
 }
 #: the public API re-exports from the core; it may import anything but the CLI
@@ -122,5 +121,5 @@ def test_the_library_never_runs_the_cli(path: Path):
 
 
 def test_the_checker_sees_a_cli_run():
-    text = 'import sys\ncmd = [sys.executable, "-m", "multicup.cli", "plan"]\nname = "multicup.client"\n'
+    text = 'import sys\ncmd = [sys.executable, "-m", "multicup.cli", "plan"]\nname = "multicup.service.client"\n'
     assert _cli_runs(text) == [2]

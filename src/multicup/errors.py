@@ -34,7 +34,7 @@ class OutputError(InputError):
 
 
 class ServiceError(MulticupError):
-    """The planning service answered with an error, or did not answer (:mod:`multicup.client`).
+    """The planning service answered with an error, or did not answer (:mod:`multicup.service.client`).
 
     Attributes
     ----------

@@ -227,7 +227,7 @@ def test_settings_are_validated():
 
 
 def test_plot_outlines_the_objects(flush):
-    from multicup.viz import object_outlines, plan_figure_png
+    from multicup.view.pictures import object_outlines, plan_figure_png
 
     lab = np.array([[-1, 0, 0, 1], [-1, 0, 0, 1]], np.int32)
     assert object_outlines(lab).tolist() == [[False, True, True, True], [False, True, True, True]]

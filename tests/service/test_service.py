@@ -1,4 +1,4 @@
-"""``multicup serve`` and multicup.client over loopback: the same plans as in-process, structured errors
+"""``multicup serve`` and multicup.service.client over loopback: the same plans as in-process, structured errors
 for malformed messages, bounded memory over many requests, clean shutdown. The server runs as a separate
 process and is stopped by its PID."""
 
@@ -18,11 +18,11 @@ zmq = pytest.importorskip("zmq", reason="the serve extra (pyzmq, msgpack) is not
 pytest.importorskip("msgpack", reason="the serve extra (pyzmq, msgpack) is not installed")
 
 import multicup  # noqa: E402
-from multicup.client import Client  # noqa: E402
 from multicup.datasets.procedural import bin_scene, two_boxes_scene  # noqa: E402
 from multicup.errors import InputError, ServiceError  # noqa: E402
 from multicup.robot import plan_document  # noqa: E402
-from multicup.wire import encode_array, pack, unpack  # noqa: E402
+from multicup.service.client import Client  # noqa: E402
+from multicup.service.wire import encode_array, pack, unpack  # noqa: E402
 
 
 def _free_port() -> int:
@@ -199,7 +199,7 @@ BAD = [
     ("scale a bool", [pack(_plan_msg(depth=encode_array(np.full((8, 8), 0.6, np.float32)) | {"scale": True}))],
      "InputError"),
     ("frame_id a map", [pack(_plan_msg(frame_id={"a": 1}))], "InputError"),
-    # arrays in frames of their own (multicup.wire)
+    # arrays in frames of their own (multicup.service.wire)
     ("frame missing", [pack(_plan_msg(depth=_framed(1)))], "MalformedMessage"),
     ("frame index 0", [pack(_plan_msg(depth=_framed(0))), _DEPTH_BYTES], "MalformedMessage"),
     ("frame index a bool", [pack(_plan_msg(depth=_framed(True))), _DEPTH_BYTES], "MalformedMessage"),
@@ -235,7 +235,7 @@ def test_arrays_in_frames_of_their_own_plan_as_arrays_inside_the_map(server):
 
 
 def test_the_client_sends_large_arrays_in_frames_and_small_ones_inline():
-    from multicup.wire import FRAME_MIN_BYTES, Frames, WireError, decode_array
+    from multicup.service.wire import FRAME_MIN_BYTES, Frames, WireError, decode_array
 
     frames: list = []
     big = np.arange(FRAME_MIN_BYTES // 4, dtype=np.float32)

@@ -204,7 +204,7 @@ def test_the_view_is_served_on_a_loopback_port(scene):
 def test_a_demo_folder_gives_its_scene(tmp_path):
     """``multicup demo``'s set: plan.json's inputs name scene.npz and affordance.png beside it."""
     from multicup.cli.view import load_view
-    from multicup.viz import affordance_png
+    from multicup.view.pictures import affordance_png
 
     depth = _step_depth()
     np.savez_compressed(tmp_path / "scene.npz", depth=depth, depth_clean=depth, segmentation=np.zeros((H, W), np.int32),

@@ -1,7 +1,7 @@
 """``multicup bench``: median time of each planner stage, and the dense/sparse ratio, on a synthetic
 640x480 bin scene and (when present) the real Suction FCN frame; then the plan and the network at
 several camera resolutions of the synthetic bin (ratios to 640x480 from the same run), the cold start
-of fresh processes (their first plan) and the overhead of ``multicup serve`` (:mod:`multicup.benchmarks`).
+of fresh processes (their first plan) and the overhead of ``multicup serve`` (:mod:`multicup.perf.benchmarks`).
 See ``docs/benchmarks.md``."""
 
 from __future__ import annotations
@@ -88,7 +88,7 @@ def _dense_vs_sparse(obs, aff, gripper, cfg, n_orient: int) -> tuple[float, floa
 
 
 def run(args: argparse.Namespace) -> int:
-    from multicup.benchmarks import RESOLUTIONS, parse_resolution
+    from multicup.perf.benchmarks import RESOLUTIONS, parse_resolution
 
     if args.repeats < 1:
         raise InputError(f"--repeats must be >= 1, got {args.repeats}")
@@ -131,14 +131,14 @@ def run(args: argparse.Namespace) -> int:
     if resolutions:
         _print_resolutions(console, resolutions, args.grippers, args.repeats)
     if args.cold_start_runs:
-        from multicup.benchmarks import cold_start
+        from multicup.perf.benchmarks import cold_start
 
         c = cold_start(args.cold_start_runs, args.grippers[0])
         console.print(f"cold start ({args.grippers[0]}, 640x480 synthetic bin, affordance given): the first plans of "
                       f"fresh processes report {c['cold_ms']:.1f} ms (median of {args.cold_start_runs}; whole process "
                       f"{c['process_s']:.2f} s), warm {c['warm_ms']:.1f} ms: ratio {c['ratio']:.2f}", highlight=False)
     if args.service_requests:
-        from multicup.benchmarks import service_overhead
+        from multicup.perf.benchmarks import service_overhead
 
         o = service_overhead(args.service_requests, args.grippers[0])
         console.print(f"service ({args.grippers[0]}, 640x480 synthetic bin, affordance sent): round trip "
@@ -162,7 +162,7 @@ def run(args: argparse.Namespace) -> int:
 def _print_resolutions(console, resolutions, grippers, repeats: int) -> None:
     from rich.table import Table
 
-    from multicup.benchmarks import resolution_timings
+    from multicup.perf.benchmarks import resolution_timings
 
     rows = resolution_timings(resolutions, grippers, repeats)
     base = rows[0]

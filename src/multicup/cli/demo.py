@@ -75,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
     from multicup.sim.scene import LAYOUTS, SceneConfig, generate_scene
     from multicup.sim.world import BinSpec
     from multicup.types import Observation
-    from multicup.viz import affordance_png
+    from multicup.view.pictures import affordance_png
 
     if args.layout not in LAYOUTS:
         raise InputError(f"--layout must be one of {', '.join(LAYOUTS)}, got {args.layout!r}")

@@ -55,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
     from multicup.evaluation.table1 import NOISE_FREE, evaluate
     from multicup.gripper import load_gripper
     from multicup.outputs import atomic_write_bytes, check_output_folder
-    from multicup.viz import plan_figure_png
+    from multicup.view.pictures import plan_figure_png
 
     if len(args.dataset) != len(args.path):
         raise InputError(f"give one --path per --dataset: {len(args.dataset)} datasets, {len(args.path)} paths")

@@ -238,7 +238,7 @@ def plan_output_files(out: Path, plan, affordance: np.ndarray, intrinsics, backg
     from multicup.robot import plan_document
 
     gripper = gripper if gripper is not None else load_gripper(plan.gripper)
-    from multicup.viz import plan_figure_png
+    from multicup.view.pictures import plan_figure_png
 
     png = plan_figure_png(plan, affordance, intrinsics, background, show_objects=show_objects)
     # the pair's seal: a reader can tell a plan.png of another run (a kill between the two renames)

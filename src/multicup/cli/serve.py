@@ -2,7 +2,7 @@
 
 The network is loaded once at start, and on glibc the process keeps the memory it frees for the next
 request (:mod:`multicup.service.allocator`); each request is one msgpack map (``docs/integration.md``,
-:mod:`multicup.wire`); the client is :class:`multicup.client.Client`. The service is
+:mod:`multicup.service.wire`); the client is :class:`multicup.service.client.Client`. The service is
 :mod:`multicup.service`.
 """
 

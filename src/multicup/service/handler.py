@@ -1,7 +1,7 @@
 """The planning service's requests (no sockets here): bytes in, bytes out, never an exception.
 
 :class:`PlanService` holds what a cell should not pay for per pick: the network, loaded once, and the
-grippers. :meth:`PlanService.handle` decodes one request (:mod:`multicup.wire`), runs its verb and
+grippers. :meth:`PlanService.handle` decodes one request (:mod:`multicup.service.wire`), runs its verb and
 encodes the reply. Every failure becomes ``{"error": {"type", "message"}}``: ``MalformedMessage`` for
 bytes that are not a request, the multicup error's class name (``InputError``, ``ConfigError``, ...)
 for a request the planner refuses, ``InternalError`` for a bug (with the exception's class in the
@@ -30,8 +30,8 @@ from multicup.errors import ConfigError, InputError, MulticupError
 from multicup.geometry.camera import Intrinsics
 from multicup.gripper import GripperSpec, bundled_grippers, gripper_from_dict, load_gripper
 from multicup.robot import plan_document
+from multicup.service.wire import Frames, WireError, decode_array, error_reply, pack, unpack
 from multicup.types import Observation
-from multicup.wire import Frames, WireError, decode_array, error_reply, pack, unpack
 
 VERBS = ("health", "metadata", "plan")
 #: Fields a plan request may carry (anything else is an error: a misspelt field must not be ignored).
@@ -72,7 +72,7 @@ class PlanService:
     # -- the verbs ---------------------------------------------------------------------------------
     def handle(self, raw: bytes | memoryview, frames=()) -> bytes:
         """One request's map (bytes, or a buffer of them) and the buffers of the message's later frames (the
-        arrays sent in frames of their own, :mod:`multicup.wire`) -> the reply's bytes (an error reply for
+        arrays sent in frames of their own, :mod:`multicup.service.wire`) -> the reply's bytes (an error reply for
         anything that fails)."""
         self.requests += 1
         t0 = time.perf_counter()

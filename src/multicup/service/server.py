@@ -2,10 +2,10 @@
 :meth:`multicup.service.handler.PlanService.handle` and sends its reply.
 
 * One request is served at a time (the planner uses both cores); concurrent clients queue fairly.
-* A message is a map and, optionally, arrays in frames of their own after it (:mod:`multicup.wire`).
+* A message is a map and, optionally, arrays in frames of their own after it (:mod:`multicup.service.wire`).
   A frame larger than ``max_message_bytes`` never reaches the service: ZeroMQ drops the connection that
   sent it, and the sender's request times out. A message whose frames together exceed it, or with more
-  than ``multicup.wire.MAX_FRAMES`` frames after its map, gets an error reply; its frames are read one at
+  than ``multicup.service.wire.MAX_FRAMES`` frames after its map, gets an error reply; its frames are read one at
   a time and, past the limit, dropped.
 * :func:`serve` returns when ``stop`` is set. :func:`run_service` (what ``multicup serve`` runs) sets it
   on SIGINT and SIGTERM. The socket is polled every ``poll_ms``, so the service stops within that time of
@@ -21,7 +21,7 @@ from typing import Callable
 
 from multicup.errors import MulticupError
 from multicup.service.handler import PlanService
-from multicup.wire import MAX_FRAMES, error_reply, pack
+from multicup.service.wire import MAX_FRAMES, error_reply, pack
 
 #: Largest request accepted by default (bytes): a 4000x3000 float32 depth with an affordance map.
 MAX_MESSAGE_BYTES = 256 * 1024 * 1024

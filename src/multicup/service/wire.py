@@ -1,10 +1,10 @@
-"""The wire format of ``multicup serve`` and :mod:`multicup.client`: msgpack maps, arrays as raw bytes.
+"""The wire format of ``multicup serve`` and :mod:`multicup.service.client`: msgpack maps, arrays as raw bytes.
 
 One request and one reply per ZeroMQ message (REQ/REP). The message's first frame is a msgpack map with
 string keys. An array travels either inside it, as ``{"data": bytes, "dtype": str, "shape": [int, ...]}``
 (C order, the dtype a numpy name such as ``"float32"`` or ``"<u2"``), or in a frame of its own after the
 map, as ``{"frame": k, "dtype": str, "shape": [...]}`` with ``k >= 1`` the frame's index: its raw bytes
-are never copied into or out of msgpack (:class:`Frames`; :class:`multicup.client.Client` sends arrays of
+are never copied into or out of msgpack (:class:`Frames`; :class:`multicup.service.client.Client` sends arrays of
 ``FRAME_MIN_BYTES`` or more that way). Every extra frame must be named by exactly one array. Every reply
 is a single frame: either a result map or ``{"error": {"type": str, "message": str}}``. The verbs and their
 fields are in ``docs/integration.md``.

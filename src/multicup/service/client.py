@@ -1,6 +1,6 @@
-"""A Python client of ``multicup serve`` (ZeroMQ REQ, msgpack: :mod:`multicup.wire`).
+"""A Python client of ``multicup serve`` (ZeroMQ REQ, msgpack: :mod:`multicup.service.wire`).
 
->>> from multicup.client import Client                                    # doctest: +SKIP
+>>> from multicup.service.client import Client                                    # doctest: +SKIP
 >>> with Client("tcp://127.0.0.1:5557", timeout_s=5) as c:               # doctest: +SKIP
 ...     print(c.health()["status"])
 ...     plan = c.plan(depth, K, gripper="two-cup")                        # the plan.json document
@@ -18,14 +18,14 @@ from typing import Any
 import numpy as np
 
 from multicup.errors import InputError, ServiceError
-from multicup.wire import encode_array, pack, unpack
+from multicup.service.wire import encode_array, pack, unpack
 
 
 def _zmq():
     try:
         import zmq
     except ImportError:
-        raise ServiceError("Setup", "multicup.client needs pyzmq and msgpack: pip install 'multicup[serve]'") from None
+        raise ServiceError("Setup", "multicup.service.client needs pyzmq and msgpack: pip install 'multicup[serve]'") from None
     return zmq
 
 
@@ -86,7 +86,7 @@ class Client:
 
     def request(self, message: dict, frames: list | None = None) -> dict:
         """Send one request map (and ``frames``, the buffers of the arrays it sends in frames of their own,
-        :func:`multicup.wire.encode_array`) and return its reply map (raises ServiceError for an error
+        :func:`multicup.service.wire.encode_array`) and return its reply map (raises ServiceError for an error
         reply)."""
         zmq = self._zmq
         raw = pack(message)

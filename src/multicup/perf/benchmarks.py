@@ -86,7 +86,7 @@ def resolution_timings(resolutions=RESOLUTIONS, grippers=("two-cup", "four-cup")
             path = Path(tmp) / f"bin_{w}x{h}.npz"
             np.savez(path, depth=s.observation.depth, affordance=s.affordance, K=s.observation.intrinsics.matrix,
                      T=s.observation.T_world_camera)
-            cmd = [sys.executable, "-c", "import sys; from multicup.benchmarks import resolution_worker; "
+            cmd = [sys.executable, "-c", "import sys; from multicup.perf.benchmarks import resolution_worker; "
                    "resolution_worker(sys.argv[1:])", str(path), str(repeats), "1" if network else "0", *grippers]
             r = subprocess.run(cmd, check=True, capture_output=True, text=True)
             d = json.loads(r.stdout.strip().splitlines()[-1])
@@ -248,8 +248,8 @@ def service_overhead(repeats: int = 21, gripper: str = "two-cup", seed: int = 0)
     the serve extra."""
     import socket
 
-    from multicup.client import Client
     from multicup.datasets.procedural import bin_scene
+    from multicup.service.client import Client
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
