@@ -34,3 +34,23 @@ def write_frame_files(d: Path) -> Path:
     np.savetxt(d / "pose.txt", s.observation.T_world_camera)
     np.save(d / "aff.npy", s.affordance)
     return d
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _every_plan_document_follows_the_schema(tmp_path_factory):
+    """After the session: every ``plan.json`` the tests had multicup write (one with the ``format`` key;
+    the hand-made files of the bad-input tests have none) validates against the shipped schema."""
+    yield
+    import json
+
+    from multicup.io.plan_document import schema_errors
+
+    bad = []
+    for path in sorted(tmp_path_factory.getbasetemp().rglob("plan.json")):
+        try:
+            doc = json.loads(path.read_text())
+        except (ValueError, OSError):  # (a bad-input test's folder named plan.json, or a half file it made)
+            continue
+        if isinstance(doc, dict) and "format" in doc:
+            bad += [f"{path}: {e}" for e in schema_errors(doc, limit=3)]
+    assert not bad, "plan documents that break plan.schema.json:\n" + "\n".join(bad[:20])

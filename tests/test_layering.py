@@ -27,7 +27,7 @@ LAYERS: dict[str, int] = {
     "datasets": 4,
     "robot": 3,
     "evaluation": 5, "sim": 5, "training": 5, "view": 5,
-    "cell": 6,
+    "cell": 6, "io": 6,  # io: frames in (files) and the plan document out
     "service": 7,  # the server, its client and its wire format
     "perf": 8,  # the benchmarks: the planner, the network, the service, and A/B across checkouts
     "cli": 9,

@@ -12,7 +12,8 @@ from multicup.cli import main
 from multicup.datasets.procedural import two_boxes_scene
 from multicup.geometry.rotations import euler_zyx_deg, rotation_to_quaternion_xyzw, rpy_matrix
 from multicup.gripper import gripper_from_dict, load_gripper
-from multicup.robot import active_cups_bitmask, flange_pose, plan_document, robot_fields, tcp_z_approach
+from multicup.io.plan_document import plan_document
+from multicup.robot import active_cups_bitmask, flange_pose, robot_fields, tcp_z_approach
 from multicup.types import Grasp
 
 

@@ -7,6 +7,7 @@ Files are written to a temporary name in the destination folder and renamed into
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
 import os
 import tempfile
@@ -215,6 +216,15 @@ def write_output_set(files: Mapping[str | os.PathLike, Callable[[Any], Any]]) ->
             _refuse(f"cannot write {dest}: {exc.strerror or exc}")
         raise
     return dests
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    """Hex SHA-256 of a file's bytes (what a record keeps to tell a changed input or a foreign output)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 def bytes_writer(data: bytes) -> Callable[[Any], Any]:

@@ -1,4 +1,5 @@
-"""A plan in the robot's conventions (issue 18), and the ``plan.json`` document that carries them.
+"""A plan in the robot's conventions: the ``robot`` object of each grasp in the plan document
+(:mod:`multicup.io.plan_document`).
 
 The planner's gripper frame (:mod:`multicup.gripper`) has its z axis along the gripper axis ``n_g``,
 pointing **out of** the grasped surface: the gripper approaches along -z. Robot controllers, GraspGen and
@@ -24,7 +25,7 @@ import numpy as np
 
 from multicup.geometry.rotations import euler_zyx_deg, quaternion_xyzw_of_rows, rpy_matrix
 from multicup.gripper import GripperSpec
-from multicup.types import Grasp, Plan
+from multicup.types import Grasp
 
 #: The half turn about x that takes the planner's gripper frame (approach along -z) to the robot's (+z).
 FLIP_Z = np.diag([1.0, -1.0, -1.0])
@@ -61,10 +62,10 @@ def active_cups_bitmask(active_cups) -> int:
 
 def robot_fields(grasp: Grasp, gripper: GripperSpec) -> dict:
     """The ``robot`` object of one grasp in ``plan.json`` (module docstring)."""
-    return _robot_fields([grasp], gripper)[0]
+    return robot_fields_of([grasp], gripper)[0]
 
 
-def _robot_fields(grasps: list[Grasp], gripper: GripperSpec) -> list[dict]:
+def robot_fields_of(grasps: list[Grasp], gripper: GripperSpec) -> list[dict]:
     """:func:`robot_fields` of several grasps, in one batch: the poses stacked, the flange offset inverted
     once; the dicts, Euler angles and quaternions made from Python lists."""
     if not grasps:
@@ -98,18 +99,3 @@ def _pose_lists(T: list) -> dict:
     """The pose object of ``plan.json`` from a (4, 4) pose as nested lists."""
     R = [T[0][:3], T[1][:3], T[2][:3]]
     return {"position": [T[0][3], T[1][3], T[2][3]], "rotation": R, "quaternion_xyzw": quaternion_xyzw_of_rows(R)}
-
-
-def plan_document(plan: Plan, gripper: GripperSpec, extra: dict | None = None) -> dict:
-    """The ``plan.json`` document: :meth:`Plan.to_dict` with each grasp's ``robot`` object, ``extra``
-    keys after them, and ``objects`` last (the layout ``multicup plan`` writes and the service returns)."""
-    data = plan.to_dict()
-    objects = data.pop("objects")
-    grasps = ([plan.best] if plan.best is not None else []) + list(plan.alternatives)
-    dicts = ([data["best"]] if plan.best is not None else []) + data["alternatives"]
-    for d, r in zip(dicts, _robot_fields(grasps, gripper), strict=True):
-        d["robot"] = r
-    if extra:
-        data.update(extra)
-    data["objects"] = objects
-    return data

@@ -10,6 +10,7 @@ import torch
 from multicup.affordance import onnx_model
 from multicup.affordance.network import UNetPlusPlus, UNetPPConfig, load_default_model, predict, save_model
 from multicup.errors import ConfigError, ModelError
+from multicup.outputs import file_sha256
 
 ort = pytest.importorskip("onnxruntime", reason="onnxruntime is not installed (pip install 'multicup[onnx]')")
 
@@ -26,7 +27,7 @@ def test_bundled_graph_comes_from_the_bundled_weights():
     graph = onnx_model.default_onnx_path()
     assert graph.is_file(), "re-export with `multicup export-onnx --out src/multicup/data/models/sgunetpp.onnx`"
     net = onnx_model.OnnxNetwork(graph)
-    assert net.source_sha256 == onnx_model.file_sha256(onnx_model.default_model_path())
+    assert net.source_sha256 == file_sha256(onnx_model.default_model_path())
     assert net.config == load_default_model().config
     assert isinstance(onnx_model.load_network(runtime="auto"), onnx_model.OnnxNetwork)
     assert isinstance(onnx_model.load_network(), UNetPlusPlus)  # torch unless asked (not faster here)
@@ -64,7 +65,7 @@ def test_export_of_other_weights_round_trips(tmp_path):
     res = onnx_model.export_checked(weights, tmp_path / "small.onnx")
     assert res.max_abs_diff <= onnx_model.MAX_LOGIT_DIFF and res.path.is_file()
     net = onnx_model.load_network(res.path)
-    assert net.config == model.config and net.source_sha256 == onnx_model.file_sha256(weights)
+    assert net.config == model.config and net.source_sha256 == file_sha256(weights)
     depth, fx = onnx_model.test_frame(61, 83)
     from multicup.geometry.camera import Intrinsics
 

@@ -50,11 +50,11 @@ def test_unknown_source_is_an_input_error():
         affordance_fn("oracle")
     _, obs = _scene()
     with pytest.raises(InputError):
-        compute_affordance("heatmap.png", obs.depth, obs.intrinsics)  # files: multicup.datasets.affordance_source.compute_maps
+        compute_affordance("heatmap.png", obs.depth, obs.intrinsics)  # files: multicup.io.frame_source.frame_maps
 
 
 def test_file_source_reads_the_map_and_keeps_the_backends(tmp_path):
-    from multicup.datasets.affordance_source import compute_maps
+    from multicup.io.frame_source import frame_maps as compute_maps
 
     def compute_any(*args):
         maps, desc = compute_maps(*args)

@@ -20,7 +20,7 @@ pytest.importorskip("msgpack", reason="the serve extra (pyzmq, msgpack) is not i
 import multicup  # noqa: E402
 from multicup.datasets.procedural import bin_scene, two_boxes_scene  # noqa: E402
 from multicup.errors import InputError, ServiceError  # noqa: E402
-from multicup.robot import plan_document  # noqa: E402
+from multicup.io.plan_document import plan_document, schema_errors  # noqa: E402
 from multicup.service.client import Client  # noqa: E402
 from multicup.service.wire import encode_array, pack, unpack  # noqa: E402
 
@@ -75,7 +75,8 @@ def scene():
 
 def _strip(doc: dict) -> dict:
     return {k: v for k, v in doc.items()
-            if k not in ("timing_ms", "frame_id", "active_cups_bitmask", "affordance_source", "service_ms")}
+            if k not in ("timing_ms", "frame_id", "active_cups_bitmask", "affordance_source", "service_ms",
+                         "affordance_ms")}
 
 
 def test_health_and_metadata(server):
@@ -95,7 +96,8 @@ def test_a_plan_over_the_socket_equals_the_in_process_plan(server, scene, grippe
                      T_world_camera=obs.T_world_camera, frame_id="frame-7")
     local = plan_document(multicup.plan(obs, scene.affordance, gripper), multicup.load_gripper(gripper))
     assert doc["frame_id"] == "frame-7"
-    assert doc["service_ms"] >= doc["timing_ms"]["total"] > 0
+    assert doc["service_ms"] >= doc["timing_ms"]["total"] + doc["affordance_ms"] > 0
+    assert schema_errors(doc) == []  # the reply is the plan document
     assert _strip(doc) == _strip(local)  # best grasp, every alternative, counts, objects: the same numbers
     assert doc["active_cups_bitmask"] == doc["best"]["robot"]["active_cups_bitmask"]
 
@@ -106,6 +108,7 @@ def test_the_service_network_and_limits(server):
     with Client(server.address, timeout_s=30) as c:
         doc = c.plan(obs.depth, obs.intrinsics.matrix, T_world_camera=obs.T_world_camera)  # affordance: the network
         assert doc["mode"] in ("multi", "single") and "SG-U-Net++" in doc["affordance_source"]
+        assert doc["service_ms"] >= doc["affordance_ms"] > 0 and schema_errors(doc) == []  # the network's time
         kw = dict(affordance=s.affordance, T_world_camera=obs.T_world_camera)
         free = c.plan(obs.depth, obs.intrinsics, **kw, config={"max_alternatives": 2})
         assert free["mode"] == "multi" and len(free["alternatives"]) <= 2

@@ -46,7 +46,7 @@ import math
 import numpy as np
 from scipy import ndimage
 
-from multicup.affordance.cup_model import Frame, clear_chunk, run_chunks, seal_chunk, stability
+from multicup.affordance.cup_model import SampleArrays, clear_chunk, run_chunks, seal_chunk, stability
 from multicup.affordance.maps import AffordanceMaps
 from multicup.affordance.params import AnalyticParams
 from multicup.affordance.segmentation import segment_from_depth
@@ -153,7 +153,7 @@ def analytic_affordance(
     N = np.where(ok[:, None], N, np.float32([0.0, 0.0, -1.0]))
     T1, T2 = (t.astype(np.float32) for t in tangent_basis(N))
     depth_flat = np.where(valid, points[..., 2], np.nan).astype(np.float32).reshape(-1)
-    frame = Frame(P, N, T1, T2, depth_flat, labels.reshape(-1), intrinsics)
+    frame = SampleArrays(P, N, T1, T2, depth_flat, labels.reshape(-1), intrinsics)
     M = P.shape[0]
 
     # --- seal: rim on one object and one plane -------------------------------------------------

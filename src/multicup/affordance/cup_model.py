@@ -10,7 +10,7 @@ not the picking cell's gripper. The tests, vectorised over the centre pixels (th
 * :func:`clear_chunk`: no sample point of the cup or body hidden behind the observed surface.
 
 The sample loops run over the few dozen rim and gripper points; :func:`run_chunks` feeds them
-cache-sized chunks of the centres, and :class:`Frame` holds the contiguous per-component arrays.
+cache-sized chunks of the centres, and :class:`SampleArrays` holds the contiguous per-component arrays.
 Points are camera-frame metres, float32.
 """
 
@@ -23,7 +23,7 @@ import numpy as np
 from multicup.affordance.params import AnalyticParams
 from multicup.geometry.camera import Intrinsics
 
-__all__ = ["Frame", "clear_chunk", "gripper_samples", "run_chunks", "seal_chunk", "stability"]
+__all__ = ["SampleArrays", "clear_chunk", "gripper_samples", "run_chunks", "seal_chunk", "stability"]
 
 
 def gripper_samples(params: AnalyticParams) -> np.ndarray:
@@ -49,7 +49,7 @@ def gripper_samples(params: AnalyticParams) -> np.ndarray:
     return np.asarray(body + rows, dtype=np.float64)
 
 
-class Frame:
+class SampleArrays:
     """Contiguous per-component arrays of the centres and the lookup images, for the sample loops."""
 
     def __init__(
@@ -122,7 +122,7 @@ def _combine(base: list[np.ndarray], a: float, A: list[np.ndarray], b: float, B:
     return out
 
 
-def seal_chunk(f: Frame, idx: np.ndarray, Lc: np.ndarray, segmented: bool, params: AnalyticParams) -> np.ndarray:
+def seal_chunk(f: SampleArrays, idx: np.ndarray, Lc: np.ndarray, segmented: bool, params: AnalyticParams) -> np.ndarray:
     """Seal test of the centres ``idx`` (see :mod:`multicup.affordance.analytic`); returns the passing subset of ``idx``.
 
     ``Lc`` (M,) int32 holds the region label of each centre; ``segmented`` says whether the labels come
@@ -170,7 +170,7 @@ def seal_chunk(f: Frame, idx: np.ndarray, Lc: np.ndarray, segmented: bool, param
     return idx[good & (n_invalid <= max_invalid)]
 
 
-def clear_chunk(f: Frame, idx: np.ndarray, params: AnalyticParams) -> np.ndarray:
+def clear_chunk(f: SampleArrays, idx: np.ndarray, params: AnalyticParams) -> np.ndarray:
     """Collision test of the gripper at the centres ``idx``; returns the collision-free subset of ``idx``.
 
     A gripper sample point collides when the depth image shows a surface more than ``collision_margin``

@@ -18,7 +18,6 @@ Its metadata hold the architecture config and the SHA-256 of the torch weights f
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import tempfile
@@ -30,20 +29,12 @@ import numpy as np
 
 from multicup.affordance.network import UNetPlusPlus, UNetPPConfig, default_model_path, load_default_model, load_model
 from multicup.errors import ConfigError, ModelError
+from multicup.outputs import file_sha256
 
 #: ONNX opset of the exported graph (onnxruntime >= 1.14 runs it)
 OPSET = 17
 #: metadata keys of the exported graph
 META_CONFIG, META_SOURCE = "multicup.config", "multicup.source_sha256"
-
-
-def file_sha256(path: str | os.PathLike) -> str:
-    """Hex SHA-256 of a file's bytes."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def onnxruntime_available() -> bool:

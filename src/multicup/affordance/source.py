@@ -2,7 +2,7 @@
 
 Sources: ``model`` (the shipped SG-U-Net++, or other weights), ``analytic`` (the network-free backend)
 and an affordance map that the caller has already loaded (:func:`loaded_affordance_fn`). Files are not
-read here (``affordance`` sits below ``datasets``): :mod:`multicup.datasets.affordance_source` reads a
+read here (``affordance`` sits below ``datasets`` and ``io``): :func:`multicup.io.frame_source.frame_maps` reads a
 map file with :func:`multicup.datasets.files.read_affordance` and hands the array over. The picking
 cell adds its simulator-side oracle (:mod:`multicup.cell.oracle`) beside these.
 
@@ -195,7 +195,7 @@ def compute_maps(
 ) -> tuple[SourceMaps, str]:
     """Single-cup affordance (and boundary map) of one depth image from a computed backend (:func:`maps_fn`).
 
-    A map file as the source: :func:`multicup.datasets.affordance_source.compute_maps`.
+    A map file as the source: :func:`multicup.io.frame_source.frame_maps`.
 
     Parameters
     ----------

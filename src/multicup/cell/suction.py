@@ -8,7 +8,7 @@ the rim, plus the flatness tolerance). The cup seals only if every rim ray hits,
 dynamic object (never the bin or the ground), the hits lie within ``flatness_tolerance_m`` of their
 best-fit plane, that plane's normal is within ``tilt_tolerance_deg`` of the gripper axis, and the plane
 is at most ``reach_m`` (the lip's stroke) below the lip centre. The first test that fails names the
-reason (:data:`SEAL_REASONS`; a rim that is too far away is ``partial_rim``).
+reason (:data:`CONTACT_REASONS`; a rim that is too far away is ``partial_rim``).
 
 What a sealed cup holds, and when it lets go: :mod:`multicup.cell.hold`.
 """
@@ -23,10 +23,10 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from multicup.errors import InputError
 
-__all__ = ["SuctionConfig", "SealResult", "SEAL_REASONS", "check_seals", "cup_forces_n"]
+__all__ = ["SuctionConfig", "SealResult", "CONTACT_REASONS", "check_seals", "cup_forces_n"]
 
 #: Why a cup did (not) seal, in the order the tests run.
-SEAL_REASONS = ("sealed", "no_surface", "partial_rim", "static_body", "several_bodies", "not_flat", "tilted")
+CONTACT_REASONS = ("sealed", "no_surface", "partial_rim", "static_body", "several_bodies", "not_flat", "tilted")
 
 
 class SuctionConfig(BaseModel):
@@ -112,7 +112,7 @@ class SealResult:
     Attributes
     ----------
     sealed : bool
-    reason : str, one of :data:`SEAL_REASONS`
+    reason : str, one of :data:`CONTACT_REASONS`
     body_id : int, PyBullet body under the rim (-1 if none or several)
     contact_world : (3,) float64, centroid of the rim hits (NaN if none), metres
     normal_world : (3,) float64, fitted surface normal, towards the gripper (NaN if undefined)

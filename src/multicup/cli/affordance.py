@@ -229,25 +229,20 @@ def run_affordance(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
     from multicup.affordance.analytic import AffordanceMaps, AnalyticParams, analytic_affordance, workspace_keep
-    from multicup.datasets.files import (
-        intrinsics_depth_scale,
-        read_camera_pose,
-        read_depth,
-        read_intrinsics,
-        read_workspace,
-    )
+    from multicup.datasets.files import read_workspace
+    from multicup.io.frame_source import FrameSource, read_observation
     from multicup.outputs import check_output_file, write_output_set
 
     if args.backend == "analytic" and args.weights:
         raise InputError("--weights applies to --backend model only")
     out = check_output_file(args.out, (".png",))
     save_maps = check_output_file(args.save_maps, (".npz",), what="--save-maps") if args.save_maps is not None else None
-    depth_scale = args.depth_scale if args.depth_scale is not None else intrinsics_depth_scale(args.intrinsics)
-    depth = read_depth(args.depth, depth_scale)
+    obs, record = read_observation(FrameSource(depth=args.depth, intrinsics=args.intrinsics, depth_scale=args.depth_scale,
+                                               camera_pose=args.camera_pose))
+    depth, intrinsics = obs.depth, obs.intrinsics
     H, W = depth.shape
-    intrinsics = read_intrinsics(args.intrinsics, W, H)
-    mask, background = read_workspace(args.mask, args.background, depth.shape, depth_scale)
-    T = read_camera_pose(args.camera_pose) if args.camera_pose else None
+    mask, background = read_workspace(args.mask, args.background, depth.shape, record.depth_scale)
+    T = obs.T_world_camera if args.camera_pose else None  # (the analytic method's default: the camera's frame)
 
     t0 = time.perf_counter()
     if args.backend == "analytic":

@@ -18,7 +18,7 @@ import numpy as np
 from multicup.errors import InputError
 
 #: The demo's default scene: seed 0 of the packed layout (20 boxes in flush rows).
-DEFAULT_LAYOUT = "packed"
+DEMO_LAYOUT = "packed"
 DEFAULT_SEED = 0
 
 
@@ -26,8 +26,8 @@ def register(sub) -> None:
     p = sub.add_parser("demo", help="plan on a seeded synthetic tote", description=__doc__.split("\n\n")[1])
     p.add_argument("--out", default="out/demo", help="output folder (default: out/demo)")
     p.add_argument("--seed", type=int, default=DEFAULT_SEED, help=f"scene seed (default: {DEFAULT_SEED})")
-    p.add_argument("--layout", default=DEFAULT_LAYOUT, metavar="LAYOUT",
-                   help=f"drop, packed or mixed (as multicup scenes generate; default: {DEFAULT_LAYOUT})")
+    p.add_argument("--layout", default=DEMO_LAYOUT, metavar="LAYOUT",
+                   help=f"drop, packed or mixed (as multicup scenes generate; default: {DEMO_LAYOUT})")
     p.add_argument("--gripper", default="two-cup", help="bundled preset or YAML file (default: two-cup)")
     p.add_argument("--affordance", choices=("model", "analytic"), default="model",
                    help="affordance source (default: the shipped network)")
@@ -65,11 +65,12 @@ def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
     from multicup.affordance.source import compute_maps
-    from multicup.cli.plan import PLAN_FILES, plan_output_files, summary_lines
+    from multicup.cli.plan import summary_lines
     from multicup.config import PlannerConfig
     from multicup.errors import ModelError
     from multicup.geometry.camera import Intrinsics
     from multicup.gripper import load_gripper
+    from multicup.io.plan_document import PLAN_FILES, plan_output_files
     from multicup.outputs import bytes_writer, check_output_folder, write_output_set
     from multicup.planner.pipeline import plan
     from multicup.sim.scene import LAYOUTS, SceneConfig, generate_scene

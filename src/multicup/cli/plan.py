@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -103,7 +105,8 @@ def register(sub) -> None:
     p.add_argument("--instances", default=None, help="instance label image from your own segmenter: .png (8/16-bit) or integer .npy of the depth's shape, 0 = no object; defines the objects instead of the clustering")
     p.add_argument("--no-merge-across-gaps", action="store_true", help="do not merge regions on one plane across gaps of missing depth (the paper's clustering; --paper implies it)")
     p.add_argument("--show-objects", action="store_true", help="draw the object map's outlines in plan.png")
-    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--out", default=None, help="output folder (plan.json and plan.png)")
+    p.add_argument("--schema", action="store_true", help="print the JSON Schema of plan.json (and of the service's plan reply) and exit")
     add_planner_options(p)
     p.set_defaults(func=run)
 
@@ -132,128 +135,20 @@ def _check_sources(args: argparse.Namespace) -> None:
         raise InputError(f"give {' and '.join(missing)} (or --bag FILE --depth-topic T --info-topic T)")
 
 
-def _abs(path: str | None) -> str | None:
-    return None if path is None else str(Path(path).expanduser().resolve())
-
-
-def _sha256(path: str | Path) -> str:
-    import hashlib
-
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
-def read_observation(args: argparse.Namespace, record: dict | None = None):
-    """The observation named on the command line: --depth and --intrinsics, or a frame of --bag.
-
-    Returns
-    -------
-    observation, depth_scale (metres per unit of the depth files: --depth-scale, else what the inputs set,
-    e.g. a meta.mat's 1 / factor_depth; None for metric inputs)
-
-    ``record``, when given, is filled with what ``plan.json``'s ``inputs`` entry keeps (absolute paths,
-    the frame read from a bag, the depth file's sha256) so that ``multicup view`` can read the same
-    observation again.
-    """
-    from multicup.datasets.files import intrinsics_depth_scale, read_camera_pose, read_depth, read_intrinsics
-    from multicup.geometry.transforms import default_T_world_camera
-    from multicup.types import Observation
+def frame_source(args: argparse.Namespace):
+    """The :class:`~multicup.io.frame_source.FrameSource` the command line names (flags checked first,
+    so that a message names the flag)."""
+    from multicup.io.frame_source import FrameSource
 
     _check_sources(args)
-    T = read_camera_pose(args.camera_pose) if args.camera_pose else default_T_world_camera()
-    depth_scale = args.depth_scale
-    rec: dict = {}
-    if getattr(args, "bag", None):
-        from multicup.datasets.rosbag import read_bag_frame
-
-        fr = read_bag_frame(args.bag, args.depth_topic, args.info_topic, index=args.index, stamp=args.stamp,
-                            depth_scale=args.depth_scale)
-        depth, intr = fr.depth, fr.intrinsics
-        rec.update(bag=_abs(args.bag), depth_topic=args.depth_topic, info_topic=args.info_topic, index=fr.index,
-                   stamp_s=fr.stamp_s, encoding=fr.encoding, frame_id=fr.frame_id, messages=fr.count)
-    else:
-        if depth_scale is None:
-            depth_scale = intrinsics_depth_scale(args.intrinsics)
-        depth = read_depth(args.depth, depth_scale)
-        H, W = depth.shape
-        intr = read_intrinsics(args.intrinsics, W, H)
-        rec.update(depth=_abs(args.depth), depth_sha256=_sha256(args.depth), intrinsics=_abs(args.intrinsics))
-    if record is not None:
-        record.update(rec)
-        record.update(depth_scale=depth_scale, camera_pose=_abs(args.camera_pose),
-                      intrinsics_matrix=intr.matrix.tolist(), image_size=[intr.width, intr.height])
-    return Observation(depth, intr, T), depth_scale
-
-
-def load_inputs(args: argparse.Namespace, record: dict | None = None):
-    """Read the observation named on the command line and compute or read its affordance.
-
-    Returns
-    -------
-    observation, :class:`~multicup.affordance.source.SourceMaps` (affordance and, from a network with the
-    boundary head, the boundary map), description of the affordance source, instances (H, W) int64 or
-    None (``--instances``; read before the affordance is computed, so a bad file fails fast)
-
-    ``record``, when given, is filled with the inputs' entry of ``plan.json`` (:func:`read_observation`,
-    plus the affordance source and the workspace files).
-    """
-    from multicup.datasets.affordance_source import BACKENDS, compute_maps
-    from multicup.datasets.files import read_workspace
-
-    obs, depth_scale = read_observation(args, record)
-    depth, intr, T = obs.depth, obs.intrinsics, obs.T_world_camera
-    instances = None
-    if getattr(args, "instances", None):
-        from multicup.datasets.files import read_instances
-
-        instances = read_instances(args.instances, depth.shape)
-    mask, background = read_workspace(args.mask, args.background, depth.shape, depth_scale)
     if args.weights and args.affordance != "model":
         raise InputError("--weights applies to --affordance model only")
-    if args.affordance not in BACKENDS and not Path(args.affordance).exists():
-        raise InputError(f"affordance file not found: {args.affordance} (or use 'model' or 'analytic')")
-    maps, desc = compute_maps(args.affordance, obs.depth, intr, T, mask, background, args.weights)
-    if record is not None:
-        record.update(affordance=args.affordance if args.affordance in BACKENDS else _abs(args.affordance),
-                      weights=_abs(args.weights), mask=_abs(args.mask), background=_abs(args.background))
-    return obs, maps, desc, instances
-
-
-#: The files of one plan output set, in the order they are renamed into place (``plan.json`` last).
-PLAN_FILES = ("plan.png", "plan.json")
-
-
-def plan_output_files(out: Path, plan, affordance: np.ndarray, intrinsics, background=None, extra: dict | None = None,
-                      *, show_objects: bool = False, gripper=None) -> dict:
-    """The writers of ``plan.png`` and ``plan.json`` (:func:`multicup.robot.plan_document`, the robot
-    conventions from ``gripper``: default the bundled preset the plan names) for
-    :func:`multicup.outputs.write_output_set`; with ``show_objects`` the plot outlines the object map."""
-    import hashlib
-
-    from multicup.gripper import load_gripper
-    from multicup.outputs import bytes_writer, json_writer
-    from multicup.robot import plan_document
-
-    gripper = gripper if gripper is not None else load_gripper(plan.gripper)
-    from multicup.view.pictures import plan_figure_png
-
-    png = plan_figure_png(plan, affordance, intrinsics, background, show_objects=show_objects)
-    # the pair's seal: a reader can tell a plan.png of another run (a kill between the two renames)
-    data = plan_document(plan, gripper, {"plan_png_sha256": hashlib.sha256(png).hexdigest()} | (extra or {}))
-    return {out / "plan.png": bytes_writer(png), out / "plan.json": json_writer(data)}
-
-
-def write_plan_outputs(out: Path, plan, affordance: np.ndarray, intrinsics, background=None, extra: dict | None = None,
-                       *, show_objects: bool = False, gripper=None) -> None:
-    """Write plan.json and plan.png as one set (both to temporary names, then renamed: a failure leaves
-    the earlier pair untouched)."""
-    from multicup.outputs import write_output_set
-
-    write_output_set(plan_output_files(out, plan, affordance, intrinsics, background, extra, show_objects=show_objects,
-                                       gripper=gripper))
+    return FrameSource(depth=args.depth, intrinsics=args.intrinsics, bag=getattr(args, "bag", None),
+                       depth_topic=getattr(args, "depth_topic", None), info_topic=getattr(args, "info_topic", None),
+                       index=getattr(args, "index", None), stamp=getattr(args, "stamp", None),
+                       depth_scale=args.depth_scale, camera_pose=args.camera_pose, affordance=args.affordance,
+                       weights=args.weights, mask=args.mask, background=args.background,
+                       instances=getattr(args, "instances", None))
 
 
 def summary_lines(plan) -> list[str]:
@@ -275,27 +170,36 @@ def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
     from multicup.gripper import load_gripper
+    from multicup.io.frame_source import load_frame
+    from multicup.io.plan_document import PLAN_FILES, write_plan_outputs
     from multicup.outputs import check_output_folder
     from multicup.planner.pipeline import plan as run_plan
 
+    if args.schema:
+        from multicup.io.plan_document import plan_schema
+
+        print(json.dumps(plan_schema(), indent=2))
+        return 0
+    if args.out is None:
+        raise InputError("--out FOLDER is required (or --schema, to print the plan document's JSON Schema)")
     out = check_output_folder(args.out, PLAN_FILES)
     gripper = load_gripper(args.gripper)
     cfg = planner_config(args)
-    inputs = {"source": "multicup plan"}
-    obs, maps, aff_desc, instances = load_inputs(args, inputs)
-    inputs["gripper"] = args.gripper if not Path(args.gripper).is_file() else _abs(args.gripper)
-    aff = maps.affordance
+    frame = load_frame(frame_source(args))
+    obs, maps = frame.observation, frame.maps
+    record = replace(frame.inputs, origin="multicup plan",
+                     gripper=str(Path(args.gripper).resolve()) if Path(args.gripper).is_file() else args.gripper)
     background = None
     if args.color:
         from multicup.datasets.files import read_color
 
         background = read_color(args.color, obs.shape)
-    result = run_plan(obs, aff, gripper, cfg, boundary=maps.boundary, instances=instances)
-    write_plan_outputs(out, result, aff, obs.intrinsics, background if background is not None else obs.depth,
-                       extra={"inputs": inputs, "affordance_source": aff_desc}, show_objects=args.show_objects,
-                       gripper=gripper)
+    result = run_plan(obs, maps.affordance, gripper, cfg, boundary=maps.boundary, instances=frame.instances)
+    write_plan_outputs(out, result, maps.affordance, obs.intrinsics, background if background is not None else obs.depth,
+                       extra={"inputs": record.to_dict(), "affordance_source": frame.affordance_source},
+                       show_objects=args.show_objects, gripper=gripper)
     console = Console(stderr=False)
-    console.print(f"affordance: {aff_desc}", highlight=False)
+    console.print(f"affordance: {frame.affordance_source}", highlight=False)
     for line in summary_lines(result):
         console.print(line, highlight=False, markup=False)
     console.print(f"wrote {out / 'plan.json'} and {out / 'plan.png'}; 3D view: multicup view {out}", highlight=False)

@@ -10,7 +10,6 @@ instead (nothing is fetched from the network when it is opened). Needs the ``viz
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
@@ -32,44 +31,23 @@ def register(sub) -> None:
 
 
 def _read_plan(folder: Path) -> dict:
+    from multicup.io.plan_document import PlanDocument
+
     if not folder.is_dir():
         raise InputError(f"plan folder not found: {folder}")
-    path = folder / "plan.json"
-    if not path.is_file():
-        raise InputError(f"{folder} has no plan.json (write one with multicup plan --out {folder})")
-    try:
-        plan = json.loads(path.read_text())
-    except (ValueError, OSError) as exc:
-        raise InputError(f"cannot read {path}: {exc}") from None
-    if not isinstance(plan, dict) or "mode" not in plan:
-        raise InputError(f"{path} is not a multicup plan document (no 'mode')")
-    if not isinstance(plan.get("inputs"), dict):
-        raise InputError(f"{path} records no 'inputs' (plans written before multicup view existed): "
+    doc = PlanDocument.read(folder)
+    if doc.inputs is None:
+        raise InputError(f"{folder / 'plan.json'} records no 'inputs' (plans written before multicup view existed): "
                          "run multicup plan or multicup demo again")
-    return plan
+    return doc.data
 
 
 def _plan_inputs(rec: dict, path: Path):
     """Read again what ``multicup plan`` read: (observation, affordance)."""
-    from multicup.cli.plan import _sha256, load_inputs
+    from multicup.io.frame_source import FrameSource, load_frame
 
-    for key in ("depth", "intrinsics", "camera_pose", "mask", "background", "weights", "bag"):
-        v = rec.get(key)
-        if v and not Path(v).exists():
-            raise InputError(f"{path} records the {key.replace('_', ' ')} {v}, which no longer exists")
-    if rec.get("depth") and rec.get("depth_sha256") and _sha256(rec["depth"]) != rec["depth_sha256"]:
-        raise InputError(f"the depth {rec['depth']} has changed since the plan in {path.parent} was made "
-                         "(its sha256 differs): plan again")
-    aff = rec.get("affordance", "model")
-    bag = rec.get("bag")
-    args = argparse.Namespace(
-        depth=rec.get("depth"), depth_scale=rec.get("depth_scale"),
-        intrinsics=rec.get("intrinsics"), camera_pose=rec.get("camera_pose"), affordance=aff,
-        weights=rec.get("weights"), mask=rec.get("mask"), background=rec.get("background"), instances=None,
-        bag=bag, depth_topic=rec.get("depth_topic"), info_topic=rec.get("info_topic"),
-        index=rec.get("index") if bag else None, stamp=None)
-    obs, maps, _, _ = load_inputs(args)
-    return obs, maps.affordance
+    frame = load_frame(FrameSource.from_record(rec, path))
+    return frame.observation, frame.maps.affordance
 
 
 def _demo_inputs(rec: dict, folder: Path):

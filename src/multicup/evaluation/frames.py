@@ -230,7 +230,7 @@ OnPlan = Callable[[RealFrame, GripperSpec, str, Plan, np.ndarray], None]
 
 
 def _default_maps_fns(backends: Sequence[str], weights) -> dict[str, Callable]:
-    # multicup.datasets.affordance_source.compute_maps builds these for each call; built once here, so
+    # multicup.io.frame_source.frame_maps builds these for each call; built once here, so
     # that the network is loaded once and its time is inference only
     from multicup.affordance.source import maps_fn
 

@@ -9,7 +9,7 @@ from typing import Callable
 import numpy as np
 
 from multicup.errors import InputError
-from multicup.evaluation.table1 import DEFAULT_LAYOUT, EvalFrame
+from multicup.evaluation.table1 import SCENE_LAYOUT_WHEN_UNRECORDED, EvalFrame
 from multicup.geometry.planes import dominant_plane
 from multicup.geometry.transforms import apply_transform
 
@@ -127,6 +127,6 @@ def synthetic_frames(path: str | Path, affordance_fn: Callable, note: str, limit
         frames.append(EvalFrame(Path(p).stem, obs, aff, obs.depth, (obs.depth > 0) & workspace, note,
                                 truth_depth=np.where(workspace, sc.depth_clean, 0.0).astype(np.float32),
                                 segmentation=np.asarray(sc.segmentation), surface_depth=np.asarray(sc.depth_clean),
-                                layout=str(sc.metadata.get("layout", DEFAULT_LAYOUT)),
+                                layout=str(sc.metadata.get("layout", SCENE_LAYOUT_WHEN_UNRECORDED)),
                                 boundary=None if boundary is None else np.asarray(boundary, np.float32)))
     return frames

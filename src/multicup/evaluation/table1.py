@@ -51,7 +51,7 @@ NOISE_FREE = "synthetic-noise-free"
 #: Issue 14's figures in that condition, against the true surface: (position m, orientation deg).
 NOISE_FREE_TARGETS = (0.3e-3, 1.0)
 #: The layout of a synthetic scene whose metadata has no ``"layout"`` (scenes made before ``--layout``).
-DEFAULT_LAYOUT = "drop"
+SCENE_LAYOUT_WHEN_UNRECORDED = "drop"
 
 
 @dataclass(frozen=True)

@@ -12,9 +12,11 @@ Verbs:
 * ``health`` -> ``{"status": "ok", "version", "uptime_s", "requests", "errors"}``;
 * ``metadata`` -> ``{"version", "grippers" (bundled), "default_gripper", "config" (the PlannerConfig
   defaults), "model" (the network's description or null), "working_pixel_m"}``;
-* ``plan`` -> the ``plan.json`` document (:func:`multicup.robot.plan_document`) plus ``frame_id`` (echoed),
-  ``active_cups_bitmask`` (of the best grasp, null without one) and ``service_ms`` (the service's time for
-  the request, from its bytes to the document; ``timing_ms.total`` is the planner's part). Fields:
+* ``plan`` -> the ``plan.json`` document (:func:`multicup.io.plan_document.plan_document`) plus ``frame_id`` (echoed),
+  ``active_cups_bitmask`` (of the best grasp, null without one), ``affordance_ms`` (the network's time,
+  or the sent map's checks) and ``service_ms`` (the service's time for the request, from its bytes to the
+  document; ``timing_ms.total`` is the planner's part). The reply validates against the plan document's
+  schema (:mod:`multicup.io.plan_document`). Fields:
   ``docs/integration.md``.
 """
 
@@ -29,7 +31,7 @@ from multicup.config import PlannerConfig, make_config
 from multicup.errors import ConfigError, InputError, MulticupError
 from multicup.geometry.camera import Intrinsics
 from multicup.gripper import GripperSpec, bundled_grippers, gripper_from_dict, load_gripper
-from multicup.robot import plan_document
+from multicup.io.plan_document import plan_document
 from multicup.service.wire import Frames, WireError, decode_array, error_reply, pack, unpack
 from multicup.types import Observation
 
@@ -137,11 +139,14 @@ class PlanService:
         src = req.get("affordance", "model")
         sent = decode_array(src, "affordance", 2, frames) if isinstance(src, dict) else None
         frames.check_all_taken()  # every array is decoded: a frame no field names is the sender's bug (before any work)
+        t_aff = time.perf_counter()
         aff, boundary, desc = self._affordance(src, sent, mask, obs)
+        affordance_ms = (time.perf_counter() - t_aff) * 1e3
         result = plan(obs, aff, gripper, cfg, boundary=boundary, instances=instances)
         doc = plan_document(result, gripper, {"affordance_source": desc})
         doc["frame_id"] = frame_id
         doc["active_cups_bitmask"] = doc["best"]["robot"]["active_cups_bitmask"] if doc["best"] is not None else None
+        doc["affordance_ms"] = affordance_ms
         return doc
 
     # -- the fields of a plan request --------------------------------------------------------------
