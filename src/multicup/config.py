@@ -7,7 +7,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from multicup.errors import ConfigError
+from multicup.errors import settings_error
 
 
 class PlannerConfig(BaseModel):
@@ -261,8 +261,4 @@ def make_config(**kwargs) -> PlannerConfig:
     try:
         return PlannerConfig(**kwargs)
     except ValidationError as exc:
-        err = exc.errors()[0]
-        loc = ".".join(str(x) for x in err["loc"]) or "config"
-        msg = err["msg"].removeprefix("Value error, ")
-        got = "" if err.get("type") == "value_error" else f" (got {err.get('input')!r})"
-        raise ConfigError(f"invalid planner setting {loc}: {msg}{got}") from None
+        raise settings_error(exc, "invalid planner setting") from None

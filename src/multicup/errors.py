@@ -45,3 +45,25 @@ class ServiceError(MulticupError):
     def __init__(self, kind: str, message: str) -> None:
         super().__init__(f"{kind}: {message}")
         self.kind = kind
+
+
+def settings_error(exc, what: str, cls: type[MulticupError] = ConfigError, *, key: str = "{}") -> MulticupError:
+    """The one-line domain error of a pydantic ``ValidationError`` ``exc`` (the one place that turns one
+    into the other).
+
+    The first error is named (an unknown key first: a typo usually explains the missing key that
+    follows from it): ``"{what}: {key}: {message} (got {input}) (and N more)"``, the key as ``key``
+    formats the dotted location (e.g. ``"key '{}'"``), without the key for a check across settings, and
+    without ``got`` for a value check whose message says it. Raise it ``from None``.
+    """
+    errors = sorted(exc.errors(), key=lambda e: e.get("type") != "extra_forbidden")
+    err = errors[0]
+    loc = ".".join(str(x) for x in err.get("loc", ()))
+    msg = str(err.get("msg", "")).removeprefix("Value error, ")
+    got = ""
+    if err.get("type") not in ("value_error", "extra_forbidden", "missing") and "input" in err \
+            and not isinstance(err["input"], dict):
+        got = f" (got {repr(err['input'])[:60]})"
+    more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
+    where = f"{key.format(loc)}: " if loc else ""
+    return cls(f"{what}: {where}{msg}{got}{more}")

@@ -20,7 +20,7 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from multicup.errors import ConfigError
+from multicup.errors import ConfigError, settings_error
 
 #: Cups closer than this to each other (metres) count as duplicates; cups closer to the TCP sit "at" it.
 _MIN_SEPARATION_M = 1e-4
@@ -281,9 +281,4 @@ def gripper_from_dict(data: dict, source: str = "gripper") -> GripperSpec:
     try:
         return GripperSpec.model_validate(data)
     except ValidationError as exc:
-        err = exc.errors()[0]
-        loc = ".".join(str(x) for x in err["loc"])
-        msg = err["msg"].removeprefix("Value error, ")
-        if err.get("type") != "value_error" and "input" in err and not isinstance(err["input"], dict):
-            msg += f" (got {str(repr(err['input']))[:60]})"
-        raise ConfigError(f"invalid gripper {source}: {loc + ': ' if loc else ''}{msg}") from None
+        raise settings_error(exc, f"invalid gripper {source}") from None

@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from multicup.errors import ConfigError, InputError
+from multicup.errors import ConfigError, InputError, settings_error
 
 
 def register(sub) -> None:
@@ -101,11 +101,7 @@ def _train_config(args: argparse.Namespace):
                                residual_width=args.residual_width, boundary_head=args.boundary_head),
         )
     except ValidationError as exc:
-        err = exc.errors()[0]
-        where = ".".join(str(x) for x in err.get("loc", ()))
-        if not where:  # a check across settings: the message names them
-            raise ConfigError(f"invalid training settings: {err.get('msg')}") from None
-        raise ConfigError(f"invalid training setting {where}: {err.get('msg')} (got {err.get('input')!r})") from None
+        raise settings_error(exc, "invalid training setting") from None
 
 
 def run_train(args: argparse.Namespace) -> int:
@@ -249,8 +245,7 @@ def run_affordance(args: argparse.Namespace) -> int:
         try:
             params = AnalyticParams(cup_radius=args.cup_radius, cone_half_angle_deg=args.cone_deg, stride=args.stride)
         except ValidationError as exc:
-            err = exc.errors()[0]
-            raise ConfigError(f"invalid analytic setting {'.'.join(map(str, err.get('loc', ())))}: {err.get('msg')}") from None
+            raise settings_error(exc, "invalid analytic setting") from None
         maps = analytic_affordance(depth, intrinsics, T_world_camera=T, mask=mask, background=background, params=params)
     else:
         from multicup.affordance.network import NETWORK_PIXEL_M, load_default_model, load_model, predict

@@ -20,7 +20,7 @@ import argparse
 import math
 from pathlib import Path
 
-from multicup.errors import InputError
+from multicup.errors import InputError, settings_error
 from multicup.sim.objects import ALL_FAMILIES, PRIMITIVE_FAMILIES
 
 
@@ -158,11 +158,7 @@ def config_from_args(args: argparse.Namespace):
             renderer=args.renderer,
         )
     except ValidationError as exc:
-        problems = "; ".join(
-            f"{'.'.join(str(x) for x in e['loc']) or 'settings'}: {e['msg'].removeprefix('Value error, ')}"
-            for e in exc.errors()
-        )
-        raise InputError(f"invalid scene settings: {problems}") from None
+        raise settings_error(exc, "invalid scene setting", InputError) from None
 
 
 def run_generate(args: argparse.Namespace) -> int:

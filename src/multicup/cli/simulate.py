@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 from multicup.cell.config import PLANNERS
-from multicup.errors import ConfigError, InputError
+from multicup.errors import InputError, settings_error
 
 log = logging.getLogger(__name__)
 
@@ -69,8 +69,7 @@ def cell_configs(args: argparse.Namespace) -> dict:
                 frames=args.frames, max_object_mass_kg=_mass_arg(args.max_object_mass),
             )
         except ValidationError as exc:
-            err = exc.errors()[0]
-            raise ConfigError(f"invalid simulate setting {'.'.join(map(str, err['loc']))}: {err['msg']}") from None
+            raise settings_error(exc, "invalid simulate setting") from None
     return out
 
 

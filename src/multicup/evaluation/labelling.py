@@ -31,7 +31,7 @@ from PIL import Image, ImageDraw
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError
 
 from multicup.datasets.frames import RealFrame
-from multicup.errors import InputError
+from multicup.errors import InputError, settings_error
 from multicup.geometry.camera import Intrinsics
 from multicup.geometry.planes import robust_plane
 from multicup.outputs import atomic_write_with
@@ -108,13 +108,7 @@ def _validated(model: type[BaseModel], data: object, what: str, path: Path | str
     try:
         return model.model_validate(data)
     except ValidationError as exc:
-        # an unknown key (a typo) first: it usually explains the missing one that follows from it
-        errors = sorted(exc.errors(), key=lambda e: e["type"] != "extra_forbidden")
-        err = errors[0]
-        key = ".".join(str(k) for k in err["loc"]) or "(top level)"
-        more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
-        where = f"{what} {path}" if str(path) else what
-        raise InputError(f"{where}: key '{key}': {err['msg']}{more}") from None
+        raise settings_error(exc, f"{what} {path}" if str(path) else what, InputError, key="key '{}'") from None
 
 
 def parse_spec(data: object, source: str = "") -> LabelSpec:
