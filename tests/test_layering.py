@@ -1,11 +1,11 @@
-"""The package's imports flow one way: inputs -> affordance / planner -> datasets -> evaluation / simulation
--> cell -> cli.
+"""The package's imports flow one way: inputs -> affordance / planner -> datasets -> simulation / training
+-> cell / io -> service / evaluation -> perf -> cli.
 
 Every ``import`` and ``from ... import`` in ``src/multicup`` (module level or inside a function: a lazy
 import is still a dependency) is read with :mod:`ast`. A module may import from its own top-level
 package and from packages of a lower rank, never from a higher one or from another package of the
-same rank (``affordance`` and ``planner`` stay independent, as do ``evaluation``, ``sim``, ``training``
-and ``view``).
+same rank (``affordance`` and ``planner`` stay independent, as do ``sim``, ``training`` and ``view``, and
+``service`` and ``evaluation``).
 """
 
 from __future__ import annotations
@@ -26,9 +26,10 @@ LAYERS: dict[str, int] = {
     "affordance": 3, "planner": 3,
     "datasets": 4,
     "robot": 3,
-    "evaluation": 5, "sim": 5, "training": 5, "view": 5,
+    "sim": 5, "training": 5, "view": 5,
     "cell": 6, "io": 6,  # io: frames in (files) and the plan document out
     "service": 7,  # the server, its client and its wire format
+    "evaluation": 7,  # the figures: of the network, Table 1, the object counts, the real frames
     "perf": 8,  # the benchmarks: the planner, the network, the service, and A/B across checkouts
     "cli": 9,
 }

@@ -15,9 +15,9 @@ from pathlib import Path
 
 import pytest
 
-from multicup.cell.report import append_jsonl, prepare_resume, read_jsonl, repair_jsonl
+from multicup.cell.report import prepare_resume
 from multicup.errors import InputError, OutputError
-from multicup.outputs import LOCK_NAME, remove_stale_temporaries, run_lock
+from multicup.outputs import LOCK_NAME, append_jsonl, read_jsonl, remove_stale_temporaries, repair_jsonl, run_lock
 
 RUN = {"format": "multicup-simulate/1", "seed": 0, "settings": {"gripper": "two-cup"}}
 

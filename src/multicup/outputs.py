@@ -1,7 +1,11 @@
 """Atomic output files: a reader never sees a half-written file, and a failed run leaves what was there.
 
 Files are written to a temporary name in the destination folder and renamed into place
-(``os.replace`` is atomic on POSIX within one file system).
+(``os.replace`` is atomic on POSIX within one file system). Several files go in as one set
+(:func:`write_output_set`). Record files of long runs are JSON lines, appended and synced one record at
+a time (:func:`append_jsonl`), read back skipping a line a crash cut off (:func:`read_jsonl`) and
+repaired before a resumed run appends again (:func:`repair_jsonl`). Run folders are locked while a run
+writes into them (:func:`run_lock`). Reports are Markdown (:func:`markdown_table`).
 """
 
 from __future__ import annotations
@@ -9,10 +13,13 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import logging
 import os
 import tempfile
 from pathlib import Path
-from typing import Any, Callable, Iterator, Mapping, Sequence
+from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
+
+log = logging.getLogger(__name__)
 
 
 def _umask() -> int:
@@ -238,6 +245,13 @@ def json_writer(obj: Any) -> Callable[[Any], Any]:
     return lambda f: f.write(data)
 
 
+def markdown_table(header: Sequence[str], rows: Iterable[Sequence[Any]]) -> list[str]:
+    """The lines of a Markdown table: ``| a | b |``, ``| --- | --- |``, then one line per row (cells as
+    ``str``; a cell may hold several cells already joined with ``" | "``)."""
+    return (["| " + " | ".join(header) + " |", "| " + " | ".join("---" for _ in header) + " |"]
+            + ["| " + " | ".join(str(c) for c in row) + " |" for row in rows])
+
+
 # --- resumable run folders: one writer at a time, no stale temporaries ------------------------------------
 
 #: The lock file of a run folder (held while a run writes into it).
@@ -294,3 +308,69 @@ def remove_stale_temporaries(folder: str | os.PathLike) -> list[Path]:
             except FileNotFoundError:
                 pass
     return sorted(removed)
+
+
+# --- crash-safe record files: one JSON object per line, appended and synced ------------------------------
+
+def append_jsonl(path: str | Path, record: dict) -> None:
+    """Append one JSON line and flush it to disk (so an interrupted run loses at most that line).
+
+    A file whose last line was cut off (no final newline: what a crash mid-append leaves) gets a newline
+    first, so the new record is never glued to the torn one; :func:`repair_jsonl` removes the torn line on
+    resume."""
+    line = json.dumps(record, sort_keys=True) + "\n"
+    with open(path, "a+b") as f:
+        if f.tell() > 0:
+            f.seek(-1, os.SEEK_END)
+            if f.read(1) != b"\n":
+                line = "\n" + line
+        f.seek(0, os.SEEK_END)
+        f.write(line.encode("utf-8"))
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def read_jsonl(path: str | Path) -> list[dict]:
+    """All complete JSON lines of a file ([] if it does not exist); a cut-off or garbled line is skipped."""
+    return _parse_jsonl(path)[0]
+
+
+def _parse_jsonl(path: str | Path) -> tuple[list[dict], int]:
+    """(records, number of lines that are not a JSON object)."""
+    path = Path(path)
+    if not path.exists():
+        return [], 0
+    out, bad = [], 0
+    with open(path, encoding="utf-8", errors="replace") as f:
+        for line in f:
+            line = line.strip()
+            if not line:
+                continue
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError:
+                bad += 1
+                continue
+            if isinstance(rec, dict):
+                out.append(rec)
+            else:
+                bad += 1
+    return out, bad
+
+
+def repair_jsonl(path: str | Path) -> int:
+    """Drop the lines of a JSONL record file that are not whole JSON objects (a torn last line after a
+    crash mid-append, or garbage), rewriting it atomically with a warning; returns how many were dropped.
+
+    Run it before appending to a file again (:func:`multicup.cell.report.prepare_resume` does), so a torn line is never glued
+    to the next record.
+    """
+    path = Path(path)
+    records, bad = _parse_jsonl(path)
+    torn_tail = path.exists() and path.stat().st_size > 0 and not path.read_bytes().endswith(b"\n")
+    if bad or torn_tail:
+        atomic_write_text(path, "".join(json.dumps(r, sort_keys=True) + "\n" for r in records))
+        if bad:
+            log.warning("%s: dropped %d cut-off or unreadable line(s) (a crash mid-append); "
+                        "their records are made again", path, bad)
+    return bad

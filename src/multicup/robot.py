@@ -24,19 +24,12 @@ from __future__ import annotations
 import numpy as np
 
 from multicup.geometry.rotations import euler_zyx_deg, quaternion_xyzw_of_rows, rpy_matrix
+from multicup.geometry.transforms import pose_matrix
 from multicup.gripper import GripperSpec
 from multicup.types import Grasp
 
 #: The half turn about x that takes the planner's gripper frame (approach along -z) to the robot's (+z).
 FLIP_Z = np.diag([1.0, -1.0, -1.0])
-
-
-def pose_matrix(position: np.ndarray, rotation: np.ndarray) -> np.ndarray:
-    """(4, 4) float64 from a (3,) position and a (3, 3) rotation."""
-    T = np.eye(4)
-    T[:3, :3] = rotation
-    T[:3, 3] = position
-    return T
 
 
 def tcp_z_approach(grasp: Grasp) -> np.ndarray:

@@ -17,7 +17,7 @@ from multicup.cell.calibration import (
     read_calibration_data,
     write_calibration,
 )
-from multicup.cell.report import summarise, write_report
+from multicup.cell.report import summarise_table2, write_report
 from multicup.config import PlannerConfig
 from multicup.errors import InputError
 
@@ -48,7 +48,7 @@ def test_conversion_and_expected_against_delivered():
              _attempt("multi", 4, 1, 1, E=1.0)]
     paper = [_attempt("multi-paper", 1, 2, 0, E=0.4, sealed=(False, False)), _attempt("multi-paper", 2, 2, 1, E=1.0)]
     single = [_attempt("single", 1, 1, 1, mode="single", E=0.9), _attempt("single", 2, 1, 1, mode="single", E=0.9)]
-    stats = summarise([_trial("multi", multi), _trial("multi-paper", paper), _trial("single", single)],
+    stats = summarise_table2([_trial("multi", multi), _trial("multi-paper", paper), _trial("single", single)],
                       multi + paper + single)
     m = stats[("boxes", "multi")]
     assert (m["planned_multi_object"], m["converted_multi_object"]) == (3, 2)

@@ -21,9 +21,10 @@ from multicup.cell.config import CellConfig  # noqa: E402
 from multicup.cell.oracle import oracle_affordance  # noqa: E402
 from multicup.cell.picking import PickingCell  # noqa: E402
 from multicup.cell.policy import choose_grasp, make_affordance_fns  # noqa: E402
-from multicup.cell.report import PAPER_TABLE2, prepare_resume, read_jsonl, summarise, write_report  # noqa: E402
+from multicup.cell.report import PAPER_TABLE2, prepare_resume, summarise_table2, write_report  # noqa: E402
 from multicup.cell.trial import TrialSpec, run_trial, trial_rng  # noqa: E402
 from multicup.cell.variants import single_cup_variants, tilt_variants, yaw_variants  # noqa: E402
+from multicup.outputs import read_jsonl  # noqa: E402
 from multicup.sim.client import SimClient  # noqa: E402
 from multicup.sim.object_sets import sample_set_object  # noqa: E402
 
@@ -167,7 +168,7 @@ def test_tilt_variants_keep_the_active_cup_and_tilt_the_axis_by_the_angle():
 
 @pytest.mark.slow
 def test_small_trial_end_to_end_writes_a_valid_report(tmp_path):
-    from multicup.cell.report import append_jsonl
+    from multicup.outputs import append_jsonl
 
     cfg = CellConfig(objects="boxes", count=3, **SMALL)
     out = tmp_path / "run"
@@ -188,7 +189,7 @@ def test_small_trial_end_to_end_writes_a_valid_report(tmp_path):
     assert "## Where the ratio comes from" in text
     assert "| 0.85, 1.39 | 1.64 | 6.52, 7.39 | 0.88 | 1.45 |" in text  # the paper's boxes row of the split
     assert list((out / "frames").glob("*.png"))
-    stats = summarise(read_jsonl(out / "trials.jsonl"), attempts)
+    stats = summarise_table2(read_jsonl(out / "trials.jsonl"), attempts)
     for planner in ("single", "multi"):
         st = stats[("boxes", planner)]
         assert st["attempts"] == sum(a["executed"] for a in attempts if a["planner"] == planner)

@@ -14,8 +14,9 @@ from multicup.errors import InputError
 pytest.importorskip("pybullet", reason="needs pybullet (pip install multicup[sim])")
 
 from multicup.cell.config import CellConfig  # noqa: E402
-from multicup.cell.report import read_jsonl, summarise  # noqa: E402
+from multicup.cell.report import summarise_table2  # noqa: E402
 from multicup.cell.runner import build_jobs, run_benchmark, run_settings  # noqa: E402
+from multicup.outputs import read_jsonl  # noqa: E402
 
 #: Small and fast: a 320 x 240 camera (fewer points per voxel, so a lower voxel threshold), few objects.
 SMALL = dict(width=320, height=240, planner=PlannerConfig(voxel_point_threshold=2), frames=0)
@@ -112,8 +113,8 @@ def test_resume_after_an_interrupted_run_gives_the_same_totals(tmp_path, monkeyp
     assert strip(read_jsonl(cut / "trials.jsonl")) == strip(trials_full)
     assert strip(read_jsonl(cut / "attempts.jsonl")) == strip(attempts_full)
     # and the report's totals agree
-    a = summarise(read_jsonl(full / "trials.jsonl"), read_jsonl(full / "attempts.jsonl"))
-    b = summarise(read_jsonl(cut / "trials.jsonl"), read_jsonl(cut / "attempts.jsonl"))
+    a = summarise_table2(read_jsonl(full / "trials.jsonl"), read_jsonl(full / "attempts.jsonl"))
+    b = summarise_table2(read_jsonl(cut / "trials.jsonl"), read_jsonl(cut / "attempts.jsonl"))
     for k in a:
         for field in ("attempts", "successes", "picked", "sim_time_s", "failures", "objects_per_pick"):
             assert a[k][field] == b[k][field]

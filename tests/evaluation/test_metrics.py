@@ -64,7 +64,7 @@ def test_errors_against_the_true_surface(tmp_path):
     truth the two sets of figures coincide; with real noise the sensed-cloud figures differ from the true ones."""
     import multicup.datasets.procedural as P
     from multicup.evaluation.report import write_report
-    from multicup.evaluation.table1 import EvalFrame, evaluate, summarise
+    from multicup.evaluation.table1 import EvalFrame, evaluate, summarise_table1
     from multicup.gripper import load_gripper
     from multicup.sim.sensor import smooth_noise
 
@@ -82,10 +82,10 @@ def test_errors_against_the_true_surface(tmp_path):
     assert res.cups and all("orientation_error_deg_true" in c for c in res.cups)
     diff = [abs(c["orientation_error_deg_true"] - c["orientation_error_deg"]) for c in res.cups]
     assert max(diff) > 0.05
-    s_ = summarise(res, "two-cup", "refined")
+    s_ = summarise_table1(res, "two-cup", "refined")
     assert np.isfinite(s_["orientation_error_deg_true"][0])
     without = evaluate("synthetic", [EvalFrame("f", obs, s.affordance, noisy, noisy > 0)], [g], ["refined"])
-    assert not np.isfinite(summarise(without, "two-cup", "refined")["orientation_error_deg_true"][0])
+    assert not np.isfinite(summarise_table1(without, "two-cup", "refined")["orientation_error_deg_true"][0])
     write_report(tmp_path, [res], ["two-cup"], ["refined"], "test", {})
     assert "noise-free surface" in (tmp_path / "report.md").read_text()
 

@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from multicup.evaluation.objects_report import boundary_summary, object_summary, pooled_prf
+from multicup.evaluation.objects_report import boundary_summary, object_summary
 from multicup.evaluation.report import write_report
 from multicup.evaluation.table1 import NOISE_FREE, EvalResult
 
@@ -64,9 +64,7 @@ def test_object_summary_known_answers():
     assert np.isnan(object_summary(res, "drop", "four-cup", "refined")["agree_best_centre"])
 
 
-def test_boundary_summary_pools_counts_and_matches_training():
-    from multicup.training.metrics import boundary_prf
-
+def test_boundary_summary_pools_counts():
     res = _records()
     b = boundary_summary(res, "all")
     assert (b["pred"], b["pred_matched"], b["true"], b["true_matched"]) == (20, 18, 40, 24)
@@ -74,9 +72,6 @@ def test_boundary_summary_pools_counts_and_matches_training():
     assert boundary_summary(res, "drop")["f1"] == pytest.approx(2 * 0.8 * 0.9 / 1.7)
     assert b["valid"]["pred"] == 10 and (b["valid"]["precision"], b["valid"]["recall"]) == (1.0, 0.5)
     assert boundary_summary(res, "mixed")["scenes"] == 0 and "valid" not in boundary_summary(res, "mixed")
-    for c in ({"pred": 4, "pred_matched": 3, "true": 6, "true_matched": 3}, {"pred": 0, "pred_matched": 0, "true": 5,
-              "true_matched": 0}, {"pred": 3, "pred_matched": 0, "true": 0, "true_matched": 0}):
-        assert pooled_prf(c) == boundary_prf(c)
 
 
 @pytest.mark.filterwarnings("ignore:No artists with labels")  # the histogram of records without cups
@@ -196,10 +191,10 @@ def test_evaluate_scores_a_boundary_map_against_the_segmentation(tmp_path):
     """A boundary map equal to the segmentation's labels scores precision = recall = 1; frames get per-grasp
     object counts; without ``boundary_matches`` no boundary is scored."""
     from multicup.affordance.boundaries import boundary_labels
+    from multicup.affordance.metrics import boundary_matches
     from multicup.evaluation.sources import synthetic_frames
     from multicup.evaluation.table1 import evaluate
     from multicup.gripper import load_gripper
-    from multicup.training.metrics import boundary_matches
     from tests.training.test_training import write_scenes
 
     paths = write_scenes(tmp_path / "s", n=2)

@@ -11,15 +11,16 @@ import torch
 from pydantic import ValidationError
 
 from multicup.affordance.boundaries import boundary_labels
+from multicup.affordance.metrics import boundary_matches, boundary_prf
 from multicup.affordance.network import UNetPlusPlus, load_model, predict
 from multicup.datasets.synthetic import load_scene
 from multicup.errors import ConfigError
+from multicup.evaluation.network import heldout_figures, pool_figures
 from multicup.geometry.camera import Intrinsics
 from multicup.training import TrainConfig, labels_path, scene_labels, train
 from multicup.training.data import SceneDataset, collate, random_flip, random_zoom
-from multicup.training.heldout import heldout_figures, pool_figures
 from multicup.training.labels import scene_boundary
-from multicup.training.metrics import boundary_loss, boundary_matches, boundary_prf
+from multicup.training.losses import boundary_loss
 from multicup.training.warm_start import widened_state, widens
 from tests.training.test_training import TINY_MODEL, write_scenes
 

@@ -110,13 +110,8 @@ def analytic_affordance(
     >>> bool(maps.affordance[32, 32] > 0.9)
     True
     """
-    depth = validate_depth(depth, strict=False)
-    if not isinstance(intrinsics, Intrinsics):
-        raise InputError(f"intrinsics must be an Intrinsics, got {type(intrinsics).__name__}")
-    if depth.shape != intrinsics.shape:
-        raise InputError(f"depth must be {intrinsics.shape} to match the intrinsics, got {depth.shape}")
+    depth, T = _checked_inputs(depth, intrinsics, segmentation, T_world_camera)
     H, W = depth.shape
-    T = default_T_world_camera() if T_world_camera is None else validate_transform(T_world_camera, "T_world_camera")
 
     raw = intrinsics.unproject(fill_holes(depth, params.fill_window))  # (H, W, 3) float64, NaN invalid
     normals = estimate_normals(raw, step=params.normal_step, window=params.normal_window).astype(np.float32)
@@ -125,36 +120,21 @@ def analytic_affordance(
     raw = raw.astype(np.float32)
     valid = np.isfinite(raw[..., 2])
 
-    if segmentation is not None:
-        seg = np.asarray(segmentation)
-        if seg.shape != depth.shape:
-            raise InputError(f"segmentation must be {depth.shape} like the depth, got {seg.shape}")
-        if not np.issubdtype(seg.dtype, np.integer):
-            raise InputError(f"segmentation must be an integer array, got dtype {seg.dtype}")
     keep = None
     if mask is not None or background is not None:
         keep = workspace_keep(depth, mask=mask, background=background, tolerance=params.background_tolerance)
     if segmentation is not None:
+        seg = np.asarray(segmentation)
         objects = seg >= 1 if keep is None else (seg >= 1) & keep
         labels = np.where(objects, seg, 0).astype(np.int32)
     else:
         labels = segment_from_depth(raw, normals, intrinsics, params, keep=keep)
     segmented = segmentation is not None
 
-    # centres on the stride grid, flattened to M = Hs * Ws
     s = params.stride
-    rows = np.arange(0, H, s)
-    cols = np.arange(0, W, s)
-    P = points[::s, ::s].reshape(-1, 3)
-    N = normals[::s, ::s].reshape(-1, 3)
-    Lc = labels[::s, ::s].reshape(-1)
-    ok = np.isfinite(P).all(axis=1) & np.isfinite(N).all(axis=1)
-    P = np.where(ok[:, None], P, np.float32(1.0))  # placeholders keep the arithmetic finite
-    N = np.where(ok[:, None], N, np.float32([0.0, 0.0, -1.0]))
-    T1, T2 = (t.astype(np.float32) for t in tangent_basis(N))
-    depth_flat = np.where(valid, points[..., 2], np.nan).astype(np.float32).reshape(-1)
-    frame = SampleArrays(P, N, T1, T2, depth_flat, labels.reshape(-1), intrinsics)
-    M = P.shape[0]
+    rows, cols = np.arange(0, H, s), np.arange(0, W, s)
+    frame, P, N, ok, Lc = _stride_centres(points, normals, labels, valid, intrinsics, s)
+    M = frame.M
 
     # --- seal: rim on one object and one plane -------------------------------------------------
     seal = run_chunks(lambda ix: seal_chunk(frame, ix, Lc, segmented, params), ok & (Lc >= 1), M)
@@ -183,3 +163,37 @@ def analytic_affordance(
     quality *= measured if keep is None else measured & keep
     approach *= measured
     return AffordanceMaps(quality=quality, approachability=approach)
+
+
+
+def _stride_centres(points: np.ndarray, normals: np.ndarray, labels: np.ndarray, valid: np.ndarray,
+                    intrinsics: Intrinsics, s: int):
+    """The cup centres on the stride-``s`` grid, flattened to M = Hs * Ws: their sample arrays, points
+    (M, 3) and normals (M, 3) float32 (centres without a finite point or normal hold placeholders that
+    keep the arithmetic finite), which centres are usable (M,) bool, and their labels (M,)."""
+    P = points[::s, ::s].reshape(-1, 3)
+    N = normals[::s, ::s].reshape(-1, 3)
+    Lc = labels[::s, ::s].reshape(-1)
+    ok = np.isfinite(P).all(axis=1) & np.isfinite(N).all(axis=1)
+    P = np.where(ok[:, None], P, np.float32(1.0))
+    N = np.where(ok[:, None], N, np.float32([0.0, 0.0, -1.0]))
+    T1, T2 = (t.astype(np.float32) for t in tangent_basis(N))
+    depth_flat = np.where(valid, points[..., 2], np.nan).astype(np.float32).reshape(-1)
+    return SampleArrays(P, N, T1, T2, depth_flat, labels.reshape(-1), intrinsics), P, N, ok, Lc
+
+def _checked_inputs(depth, intrinsics, segmentation, T_world_camera) -> tuple[np.ndarray, np.ndarray]:
+    """The validated depth and ``T_world_camera`` (the default pose for None) of
+    :func:`analytic_affordance`, after the intrinsics' and the segmentation's checks."""
+    depth = validate_depth(depth, strict=False)
+    if not isinstance(intrinsics, Intrinsics):
+        raise InputError(f"intrinsics must be an Intrinsics, got {type(intrinsics).__name__}")
+    if depth.shape != intrinsics.shape:
+        raise InputError(f"depth must be {intrinsics.shape} to match the intrinsics, got {depth.shape}")
+    T = default_T_world_camera() if T_world_camera is None else validate_transform(T_world_camera, "T_world_camera")
+    if segmentation is not None:
+        seg = np.asarray(segmentation)
+        if seg.shape != depth.shape:
+            raise InputError(f"segmentation must be {depth.shape} like the depth, got {seg.shape}")
+        if not np.issubdtype(seg.dtype, np.integer):
+            raise InputError(f"segmentation must be an integer array, got dtype {seg.dtype}")
+    return depth, T

@@ -29,9 +29,8 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from multicup.cell.report import read_jsonl
 from multicup.errors import InputError
-from multicup.outputs import write_output_set
+from multicup.outputs import read_jsonl, write_output_set
 from multicup.planner.seal import FEATURES, CupMeasures, feature_matrix, seal_probability
 
 #: The ring radii (fractions of the cup radius) the probe measures, as the records name them.

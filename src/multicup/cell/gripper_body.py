@@ -24,9 +24,10 @@ from __future__ import annotations
 import numpy as np
 
 from multicup.geometry.rotations import rotation_to_quaternion_xyzw
+from multicup.geometry.transforms import pose_matrix
 from multicup.gripper import GripperBodySpec, GripperSpec
 
-__all__ = ["GRIPPER_GROUP", "RAY_MASK", "GripperBody", "ApproachProbe", "pose_matrix"]
+__all__ = ["GRIPPER_GROUP", "RAY_MASK", "GripperBody", "ApproachProbe", "pybullet_pose"]
 
 #: Collision group of the gripper body (bit 3; PyBullet uses 1 for dynamic and 2 for static bodies).
 GRIPPER_GROUP = 8
@@ -34,12 +35,9 @@ GRIPPER_GROUP = 8
 RAY_MASK = 0xFFFF & ~GRIPPER_GROUP
 
 
-def pose_matrix(position, quaternion_xyzw, p) -> np.ndarray:
-    """(4, 4) transform from a PyBullet position and ``quaternion_xyzw``."""
-    T = np.eye(4)
-    T[:3, :3] = np.asarray(p.getMatrixFromQuaternion(quaternion_xyzw), dtype=np.float64).reshape(3, 3)
-    T[:3, 3] = position
-    return T
+def pybullet_pose(position, quaternion_xyzw, p) -> np.ndarray:
+    """(4, 4) transform from a PyBullet position and ``quaternion_xyzw`` (``p``: the pybullet module)."""
+    return pose_matrix(position, np.asarray(p.getMatrixFromQuaternion(quaternion_xyzw), dtype=np.float64).reshape(3, 3))
 
 
 def _shapes(client, cups: np.ndarray, cup_radius: float, geo: GripperBodySpec, visual: bool) -> int:
@@ -137,7 +135,7 @@ class GripperBody:
     def pose(self) -> np.ndarray:
         """Current ``T_world_tcp`` (4, 4)."""
         pos, quat = self.client.p.getBasePositionAndOrientation(self.id, physicsClientId=self.client.id)
-        return pose_matrix(pos, quat, self.client.p)
+        return pybullet_pose(pos, quat, self.client.p)
 
     def cup_centers_world(self, T_world_tcp: np.ndarray | None = None) -> np.ndarray:
         """(K, 3) lip centres in the world at ``T_world_tcp`` (default: the current pose)."""

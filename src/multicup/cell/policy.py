@@ -246,7 +246,7 @@ def plan_single(observation: Observation, affordance: np.ndarray, gripper: Gripp
     return ([result.best] if result.best is not None else []) + list(result.alternatives)
 
 
-def planner_config(planner: str, config: PlannerConfig) -> PlannerConfig:
+def cell_planner_config(planner: str, config: PlannerConfig) -> PlannerConfig:
     """The planner settings of a cell planner: ``multi-paper`` is ``config`` with the paper's checks and
     ranking (no seal check, no expected-object ranking); the others use ``config`` as it is."""
     return config.without_seal_check() if planner == "multi-paper" else config
@@ -256,6 +256,6 @@ def _plan(planner: str, obs: Observation, affordance: np.ndarray, gripper: Gripp
           T_home: np.ndarray, boundary: np.ndarray | None = None) -> tuple[list[Grasp], str, ObjectMap | None]:
     if planner == "single":
         return plan_single(obs, affordance, gripper, config, T_home), "single", None
-    result = plan(obs, affordance, gripper, planner_config(planner, config), T_home, boundary=boundary)
+    result = plan(obs, affordance, gripper, cell_planner_config(planner, config), T_home, boundary=boundary)
     grasps = ([result.best] if result.best is not None else []) + list(result.alternatives)
     return grasps, result.mode, result.objects

@@ -14,8 +14,8 @@ Attempt keys (at least): ``objects, planner, trial, seed, attempt, success, obje
 active_cups, mode, failure, sim_time_s, compute_time_s`` (see ``docs/simulation.md`` for all).
 
 Records are crash-safe: ``run.json`` and ``report.md`` are written atomically, a record is never glued to
-a line cut off by a crash (:func:`append_jsonl`), and resuming repairs a torn tail with a warning
-(:func:`repair_jsonl`) and removes the temporaries of killed writers.
+a line cut off by a crash (:func:`multicup.outputs.append_jsonl`), and resuming repairs a torn tail with a
+warning (:func:`multicup.outputs.repair_jsonl`) and removes the temporaries of killed writers.
 
 Resuming (:func:`prepare_resume`) keeps the attempts of finished trials, drops those of unfinished ones
 (the trial is re-run from its start; it is deterministic, so the totals are those of an uninterrupted
@@ -27,7 +27,6 @@ from __future__ import annotations
 import json
 import logging
 import math
-import os
 from collections import Counter, defaultdict
 from pathlib import Path
 from typing import Any, Iterable
@@ -36,12 +35,19 @@ import numpy as np
 
 from multicup.cell.config import OBJECT_SETS, PLANNERS
 from multicup.errors import InputError
-from multicup.outputs import atomic_write_json, atomic_write_text, remove_stale_temporaries
+from multicup.outputs import (
+    atomic_write_json,
+    atomic_write_text,
+    markdown_table,
+    read_jsonl,
+    remove_stale_temporaries,
+    repair_jsonl,
+)
 
 log = logging.getLogger(__name__)
 
 __all__ = [
-    "PAPER_TABLE2", "PAPER_COUNTS", "append_jsonl", "paper_decomposition", "ratio_decomposition", "read_jsonl", "repair_jsonl", "prepare_resume", "summarise", "write_report", "write_timing", "RUN_FORMAT",
+    "PAPER_TABLE2", "PAPER_COUNTS", "paper_decomposition", "ratio_decomposition", "prepare_resume", "summarise_table2", "write_report", "write_timing", "RUN_FORMAT",
 ]
 
 RUN_FORMAT = "multicup-simulate/1"
@@ -63,70 +69,6 @@ _METHOD = {"single": "Single-object grasping", "multi": "Multiple-object graspin
 #: planners are reported in the order of :data:`multicup.cell.config.OBJECT_SETS` and ``PLANNERS``
 #: (``packed-boxes`` is not in the paper: "–" in its columns).
 _PAPER_ROW = {"single": "single", "multi": "multi", "multi-paper": "multi"}
-
-
-def append_jsonl(path: str | Path, record: dict) -> None:
-    """Append one JSON line and flush it to disk (so an interrupted run loses at most that line).
-
-    A file whose last line was cut off (no final newline: what a crash mid-append leaves) gets a newline
-    first, so the new record is never glued to the torn one; :func:`repair_jsonl` removes the torn line on
-    resume."""
-    line = json.dumps(record, sort_keys=True) + "\n"
-    with open(path, "a+b") as f:
-        if f.tell() > 0:
-            f.seek(-1, os.SEEK_END)
-            if f.read(1) != b"\n":
-                line = "\n" + line
-        f.seek(0, os.SEEK_END)
-        f.write(line.encode("utf-8"))
-        f.flush()
-        os.fsync(f.fileno())
-
-
-def read_jsonl(path: str | Path) -> list[dict]:
-    """All complete JSON lines of a file ([] if it does not exist); a cut-off or garbled line is skipped."""
-    return _parse_jsonl(path)[0]
-
-
-def _parse_jsonl(path: str | Path) -> tuple[list[dict], int]:
-    """(records, number of lines that are not a JSON object)."""
-    path = Path(path)
-    if not path.exists():
-        return [], 0
-    out, bad = [], 0
-    with open(path, encoding="utf-8", errors="replace") as f:
-        for line in f:
-            line = line.strip()
-            if not line:
-                continue
-            try:
-                rec = json.loads(line)
-            except json.JSONDecodeError:
-                bad += 1
-                continue
-            if isinstance(rec, dict):
-                out.append(rec)
-            else:
-                bad += 1
-    return out, bad
-
-
-def repair_jsonl(path: str | Path) -> int:
-    """Drop the lines of a JSONL record file that are not whole JSON objects (a torn last line after a
-    crash mid-append, or garbage), rewriting it atomically with a warning; returns how many were dropped.
-
-    Run it before appending to a file again (:func:`prepare_resume` does), so a torn line is never glued
-    to the next record.
-    """
-    path = Path(path)
-    records, bad = _parse_jsonl(path)
-    torn_tail = path.exists() and path.stat().st_size > 0 and not path.read_bytes().endswith(b"\n")
-    if bad or torn_tail:
-        atomic_write_text(path, "".join(json.dumps(r, sort_keys=True) + "\n" for r in records))
-        if bad:
-            log.warning("%s: dropped %d cut-off or unreadable line(s) (a crash mid-append); "
-                        "their trials run again", path, bad)
-    return bad
 
 
 def _key(rec: dict) -> tuple[str, str, int]:
@@ -183,7 +125,7 @@ def _mean_sd(values: Iterable[float]) -> tuple[float, float]:
     return float(v.mean()), float(v.std(ddof=1)) if v.size > 1 else 0.0
 
 
-def summarise(trials: list[dict], attempts: list[dict]) -> dict[tuple[str, str], dict[str, Any]]:
+def summarise_table2(trials: list[dict], attempts: list[dict]) -> dict[tuple[str, str], dict[str, Any]]:
     """Per ``(objects, planner)``: totals, rates, PPH and breakdowns over the finished trials.
 
     PPH of a trial = 3600 x objects delivered / (simulated time + measured compute time);
@@ -291,109 +233,18 @@ def write_report(out_dir: str | Path, title_note: str = "") -> Path:
     trials = read_jsonl(out / "trials.jsonl")
     attempts = read_jsonl(out / "attempts.jsonl")
     run = json.loads((out / "run.json").read_text(encoding="utf-8")) if (out / "run.json").exists() else {}
-    stats = summarise(trials, attempts)
-    L: list[str] = ["# Simulated picking: Table 2 layout", ""]
-    if title_note:
-        L += [title_note, ""]
-    s = run.get("settings", {})
-    L += [
-        f"Run: seed {run.get('seed')}, gripper `{s.get('gripper')}`, affordance `{s.get('affordance')}`, "
-        f"planner camera {s.get('width')}x{s.get('height')}, depth noise {s.get('noise')}. "
-        f"{len(trials)} finished trials. Means over trials with the SD in brackets; PPH = 3600 x objects "
-        "delivered / simulated time (motion, vacuum, capture). The measured perception and planning time, and "
-        "the PPH that includes it, are in [timing.md](timing.md): they depend on the machine, this report does not.",
-        "",
-        "| Object set | Method | Trials (cleared) | Total attempts | Successful attempts | Success rate | PPH "
-        "| Paper: attempts | Paper: successful | Paper: rate | Paper: PPH |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
-    ]
-    for objects in OBJECT_SETS:
-        for planner in PLANNERS:
-            st = stats.get((objects, planner))
-            pa = PAPER_TABLE2.get((objects, _PAPER_ROW[planner]))
-            paper = f"{pa[0]} | {pa[1]} | {100 * pa[2]:.0f}% | {pa[3]}" if pa else " | ".join([_NO_PAPER] * 4)
-            if st is None:
-                continue
-            L.append(
-                f"| {_SET_TITLE[objects]} | {_METHOD[planner]} | {st['trials']} ({st['cleared']}) | "
-                f"{_fmt(st['attempts_trial'], 1)} | {_fmt(st['successes_trial'], 1)} | "
-                f"{_fmt(st['success_rate_trial'], 0, pct=True)} | {_fmt(st['pph_motion_trial'], 0)} | {paper} |"
-            )
+    stats = summarise_table2(trials, attempts)
     # the sets with both planners measured, for the two ratio tables
     pairs = [(o, stats[(o, "single")], stats[(o, "multi")]) for o in OBJECT_SETS
              if stats.get((o, "single")) and stats.get((o, "multi"))]
-    L += ["", "## Multi / single PPH ratio", "",
-          "| Object set | PPH single | PPH multi | Ratio (pooled) | Ratio (mean of per-trial ratios) "
-          "| PPH multi, paper ranking | Its ratio (pooled) | Paper ratio |",
-          "| --- | --- | --- | --- | --- | --- | --- | --- |"]
-    for objects, a, b in pairs:
-        paired = _paired_ratios(trials, objects, with_compute=False)
-        pr = (f"{PAPER_TABLE2[(objects, 'multi')][3] / PAPER_TABLE2[(objects, 'single')][3]:.2f}"
-              if objects in PAPER_COUNTS else _NO_PAPER)
-        c = stats.get((objects, "multi-paper"))
-        theirs = f"{c['pph_motion']:.0f} | {c['pph_motion'] / a['pph_motion']:.2f}" if c else "- | -"
-        L.append(f"| {_SET_TITLE[objects]} | {a['pph_motion']:.0f} | {b['pph_motion']:.0f} | "
-                 f"{b['pph_motion'] / a['pph_motion']:.2f} | {_fmt(_mean_sd(paired), 2)} | {theirs} | {pr} |")
-    L += ["", "## Promised and delivered", "",
-          "Over executed attempts. Conversion: attempts planned for >= 2 objects that delivered >= 2. "
-          "Multi-cup success: attempts that executed a multi-cup grasp and succeeded (delivered at least one "
-          "object and dropped none). "
-          "Expected objects: the planner's seal check of the executed grasp (`planned_seal`, the calibrated "
-          "per-cup seal probabilities; computed for every planner, so the single-cup row has it too); "
-          "delivered objects over the same attempts.", "",
-          "| Object set | Method | Planned >= 2 -> delivered >= 2 | Conversion | Multi-cup success "
-          "| Expected objects / attempt | Delivered / attempt |",
-          "| --- | --- | --- | --- | --- | --- | --- |"]
-    for objects in OBJECT_SETS:
-        for planner in PLANNERS:
-            st = stats.get((objects, planner))
-            if st is None:
-                continue
-            n2, c2 = st["planned_multi_object"], st["converted_multi_object"]
-            nm, sm = st["multi_mode_attempts"], st["multi_mode_successes"]
-            L.append(f"| {_SET_TITLE[objects]} | {planner} | {c2} of {n2} | {_pct(c2, n2)} | "
-                     f"{sm} of {nm} ({_pct(sm, nm)}) | {_num(st['expected_per_attempt'])} | "
-                     f"{_num(st['delivered_per_expected_attempt'])} |")
-    L += ["", "## Where the ratio comes from", "",
-          "PPH = 3600 x (objects delivered / attempt) / (seconds / attempt), so the ratio is the product of "
-          "the two columns marked x; the paper's values follow from its Table 2 (it cleared every set: "
-          f"objects = {' / '.join(str(PAPER_COUNTS[o]) for o in ('boxes', 'fruits', 'daily'))}, "
-          "seconds / attempt = 3600 x objects / (PPH x attempts)). Our seconds / attempt "
-          "are the trials' whole simulated time over the executed attempts, captures that found no "
-          "grasp included (so a little more than the motion per attempt in the details below).", "",
-          "| Object set | Delivered / attempt: single, multi | x multi / single | s / attempt: single, multi "
-          "| x single / multi | = ratio | Paper: delivered / attempt | Paper: x | Paper: s / attempt | Paper: x | Paper: ratio |",
-          "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
-    for objects, a, b in pairs:
-        theirs = _split_cells(paper_decomposition(objects)) if objects in PAPER_COUNTS else " | ".join([_NO_PAPER] * 5)
-        L.append(f"| {_SET_TITLE[objects]} | {_split_cells(ratio_decomposition(a, b, with_compute=False))} | "
-                 f"{theirs} |")
-    L += ["", "## Details per object set and method", "",
-          "| Object set | Method | Delivered / objects | Delivered / attempt | Motion s / attempt "
-          "| No grasp | Returned to bin | Stuck waves | Stop reasons |",
-          "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
-    for (objects, planner), st in stats.items():
-        stops = ", ".join(f"{k} {v}" for k, v in sorted(st["stop_reasons"].items()))
-        L.append(
-            f"| {_SET_TITLE[objects]} | {planner} | {st['picked']} / {st['count']} | {st['objects_per_attempt']:.2f} | "
-            f"{st['sim_time_per_attempt_s']:.2f} | {st['no_grasp']} | "
-            f"{st['returned']} | {st['stuck_waves']} | {stops} |"
-        )
-    L += ["", "## Objects per successful attempt", "",
-          "| Object set | Method | 1 | 2 | 3 | 4+ | mean | attempts planned for >= 2 objects |",
-          "| --- | --- | --- | --- | --- | --- | --- | --- |"]
-    for (objects, planner), st in stats.items():
-        c = st["objects_per_pick"]
-        four = sum(v for k, v in c.items() if k >= 4)
-        L.append(f"| {_SET_TITLE[objects]} | {planner} | {c.get(1, 0)} | {c.get(2, 0)} | {c.get(3, 0)} | {four} | "
-                 f"{st['objects_per_success']:.2f} | {st['planned_multi_object']} of {st['attempts']} |")
-    reasons = ("no_seal", "missed", "collision", "slipped", "dropped_in_transit", "released_outside", "no_grasp")
-    L += ["", "## Failures", "", "| Object set | Method | " + " | ".join(reasons) + " | grasp modes executed |",
-          "| --- | --- | " + " | ".join("---" for _ in reasons) + " | --- |"]
-    for (objects, planner), st in stats.items():
-        f = st["failures"]
-        modes = ", ".join(f"{k} {v}" for k, v in sorted(st["modes"].items()))
-        L.append(f"| {_SET_TITLE[objects]} | {planner} | " + " | ".join(str(f.get(r, 0)) for r in reasons) + f" | {modes} |")
+    L: list[str] = ["# Simulated picking: Table 2 layout", ""]
+    if title_note:
+        L += [title_note, ""]
+    L += _table2_section(run, trials, stats)
+    L += _ratio_section(trials, stats, pairs)
+    L += _promised_section(stats)
+    L += _decomposition_section(pairs)
+    L += _details_sections(stats)
     frames = sorted((out / "frames").glob("*.png")) if (out / "frames").is_dir() else []
     if frames:
         L += ["", "## Frames of trial 0", ""]
@@ -406,6 +257,112 @@ def write_report(out_dir: str | Path, title_note: str = "") -> Path:
     return path
 
 
+def _table2_section(run: dict, trials: list[dict], stats: dict) -> list[str]:
+    """The run's settings and the Table 2 rows beside the paper's."""
+    s = run.get("settings", {})
+    rows = []
+    for objects in OBJECT_SETS:
+        for planner in PLANNERS:
+            st = stats.get((objects, planner))
+            pa = PAPER_TABLE2.get((objects, _PAPER_ROW[planner]))
+            paper = f"{pa[0]} | {pa[1]} | {100 * pa[2]:.0f}% | {pa[3]}" if pa else " | ".join([_NO_PAPER] * 4)
+            if st is None:
+                continue
+            rows.append([_SET_TITLE[objects], _METHOD[planner], f"{st['trials']} ({st['cleared']})",
+                         _fmt(st['attempts_trial'], 1), _fmt(st['successes_trial'], 1),
+                         _fmt(st['success_rate_trial'], 0, pct=True), _fmt(st['pph_motion_trial'], 0), paper])
+    return [
+        f"Run: seed {run.get('seed')}, gripper `{s.get('gripper')}`, affordance `{s.get('affordance')}`, "
+        f"planner camera {s.get('width')}x{s.get('height')}, depth noise {s.get('noise')}. "
+        f"{len(trials)} finished trials. Means over trials with the SD in brackets; PPH = 3600 x objects "
+        "delivered / simulated time (motion, vacuum, capture). The measured perception and planning time, and "
+        "the PPH that includes it, are in [timing.md](timing.md): they depend on the machine, this report does not.",
+        "",
+    ] + markdown_table(["Object set", "Method", "Trials (cleared)", "Total attempts", "Successful attempts",
+                        "Success rate", "PPH", "Paper: attempts", "Paper: successful", "Paper: rate", "Paper: PPH"], rows)
+
+
+def _ratio_section(trials: list[dict], stats: dict, pairs: list) -> list[str]:
+    """The multi / single PPH ratios, pooled and per trial, with the paper-ranked planner's and the paper's."""
+    rows = []
+    for objects, a, b in pairs:
+        paired = _paired_ratios(trials, objects, with_compute=False)
+        pr = (f"{PAPER_TABLE2[(objects, 'multi')][3] / PAPER_TABLE2[(objects, 'single')][3]:.2f}"
+              if objects in PAPER_COUNTS else _NO_PAPER)
+        c = stats.get((objects, "multi-paper"))
+        theirs = f"{c['pph_motion']:.0f} | {c['pph_motion'] / a['pph_motion']:.2f}" if c else "- | -"
+        rows.append([_SET_TITLE[objects], f"{a['pph_motion']:.0f}", f"{b['pph_motion']:.0f}",
+                     f"{b['pph_motion'] / a['pph_motion']:.2f}", _fmt(_mean_sd(paired), 2), theirs, pr])
+    return ["", "## Multi / single PPH ratio", ""] + markdown_table(
+        ["Object set", "PPH single", "PPH multi", "Ratio (pooled)", "Ratio (mean of per-trial ratios)",
+         "PPH multi, paper ranking", "Its ratio (pooled)", "Paper ratio"], rows)
+
+
+def _promised_section(stats: dict) -> list[str]:
+    """Planned against delivered objects per planner."""
+    rows = []
+    for objects in OBJECT_SETS:
+        for planner in PLANNERS:
+            st = stats.get((objects, planner))
+            if st is None:
+                continue
+            n2, c2 = st["planned_multi_object"], st["converted_multi_object"]
+            nm, sm = st["multi_mode_attempts"], st["multi_mode_successes"]
+            rows.append([_SET_TITLE[objects], planner, f"{c2} of {n2}", _pct(c2, n2), f"{sm} of {nm} ({_pct(sm, nm)})",
+                         _num(st['expected_per_attempt']), _num(st['delivered_per_expected_attempt'])])
+    return ["", "## Promised and delivered", "",
+            "Over executed attempts. Conversion: attempts planned for >= 2 objects that delivered >= 2. "
+            "Multi-cup success: attempts that executed a multi-cup grasp and succeeded (delivered at least one "
+            "object and dropped none). "
+            "Expected objects: the planner's seal check of the executed grasp (`planned_seal`, the calibrated "
+            "per-cup seal probabilities; computed for every planner, so the single-cup row has it too); "
+            "delivered objects over the same attempts.", ""] + markdown_table(
+        ["Object set", "Method", "Planned >= 2 -> delivered >= 2", "Conversion", "Multi-cup success",
+         "Expected objects / attempt", "Delivered / attempt"], rows)
+
+
+def _decomposition_section(pairs: list) -> list[str]:
+    """The PPH ratio as objects per attempt times attempts per second, ours and the paper's."""
+    rows = []
+    for objects, a, b in pairs:
+        theirs = _split_cells(paper_decomposition(objects)) if objects in PAPER_COUNTS else " | ".join([_NO_PAPER] * 5)
+        rows.append([_SET_TITLE[objects], _split_cells(ratio_decomposition(a, b, with_compute=False)), theirs])
+    return ["", "## Where the ratio comes from", "",
+            "PPH = 3600 x (objects delivered / attempt) / (seconds / attempt), so the ratio is the product of "
+            "the two columns marked x; the paper's values follow from its Table 2 (it cleared every set: "
+            f"objects = {' / '.join(str(PAPER_COUNTS[o]) for o in ('boxes', 'fruits', 'daily'))}, "
+            "seconds / attempt = 3600 x objects / (PPH x attempts)). Our seconds / attempt "
+            "are the trials' whole simulated time over the executed attempts, captures that found no "
+            "grasp included (so a little more than the motion per attempt in the details below).", ""] + markdown_table(
+        ["Object set", "Delivered / attempt: single, multi", "x multi / single", "s / attempt: single, multi",
+         "x single / multi", "= ratio", "Paper: delivered / attempt", "Paper: x", "Paper: s / attempt", "Paper: x",
+         "Paper: ratio"], rows)
+
+
+def _details_sections(stats: dict) -> list[str]:
+    """Per set and planner: what was delivered and why trials stopped, objects per pick, the failures."""
+    details, per_pick, failures = [], [], []
+    reasons = ("no_seal", "missed", "collision", "slipped", "dropped_in_transit", "released_outside", "no_grasp")
+    for (objects, planner), st in stats.items():
+        stops = ", ".join(f"{k} {v}" for k, v in sorted(st["stop_reasons"].items()))
+        details.append([_SET_TITLE[objects], planner, f"{st['picked']} / {st['count']}", f"{st['objects_per_attempt']:.2f}",
+                        f"{st['sim_time_per_attempt_s']:.2f}", st['no_grasp'], st['returned'], st['stuck_waves'], stops])
+        c = st["objects_per_pick"]
+        four = sum(v for k, v in c.items() if k >= 4)
+        per_pick.append([_SET_TITLE[objects], planner, c.get(1, 0), c.get(2, 0), c.get(3, 0), four,
+                         f"{st['objects_per_success']:.2f}", f"{st['planned_multi_object']} of {st['attempts']}"])
+        modes = ", ".join(f"{k} {v}" for k, v in sorted(st["modes"].items()))
+        failures.append([_SET_TITLE[objects], planner, *(st["failures"].get(r, 0) for r in reasons), modes])
+    return (["", "## Details per object set and method", ""]
+            + markdown_table(["Object set", "Method", "Delivered / objects", "Delivered / attempt", "Motion s / attempt",
+                              "No grasp", "Returned to bin", "Stuck waves", "Stop reasons"], details)
+            + ["", "## Objects per successful attempt", ""]
+            + markdown_table(["Object set", "Method", "1", "2", "3", "4+", "mean", "attempts planned for >= 2 objects"],
+                             per_pick)
+            + ["", "## Failures", ""]
+            + markdown_table(["Object set", "Method", *reasons, "grasp modes executed"], failures))
+
+
 def write_timing(out_dir: str | Path, stats: dict | None = None, trials: list[dict] | None = None) -> Path:
     """Write ``DIR/timing.md``: what the run measured on this machine (perception and planning time per
     attempt, PPH with that time added to the simulated time, as the paper counts it, and wall time per
@@ -414,7 +371,7 @@ def write_timing(out_dir: str | Path, stats: dict | None = None, trials: list[di
     if trials is None:
         trials = read_jsonl(out / "trials.jsonl")
     if stats is None:
-        stats = summarise(trials, read_jsonl(out / "attempts.jsonl"))
+        stats = summarise_table2(trials, read_jsonl(out / "attempts.jsonl"))
     L = ["# Simulated picking: measured times", "",
          "Measured on the machine that ran the trials (not reproducible: `report.md` is). PPH here = 3600 x "
          "objects delivered / (simulated time + measured perception and planning time), the paper's count.", "",
@@ -460,7 +417,7 @@ def _decomposition(per_attempt: tuple[float, float], seconds: tuple[float, float
 
 
 def ratio_decomposition(single: dict[str, Any], multi: dict[str, Any], *, with_compute: bool = True) -> dict[str, Any]:
-    """The pooled multi / single PPH ratio of two :func:`summarise` entries as a product of two factors.
+    """The pooled multi / single PPH ratio of two :func:`summarise_table2` entries as a product of two factors.
 
     PPH = 3600 x picked / (sim + compute) = 3600 x (picked / attempts) / ((sim + compute) / attempts), so
     ``ratio = objects_factor x time_factor`` exactly, with ``objects_factor`` = multi / single objects

@@ -18,10 +18,10 @@ from pathlib import Path
 from typing import Callable, Mapping, Sequence
 
 from multicup.cell.config import PLANNERS, CellConfig
-from multicup.cell.report import RUN_FORMAT, append_jsonl, prepare_resume, write_report
+from multicup.cell.report import RUN_FORMAT, prepare_resume, write_report
 from multicup.cell.trial import TrialSpec, run_trial
 from multicup.errors import InputError
-from multicup.outputs import check_output_folder, run_lock
+from multicup.outputs import append_jsonl, check_output_folder, run_lock
 from multicup.sim.dataset import stop_pool
 
 log = logging.getLogger(__name__)

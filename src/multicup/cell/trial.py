@@ -190,9 +190,7 @@ def run_trial(
     if frames is not None:
         frames.mkdir(parents=True, exist_ok=True)
 
-    records: list[dict] = []
-    picked = attempts = successes = no_grasp_total = returned = 0
-    compute_total = 0.0
+    tally = _Tally()
     stop = "cleared"
     with SimClient() as client:
         cell = PickingCell(client, cfg, gripper, visual=frames is not None)
@@ -202,16 +200,14 @@ def run_trial(
             for plan in plans:
                 waves.append(list(range(len(specs), len(specs) + len(plan.specs))))
                 specs += plan.specs
-        holder: dict = {}
+        holder: dict = {}  # the clean render and segmentation of the last capture (the oracle's input)
         aff_fns = [affordance_fn] if affordance_fn is not None else make_affordance_fns(cell, cfg.affordance, holder)
-        state = {"attempt": 0}
         if frames is not None:
             cell.frame_hook = lambda tag: (
-                save_frame(cell, frames / f"{cfg.objects}_{spec.planner}_t{spec.trial}_a{state['attempt']:03d}_{tag}.png")
-                if state["attempt"] <= cfg.frames else None
+                save_frame(cell, frames / f"{cfg.objects}_{spec.planner}_t{spec.trial}_a{tally.attempts:03d}_{tag}.png")
+                if tally.attempts <= cfg.frames else None
             )
-        stuck_waves = 0
-        memory: list[tuple[int, np.ndarray]] = []  # (attempt number it expires after, failed cup centres)
+        pick = _Picker(spec, cell, aff_fns, holder, sensor if cfg.noise else None, tally, on_attempt)
         for w, idx in enumerate(waves):
             if packed:
                 cell.place(plans[w].specs, idx, plans[w].positions, plans[w].quaternions_xyzw)
@@ -219,70 +215,105 @@ def run_trial(
                 cell.fill([specs[i] for i in idx], idx, trial_rng(spec.seed, spec.trial, cfg.objects, 2, w))
             if frames is not None and w == 0:
                 save_frame(cell, frames / f"{cfg.objects}_{spec.planner}_t{spec.trial}_start.png")
-            consecutive = no_grasp_run = 0
-            ended = None
-            while cell.objects:
-                if attempts >= cfg.attempt_limit:
-                    ended = "max_attempts"
-                    break
-                if consecutive >= cfg.max_consecutive_failures or no_grasp_run >= cfg.max_no_grasp:
-                    if w + 1 < len(waves) and not packed:  # stuck: leave what is left, drop the next wave on top
-                        stuck_waves += 1
-                    else:
-                        ended = "consecutive_failures" if consecutive >= cfg.max_consecutive_failures else "no_grasp"
-                    break
-                rng_cap = trial_rng(spec.seed, spec.trial, cfg.objects, 3, attempts + no_grasp_total)
-                memory = [m for m in memory if m[0] > attempts]
-                avoid = np.concatenate([m[1] for m in memory]) if memory else None
-                base, chosen = choose_grasp(cell, spec.planner, aff_fns, holder, sensor if cfg.noise else None, rng_cap,
-                                            avoid_world=avoid)
-                sim0 = base.pop("_sim0")
-                compute_total += base["compute_time_s"]
-                base = {"objects": cfg.objects, "planner": spec.planner, "trial": spec.trial, "seed": spec.seed,
-                        "wave": w} | base
-                if chosen is None:
-                    no_grasp_total += 1
-                    no_grasp_run += 1
-                    rec = base | {
-                        "attempt": attempts + 1, "executed": False, "success": False, "objects_picked": 0,
-                        "active_cups": [], "sealed_cups": [], "mode": "none", "planned_objects": 0,
-                        "failure": "no_grasp", "sim_time_s": cell.sim_time_s - sim0,
-                    }
-                else:
-                    no_grasp_run = 0
-                    attempts += 1
-                    state["attempt"] = attempts
-                    out = cell.execute(chosen)
-                    picked += len(out.delivered)
-                    returned += out.returned
-                    successes += int(out.success)
-                    consecutive = 0 if out.success else consecutive + 1
-                    if not out.success and cfg.retry_memory > 0 and cfg.retry_exclusion_m > 0:
-                        memory.append((attempts + cfg.retry_memory, chosen.cup_centers[chosen.active_cups].copy()))
-                    rec = base | {
-                        "attempt": attempts, "executed": True, "success": out.success,
-                        "objects_picked": len(out.delivered), "active_cups": [bool(x) for x in chosen.active_cups],
-                        "sealed_cups": out.sealed_cups, "seal_reasons": out.seal_reasons, "mode": chosen.mode,
-                        "planned_objects": int(chosen.n_objects), "failure": out.failure,
-                        "sim_time_s": cell.sim_time_s - sim0, "returned": out.returned, "hold_events": out.events,
-                    }
-                rec["cumulative_sim_time_s"] = cell.sim_time_s
-                rec["cumulative_picked"] = picked
-                records.append(rec)
-                if on_attempt is not None:
-                    on_attempt(rec)
+            ended = pick.wave(w, more_waves=w + 1 < len(waves) and not packed)
             if ended is not None:
                 stop = ended
                 break
-        cleared = picked >= n and not cell.objects
+        cleared = tally.picked >= n and not cell.objects
         if cleared:
             stop = "cleared"
         if frames is not None:
             save_frame(cell, frames / f"{cfg.objects}_{spec.planner}_t{spec.trial}_end.png")
         sim_total = cell.sim_time_s
     return TrialResult(
-        objects=cfg.objects, planner=spec.planner, trial=spec.trial, seed=spec.seed, count=n, picked=picked,
-        attempts=attempts, successes=successes, no_grasp=no_grasp_total, cleared=cleared, stop_reason=stop,
-        sim_time_s=sim_total, compute_time_s=compute_total, wall_time_s=time.perf_counter() - wall0,
-        waves=len(waves), returned=returned, stuck_waves=stuck_waves, records=records,
+        objects=cfg.objects, planner=spec.planner, trial=spec.trial, seed=spec.seed, count=n, picked=tally.picked,
+        attempts=tally.attempts, successes=tally.successes, no_grasp=tally.no_grasp, cleared=cleared, stop_reason=stop,
+        sim_time_s=sim_total, compute_time_s=tally.compute_s, wall_time_s=time.perf_counter() - wall0,
+        waves=len(waves), returned=tally.returned, stuck_waves=tally.stuck_waves, records=tally.records,
     )
+
+
+@dataclass
+class _Tally:
+    """A trial's running counts: objects delivered, executed attempts and their successes, captures without
+    a grasp, objects that fell back, planning seconds, waves left stuck, and every attempt record."""
+
+    picked: int = 0
+    attempts: int = 0
+    successes: int = 0
+    no_grasp: int = 0
+    returned: int = 0
+    compute_s: float = 0.0
+    stuck_waves: int = 0
+    records: list[dict] = field(default_factory=list)
+
+
+class _Picker:
+    """The picking loop of one trial: capture, plan, execute, record, until a wave is cleared or a limit
+    ends it. The retry memory (failed cup centres to avoid, each until an attempt number) spans waves."""
+
+    def __init__(self, spec: TrialSpec, cell: PickingCell, aff_fns, holder: dict, sensor, tally: _Tally,
+                 on_attempt: Callable[[dict], None] | None) -> None:
+        self.spec, self.cell, self.aff_fns, self.holder, self.sensor = spec, cell, aff_fns, holder, sensor
+        self.tally, self.on_attempt = tally, on_attempt
+        self.memory: list[tuple[int, np.ndarray]] = []
+
+    def wave(self, w: int, more_waves: bool) -> str | None:
+        """Pick from wave ``w`` until the bin is empty (None), a wave is stuck with ``more_waves`` to drop
+        on top (None, counted), or the trial ends: the stop reason."""
+        cfg, t = self.spec.config, self.tally
+        consecutive = no_grasp_run = 0
+        while self.cell.objects:
+            if t.attempts >= cfg.attempt_limit:
+                return "max_attempts"
+            if consecutive >= cfg.max_consecutive_failures or no_grasp_run >= cfg.max_no_grasp:
+                if more_waves:  # stuck: leave what is left, drop the next wave on top
+                    t.stuck_waves += 1
+                    return None
+                return "consecutive_failures" if consecutive >= cfg.max_consecutive_failures else "no_grasp"
+            rec = self._attempt(w)
+            if rec["executed"]:
+                no_grasp_run = 0
+                consecutive = 0 if rec["success"] else consecutive + 1
+            else:
+                no_grasp_run += 1
+            rec["cumulative_sim_time_s"] = self.cell.sim_time_s
+            rec["cumulative_picked"] = t.picked
+            t.records.append(rec)
+            if self.on_attempt is not None:
+                self.on_attempt(rec)
+        return None
+
+    def _attempt(self, w: int) -> dict:
+        """One capture and plan, and the grasp's execution when there is one: its record."""
+        spec, cfg, cell, t = self.spec, self.spec.config, self.cell, self.tally
+        rng_cap = trial_rng(spec.seed, spec.trial, cfg.objects, 3, t.attempts + t.no_grasp)
+        self.memory = [m for m in self.memory if m[0] > t.attempts]
+        avoid = np.concatenate([m[1] for m in self.memory]) if self.memory else None
+        base, chosen = choose_grasp(cell, spec.planner, self.aff_fns, self.holder, self.sensor, rng_cap,
+                                    avoid_world=avoid)
+        sim0 = base.pop("_sim0")
+        t.compute_s += base["compute_time_s"]
+        base = {"objects": cfg.objects, "planner": spec.planner, "trial": spec.trial, "seed": spec.seed,
+                "wave": w} | base
+        if chosen is None:
+            t.no_grasp += 1
+            return base | {
+                "attempt": t.attempts + 1, "executed": False, "success": False, "objects_picked": 0,
+                "active_cups": [], "sealed_cups": [], "mode": "none", "planned_objects": 0,
+                "failure": "no_grasp", "sim_time_s": cell.sim_time_s - sim0,
+            }
+        t.attempts += 1
+        out = cell.execute(chosen)
+        t.picked += len(out.delivered)
+        t.returned += out.returned
+        t.successes += int(out.success)
+        if not out.success and cfg.retry_memory > 0 and cfg.retry_exclusion_m > 0:
+            self.memory.append((t.attempts + cfg.retry_memory, chosen.cup_centers[chosen.active_cups].copy()))
+        return base | {
+            "attempt": t.attempts, "executed": True, "success": out.success,
+            "objects_picked": len(out.delivered), "active_cups": [bool(x) for x in chosen.active_cups],
+            "sealed_cups": out.sealed_cups, "seal_reasons": out.seal_reasons, "mode": chosen.mode,
+            "planned_objects": int(chosen.n_objects), "failure": out.failure,
+            "sim_time_s": cell.sim_time_s - sim0, "returned": out.returned, "hold_events": out.events,
+        }

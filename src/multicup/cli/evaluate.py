@@ -76,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
     synthetic_maps = None
     boundary_matches = None
     if "synthetic" in args.dataset:
-        from multicup.training.metrics import boundary_matches  # noqa: F811 (torch: only when needed)
+        from multicup.affordance.metrics import boundary_matches  # noqa: F811
     for ds, path in zip(args.dataset, args.path, strict=True):
         skipped: list[dict] = []
         if ds == "suction-fcn":

@@ -1,6 +1,6 @@
 """``multicup evaluate-model``: the network's headline figures (held-out scenes, latency, Suction FCN).
 
-The measuring is :func:`multicup.training.heldout.evaluate_model`; this module parses, sets the torch
+The measuring is :func:`multicup.evaluation.network.evaluate_model`; this module parses, sets the torch
 threads, prints one line per figure and writes the JSON record.
 """
 
@@ -59,8 +59,8 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from multicup.affordance.network import default_model_path, load_default_model, load_model
+    from multicup.evaluation.network import FIGURES, evaluate_model
     from multicup.outputs import atomic_write_json, check_output_file
-    from multicup.training.heldout import FIGURES, evaluate_model
 
     if args.out is not None:
         check_output_file(args.out, (".json",))

@@ -7,8 +7,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from multicup.affordance.metrics import boundary_prf
 from multicup.evaluation.objects import RULES
-from multicup.evaluation.table1 import NOISE_FREE, NOISE_FREE_TARGETS, EvalResult, summarise
+from multicup.evaluation.table1 import NOISE_FREE, NOISE_FREE_TARGETS, EvalResult, summarise_table1
 
 #: Layouts in report order; others follow alphabetically, then "all" when a dataset has several.
 LAYOUT_ORDER = ("drop", "packed", "mixed")
@@ -16,19 +17,6 @@ ALL = "all"
 #: Issue 14's figures for the best grasp (fractions): agreement (drop and packed), packed two-cup on >= 2
 #: objects, packed four-cup on >= 3, boundary F1.
 COUNT_TARGETS = {"agree": 0.97, "packed_2": 0.90, "packed_3": 0.70, "boundary_f1": 0.85}
-
-
-def pooled_prf(counts: dict[str, int]) -> tuple[float, float, float]:
-    """Precision, recall and F1 of pooled boundary-match counts.
-
-    The definition of :func:`multicup.training.metrics.boundary_prf` (``evaluation`` may not import
-    ``training``; a test checks that the two agree): precision 1.0 when nothing is predicted, recall 1.0
-    when there is no true boundary, F1 0.0 when both are 0.
-    """
-    precision = counts["pred_matched"] / counts["pred"] if counts["pred"] else 1.0
-    recall = counts["true_matched"] / counts["true"] if counts["true"] else 1.0
-    f1 = 2.0 * precision * recall / (precision + recall) if precision + recall > 0 else 0.0
-    return float(precision), float(recall), float(f1)
 
 
 def _layouts(res: EvalResult) -> list[str]:
@@ -88,7 +76,7 @@ def boundary_summary(res: EvalResult, layout: str) -> dict:
 
     def pooled(recs: list[dict]) -> dict:
         counts = {k: int(sum(b[k] for b in recs)) for k in keys}
-        p, r, f1 = pooled_prf(counts) if recs else (float("nan"),) * 3
+        p, r, f1 = boundary_prf(counts) if recs else (float("nan"),) * 3
         return counts | {"precision": p, "recall": r, "f1": f1}
 
     out = {"dataset": res.dataset, "layout": layout, "scenes": len(rows), **pooled(rows)}
@@ -149,7 +137,7 @@ def object_sections(results: list[EvalResult], grippers: list[str], modes: list[
                   "segmentation (`multicup.affordance.boundaries.boundary_labels`, 2 px band), over all pixels "
                   "and over the pixels with valid depth, as the training's validation scores it: a predicted pixel "
                   "(probability > 0.5) is correct within 2 px of a true one, a true one recalled within 2 px of a "
-                  "predicted one (`multicup.training.metrics.boundary_matches`), counts pooled over the scenes. "
+                  "predicted one (`multicup.affordance.metrics.boundary_matches`), counts pooled over the scenes. "
                   f"Issue 14's figure: F1 >= {COUNT_TARGETS['boundary_f1']:.2f}.", "",
                   "| Dataset | layout | scenes | precision | recall | F1 | F1 reached | valid depth: precision / recall / F1 |",
                   "|---|---|---|---|---|---|---|---|"]
@@ -180,7 +168,7 @@ def noise_free_section(results: list[EvalResult], grippers: list[str], modes: li
             continue
         for g in grippers:
             for m in modes:
-                s = summarise(res, g, m)
+                s = summarise_table1(res, g, m)
                 pos, ori, off = (s[f"{k}_true"] for k in ("position_error_m", "orientation_error_deg", "plane_offset_m"))
                 if not np.isfinite(ori[0]):
                     continue

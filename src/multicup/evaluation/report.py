@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from multicup.evaluation.objects_report import boundary_rows, noise_free_section, object_rows, object_sections
-from multicup.evaluation.table1 import PAPER_TABLE1, TARGETS, EvalResult, summarise
+from multicup.evaluation.table1 import PAPER_TABLE1, TARGETS, EvalResult, summarise_table1
 from multicup.outputs import atomic_write_bytes, atomic_write_json, atomic_write_text
 
 MODE_TITLES = {"paper": "paper-faithful (`--no-refine`: PlannerConfig.paper())", "refined": "ours (default planner, refined)",
@@ -78,7 +78,7 @@ def write_report(out: Path, results: list[EvalResult], grippers: list[str], mode
                   "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for ri, res in enumerate(results):
             for gi, g in enumerate(grippers):
-                s = summarise(res, g, mode)
+                s = summarise_table1(res, g, mode)
                 if np.isfinite(s["orientation_error_deg_true"][0]):
                     truth_rows[ri, gi, mi] = (
                         f"| {res.dataset} | {g} | {mode} | {_fmt_deg(s['orientation_error_deg'])} | "
@@ -101,7 +101,7 @@ def write_report(out: Path, results: list[EvalResult], grippers: list[str], mode
             if not t:
                 continue
             for g in grippers:
-                s = summarise(res, g, "refined")
+                s = summarise_table1(res, g, "refined")
                 ok = [s["position_error_m"][0] <= t[0], s["orientation_error_deg"][0] <= t[1], s["plane_offset_m"][0] <= t[2]]
                 verdict = "yes" if all(ok) else "no: " + ", ".join(n for n, o in zip(("position", "orientation", "offset"), ok, strict=True) if not o)
                 lines.append(f"| {res.dataset} | {g} | {t[0]:.1e} m ({s['position_error_m'][0]:.2e}) | {t[1]} deg "

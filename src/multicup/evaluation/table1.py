@@ -137,8 +137,7 @@ def evaluate(
     """Plan on every frame with every gripper and mode; score the top 20 grasps per active cup.
 
     ``boundary_matches(pred, label, valid=...) -> {"pred", "pred_matched", "true", "true_matched"}``
-    (:func:`multicup.training.metrics.boundary_matches`, passed in by the CLI: ``evaluation`` may not
-    import ``training``) scores the boundary map of each frame that has one and a segmentation, against
+    (:func:`multicup.affordance.metrics.boundary_matches`, passed in by the CLI) scores the boundary map of each frame that has one and a segmentation, against
     :func:`multicup.affordance.boundaries.boundary_labels`, over all pixels and over the valid-depth
     pixels (``"valid"``), as the training's validation does.
     """
@@ -202,7 +201,7 @@ def evaluate(
     return res
 
 
-def summarise(res: EvalResult, gripper: str, mode: str) -> dict:
+def summarise_table1(res: EvalResult, gripper: str, mode: str) -> dict:
     """Mean (SD) of the per-cup errors and the per-grasp rates for one gripper and mode."""
     cups = [c for c in res.cups if c["gripper"] == gripper and c["mode"] == mode]
     grasps = [g for g in res.grasps if g["gripper"] == gripper and g["mode"] == mode]

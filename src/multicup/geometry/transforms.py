@@ -19,6 +19,14 @@ def default_T_world_camera() -> np.ndarray:
     return np.diag([1.0, -1.0, -1.0, 1.0])
 
 
+def pose_matrix(position: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+    """``T_a_b`` (4, 4) float64 from the position (3,) of ``b``'s origin in ``a`` and its rotation (3, 3)."""
+    T = np.eye(4)
+    T[:3, :3] = rotation
+    T[:3, 3] = position
+    return T
+
+
 def validate_transform(T: np.ndarray, name: str = "transform", atol: float = 1e-4) -> np.ndarray:
     """Check that ``T`` is a (4, 4) rigid transform and return it as float64.
 

@@ -111,19 +111,7 @@ def cluster_affordable(
     surf = m if surface is None else (surface[r0:r1, c0:c1] | m)
     cloud_f = cloud_crop.astype(np.float32)
     normals_f = normals_world[r0:r1, c0:c1].astype(np.float32)
-    h, w = m.shape
-    cos_t = np.cos(np.deg2rad(crease_deg))
-    boundary = np.zeros((h, w), bool)
-    # the rule of this caller: a 3-D distance and a normal angle between 4-neighbours, both on the surface
-    for _, a, b in neighbour_pairs((h, w)):
-        pa, pb = cloud_f[a], cloud_f[b]
-        na, nb = normals_f[a], normals_f[b]
-        both = surf[a] & surf[b]
-        with np.errstate(invalid="ignore"):
-            diff = pa - pb
-            gap = (diff[..., 0] ** 2 + diff[..., 1] ** 2 + diff[..., 2] ** 2) > jump_m**2
-            crease = (na[..., 0] * nb[..., 0] + na[..., 1] * nb[..., 1] + na[..., 2] * nb[..., 2]) < cos_t
-        mark_pairs(boundary, both & (gap | crease), a, b)
+    boundary = _region_boundaries(cloud_f, normals_f, surf, jump_m, crease_deg)
     cut_c = None if cut is None else cut[r0:r1, c0:c1] & surf
     core = surf & ~boundary if cut_c is None else surf & ~boundary & ~cut_c
     labels, n = ndimage.label(core)
@@ -152,6 +140,25 @@ def cluster_affordable(
     label_map[r0:r1, c0:c1] = np.where(lab_m > 0, remap[lab_m], -1)
     return object_statistics(label_map, region, cloud_crop, normals_world[r0:r1, c0:c1], T_world_frame)
 
+
+
+def _region_boundaries(cloud_f: np.ndarray, normals_f: np.ndarray, surf: np.ndarray, jump_m: float,
+                       crease_deg: float) -> np.ndarray:
+    """(h, w) bool: the pixels on a depth jump (3-D distance above ``jump_m``) or a crease (normals more
+    than ``crease_deg`` apart) to a 4-neighbour, both on the surface ``surf``."""
+    h, w = surf.shape
+    cos_t = np.cos(np.deg2rad(crease_deg))
+    boundary = np.zeros((h, w), bool)
+    for _, a, b in neighbour_pairs((h, w)):
+        pa, pb = cloud_f[a], cloud_f[b]
+        na, nb = normals_f[a], normals_f[b]
+        both = surf[a] & surf[b]
+        with np.errstate(invalid="ignore"):
+            diff = pa - pb
+            gap = (diff[..., 0] ** 2 + diff[..., 1] ** 2 + diff[..., 2] ** 2) > jump_m**2
+            crease = (na[..., 0] * nb[..., 0] + na[..., 1] * nb[..., 1] + na[..., 2] * nb[..., 2]) < cos_t
+        mark_pairs(boundary, both & (gap | crease), a, b)
+    return boundary
 
 def absorb_fragments(labels: np.ndarray, mask: np.ndarray, need_px: np.ndarray, reach_px: float) -> np.ndarray:
     """Regions with too few affordable pixels are fragments: they join the nearest object region.

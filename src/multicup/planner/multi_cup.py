@@ -96,13 +96,8 @@ def plan_multi(scene: PlanScene, config: PlannerConfig, gripper: GripperSpec, lo
     counts["orientation_groups"] = len(groups)
     with log.stage("normal_check"):
         point_vid = occupied_ids(grid, points)
-        vnorm = voxel_mean_normals(point_vid, normals, n_vox)
-        axis_ids, axis_slot = np.unique(groups.axis_index, return_inverse=True)
-        axis_slot = axis_slot.reshape(-1)
-        axis_dirs = np.zeros((len(axis_ids), 3))
-        axis_dirs[axis_slot] = samples.rotations[groups.representative, :, 2]
-        table = normal_table(vnorm, axis_dirs, eps1)
-        vn = VoxelNormals(vnorm, axis_dirs, axis_slot, table, eps1)
+        vn = _voxel_normals(point_vid, normals, n_vox, samples, groups, eps1)
+        vnorm, axis_slot, table = vn.normals, vn.axis_slot, vn.table
     with log.stage("convolution"):
         voxel_ok = kernel_voxel_ok(kernels.n_kernels, groups, axis_slot, table)
         if cfg.backend == "dense":
@@ -149,23 +144,8 @@ def plan_multi(scene: PlanScene, config: PlannerConfig, gripper: GripperSpec, lo
         cut = primary_threshold(prim_all[index.row], cfg.max_exact_checks)
         if cut is not None:
             index = index.take(prim_all[index.row] >= cut)
-        used = np.zeros(len(hits), bool)
-        used[index.row] = True
-        rows = np.flatnonzero(used)
-        prim_rows = np.zeros(len(hits), np.int64)
-        J_rows = np.zeros(len(hits))
-        prim_rows[rows], J_rows[rows] = lattice_scores(
-            contacts[rows], hits.active[rows], vlab, vcent, objects.centres, objects.axes, scale,
-            prefer_more_cups=cfg.prefer_more_cups,
-        )
-        J_cand = J_rows[index.row]
-        if cfg.rank_normal_alignment:
-            act_rows = hits.active[rows]
-            nsum = np.zeros((len(hits), 3))
-            nsum[rows] = np.einsum("nk,nkc->nc", act_rows.astype(np.float64), vnorm[np.maximum(contacts[rows], 0)])
-            n_act = hits.active.sum(axis=1)
-            J_cand = J_cand + normal_alignment_sums(nsum[index.row], n_act[index.row], axis_dirs[axis_slot[index.group]], eps1)
-        top = top_candidates(prim_rows[index.row], J_cand, cfg.max_exact_checks)
+        prim_cand, J_cand = _candidate_keys(hits, index, vlab, vcent, objects, vn, scale, cfg)
+        top = top_candidates(prim_cand, J_cand, cfg.max_exact_checks)
         cands = materialize(index.take(top), hits, contacts, samples, groups, grid, cups)
         align = None
         if cfg.rank_normal_alignment:
@@ -181,6 +161,43 @@ def plan_multi(scene: PlanScene, config: PlannerConfig, gripper: GripperSpec, lo
     counts["exact_passed"] = sel.passed
     return sel.grasps
 
+
+
+def _voxel_normals(point_vid: np.ndarray, normals: np.ndarray, n_vox: int, samples, groups: OrientationGroups,
+                   eps1: float) -> VoxelNormals:
+    """Each occupied voxel's mean normal, the orientation groups' distinct axes, and the table of which
+    voxel faces which axis within ``eps1`` radians (the normal check of Algorithm 4)."""
+    vnorm = voxel_mean_normals(point_vid, normals, n_vox)
+    axis_ids, axis_slot = np.unique(groups.axis_index, return_inverse=True)
+    axis_slot = axis_slot.reshape(-1)
+    axis_dirs = np.zeros((len(axis_ids), 3))
+    axis_dirs[axis_slot] = samples.rotations[groups.representative, :, 2]
+    return VoxelNormals(vnorm, axis_dirs, axis_slot, normal_table(vnorm, axis_dirs, eps1), eps1)
+
+
+def _candidate_keys(hits: ConvHits, index, vlab: np.ndarray, vcent: np.ndarray, objects, vn: VoxelNormals,
+                    scale: float, cfg: PlannerConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The primary ranking key and ``J`` (with the normal alignment when ranked by it) of each expanded
+    candidate, computed once per distinct hit row."""
+    used = np.zeros(len(hits), bool)
+    used[index.row] = True
+    rows = np.flatnonzero(used)
+    contacts = hits.contacts
+    prim_rows = np.zeros(len(hits), np.int64)
+    J_rows = np.zeros(len(hits))
+    prim_rows[rows], J_rows[rows] = lattice_scores(
+        contacts[rows], hits.active[rows], vlab, vcent, objects.centres, objects.axes, scale,
+        prefer_more_cups=cfg.prefer_more_cups,
+    )
+    J_cand = J_rows[index.row]
+    if cfg.rank_normal_alignment:
+        act_rows = hits.active[rows]
+        nsum = np.zeros((len(hits), 3))
+        nsum[rows] = np.einsum("nk,nkc->nc", act_rows.astype(np.float64), vn.normals[np.maximum(contacts[rows], 0)])
+        n_act = hits.active.sum(axis=1)
+        J_cand = J_cand + normal_alignment_sums(nsum[index.row], n_act[index.row],
+                                                vn.axes[vn.axis_slot[index.group]], vn.eps1_rad)
+    return prim_rows[index.row], J_cand
 
 def _expand_by_tier(hits: ConvHits, prim_all: np.ndarray, kernels: KernelSet, groups: OrientationGroups,
                     vn: VoxelNormals, cfg: PlannerConfig, log: PlanLog) -> CandidateIndex:

@@ -21,13 +21,14 @@ import dataclasses
 import os
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import ExitStack
+from functools import partial
 
 import numpy as np
 
 from multicup.config import PlannerConfig
 from multicup.errors import ConfigError, InputError
 from multicup.geometry.decimate import Decimation
-from multicup.geometry.surroundings import detect_surroundings
+from multicup.geometry.surroundings import Surroundings, detect_surroundings
 from multicup.geometry.voxels import voxelize
 from multicup.gripper import GripperSpec, load_gripper
 from multicup.images import validate_affordance
@@ -108,66 +109,19 @@ def plan(
         raise InputError(f"observation must be an Observation, got {type(observation).__name__}")
     if cfg.backend == "dense":
         check_device(cfg.device)
-    aff = validate_affordance(affordance, observation.shape)
-    bnd = None if boundary is None else validate_boundary(boundary, observation.shape)
-    inst = None if instances is None else validate_instances(instances, observation.shape)
     counts = plog.counts
     current = default_current_pose(observation) if T_world_tcp_current is None else np.asarray(T_world_tcp_current, float)
-    full_shape = observation.shape
-    full_intrinsics = observation.intrinsics
-    if cfg.roi_px is not None:
-        aff = np.where(roi_mask(full_shape, cfg.roi_px), aff, np.float32(0))
-    with plog.stage("working_resolution"):
-        dec = Decimation.choose(observation.depth, observation.intrinsics, cfg.working_pixel_m)
-        if dec.factor > 1:
-            observation = Observation(dec.take(observation.depth, "depth"), dec.intrinsics(observation.intrinsics),
-                                      observation.T_world_camera)
-            aff = dec.take(aff, "affordance")
-            bnd = None if bnd is None else dec.take(bnd, "boundary")
-            inst = None if inst is None else dec.take(inst, "instances")
-    counts["working_factor"] = dec.factor
-    surroundings = None
-    if inst is not None:  # label 0 is no object: never picked
-        aff = np.where(inst > 0, aff, np.float32(0))
-    elif cfg.auto_workspace and cfg.workspace_m is None:
-        with plog.stage("surroundings"):
-            check_units(observation.depth, observation.intrinsics)
-            surroundings = detect_surroundings(observation.depth, observation.intrinsics,
-                                               clearance_m=cfg.support_clearance_m)
-            aff = np.where(surroundings.keep, aff, np.float32(0))
-    if cfg.workspace_m is not None:
-        aff = np.where(inside_limits(observation.depth, observation.intrinsics, observation.T_world_camera,
-                                     cfg.workspace_m), aff, np.float32(0))
+    full_shape, full_intrinsics = observation.shape, observation.intrinsics
+    observation, aff, bnd, inst, dec, surroundings = _working_inputs(observation, affordance, boundary, instances,
+                                                                     cfg, plog)
 
     with plog.stage("point_cloud"):
         cloud = affordable_cloud(observation, aff, cfg)
     counts["affordable_points"] = int(cloud.mask.sum())
-
-    limited = cfg.workspace_m is not None or cfg.roi_px is not None
-
-    def within(grasps: list[Grasp]) -> list[Grasp]:
-        """The grasps whose active cups all lie inside the workspace limits and on the detected workspace
-        (all of them without either)."""
-        if limited:
-            grasps = [g for g in grasps if grasp_within_limits(g, cfg.workspace_m, cfg.roi_px, full_intrinsics,
-                                                               observation.T_world_camera)]
-        if surroundings is not None:
-            # a cup centre may fall on a reading-less pixel of a kept object: two pixels of slack
-            grasps = [g for g in grasps if cups_on_mask(g, surroundings.keep, observation.intrinsics,
-                                                        observation.T_world_camera, slack_px=2)]
-        return grasps
-
-    def result(mode: str, grasps: list[Grasp], objects: ObjectMap | None) -> Plan:
-        counts["returned"] = len(grasps)
-        if objects is not None and objects.labels.shape != full_shape:
-            objects = dataclasses.replace(objects, labels=np.ascontiguousarray(dec.upsample(objects.labels)))
-        best = grasps[0] if grasps else None
-        surr = surroundings
-        if surr is not None and surr.keep.shape != full_shape:
-            surr = dataclasses.replace(surr, keep=np.ascontiguousarray(dec.upsample(surr.keep)))
-        return Plan(mode if best else "none", best, grasps[1:], counts, plog.timing_ms(), gripper.name,
-                    observation.T_world_camera.copy(), objects=objects, surroundings=surr)
-
+    within = partial(_within, cfg=cfg, full_intrinsics=full_intrinsics, observation=observation,
+                     surroundings=surroundings)
+    result = partial(_result, plog=plog, dec=dec, full_shape=full_shape, surroundings=surroundings,
+                     gripper_name=gripper.name, T_world_camera=observation.T_world_camera)
     if counts["affordable_points"] == 0:
         return result("none", [], None)
     check_extent(cloud, cfg)  # before any grid is allocated: a one-line error naming the likely cause
@@ -176,8 +130,7 @@ def plan(
     with ExitStack() as stack:
         # Jobs that only need the front end run on a second thread while the main thread convolves.
         pool = stack.enter_context(ThreadPoolExecutor(1)) if cfg.workers > 1 else None
-        objects = Job(pool, plog, "clustering", object_map, cloud, cfg, bnd, inst,
-                                gripper.cup_radius_m) if multi else None
+        objects = Job(pool, plog, "clustering", object_map, cloud, cfg, bnd, inst, gripper.cup_radius_m) if multi else None
         # (queued after the clustering; the main thread builds it itself if it would otherwise wait)
         tree = Once(pool, plog, "kd_tree", point_tree, cloud.points)
         with plog.stage("voxel_grid"):
@@ -198,3 +151,73 @@ def plan(
     with plog.stage("single_cup"):
         single = within(plan_single_cup(aff, cloud, surface, current, SingleCupSettings.from_config(cfg, gripper)))
     return result("single", within(final_grasps(single, surface, cfg, gripper, plog, multi=False, objects=omap)), omap)
+
+
+def _within(grasps: list[Grasp], *, cfg: PlannerConfig, full_intrinsics, observation: Observation,
+            surroundings: Surroundings | None) -> list[Grasp]:
+    """The grasps whose active cups all lie inside the workspace limits and on the detected workspace
+    (all of them without either)."""
+    if cfg.workspace_m is not None or cfg.roi_px is not None:
+        grasps = [g for g in grasps if grasp_within_limits(g, cfg.workspace_m, cfg.roi_px, full_intrinsics,
+                                                           observation.T_world_camera)]
+    if surroundings is not None:
+        # a cup centre may fall on a reading-less pixel of a kept object: two pixels of slack
+        grasps = [g for g in grasps if cups_on_mask(g, surroundings.keep, observation.intrinsics,
+                                                    observation.T_world_camera, slack_px=2)]
+    return grasps
+
+
+def _result(mode: str, grasps: list[Grasp], objects: ObjectMap | None, *, plog: PlanLog, dec: Decimation,
+            full_shape: tuple[int, int], surroundings: Surroundings | None, gripper_name: str,
+            T_world_camera: np.ndarray) -> Plan:
+    """The plan of ``grasps`` (best first), its object map and surroundings back at the input's resolution."""
+    counts = plog.counts
+    counts["returned"] = len(grasps)
+    if objects is not None and objects.labels.shape != full_shape:
+        objects = dataclasses.replace(objects, labels=np.ascontiguousarray(dec.upsample(objects.labels)))
+    best = grasps[0] if grasps else None
+    surr = surroundings
+    if surr is not None and surr.keep.shape != full_shape:
+        surr = dataclasses.replace(surr, keep=np.ascontiguousarray(dec.upsample(surr.keep)))
+    return Plan(mode if best else "none", best, grasps[1:], counts, plog.timing_ms(), gripper_name,
+                T_world_camera.copy(), objects=objects, surroundings=surr)
+
+def _working_inputs(observation: Observation, affordance: np.ndarray, boundary: np.ndarray | None,
+                    instances: np.ndarray | None, cfg: PlannerConfig, plog: PlanLog):
+    """The checked maps at the working resolution, limited to what may be picked.
+
+    Returns
+    -------
+    observation (at the working resolution), affordance, boundary (or None), instances (or None), the
+    :class:`Decimation`, and the detected :class:`Surroundings` (None where detection did not run). The
+    affordance is zero outside the ROI, on instance label 0, off the detected workspace and outside the
+    workspace limits.
+    """
+    full_shape = observation.shape
+    aff = validate_affordance(affordance, full_shape)
+    bnd = None if boundary is None else validate_boundary(boundary, full_shape)
+    inst = None if instances is None else validate_instances(instances, full_shape)
+    if cfg.roi_px is not None:
+        aff = np.where(roi_mask(full_shape, cfg.roi_px), aff, np.float32(0))
+    with plog.stage("working_resolution"):
+        dec = Decimation.choose(observation.depth, observation.intrinsics, cfg.working_pixel_m)
+        if dec.factor > 1:
+            observation = Observation(dec.take(observation.depth, "depth"), dec.intrinsics(observation.intrinsics),
+                                      observation.T_world_camera)
+            aff = dec.take(aff, "affordance")
+            bnd = None if bnd is None else dec.take(bnd, "boundary")
+            inst = None if inst is None else dec.take(inst, "instances")
+    plog.counts["working_factor"] = dec.factor
+    surroundings = None
+    if inst is not None:  # label 0 is no object: never picked
+        aff = np.where(inst > 0, aff, np.float32(0))
+    elif cfg.auto_workspace and cfg.workspace_m is None:
+        with plog.stage("surroundings"):
+            check_units(observation.depth, observation.intrinsics)
+            surroundings = detect_surroundings(observation.depth, observation.intrinsics,
+                                               clearance_m=cfg.support_clearance_m)
+            aff = np.where(surroundings.keep, aff, np.float32(0))
+    if cfg.workspace_m is not None:
+        aff = np.where(inside_limits(observation.depth, observation.intrinsics, observation.T_world_camera,
+                                     cfg.workspace_m), aff, np.float32(0))
+    return observation, aff, bnd, inst, dec, surroundings

@@ -37,12 +37,13 @@ heldout
     (``multicup evaluate-model``).
 """
 
+from multicup.affordance.metrics import mask_iou, top_percent_precision
 from multicup.training.checkpoint import artifact_paths
 from multicup.training.config import TrainConfig, TrainEvent, TrainResult
 from multicup.training.data import SceneDataset, split_scenes
 from multicup.training.labels import LABEL_VERSION, labels_path, scene_labels
 from multicup.training.loop import train
-from multicup.training.metrics import mask_iou, masked_bce, soft_dice_loss, top_percent_precision
+from multicup.training.losses import masked_bce, soft_dice_loss
 from multicup.training.warm_start import init_model, widened_state
 
 __all__ = [

@@ -5,17 +5,11 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from multicup.affordance.metrics import affordance_scores, boundary_matches, boundary_prf
 from multicup.affordance.network import BOUNDARY_CHANNEL, UNetPlusPlus
 from multicup.training.config import TrainConfig, TrainEvent
 from multicup.training.data import SceneDataset, collate
-from multicup.training.metrics import (
-    affordance_scores,
-    boundary_loss,
-    boundary_matches,
-    boundary_prf,
-    masked_bce,
-    soft_dice_loss,
-)
+from multicup.training.losses import boundary_loss, masked_bce, soft_dice_loss
 
 __all__ = ["validate", "training_loss"]
 
@@ -49,7 +43,7 @@ def validate(model: UNetPlusPlus, data: SceneDataset, config: TrainConfig, devic
     ``val_loss`` is the BCE part of :func:`training_loss` (no Dice terms): the affordance BCE, plus
     ``boundary_weight`` x the boundary BCE when the run trains the head. With a boundary head (and
     boundary labels in ``data``) also ``val_boundary_bce`` (every pixel of the image) and the boundary
-    precision / recall / F1 at 2 px tolerance (:func:`~multicup.training.metrics.boundary_matches`,
+    precision / recall / F1 at 2 px tolerance (:func:`~multicup.affordance.metrics.boundary_matches`,
     pooled over the split): ``val_boundary_*`` over every pixel of the image, ``val_boundary_*_valid``
     over the pixels with valid depth only.
     """

@@ -253,13 +253,7 @@ def build_scene(plan: dict, depth: np.ndarray, intrinsics: Intrinsics, T_world_c
     scene.frames.append(Frame("/world", np.zeros(3), np.eye(3), 0.05))
     cam_pos, cam_R = T_world_camera[:3, 3].astype(float), T_world_camera[:3, :3].astype(float)
     scene.frames.append(Frame("/camera", cam_pos, cam_R, 0.05))
-    W, H = intrinsics.width, intrinsics.height
-    corners_px = np.array([[-0.5, -0.5], [W - 0.5, -0.5], [W - 0.5, H - 0.5], [-0.5, H - 0.5]])
-    corners_cam = np.column_stack([(corners_px[:, 0] - intrinsics.cx) / intrinsics.fx,
-                                   (corners_px[:, 1] - intrinsics.cy) / intrinsics.fy, np.ones(4)]) * FRUSTUM_DEPTH_M
-    corners = apply_transform(T_world_camera, corners_cam)
-    segs = [np.stack([cam_pos, c]) for c in corners] + [np.stack([corners[k], corners[(k + 1) % 4]]) for k in range(4)]
-    scene.lines.append(Lines("/camera/frustum", np.array(segs, np.float32), FRUSTUM_COLOR, 0.0015))
+    scene.lines.append(_frustum(intrinsics, T_world_camera))
     # the grasps
     grasps = ([("best", plan["best"])] if plan.get("best") else []) + [
         (f"alternative {k + 1}", g) for k, g in enumerate((plan.get("alternatives") or [])[:alternatives])]
@@ -306,6 +300,18 @@ def build_scene(plan: dict, depth: np.ndarray, intrinsics: Intrinsics, T_world_c
     return Scene(scene.points, scene.cups, scene.frames, scene.lines, scene.labels, look_at=centre,
                  camera_position=centre + 0.22 * back + 0.12 * side, title=title)
 
+
+
+def _frustum(intrinsics: Intrinsics, T_world_camera: np.ndarray) -> Lines:
+    """The camera's view as lines from its centre to the image corners at ``FRUSTUM_DEPTH_M``, world frame."""
+    W, H = intrinsics.width, intrinsics.height
+    cam_pos = T_world_camera[:3, 3].astype(float)
+    corners_px = np.array([[-0.5, -0.5], [W - 0.5, -0.5], [W - 0.5, H - 0.5], [-0.5, H - 0.5]])
+    corners_cam = np.column_stack([(corners_px[:, 0] - intrinsics.cx) / intrinsics.fx,
+                                   (corners_px[:, 1] - intrinsics.cy) / intrinsics.fy, np.ones(4)]) * FRUSTUM_DEPTH_M
+    corners = apply_transform(T_world_camera, corners_cam)
+    segs = [np.stack([cam_pos, c]) for c in corners] + [np.stack([corners[k], corners[(k + 1) % 4]]) for k in range(4)]
+    return Lines("/camera/frustum", np.array(segs, np.float32), FRUSTUM_COLOR, 0.0015)
 
 def scene_summary(scene: Scene) -> dict:
     """Counts of a scene, e.g. for the CLI's output and for tests: points, cups of the best grasp

@@ -9,21 +9,21 @@ import math
 import numpy as np
 import pytest
 
+from multicup.affordance.metrics import affordance_scores
 from multicup.affordance.network import predict, save_model
 from multicup.datasets.synthetic import list_scenes, load_scene
 from multicup.errors import InputError
-from multicup.geometry.camera import Intrinsics
-from multicup.training import init_model, mask_iou, scene_labels, top_percent_precision
-from multicup.training.heldout import (
+from multicup.evaluation.network import (
     evaluate_model,
     heldout_figures,
     latency,
     pool_figures,
     suction_fcn_check,
-    summarise,
+    summarise_network,
     validation_figures,
 )
-from multicup.training.metrics import affordance_scores
+from multicup.geometry.camera import Intrinsics
+from multicup.training import init_model, mask_iou, scene_labels, top_percent_precision
 from tests.training.test_training import TINY_MODEL, write_scenes
 
 
@@ -41,11 +41,11 @@ def model():
 
 
 def test_summarise_known_answers():
-    r = summarise([1.0, None, 0.5, 0.75], {0.5: [0.2, 0.4, 0.9]})
+    r = summarise_network([1.0, None, 0.5, 0.75], {0.5: [0.2, 0.4, 0.9]})
     assert r["precision_mean"] == 0.75 and r["precision_median"] == 0.75 and r["precision_min"] == 0.5
     assert r["iou"] == {"0.5": {"mean": pytest.approx(0.5), "median": 0.4, "min": 0.2}}
     with pytest.raises(InputError, match="precision"):
-        summarise([None], {0.5: [0.1]})
+        summarise_network([None], {0.5: [0.1]})
 
 
 def test_affordance_scores_are_the_two_metrics():

@@ -5,10 +5,10 @@ What ``multicup evaluate-model`` measures (``docs/model.md``, "Measured figures"
 1. **Held-out synthetic scenes** against their analytic labels (:func:`heldout_figures`): the precision
    of the top ``top_percent`` % pixels and the IoU of the affordable mask at each predicted threshold,
    per scene and summarised, with the metric of the training's validation
-   (:func:`multicup.training.metrics.affordance_scores`). Several folders are summarised each and
+   (:func:`multicup.affordance.metrics.affordance_scores`). Several folders are summarised each and
    pooled (:func:`pool_figures`). A model with the boundary head also gets the boundary precision /
    recall / F1 at 2 px tolerance against the segmentation's boundary labels
-   (:func:`multicup.training.metrics.boundary_matches`, counts pooled over the scenes), over every pixel
+   (:func:`multicup.affordance.metrics.boundary_matches`, counts pooled over the scenes), over every pixel
    of the image and over the pixels with valid depth.
 2. **Latency** of :func:`multicup.affordance.network.predict` at 320x240 and 640x480 on a random depth
    image, the median and minimum of ``runs`` timed runs after a warm-up (:func:`latency`), with the
@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from multicup.affordance.metrics import affordance_scores, boundary_matches, boundary_prf
 from multicup.affordance.network import UNetPlusPlus, predict
 from multicup.affordance.params import AnalyticParams
 from multicup.datasets.files import read_intrinsics
@@ -44,16 +45,15 @@ from multicup.datasets.synthetic import list_scenes, load_scene
 from multicup.errors import InputError
 from multicup.geometry.camera import Intrinsics
 from multicup.training.labels import scene_boundary, scene_labels
-from multicup.training.metrics import affordance_scores, boundary_matches, boundary_prf
 
 __all__ = [
     "FIGURES",
-    "boundary_summary",
+    "boundary_figures",
     "evaluate_model",
     "heldout_figures",
     "latency",
     "pool_figures",
-    "summarise",
+    "summarise_network",
     "suction_fcn_check",
     "validation_figures",
 ]
@@ -65,7 +65,7 @@ FIGURES = (1, 2, 3)
 OBJECT_DEPTH_GAP_M = 0.02
 
 
-def summarise(precision: Sequence[float | None], iou: dict[float, Sequence[float]]) -> dict[str, Any]:
+def summarise_network(precision: Sequence[float | None], iou: dict[float, Sequence[float]]) -> dict[str, Any]:
     """Mean, median and minimum of per-scene figures.
 
     Parameters
@@ -89,13 +89,13 @@ def summarise(precision: Sequence[float | None], iou: dict[float, Sequence[float
     }
 
 
-def boundary_summary(per_scene: Sequence[dict[str, int]]) -> dict[str, Any]:
-    """Boundary figures of scenes from their :func:`~multicup.training.metrics.boundary_matches` counts.
+def boundary_figures(per_scene: Sequence[dict[str, int]]) -> dict[str, Any]:
+    """Boundary figures of scenes from their :func:`~multicup.affordance.metrics.boundary_matches` counts.
 
     Returns
     -------
     dict with ``precision``, ``recall``, ``f1`` (of the counts pooled over the scenes, see
-    :func:`~multicup.training.metrics.boundary_prf`), ``f1_mean`` / ``f1_min`` (per scene) and the
+    :func:`~multicup.affordance.metrics.boundary_prf`), ``f1_mean`` / ``f1_min`` (per scene) and the
     pooled ``counts``
     """
     pooled = {k: int(sum(c[k] for c in per_scene)) for k in ("pred", "pred_matched", "true", "true_matched")}
@@ -139,10 +139,10 @@ def heldout_figures(
     Returns
     -------
     dict
-        :func:`summarise`'s figures, ``scenes`` (count) and ``per_scene`` (``precision``: list of float
+        :func:`summarise_network`'s figures, ``scenes`` (count) and ``per_scene`` (``precision``: list of float
         or None, aligned with the scenes; ``iou``: ``{str(threshold): list of float}``), so that folders
         can be pooled. With a boundary head also ``boundary`` / ``boundary_valid``
-        (:func:`boundary_summary` over every pixel / the valid-depth pixels) and
+        (:func:`boundary_figures` over every pixel / the valid-depth pixels) and
         ``per_scene["boundary"]`` / ``per_scene["boundary_valid"]`` (the counts of each scene).
 
     Raises
@@ -177,25 +177,25 @@ def heldout_figures(
             counts.append(boundary_matches(maps.boundary, label))
             counts_valid.append(boundary_matches(maps.boundary, label, valid=valid))
     per_scene: dict[str, Any] = {"precision": prec, "iou": {str(t): v for t, v in iou.items()}}
-    out = summarise(prec, iou) | {"scenes": len(paths), "per_scene": per_scene}
+    out = summarise_network(prec, iou) | {"scenes": len(paths), "per_scene": per_scene}
     if counts:
         per_scene["boundary"], per_scene["boundary_valid"] = counts, counts_valid
-        out["boundary"], out["boundary_valid"] = boundary_summary(counts), boundary_summary(counts_valid)
+        out["boundary"], out["boundary_valid"] = boundary_figures(counts), boundary_figures(counts_valid)
     return out
 
 
 def pool_figures(folders: Sequence[dict[str, Any]], pred_thresholds: Sequence[float]) -> dict[str, Any]:
-    """:func:`summarise` over the scenes of several :func:`heldout_figures` results, with ``scenes``."""
+    """:func:`summarise_network` over the scenes of several :func:`heldout_figures` results, with ``scenes``."""
     prec: list[float | None] = []
     iou: dict[float, list[float]] = {t: [] for t in pred_thresholds}
     for r in folders:
         prec += r["per_scene"]["precision"]
         for t in pred_thresholds:
             iou[t] += r["per_scene"]["iou"][str(t)]
-    out = summarise(prec, iou) | {"scenes": len(iou[pred_thresholds[0]])}
+    out = summarise_network(prec, iou) | {"scenes": len(iou[pred_thresholds[0]])}
     if all("boundary" in r["per_scene"] for r in folders):
         for key in ("boundary", "boundary_valid"):
-            out[key] = boundary_summary([c for r in folders for c in r["per_scene"][key]])
+            out[key] = boundary_figures([c for r in folders for c in r["per_scene"][key]])
     return out
 
 
