@@ -33,6 +33,8 @@ def _median_ms(fn, repeats: int) -> float:
 
 
 def _peak_mb() -> float:
+    """As :func:`multicup.perf.benchmarks.peak_rss_mb`, copied: this worker runs inside older checkouts,
+    which have no such function, so it imports nothing of multicup's that they lack."""
     try:
         with open("/proc/self/status") as f:
             for line in f:

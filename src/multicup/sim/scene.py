@@ -188,14 +188,9 @@ def build_world(
             layout = "packed" if rng.random() < config.packed_probability else "drop"
     packing = None
     if layout == "packed":
-        arrangement = plan_packing(rng, bin_spec, config.packing)
-        specs, positions, quats = arrangement.specs, arrangement.positions, arrangement.quaternions_xyzw
-        packing = arrangement.params
+        specs, positions, quats, packing = _packed_objects(rng, bin_spec, config.packing)
     else:
-        n = int(rng.integers(config.n_objects[0], config.n_objects[1] + 1))
-        families = [config.families[int(i)] for i in rng.integers(len(config.families), size=n)]
-        specs = [sample_object(f, rng, catalog=catalog) for f in families]
-        positions, quats = plan_drop(rng, specs, bin_spec)
+        specs, positions, quats = _dropped_objects(rng, config, catalog, bin_spec)
     n = len(specs)
     bodies = [create_object_body(client, s, pos, q) for s, pos, q in zip(specs, positions, quats, strict=True)]
     if sur is None:
@@ -279,6 +274,23 @@ def _settle_with_surroundings(client: SimClient, config: SceneConfig, bin_spec: 
     return world, info
 
 
+
+def _packed_objects(rng: np.random.Generator, bin_spec: BinSpec, packing: PackingConfig):
+    """A packed arrangement in ``bin_spec``: specs, positions (M, 3), ``quaternions_xyzw`` (M, 4), and its
+    record (``packing`` of the scene file)."""
+    arrangement = plan_packing(rng, bin_spec, packing)
+    return arrangement.specs, arrangement.positions, arrangement.quaternions_xyzw, arrangement.params
+
+
+def _dropped_objects(rng: np.random.Generator, config: SceneConfig, catalog: Sequence[YcbModel], bin_spec: BinSpec):
+    """``config.n_objects`` objects of ``config.families`` drawn at random, with their drop poses over
+    ``bin_spec``: specs, positions (M, 3), ``quaternions_xyzw`` (M, 4)."""
+    n = int(rng.integers(config.n_objects[0], config.n_objects[1] + 1))
+    families = [config.families[int(i)] for i in rng.integers(len(config.families), size=n)]
+    specs = [sample_object(f, rng, catalog=catalog) for f in families]
+    positions, quats = plan_drop(rng, specs, bin_spec)
+    return specs, positions, quats
+
 def build_table_world(
     client: SimClient, rng: np.random.Generator, config: SceneConfig, *, catalog: Sequence[YcbModel] = (),
     packed: bool = False, rng_surroundings: np.random.Generator | None = None,
@@ -305,14 +317,10 @@ def build_table_world(
     packing = None
     if packed:
         wall_h = float(rng.uniform(*config.bin_wall_height_range_m))  # the packing's height limit
-        arrangement = plan_packing(rng, table.area_bin(wall_h), config.packing.model_copy(update={"fruit_probability": 0.0}))
-        specs, positions, quats = arrangement.specs, arrangement.positions, arrangement.quaternions_xyzw
-        packing = arrangement.params
+        specs, positions, quats, packing = _packed_objects(
+            rng, table.area_bin(wall_h), config.packing.model_copy(update={"fruit_probability": 0.0}))
     else:
-        n = int(rng.integers(config.n_objects[0], config.n_objects[1] + 1))
-        families = [config.families[int(i)] for i in rng.integers(len(config.families), size=n)]
-        specs = [sample_object(f, rng, catalog=catalog) for f in families]
-        positions, quats = plan_drop(rng, specs, table.area_bin(cfg.drop_height_m))
+        specs, positions, quats = _dropped_objects(rng, config, catalog, table.area_bin(cfg.drop_height_m))
     bodies = [create_object_body(client, s, pos, q) for s, pos, q in zip(specs, positions, quats, strict=True)]
     off_table = lambda pos: not table.on_table(pos)  # noqa: E731
     steps, settled, gone = settle(client, bodies, max_steps=config.max_settle_steps, out_of_play=off_table)
