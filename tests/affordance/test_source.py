@@ -56,8 +56,8 @@ def test_unknown_source_is_an_input_error():
 def test_file_source_reads_the_map_and_keeps_the_backends(tmp_path):
     from multicup.io.frame_source import frame_maps as compute_maps
 
-    def compute_any(*args):
-        maps, desc = compute_maps(*args)
+    def compute_any(*args, **kwargs):
+        maps, desc = compute_maps(*args, **kwargs)
         return maps.affordance, desc
 
     from multicup.datasets.files import read_affordance
@@ -67,7 +67,7 @@ def test_file_source_reads_the_map_and_keeps_the_backends(tmp_path):
     path = tmp_path / "aff.npy"
     np.save(path, aff)
     bg = np.full(obs.depth.shape, float(obs.depth.max()), np.float32)
-    out, desc = compute_any(str(path), obs.depth, obs.intrinsics, obs.T_world_camera, None, bg)
+    out, desc = compute_any(str(path), obs.depth, obs.intrinsics, obs.T_world_camera, background=bg)
     ref = read_affordance(path, obs.depth.shape) * workspace_keep(obs.depth, background=bg)
     assert desc == "file aff.npy" and np.array_equal(out, ref.astype(np.float32))
     a, d = compute_any("analytic", obs.depth, obs.intrinsics, obs.T_world_camera)

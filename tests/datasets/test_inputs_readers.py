@@ -168,7 +168,7 @@ def test_hw2_depth_is_still_refused(tmp_path):
 
 def _small_frame():
     """A 160x120 tabletop with two boxes (metres) and its K."""
-    K, T = P.look_down_camera(0.5, 160, 120, fx=150.0)
+    K, T = P.look_down_camera(0.5, width=160, height_px=120, fx=150.0)
     s = P.render(P._boxes([(-0.025, 0.0), (0.025, 0.0)], [(0.04, 0.06, 0.05)] * 2), K, T)
     return s.observation.depth, K
 

@@ -33,6 +33,7 @@ def seal_score_map(
     depth: np.ndarray,
     intrinsics: Intrinsics,
     mask: np.ndarray | None = None,
+    *,
     cup_radius: float = 0.01,
     n_ring: int = 72,
     stride: int = 4,

@@ -189,6 +189,7 @@ def compute_maps(
     depth: np.ndarray,
     intrinsics: Intrinsics,
     T_world_camera: np.ndarray | None = None,
+    *,
     mask: np.ndarray | None = None,
     background: np.ndarray | None = None,
     weights: str | Path | None = None,

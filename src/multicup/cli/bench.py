@@ -164,7 +164,7 @@ def _print_resolutions(console, resolutions, grippers, repeats: int) -> None:
 
     from multicup.perf.benchmarks import resolution_timings
 
-    rows = resolution_timings(resolutions, grippers, repeats)
+    rows = resolution_timings(resolutions, grippers=grippers, repeats=repeats)
     base = rows[0]
     table = Table(title=f"synthetic bin at each resolution (median of {repeats}; ratio to {base.width}x{base.height})")
     for col in ("resolution", "working f", *[f"{g} ms (ratio)" for g in grippers], "network ms (ratio)", "peak MB"):

@@ -53,7 +53,7 @@ class ProceduralScene:
     objects: list
 
 
-def look_down_camera(height: float, width: int = 640, height_px: int = 480, fx: float = 615.0,
+def look_down_camera(height: float, *, width: int = 640, height_px: int = 480, fx: float = 615.0,
                      xy: tuple[float, float] = (0.0, 0.0), tilt_deg: float = 0.0) -> tuple[Intrinsics, np.ndarray]:
     """A camera ``height`` metres above the floor looking straight down (optionally tilted about world x).
 
@@ -174,7 +174,7 @@ def four_boxes_scene(gap: float = 0.010, width: float = 0.040, camera_height: fl
     return render(_boxes(xy, [(width, width, 0.05)] * 4), *look_down_camera(camera_height))
 
 
-def bin_scene(seed: int = 0, n_objects: int = 12, width: int = 640, height: int = 480,
+def bin_scene(seed: int = 0, *, n_objects: int = 12, width: int = 640, height: int = 480,
               camera_height: float = 0.65, extra: tuple = ()) -> ProceduralScene:
     """A cluttered bin of boxes (random sizes, heights and yaw on a jittered grid) with bin walls.
 
@@ -204,7 +204,7 @@ def bin_scene(seed: int = 0, n_objects: int = 12, width: int = 640, height: int 
         objs.append(Box(np.array([cx, cy, sz / 2]), np.array([sx, sy, sz]), rotation_zyz(yaw, 0.0, 0.0)))
     objs += list(extra)
     fx = 615.0 * width / 640
-    return render(objs, *look_down_camera(camera_height, width, height, fx))
+    return render(objs, *look_down_camera(camera_height, width=width, height_px=height, fx=fx))
 
 
 #: The tote of :func:`bin_scene` in the world frame: inner box (x0, y0, z0, x1, y1, z1), metres.

@@ -121,7 +121,7 @@ def footprint_planes(
     return contact, normals, rms, np.array([len(g) for g in groups], dtype=np.int64)
 
 
-def dominant_plane(points: np.ndarray, threshold: float = 0.005, iterations: int = 300, seed: int = 0,
+def dominant_plane(points: np.ndarray, threshold: float = 0.005, *, iterations: int = 300, seed: int = 0,
                    sample: int = 20000) -> tuple[np.ndarray, float]:
     """RANSAC fit of the largest plane (e.g. a table) in a cloud.
 

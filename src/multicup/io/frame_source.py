@@ -241,13 +241,13 @@ def load_frame(source: FrameSource) -> LoadedFrame:
     mask, background = read_workspace(source.mask, source.background, shape, record.depth_scale)
     if source.affordance not in BACKENDS and not Path(source.affordance).exists():
         raise InputError(f"affordance file not found: {source.affordance} (or use 'model' or 'analytic')")
-    maps, desc = frame_maps(source.affordance, obs.depth, obs.intrinsics, obs.T_world_camera, mask, background,
-                            source.weights)
+    maps, desc = frame_maps(source.affordance, obs.depth, obs.intrinsics, obs.T_world_camera, mask=mask,
+                            background=background, weights=source.weights)
     return LoadedFrame(obs, maps, record, desc, instances)
 
 
 def frame_maps(source: str | Path, depth: np.ndarray, intrinsics: Intrinsics, T_world_camera: np.ndarray | None = None,
-               mask: np.ndarray | None = None, background: np.ndarray | None = None,
+               *, mask: np.ndarray | None = None, background: np.ndarray | None = None,
                weights: str | Path | None = None) -> tuple[SourceMaps, str]:
     """The affordance (and, from a network with the boundary head, the boundary map) of a depth image from
     a backend (:func:`multicup.affordance.source.compute_maps`) or from a map file (PNG, ``.npy`` or the
@@ -273,7 +273,7 @@ def frame_maps(source: str | Path, depth: np.ndarray, intrinsics: Intrinsics, T_
     from multicup.datasets.files import read_affordance
 
     if isinstance(source, str) and source in BACKENDS:
-        return compute_maps(source, depth, intrinsics, T_world_camera, mask, background, weights)
+        return compute_maps(source, depth, intrinsics, T_world_camera, mask=mask, background=background, weights=weights)
     fn = loaded_affordance_fn(read_affordance(source, depth.shape), mask=mask, background=background)
     return SourceMaps(fn(depth, intrinsics, T_world_camera)), f"file {Path(source).name}"
 

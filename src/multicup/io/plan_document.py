@@ -157,8 +157,8 @@ class PlanDocument:
         return json.dumps(self.data, indent=2) + "\n"
 
 
-def plan_output_files(out: Path, plan: Plan, affordance: np.ndarray, intrinsics, background=None,
-                      extra: dict | None = None, *, show_objects: bool = False,
+def plan_output_files(out: Path, plan: Plan, affordance: np.ndarray, intrinsics, background=None, *,
+                      extra: dict | None = None, show_objects: bool = False,
                       gripper: GripperSpec | None = None) -> dict:
     """The writers of ``plan.png`` and ``plan.json`` for :func:`multicup.outputs.write_output_set`.
 
@@ -175,10 +175,10 @@ def plan_output_files(out: Path, plan: Plan, affordance: np.ndarray, intrinsics,
     return {out / "plan.png": bytes_writer(png), out / "plan.json": json_writer(data)}
 
 
-def write_plan_outputs(out: Path, plan: Plan, affordance: np.ndarray, intrinsics, background=None,
-                       extra: dict | None = None, *, show_objects: bool = False,
+def write_plan_outputs(out: Path, plan: Plan, affordance: np.ndarray, intrinsics, background=None, *,
+                       extra: dict | None = None, show_objects: bool = False,
                        gripper: GripperSpec | None = None) -> None:
     """Write ``plan.json`` and ``plan.png`` into ``out`` as one set (both to temporary names, then renamed:
     a failure leaves the earlier pair untouched)."""
-    write_output_set(plan_output_files(out, plan, affordance, intrinsics, background, extra,
+    write_output_set(plan_output_files(out, plan, affordance, intrinsics, background, extra=extra,
                                        show_objects=show_objects, gripper=gripper))

@@ -69,7 +69,7 @@ def _median_ms(fn, repeats: int) -> float:
     return float(np.median(ts))
 
 
-def resolution_timings(resolutions=RESOLUTIONS, grippers=("two-cup", "four-cup"), repeats: int = 7,
+def resolution_timings(resolutions=RESOLUTIONS, *, grippers=("two-cup", "four-cup"), repeats: int = 7,
                        network: bool = True, seed: int = 0) -> list[ResolutionTiming]:
     """Time the planner (and the network) on ``bin_scene(seed)`` rendered at each resolution (the same
     horizontal field of view: ``fx = 615 * width / 640``).

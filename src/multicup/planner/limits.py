@@ -48,7 +48,7 @@ def inside_limits(depth: np.ndarray, intrinsics: Intrinsics, T_world_camera: np.
     return inside_box(apply_transform(T_world_camera, intrinsics.unproject(depth)), box_m)
 
 
-def grasp_within_limits(grasp: Grasp, box_m=None, roi_px=None, intrinsics: Intrinsics | None = None,
+def grasp_within_limits(grasp: Grasp, box_m=None, *, roi_px=None, intrinsics: Intrinsics | None = None,
                         T_world_camera: np.ndarray | None = None) -> bool:
     """True when every active cup centre lies in the box and projects into the region (``intrinsics``
     and ``T_world_camera`` of the input image are needed with ``roi_px``)."""

@@ -76,7 +76,7 @@ def missing_pixels(cloud: AffordableCloud, border_px: int, region: tuple[int, in
     return missing
 
 
-def object_map(cloud: AffordableCloud, config: PlannerConfig | None = None, boundary: np.ndarray | None = None,
+def object_map(cloud: AffordableCloud, config: PlannerConfig | None = None, *, boundary: np.ndarray | None = None,
                instances: np.ndarray | None = None, cup_radius_m: float | None = None) -> ObjectMap:
     """The object map of the scene's affordable pixels (``cloud.mask``).
 

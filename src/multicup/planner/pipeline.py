@@ -130,7 +130,8 @@ def plan(
     with ExitStack() as stack:
         # Jobs that only need the front end run on a second thread while the main thread convolves.
         pool = stack.enter_context(ThreadPoolExecutor(1)) if cfg.workers > 1 else None
-        objects = Job(pool, plog, "clustering", object_map, cloud, cfg, bnd, inst, gripper.cup_radius_m) if multi else None
+        objects = Job(pool, plog, "clustering", partial(object_map, boundary=bnd, instances=inst,
+                                                        cup_radius_m=gripper.cup_radius_m), cloud, cfg) if multi else None
         # (queued after the clustering; the main thread builds it itself if it would otherwise wait)
         tree = Once(pool, plog, "kd_tree", point_tree, cloud.points)
         with plog.stage("voxel_grid"):
@@ -158,8 +159,9 @@ def _within(grasps: list[Grasp], *, cfg: PlannerConfig, full_intrinsics, observa
     """The grasps whose active cups all lie inside the workspace limits and on the detected workspace
     (all of them without either)."""
     if cfg.workspace_m is not None or cfg.roi_px is not None:
-        grasps = [g for g in grasps if grasp_within_limits(g, cfg.workspace_m, cfg.roi_px, full_intrinsics,
-                                                           observation.T_world_camera)]
+        grasps = [g for g in grasps if grasp_within_limits(g, cfg.workspace_m, roi_px=cfg.roi_px,
+                                                           intrinsics=full_intrinsics,
+                                                           T_world_camera=observation.T_world_camera)]
     if surroundings is not None:
         # a cup centre may fall on a reading-less pixel of a kept object: two pixels of slack
         grasps = [g for g in grasps if cups_on_mask(g, surroundings.keep, observation.intrinsics,

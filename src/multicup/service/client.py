@@ -118,9 +118,9 @@ class Client:
         """Version, grippers, the planner's configuration and the model."""
         return self.request({"verb": "metadata"})
 
-    def plan(self, depth: np.ndarray, intrinsics, gripper: str | dict | None = None, affordance: Any = None,
+    def plan(self, depth: np.ndarray, intrinsics, gripper: str | dict | None = None, *, affordance: Any = None,
              T_world_camera: np.ndarray | None = None, mask: np.ndarray | None = None,
-             instances: np.ndarray | None = None, workspace=None, config: dict | None = None, *,
+             instances: np.ndarray | None = None, workspace=None, config: dict | None = None,
              roi=None, frame_id: str | int = "", depth_scale: float | None = None) -> dict:
         """Plan on one depth image; returns the ``plan.json`` document with ``frame_id`` and
         ``active_cups_bitmask``.

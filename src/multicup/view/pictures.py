@@ -27,9 +27,9 @@ def plan_figure_png(
     affordance: np.ndarray,
     intrinsics: Intrinsics,
     background: np.ndarray | None = None,
+    *,
     title: str | None = None,
     n_alternatives: int = 5,
-    *,
     show_objects: bool = False,
 ) -> bytes:
     """Render the plan over the affordance map and return PNG bytes: one figure pixel per image pixel, up
