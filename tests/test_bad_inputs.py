@@ -456,7 +456,7 @@ def _far_patch(g: Path, d: Path, z: float) -> Path:
 
 EXTENT_CASES: list[Case] = [
     ("depth-millimetres", lambda g, d: plan_args(g, d, depth=_npy(d / "mm.npy", np.load(g / "depth.npy") * 1000)),
-     "is the depth in millimetres.*--depth-scale 0.001"),
+     "is the depth in millimetres.*0.001 metres per unit .*--depth-scale"),
     ("depth-png-scale-as-metres", lambda g, d: plan_args(g, d, depth=g / "depth.png", depth_scale=1.0), "is the depth in millimetres"),
     ("depth-png-scale-mm-for-dmm", lambda g, d: plan_args(g, d, depth=g / "depth.png", depth_scale=0.1), "is the depth in millimetres"),
     ("depth-npy-scale-1000", lambda g, d: plan_args(g, d, depth_scale=1000), "is the depth in millimetres"),
@@ -465,11 +465,11 @@ EXTENT_CASES: list[Case] = [
     ("focal-json-tiny", lambda g, d: plan_args(g, d, intrinsics=_json(d / "K.json", {"fx": 0.5, "fy": 0.5, "cx": 320, "cy": 240})),
      "focal length .* tiny"),
     ("far-patch-5m", lambda g, d: plan_args(g, d, depth=_far_patch(g, d, 5.0), affordance=d / "aff_far.npy",
-                                            workspace="none"), "give a workspace"),
+                                            workspace="none"), "limit the plan to the bin"),
     ("far-patch-10m", lambda g, d: plan_args(g, d, depth=_far_patch(g, d, 10.0), affordance=d / "aff_far.npy",
-                                            workspace="none"), "give a workspace"),
+                                            workspace="none"), "limit the plan to the bin"),
     ("far-patch-19m", lambda g, d: plan_args(g, d, depth=_far_patch(g, d, 19.0), affordance=d / "aff_far.npy",
-                                            workspace="none"), "give a workspace"),
+                                            workspace="none"), "limit the plan to the bin"),
     ("gripper-cups-metres-apart", lambda g, d: plan_args(g, d, gripper=_text(d / "g.yaml", "name: g\ncup_radius_m: 0.01\ncups_m: [[2, 0, 0], [-2, 0, 0]]\n")),
      "from the TCP"),
 ]

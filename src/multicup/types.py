@@ -351,6 +351,8 @@ class Plan:
     surroundings : Surroundings or None, the support and container the planner detected
         (``PlannerConfig.auto_workspace``; :mod:`multicup.geometry.surroundings`), ``keep`` at the input's
         resolution; None where detection did not run
+    warnings : tuple of str, what is not an error but explains a plan (e.g. a workspace box, ROI or
+        instance map that leaves no affordable pixel); empty for most plans
     """
 
     mode: str
@@ -363,10 +365,11 @@ class Plan:
     frame: str = "world"
     objects: ObjectMap | None = None
     surroundings: Surroundings | None = None
+    warnings: tuple[str, ...] = ()
 
     def to_dict(self) -> dict:
-        """The ``plan.json`` layout."""
-        return {
+        """The ``plan.json`` layout (``warnings`` only when there are some)."""
+        out = {
             "mode": self.mode,
             "frame": self.frame,
             "T_world_camera": [[float(x) for x in row] for row in self.T_world_camera],
@@ -377,5 +380,8 @@ class Plan:
             "timing_ms": {k: float(v) for k, v in self.timing_ms.items()},
             "surroundings": (self.surroundings.summary(self.T_world_camera)
                              if self.surroundings is not None else None),
-            "objects": self.objects.summary() if self.objects is not None else None,
         }
+        if self.warnings:
+            out["warnings"] = list(self.warnings)
+        out["objects"] = self.objects.summary() if self.objects is not None else None
+        return out

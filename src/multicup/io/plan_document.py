@@ -132,14 +132,17 @@ class PlanDocument:
         if not (data.get("best") is None or isinstance(data.get("best"), dict)) \
                 or not isinstance(data.get("alternatives", []), list):
             raise InputError(f"{what}: best must be a grasp object or null and alternatives a list")
-        T = data.get("T_world_camera")
-        if T is not None:
-            try:
-                arr = np.asarray(T, dtype=float)
-            except (TypeError, ValueError):
-                arr = np.zeros(0)
-            if arr.shape != (4, 4) or not np.isfinite(arr).all():
-                raise InputError(f"{what}: T_world_camera must be a 4x4 of finite numbers")
+        if data.get("T_world_camera") is not None and not _finite(data["T_world_camera"], (4, 4)):
+            raise InputError(f"{what}: T_world_camera must be a 4x4 of finite numbers")
+        grasps = ([("best", data["best"])] if data.get("best") else []) + [
+            (f"alternatives[{k}]", g) for k, g in enumerate(data.get("alternatives", []))]
+        for name, g in grasps:
+            if not isinstance(g, dict):
+                raise InputError(f"{what}: {name} must be a grasp object")
+            for key, shape in (("position", (3,)), ("rotation", (3, 3))):
+                if key in g and not _finite(g[key], shape):
+                    raise InputError(f"{what}: {name}.{key} must be {'x'.join(map(str, shape))} finite numbers, "
+                                     f"got {str(g[key])[:60]}")
         return cls(data)
 
     @property
@@ -155,6 +158,15 @@ class PlanDocument:
     def to_json(self) -> str:
         """The document as ``plan.json`` holds it (indented, one trailing newline)."""
         return json.dumps(self.data, indent=2) + "\n"
+
+
+def _finite(value: Any, shape: tuple[int, ...]) -> bool:
+    """``value`` is an array of ``shape`` of finite numbers."""
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        return False
+    return arr.shape == shape and bool(np.isfinite(arr).all())
 
 
 def plan_output_files(out: Path, plan: Plan, affordance: np.ndarray, intrinsics, background=None, *,

@@ -204,11 +204,11 @@ def check_device(device: str) -> None:
     if dev.type == "cuda":
         n = torch.cuda.device_count() if torch.cuda.is_available() else 0
         if n == 0:
-            raise ConfigError(f"device {device!r}: CUDA is not available on this machine (use --device cpu)")
+            raise ConfigError(f"device {device!r}: CUDA is not available on this machine (use device 'cpu')")
         if dev.index is not None and dev.index >= n:
             raise ConfigError(f"device {device!r}: this machine has {n} CUDA device(s), cuda:0 to cuda:{n - 1}")
     elif dev.type == "mps" and not (getattr(torch.backends, "mps", None) and torch.backends.mps.is_available()):
-        raise ConfigError(f"device {device!r}: MPS is not available on this machine (use --device cpu)")
+        raise ConfigError(f"device {device!r}: MPS is not available on this machine (use device 'cpu')")
     elif dev.type not in ("cpu", "cuda", "mps"):
         raise ConfigError(f"device must be 'cpu', 'cuda', 'cuda:N' or 'mps', got {device!r}")
 

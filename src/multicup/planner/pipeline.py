@@ -107,7 +107,7 @@ def plan(
         raise ConfigError(f"config must be a PlannerConfig, got {type(cfg).__name__}")
     if not isinstance(observation, Observation):
         raise InputError(f"observation must be an Observation, got {type(observation).__name__}")
-    if cfg.backend == "dense":
+    if cfg.backend == "dense" or cfg.device != "cpu":  # (a device the machine lacks is refused, not ignored)
         check_device(cfg.device)
     counts = plog.counts
     current = default_current_pose(observation) if T_world_tcp_current is None else np.asarray(T_world_tcp_current, float)
@@ -182,7 +182,7 @@ def _result(mode: str, grasps: list[Grasp], objects: ObjectMap | None, *, plog: 
     if surr is not None and surr.keep.shape != full_shape:
         surr = dataclasses.replace(surr, keep=np.ascontiguousarray(dec.upsample(surr.keep)))
     return Plan(mode if best else "none", best, grasps[1:], counts, plog.timing_ms(), gripper_name,
-                T_world_camera.copy(), objects=objects, surroundings=surr)
+                T_world_camera.copy(), objects=objects, surroundings=surr, warnings=tuple(plog.warnings))
 
 def _working_inputs(observation: Observation, affordance: np.ndarray, boundary: np.ndarray | None,
                     instances: np.ndarray | None, cfg: PlannerConfig, plog: PlanLog):
@@ -199,8 +199,14 @@ def _working_inputs(observation: Observation, affordance: np.ndarray, boundary: 
     aff = validate_affordance(affordance, full_shape)
     bnd = None if boundary is None else validate_boundary(boundary, full_shape)
     inst = None if instances is None else validate_instances(instances, full_shape)
+    check_units(observation.depth, observation.intrinsics)  # before any map is cut: whatever the backend
+    affordable = _Affordable(aff, cfg.affordance_threshold, plog.warnings)
     if cfg.roi_px is not None:
-        aff = np.where(roi_mask(full_shape, cfg.roi_px), aff, np.float32(0))
+        inside = roi_mask(full_shape, cfg.roi_px)
+        if not inside.any():
+            H, W = full_shape
+            raise InputError(f"the ROI {list(cfg.roi_px)} (u0, v0, u1, v1) lies wholly outside the {W}x{H} image")
+        aff = affordable.cut(np.where(inside, aff, np.float32(0)), "no affordable pixel lies inside the ROI")
     with plog.stage("working_resolution"):
         dec = Decimation.choose(observation.depth, observation.intrinsics, cfg.working_pixel_m)
         if dec.factor > 1:
@@ -212,14 +218,33 @@ def _working_inputs(observation: Observation, affordance: np.ndarray, boundary: 
     plog.counts["working_factor"] = dec.factor
     surroundings = None
     if inst is not None:  # label 0 is no object: never picked
-        aff = np.where(inst > 0, aff, np.float32(0))
+        if not (inst > 0).any():
+            plog.warnings.append("the instance labels name no object (every label is 0): nothing may be picked")
+            affordable.any = False
+        aff = affordable.cut(np.where(inst > 0, aff, np.float32(0)), "no affordable pixel lies on a labelled object")
     elif cfg.auto_workspace and cfg.workspace_m is None:
         with plog.stage("surroundings"):
-            check_units(observation.depth, observation.intrinsics)
             surroundings = detect_surroundings(observation.depth, observation.intrinsics,
                                                clearance_m=cfg.support_clearance_m)
             aff = np.where(surroundings.keep, aff, np.float32(0))
     if cfg.workspace_m is not None:
-        aff = np.where(inside_limits(observation.depth, observation.intrinsics, observation.T_world_camera,
-                                     cfg.workspace_m), aff, np.float32(0))
+        aff = affordable.cut(np.where(inside_limits(observation.depth, observation.intrinsics, observation.T_world_camera,
+                                                    cfg.workspace_m), aff, np.float32(0)),
+                             "no affordable pixel lies inside the workspace box")
     return observation, aff, bnd, inst, dec, surroundings
+
+
+class _Affordable:
+    """Tells when a limit the user set leaves no affordable pixel where there were some: a warning in
+    ``warnings`` (the plan is then ``none``, and the reason is in ``plan.json``)."""
+
+    def __init__(self, aff: np.ndarray, threshold: float, warnings: list[str]) -> None:
+        self.any = bool((aff > threshold).any())
+        self.threshold, self.warnings = threshold, warnings
+
+    def cut(self, aff: np.ndarray, warning: str) -> np.ndarray:
+        """``aff``, after warning (once) when it is the cut that left no affordable pixel."""
+        if self.any and not (aff > self.threshold).any():
+            self.warnings.append(warning)
+            self.any = False
+        return aff

@@ -106,7 +106,8 @@ def _units_hint(z: np.ndarray, K: Intrinsics) -> str | None:
     """The likely unit mistake behind depth ``z`` (valid readings, metres as read) and intrinsics ``K``, or None."""
     if z.size and float(np.median(z)) > MILLIMETRE_DEPTH_M:
         return (f"the median depth is {float(np.median(z)):.4g} m: is the depth in millimetres? "
-                "use --depth-scale 0.001 (or divide a .npy by 1000)")
+                "give the depth scale, 0.001 metres per unit for millimetres (the CLI's --depth-scale, the "
+                "service's depth.scale), or divide the array by 1000")
     if min(K.fx, K.fy) < 0.05 * max(K.width, K.height):
         return f"the focal length fx = {K.fx:.4g}, fy = {K.fy:.4g} is tiny: the intrinsics must be in pixels"
     return None
@@ -153,8 +154,8 @@ def check_extent(cloud: AffordableCloud, cfg: PlannerConfig, max_cells: int = MA
     z = cloud.depth[cloud.mask]
     hint = _units_hint(z, cloud.intrinsics)
     if hint is None:
-        hint = (f"affordable depth from {float(z.min()):.3g} to {float(z.max()):.3g} m: give a workspace "
-                "(--workspace auto, --mask, --background) so that only the bin is planned")
+        hint = (f"affordable depth from {float(z.min()):.3g} to {float(z.max()):.3g} m: limit the plan "
+                "to the bin (the detected workspace, a workspace box or mask, an empty-bin background)")
     raise InputError(f"{what}: {hint}")
 
 

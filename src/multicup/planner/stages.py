@@ -24,11 +24,14 @@ class PlanLog:
     ----------
     ms : dict of float, milliseconds per stage (a stage entered twice accumulates)
     counts : dict of int, in the order the stages set them (the order of ``plan.json``'s ``counts``)
+    warnings : list of str, what the caller should know about a plan that is not an error (e.g. limits
+        that leave nothing to plan on)
     """
 
     def __init__(self) -> None:
         self.ms: dict[str, float] = {}
         self.counts: dict[str, int] = {}
+        self.warnings: list[str] = []
         self._t0 = time.perf_counter()
 
     def add(self, stage: str, seconds: float) -> None:
