@@ -126,6 +126,10 @@ class GripperSpec(BaseModel):
     cup_channels : list of str or None
         The output channel (valve, digital output) that switches each cup, in ``cups_m`` order; the plan
         names the active cups by them.
+    yaw_range_deg : (lo, hi) degrees or None
+        The wrist's range for the yaw ``a`` of the TCP's ZYX Euler angles (``robot.tcp_mm_euler_zyx_deg``,
+        -180 <= lo < hi <= 180). Each grasp is turned by the gripper's symmetry into the equivalent pose
+        inside it where one exists, its cups relabelled (:mod:`multicup.robot`); None: no limit.
     description : str
     """
 
@@ -138,7 +142,17 @@ class GripperSpec(BaseModel):
     body: GripperBodySpec = GripperBodySpec()
     flange: FlangeSpec = FlangeSpec()
     cup_channels: list[str] | None = None
+    yaw_range_deg: tuple[Number, Number] | None = None
     description: str = ""
+
+    @field_validator("yaw_range_deg")
+    @classmethod
+    def _yaw_range(cls, v):
+        if v is not None:
+            lo, hi = v
+            if not (np.isfinite(lo) and np.isfinite(hi) and -180.0 <= lo < hi <= 180.0):
+                raise ValueError(f"yaw_range_deg must be lo, hi degrees with -180 <= lo < hi <= 180, got {list(v)}")
+        return v
 
     @field_validator("cup_radius_m")
     @classmethod
@@ -231,6 +245,20 @@ class GripperSpec(BaseModel):
                 return n
         return 1
 
+    def cup_permutations(self) -> list[tuple[float, np.ndarray]]:
+        """The turns about the gripper's axis that map the cup set onto itself, with how they relabel it:
+        ``(theta_rad, perm)`` for ``theta = 2 pi k / n``, ``k = 0 .. n - 1`` (``n``:
+        :meth:`symmetry_order`), where cup ``j`` of the turned gripper sits where cup ``perm[j]`` was:
+        ``Rz(theta) @ C_j = C_perm[j]``. The first is ``(0, identity)``."""
+        cups, n = self.cups, self.symmetry_order()
+        out = []
+        for k in range(n):
+            a = 2 * np.pi * k / n
+            Rz = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+            d = np.linalg.norm((cups @ Rz.T)[:, None] - cups[None], axis=-1)
+            out.append((a, np.argmin(d, axis=1)))
+        return out
+
     @property
     def cup_area_m2(self) -> float:
         """Area of one cup's opening, square metres."""
@@ -274,6 +302,17 @@ def load_gripper(name_or_path: str | Path) -> GripperSpec:
     if not isinstance(data, dict):
         raise ConfigError(f"gripper file {source} must hold a mapping, got {type(data).__name__}")
     return gripper_from_dict(data, source=source)
+
+
+def with_yaw_range(gripper: GripperSpec, yaw_range_deg, source: str = "yaw range") -> GripperSpec:
+    """``gripper`` with the wrist's yaw range ``(lo, hi)`` degrees (None: unchanged), validated."""
+    if yaw_range_deg is None:
+        return gripper
+    try:
+        lo, hi = (float(x) for x in yaw_range_deg)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{source} must be two numbers lo, hi (degrees), got {yaw_range_deg!r}") from None
+    return gripper_from_dict(gripper.model_dump() | {"yaw_range_deg": (lo, hi)}, source=source)
 
 
 def gripper_from_dict(data: dict, source: str = "gripper") -> GripperSpec:

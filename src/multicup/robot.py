@@ -14,7 +14,10 @@ grasp of ``plan.json`` therefore carries a ``robot`` object:
 * ``flange``: the robot flange's pose, ``T_world_flange = T_world_tcpz @ inv(T_flange_tcpz)``, from the
   gripper YAML's ``flange`` (:class:`~multicup.gripper.FlangeSpec`; the TCP at the flange by default);
 * ``active_cups_bitmask``: bit ``k`` set when cup ``k`` (``cups_m`` order) is on, and
-  ``active_channels``: the names of their output channels when the YAML gives ``cup_channels``.
+  ``active_channels``: the names of their output channels when the YAML gives ``cup_channels``;
+* with a wrist range (the gripper's ``yaw_range_deg``): ``yaw_turn_deg``, the turn about the gripper's
+  axis by its symmetry that brought the yaw ``a`` into the range (the cups relabelled:
+  :mod:`multicup.planner.wrist`), and ``yaw_in_range`` (false where no equivalent pose fits).
 
 Poses are world frame, metres, with ``quaternion_xyzw`` beside each rotation.
 """
@@ -23,13 +26,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from multicup.geometry.rotations import euler_zyx_deg, quaternion_xyzw_of_rows, rpy_matrix
+from multicup.geometry.rotations import FLIP_Z, euler_zyx_deg, quaternion_xyzw_of_rows, rpy_matrix
 from multicup.geometry.transforms import pose_matrix
 from multicup.gripper import GripperSpec
 from multicup.types import Grasp
-
-#: The half turn about x that takes the planner's gripper frame (approach along -z) to the robot's (+z).
-FLIP_Z = np.diag([1.0, -1.0, -1.0])
 
 
 def tcp_z_approach(grasp: Grasp) -> np.ndarray:
@@ -84,6 +84,9 @@ def robot_fields_of(grasps: list[Grasp], gripper: GripperSpec) -> list[dict]:
         }
         if gripper.cup_channels is not None:
             d["active_channels"] = [gripper.cup_channels[k] for k, on in enumerate(active) if on]
+        if g.yaw_in_range is not None:  # (a wrist range was set: multicup.planner.wrist)
+            d["yaw_turn_deg"] = float(g.yaw_turn_deg or 0.0)
+            d["yaw_in_range"] = bool(g.yaw_in_range)
         out.append(d)
     return out
 

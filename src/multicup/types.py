@@ -270,6 +270,9 @@ class Grasp:
         unrefined single-cup grasp, which the exact checks do not see)
     refined : bool, the pose is the sub-voxel refinement's (:mod:`multicup.planner.refine`)
     seal : SealReport or None, the per-cup seal check (None where it did not run, e.g. paper mode)
+    yaw_turn_deg : float or None, degrees the gripper was turned about its axis to bring the wrist's yaw
+        into ``GripperSpec.yaw_range_deg`` (:mod:`multicup.planner.wrist`); None without a range
+    yaw_in_range : bool or None, the yaw lies in that range (False: no equivalent pose does); None without one
 
     ``dataclasses.replace(grasp, position=..., rotation=..., cup_centers=...)`` moves a grasp and keeps
     its scores.
@@ -287,6 +290,8 @@ class Grasp:
     diagnostics: CheckDiagnostics | None = None
     refined: bool = False
     seal: SealReport | None = None
+    yaw_turn_deg: float | None = None
+    yaw_in_range: bool | None = None
 
     def __post_init__(self) -> None:
         if self.terms is not None and not isinstance(self.terms, (ScoreTerms, SingleCupTerms)):

@@ -360,3 +360,20 @@ def test_a_busy_address_is_one_line_exit_2():
         assert len(lines) == 1 and "cannot listen on" in lines[0], r.stderr
     finally:
         assert s.stop() == 0
+
+
+def test_a_yaw_range_over_the_socket(server):
+    s = two_boxes_scene()
+    obs = s.observation
+    kw = dict(affordance=s.affordance, T_world_camera=obs.T_world_camera, gripper="four-cup")
+    with Client(server.address, timeout_s=30) as c:
+        doc = c.plan(obs.depth, obs.intrinsics, yaw_range=(-45, 45), **kw)
+        assert schema_errors(doc) == []
+        for g in [doc["best"], *doc["alternatives"]]:
+            assert g["robot"]["yaw_in_range"] and -45 - 1e-6 <= g["robot"]["tcp_mm_euler_zyx_deg"]["a"] <= 45 + 1e-6
+        with pytest.raises(ServiceError, match="yaw_range") as e:
+            c.plan(obs.depth, obs.intrinsics, yaw_range=(50, -50), **kw)
+        assert e.value.kind == "ConfigError"
+        with pytest.raises(ServiceError, match="ROI .* wholly outside") as e:
+            c.plan(obs.depth, obs.intrinsics, roi=(900, 0, 950, 10), **kw)
+        assert e.value.kind == "InputError" and c.health()["status"] == "ok"

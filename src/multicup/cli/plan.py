@@ -105,6 +105,10 @@ def register(sub) -> None:
     p.add_argument("--instances", default=None, help="instance label image from your own segmenter: .png (8/16-bit) or integer .npy of the depth's shape, 0 = no object; defines the objects instead of the clustering")
     p.add_argument("--no-merge-across-gaps", action="store_true", help="do not merge regions on one plane across gaps of missing depth (the paper's clustering; --paper implies it)")
     p.add_argument("--show-objects", action="store_true", help="draw the object map's outlines in plan.png")
+    p.add_argument("--yaw-range", default=None, metavar="LO,HI",
+                   help="the wrist's yaw range in degrees (e.g. --yaw-range=-90,90: a leading minus needs the =): each grasp is turned by the gripper's "
+                        "symmetry into the equivalent pose inside it, cups relabelled (default: the gripper YAML's "
+                        "yaw_range_deg, else none)")
     p.add_argument("--out", default=None, help="output folder (plan.json and plan.png)")
     p.add_argument("--schema", action="store_true", help="print the JSON Schema of plan.json (and of the service's plan reply) and exit")
     add_planner_options(p)
@@ -169,7 +173,7 @@ def summary_lines(plan) -> list[str]:
 def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
-    from multicup.gripper import load_gripper
+    from multicup.gripper import load_gripper, with_yaw_range
     from multicup.io.frame_source import load_frame
     from multicup.io.plan_document import PLAN_FILES, write_plan_outputs
     from multicup.outputs import check_output_folder
@@ -184,6 +188,8 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--out FOLDER is required (or --schema, to print the plan document's JSON Schema)")
     out = check_output_folder(args.out, PLAN_FILES)
     gripper = load_gripper(args.gripper)
+    if args.yaw_range is not None:
+        gripper = with_yaw_range(gripper, _numbers(args.yaw_range, 2, "--yaw-range"), source="--yaw-range")
     cfg = planner_config(args)
     frame = load_frame(frame_source(args))
     obs, maps = frame.observation, frame.maps

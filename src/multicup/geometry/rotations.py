@@ -179,6 +179,11 @@ def rpy_matrix(roll_deg: float, pitch_deg: float, yaw_deg: float) -> np.ndarray:
     return Rz @ Ry @ Rx
 
 
+#: The half turn about x that takes the planner's gripper frame (approach along -z) to a robot TCP's
+#: (approach along +z): ``R_tcp = R_gripper @ FLIP_Z`` (:mod:`multicup.robot`).
+FLIP_Z = np.diag([1.0, -1.0, -1.0])
+
+
 def euler_zyx_deg(R: np.ndarray | list) -> tuple[float, float, float]:
     """``(a, b, c)`` degrees with ``R = Rz(a) Ry(b) Rx(c)``; ``b`` in [-90, 90], ``c = 0`` at gimbal lock.
     ``R``: a (3, 3) rotation or a (4, 4) pose (its rotation block is read), as an array or as nested lists.

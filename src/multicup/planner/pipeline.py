@@ -40,6 +40,7 @@ from multicup.planner.objects import object_map, validate_boundary, validate_ins
 from multicup.planner.scene import PlanScene, affordable_cloud, check_extent, check_units, point_tree, scene_surface
 from multicup.planner.single_cup import SingleCupSettings, default_current_pose, plan_single_cup
 from multicup.planner.stages import Job, Lazy, Once, PlanLog
+from multicup.planner.wrist import into_yaw_range
 from multicup.types import Grasp, ObjectMap, Observation, Plan
 
 
@@ -121,7 +122,7 @@ def plan(
     within = partial(_within, cfg=cfg, full_intrinsics=full_intrinsics, observation=observation,
                      surroundings=surroundings)
     result = partial(_result, plog=plog, dec=dec, full_shape=full_shape, surroundings=surroundings,
-                     gripper_name=gripper.name, T_world_camera=observation.T_world_camera)
+                     gripper=gripper, T_world_camera=observation.T_world_camera)
     if counts["affordable_points"] == 0:
         return result("none", [], None)
     check_extent(cloud, cfg)  # before any grid is allocated: a one-line error naming the likely cause
@@ -170,9 +171,13 @@ def _within(grasps: list[Grasp], *, cfg: PlannerConfig, full_intrinsics, observa
 
 
 def _result(mode: str, grasps: list[Grasp], objects: ObjectMap | None, *, plog: PlanLog, dec: Decimation,
-            full_shape: tuple[int, int], surroundings: Surroundings | None, gripper_name: str,
+            full_shape: tuple[int, int], surroundings: Surroundings | None, gripper: GripperSpec,
             T_world_camera: np.ndarray) -> Plan:
-    """The plan of ``grasps`` (best first), its object map and surroundings back at the input's resolution."""
+    """The plan of ``grasps`` (best first), each in the wrist's range where the gripper has one
+    (:func:`multicup.planner.wrist.into_yaw_range`), its object map and surroundings back at the input's
+    resolution."""
+    if gripper.yaw_range_deg is not None:
+        grasps = [into_yaw_range(g, gripper) for g in grasps]
     counts = plog.counts
     counts["returned"] = len(grasps)
     if objects is not None and objects.labels.shape != full_shape:
@@ -181,7 +186,7 @@ def _result(mode: str, grasps: list[Grasp], objects: ObjectMap | None, *, plog: 
     surr = surroundings
     if surr is not None and surr.keep.shape != full_shape:
         surr = dataclasses.replace(surr, keep=np.ascontiguousarray(dec.upsample(surr.keep)))
-    return Plan(mode if best else "none", best, grasps[1:], counts, plog.timing_ms(), gripper_name,
+    return Plan(mode if best else "none", best, grasps[1:], counts, plog.timing_ms(), gripper.name,
                 T_world_camera.copy(), objects=objects, surroundings=surr, warnings=tuple(plog.warnings))
 
 def _working_inputs(observation: Observation, affordance: np.ndarray, boundary: np.ndarray | None,

@@ -121,7 +121,7 @@ class Client:
     def plan(self, depth: np.ndarray, intrinsics, gripper: str | dict | None = None, *, affordance: Any = None,
              T_world_camera: np.ndarray | None = None, mask: np.ndarray | None = None,
              instances: np.ndarray | None = None, workspace=None, config: dict | None = None,
-             roi=None, frame_id: str | int = "", depth_scale: float | None = None) -> dict:
+             roi=None, frame_id: str | int = "", depth_scale: float | None = None, yaw_range=None) -> dict:
         """Plan on one depth image; returns the ``plan.json`` document with ``frame_id`` and
         ``active_cups_bitmask``.
 
@@ -142,6 +142,8 @@ class Client:
         frame_id : str or int, keyword-only, echoed in the reply
         depth_scale : float, keyword-only, metres per unit of an integer ``depth`` (0.001 for millimetres);
             the service scales it
+        yaw_range : (lo, hi) degrees, optional, keyword-only: the wrist's yaw range; each grasp comes back
+            as the equivalent pose inside it, cups relabelled (``robot.yaw_in_range`` says whether one fits)
         """
         d = np.asarray(depth)
         if d.ndim != 2:
@@ -173,6 +175,8 @@ class Client:
             msg["workspace"] = [float(x) for x in workspace]
         if roi is not None:
             msg["roi"] = [int(x) for x in roi]
+        if yaw_range is not None:
+            msg["yaw_range"] = [float(x) for x in yaw_range]
         if config:
             msg["config"] = dict(config)
         return self.request(msg, frames)

@@ -30,7 +30,7 @@ import numpy as np
 from multicup.config import PlannerConfig, make_config
 from multicup.errors import ConfigError, InputError, MulticupError
 from multicup.geometry.camera import Intrinsics
-from multicup.gripper import GripperSpec, bundled_grippers, gripper_from_dict, load_gripper
+from multicup.gripper import GripperSpec, bundled_grippers, gripper_from_dict, load_gripper, with_yaw_range
 from multicup.io.plan_document import plan_document
 from multicup.service.wire import Frames, WireError, decode_array, error_reply, pack, unpack
 from multicup.types import Observation
@@ -38,7 +38,7 @@ from multicup.types import Observation
 VERBS = ("health", "metadata", "plan")
 #: Fields a plan request may carry (anything else is an error: a misspelt field must not be ignored).
 PLAN_FIELDS = {"verb", "frame_id", "depth", "intrinsics", "T_world_camera", "gripper", "affordance", "mask",
-               "instances", "workspace", "roi", "config"}
+               "instances", "workspace", "roi", "config", "yaw_range"}
 
 
 def _version() -> str:
@@ -130,7 +130,7 @@ class PlanService:
         if isinstance(frame_id, bool) or not isinstance(frame_id, (str, int)):
             raise InputError(f"frame_id must be a string or an integer, got {type(frame_id).__name__}")
         obs = self._observation(req, frames)
-        gripper = self._gripper(req.get("gripper"))
+        gripper = with_yaw_range(self._gripper(req.get("gripper")), req.get("yaw_range"), source="yaw_range")
         cfg = self._config(req, frames)
         instances = None
         if req.get("instances") is not None:
