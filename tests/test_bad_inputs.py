@@ -375,8 +375,6 @@ FILE_CASES: list[Case] = [
     ("gripper-typo", lambda g, d: plan_args(g, d, gripper=_text(d / "g.yaml", GOOD_GRIPPER + "colour: red\n")), "colour"),
     ("gripper-off-plane", lambda g, d: plan_args(g, d, gripper=_text(d / "g.yaml", "name: g\ncup_radius_m: 0.01\ncups_m: [[0.025, 0, 0.01], [-0.025, 0, 0]]\n")),
      "coplanar"),
-    ("gripper-at-tcp", lambda g, d: plan_args(g, d, gripper=_text(d / "g.yaml", "name: g\ncup_radius_m: 0.01\ncups_m: [[0, 0, 0], [0.025, 0, 0]]\n")),
-     "sits at the TCP"),
     ("gripper-duplicates", lambda g, d: plan_args(g, d, gripper=_text(d / "g.yaml", "name: g\ncup_radius_m: 0.01\ncups_m: [[0.025, 0, 0], [0.025, 0, 0]]\n")),
      "duplicates"),
     ("threshold-one", lambda g, d: plan_args(g, d, affordance_threshold=1.0), "affordance_threshold"),

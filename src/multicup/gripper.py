@@ -186,10 +186,7 @@ class GripperSpec(BaseModel):
                 f"cup {bad} is not coplanar with the TCP (z = {cups[bad, 2]} m, must be 0): "
                 "the planner assumes the TCP and all cups lie in the gripper's x-y plane"
             )
-        d_tcp = np.linalg.norm(cups, axis=1)
-        if np.any(d_tcp < _MIN_SEPARATION_M):
-            bad = int(np.flatnonzero(d_tcp < _MIN_SEPARATION_M)[0])
-            raise ValueError(f"cup {bad} sits at the TCP; cups must be offset from the tool centre point")
+        d_tcp = np.linalg.norm(cups, axis=1)  # (a cup may sit at the TCP: a line of three, a 3x3 grid)
         dist = np.linalg.norm(cups[:, None] - cups[None], axis=-1)
         i, j = np.nonzero(np.triu(dist < _MIN_SEPARATION_M, k=1))
         if len(i):

@@ -51,3 +51,20 @@ def test_the_cell_builds_its_gripper_from_the_spec():
         probe = ApproachProbe(client, spec)
         probe_lo, probe_hi = p.getAABB(probe.id, physicsClientId=cid)
         assert probe_hi[2] - probe_lo[2] == pytest.approx(hi[2] - lo[2], abs=1e-6)
+
+
+@pytest.mark.parametrize("name", ["three-cup-line", "nine-cup-grid"])
+def test_the_cell_builds_a_gripper_with_a_cup_at_the_tcp(name):
+    pytest.importorskip("pybullet", reason="needs pybullet (pip install multicup[sim])")
+    from multicup.cell.gripper_body import GripperBody
+    from multicup.sim.client import SimClient
+
+    spec = load_gripper(name)
+    T = np.eye(4)
+    T[2, 3] = 1.0
+    with SimClient() as client:
+        body = GripperBody(client, spec, T, visual=False)
+        lo, hi = client.p.getAABB(body.id, physicsClientId=client.id)
+        span = spec.cups[:, :2].max(axis=0) - spec.cups[:, :2].min(axis=0) + 2 * spec.cup_radius_m
+        assert (np.asarray(hi[:2]) - np.asarray(lo[:2]) >= span - 1e-6).all()  # every cup, the centre one too
+        assert lo[2] == pytest.approx(1.0, abs=1e-3)  # the cups' mouths at the TCP plane

@@ -29,7 +29,6 @@ GOOD = {"name": "x", "cup_radius_m": 0.01, "cups_m": [[0.02, 0, 0], [-0.02, 0, 0
         ({"cups_m": [[0.02, 0, 0]]}, "at least 2 cups"),
         ({"cups_m": [[0.02, 0, 0.01], [-0.02, 0, 0]]}, "coplanar"),
         ({"cups_m": [[0.02, 0, 0], [0.02, 0, 0]]}, "duplicates"),
-        ({"cups_m": [[0.0, 0, 0], [0.02, 0, 0]]}, "sits at the TCP"),
         ({"cup_radius_m": 0.0}, "cup_radius_m must be > 0"),
         ({"cup_radius_m": -1.0}, "cup_radius_m must be > 0"),
         ({"cup_radus_m": 0.01}, "cup_radus_m"),

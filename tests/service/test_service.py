@@ -76,7 +76,7 @@ def scene():
 def _strip(doc: dict) -> dict:
     return {k: v for k, v in doc.items()
             if k not in ("timing_ms", "frame_id", "active_cups_bitmask", "affordance_source", "service_ms",
-                         "affordance_ms")}
+                         "affordance_ms", "inputs")}
 
 
 def test_health_and_metadata(server):
@@ -98,6 +98,8 @@ def test_a_plan_over_the_socket_equals_the_in_process_plan(server, scene, grippe
     assert doc["frame_id"] == "frame-7"
     assert doc["service_ms"] >= doc["timing_ms"]["total"] + doc["affordance_ms"] > 0
     assert schema_errors(doc) == []  # the reply is the plan document
+    assert doc["inputs"]["source"] == "multicup serve" and doc["inputs"]["affordance"] == "sent"
+    assert doc["inputs"]["image_size"] == [obs.intrinsics.width, obs.intrinsics.height] and doc["inputs"]["gripper"] == gripper
     assert _strip(doc) == _strip(local)  # best grasp, every alternative, counts, objects: the same numbers
     assert doc["active_cups_bitmask"] == doc["best"]["robot"]["active_cups_bitmask"]
 
@@ -377,3 +379,25 @@ def test_a_yaw_range_over_the_socket(server):
         with pytest.raises(ServiceError, match="ROI .* wholly outside") as e:
             c.plan(obs.depth, obs.intrinsics, roi=(900, 0, 950, 10), **kw)
         assert e.value.kind == "InputError" and c.health()["status"] == "ok"
+
+
+def test_a_file_gripper_is_listed_and_a_path_in_a_request_is_refused_with_the_reason(tmp_path):
+    from multicup.gripper import gripper_from_dict
+    from multicup.service.handler import PlanService
+
+    spec = gripper_from_dict({"name": "mine", "cup_radius_m": 0.01, "cups_m": [[0.03, 0, 0], [0, 0, 0], [-0.03, 0, 0]]})
+    svc = PlanService(spec, load_model=False)
+    meta = unpack(svc.handle(pack({"verb": "metadata"})))
+    assert "mine" in meta["grippers"] and meta["default_gripper"] == "mine"
+    assert meta["default_gripper_spec"]["cups_m"][1] == [0.0, 0.0, 0.0]
+    s = two_boxes_scene()
+    obs = s.observation
+    req = {"verb": "plan", "depth": encode_array(obs.depth), "intrinsics": {"fx": obs.intrinsics.fx,
+           "fy": obs.intrinsics.fy, "cx": obs.intrinsics.cx, "cy": obs.intrinsics.cy},
+           "affordance": encode_array(s.affordance.astype(np.float32)), "T_world_camera": obs.T_world_camera.tolist()}
+    doc = unpack(svc.handle(pack(req | {"gripper": "mine"})))
+    assert doc["gripper"] == "mine" and doc["mode"] == "multi" and schema_errors(doc) == []
+    err = unpack(svc.handle(pack(req | {"gripper": str(tmp_path / "g.yaml")})))["error"]
+    assert err["type"] == "ConfigError" and "looks like a file path" in err["message"]
+    err = unpack(svc.handle(pack(req | {"gripper": "nope"})))["error"]
+    assert "the service knows" in err["message"] and "mine" in err["message"]

@@ -10,8 +10,8 @@ message), so that one bad request never ends the service.
 Verbs:
 
 * ``health`` -> ``{"status": "ok", "version", "uptime_s", "requests", "errors"}``;
-* ``metadata`` -> ``{"version", "grippers" (bundled), "default_gripper", "config" (the PlannerConfig
-  defaults), "model" (the network's description or null), "working_pixel_m"}``;
+* ``metadata`` -> ``{"version", "grippers" (bundled, and the one the server was started with),
+  "default_gripper", "default_gripper_spec" (its spec map), "config" (the PlannerConfig defaults), "model" (the network's description or null), "working_pixel_m"}``;
 * ``plan`` -> the ``plan.json`` document (:func:`multicup.io.plan_document.plan_document`) plus ``frame_id`` (echoed),
   ``active_cups_bitmask`` (of the best grasp, null without one), ``affordance_ms`` (the network's time,
   or the sent map's checks) and ``service_ms`` (the service's time for the request, from its bytes to the
@@ -116,7 +116,9 @@ class PlanService:
         from multicup.affordance.network import NETWORK_PIXEL_M
         from multicup.affordance.source import describe
 
-        return {"version": _version(), "grippers": bundled_grippers(), "default_gripper": self.default_gripper.name,
+        grippers = sorted(set(bundled_grippers()) | {self.default_gripper.name})  # (a file it was started with too)
+        return {"version": _version(), "grippers": grippers, "default_gripper": self.default_gripper.name,
+                "default_gripper_spec": self.default_gripper.model_dump(mode="json"),
                 "config": self.config.model_dump(mode="json"), "model": describe("model", self.weights),
                 "working_pixel_m": {"planner": self.config.working_pixel_m, "network": NETWORK_PIXEL_M}}
 
@@ -147,9 +149,11 @@ class PlanService:
         doc["frame_id"] = frame_id
         doc["active_cups_bitmask"] = doc["best"]["robot"]["active_cups_bitmask"] if doc["best"] is not None else None
         doc["affordance_ms"] = affordance_ms
+        doc["inputs"] = _request_inputs(req, obs, gripper, src, sent is not None)
         return doc
 
     # -- the fields of a plan request --------------------------------------------------------------
+
     def _observation(self, req: dict, frames: Frames) -> Observation:
         if "depth" not in req:
             raise InputError("plan request has no depth")
@@ -185,8 +189,13 @@ class PlanService:
             return self.default_gripper
         if isinstance(g, str):
             if g not in self._grippers:
+                if g.endswith((".yaml", ".yml")) or "/" in g or "\\" in g:
+                    raise ConfigError(f"gripper {g!r} looks like a file path: the service reads no files named in "
+                                      "requests (the path would be on its machine); send the spec map (the YAML's "
+                                      "keys), a preset name, or start the server with --gripper FILE")
                 if g not in bundled_grippers():
-                    raise ConfigError(f"unknown gripper {g!r}: bundled presets are {bundled_grippers()}, or send a spec map")
+                    known = sorted(set(bundled_grippers()) | set(self._grippers))
+                    raise ConfigError(f"unknown gripper {g!r}: the service knows {known}, or send a spec map")
                 self._grippers[g] = load_gripper(g)
             return self._grippers[g]
         if isinstance(g, dict):
@@ -273,3 +282,22 @@ def _matrix(v: Any, name: str, shape: tuple[int, ...], frames: Frames | None = N
     if not np.all(np.isfinite(a)):
         raise InputError(f"{name} must be finite")
     return a
+
+
+def _request_inputs(req: dict, obs: Observation, gripper: GripperSpec, src, sent: bool) -> dict:
+    """The reply's ``inputs`` entry: what the request gave (arrays by their shape and type, not their
+    values), in the keys of ``plan.json``'s ``inputs`` where they mean the same."""
+    d = req["depth"]
+    wire_dtype = d.get("dtype") if isinstance(d, dict) else None
+    K = obs.intrinsics
+    return {
+        "source": "multicup serve",
+        "depth": f"sent, {wire_dtype}" if wire_dtype else "sent",
+        "depth_scale": float(d.get("scale", 1.0)) if isinstance(d, dict) else 1.0,
+        "camera_pose": "sent" if req.get("T_world_camera") is not None else None,
+        "intrinsics_matrix": K.matrix.tolist(), "image_size": [K.width, K.height],
+        "affordance": "sent" if sent else str(src), "mask": "sent" if req.get("mask") is not None else None,
+        "instances": "sent" if req.get("instances") is not None else None,
+        "workspace": req.get("workspace"), "roi": req.get("roi"), "config": req.get("config") or {},
+        "yaw_range": req.get("yaw_range"), "gripper": gripper.name,
+    }
