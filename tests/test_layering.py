@@ -21,7 +21,7 @@ SRC = Path(__file__).resolve().parents[1] / "src" / "multicup"
 #: rank of each top-level part of the package (module or sub-package); lower ranks are more basic
 LAYERS: dict[str, int] = {
     "errors": 0,
-    "outputs": 1, "config": 1, "gripper": 1, "geometry": 1, "images": 1,
+    "outputs": 1, "workers": 1, "config": 1, "gripper": 1, "geometry": 1, "images": 1,
     "types": 2,
     "affordance": 3, "planner": 3,
     "datasets": 4,

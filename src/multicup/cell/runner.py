@@ -22,7 +22,7 @@ from multicup.cell.report import RUN_FORMAT, prepare_resume, write_report
 from multicup.cell.trial import TrialSpec, run_trial
 from multicup.errors import InputError
 from multicup.outputs import append_jsonl, check_output_folder, run_lock
-from multicup.sim.dataset import stop_pool
+from multicup.workers import die_with_parent, stop_pool
 
 log = logging.getLogger(__name__)
 
@@ -184,13 +184,16 @@ def _run_pool(jobs, out, workers, on_attempt, on_trial) -> None:
     import multiprocessing as mp
     import queue as queue_mod
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from multiprocessing.managers import SyncManager
 
     ctx = mp.get_context("spawn")
-    with ctx.Manager() as manager:
+    manager = SyncManager(ctx=ctx)
+    manager.start(die_with_parent, (os.getpid(),))  # (its server process must not outlive us either)
+    with manager:
         q = manager.Queue()
         threads = max(1, (os.cpu_count() or 1) // workers)
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_limit_threads,
-                                 initargs=(threads,)) as pool:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=die_with_parent,
+                                 initargs=(os.getpid(), _limit_threads, threads)) as pool:
             pending = {pool.submit(_run_streaming, spec, out, q) for spec in jobs}
             try:
                 while pending:

@@ -14,6 +14,7 @@ import logging
 import sys
 
 from multicup.errors import MulticupError
+from multicup.workers import Terminated, terminate_like_interrupt
 
 # Sub-command modules, in the order `multicup --help` lists them.
 _COMMAND_MODULES = ("demo", "plan", "view", "serve", "bench", "scenes", "affordance", "evaluate", "evaluate_model", "simulate",
@@ -39,10 +40,14 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     try:
-        return int(args.func(args) or 0)
+        with terminate_like_interrupt():  # SIGTERM stops a command as Ctrl-C does (serve sets its own handlers)
+            return int(args.func(args) or 0)
     except MulticupError as exc:
         print(f"multicup {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except Terminated:
+        print(f"multicup {args.command}: terminated (SIGTERM); rerun the same command to resume", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
         print(f"multicup {args.command}: interrupted", file=sys.stderr)
         return 130

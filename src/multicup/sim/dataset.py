@@ -11,6 +11,7 @@ stops the workers at once. The format is described in
 from __future__ import annotations
 
 import logging
+import os
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
@@ -23,6 +24,7 @@ from multicup.errors import InputError
 from multicup.outputs import check_output_folder, remove_stale_temporaries, run_lock
 from multicup.sim.objects import load_ycb_catalog
 from multicup.sim.scene import SceneConfig, generate_scene
+from multicup.workers import die_with_parent, stop_pool
 
 log = logging.getLogger(__name__)
 
@@ -127,7 +129,8 @@ def _generate_locked(out: Path, n: int, seed: int, config: SceneConfig, catalog,
         for i in todo:
             done(*_generate_one(out, seed, i, config, catalog))
         return summary
-    pool = ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=get_context("spawn"))
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=get_context("spawn"),
+                               initializer=die_with_parent, initargs=(os.getpid(),))
     try:
         pending = {pool.submit(_generate_one, out, seed, i, config, catalog) for i in todo}
         while pending:
@@ -145,12 +148,3 @@ def _generate_locked(out: Path, n: int, seed: int, config: SceneConfig, catalog,
     return summary
 
 
-def stop_pool(pool: ProcessPoolExecutor) -> None:
-    """Cancel what a process pool has not started and terminate its workers at once."""
-    procs = list((getattr(pool, "_processes", None) or {}).values())  # shutdown() forgets them
-    pool.shutdown(wait=False, cancel_futures=True)
-    for proc in procs:
-        if proc.is_alive():
-            proc.terminate()
-    for proc in procs:
-        proc.join(timeout=5)
