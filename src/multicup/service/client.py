@@ -121,7 +121,8 @@ class Client:
     def plan(self, depth: np.ndarray, intrinsics, gripper: str | dict | None = None, *, affordance: Any = None,
              T_world_camera: np.ndarray | None = None, mask: np.ndarray | None = None,
              instances: np.ndarray | None = None, workspace=None, config: dict | None = None,
-             roi=None, frame_id: str | int = "", depth_scale: float | None = None, yaw_range=None) -> dict:
+             roi=None, frame_id: str | int = "", depth_scale: float | None = None, yaw_range=None,
+             deadline_ms: float | None = -1.0) -> dict:
         """Plan on one depth image; returns the ``plan.json`` document with ``frame_id`` and
         ``active_cups_bitmask``.
 
@@ -144,6 +145,9 @@ class Client:
             the service scales it
         yaw_range : (lo, hi) degrees, optional, keyword-only: the wrist's yaw range; each grasp comes back
             as the equivalent pose inside it, cups relabelled (``robot.yaw_in_range`` says whether one fits)
+        deadline_ms : float or None, keyword-only: the service drops the request with an ``Expired`` error
+            when its planning has not started this many milliseconds after it arrived (default: this
+            client's timeout, past which nobody waits for the reply; None: no deadline)
         """
         d = np.asarray(depth)
         if d.ndim != 2:
@@ -177,6 +181,8 @@ class Client:
             msg["roi"] = [int(x) for x in roi]
         if yaw_range is not None:
             msg["yaw_range"] = [float(x) for x in yaw_range]
+        if deadline_ms is not None:
+            msg["deadline_ms"] = self.timeout_s * 1e3 if deadline_ms == -1.0 else float(deadline_ms)
         if config:
             msg["config"] = dict(config)
         return self.request(msg, frames)

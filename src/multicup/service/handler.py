@@ -23,7 +23,7 @@ Verbs:
 from __future__ import annotations
 
 import time
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -38,7 +38,7 @@ from multicup.types import Observation
 VERBS = ("health", "metadata", "plan")
 #: Fields a plan request may carry (anything else is an error: a misspelt field must not be ignored).
 PLAN_FIELDS = {"verb", "frame_id", "depth", "intrinsics", "T_world_camera", "gripper", "affordance", "mask",
-               "instances", "workspace", "roi", "config", "yaw_range"}
+               "instances", "workspace", "roi", "config", "yaw_range", "deadline_ms", "sent_unix_s", "max_age_ms"}
 
 
 def _version() -> str:
@@ -68,6 +68,8 @@ class PlanService:
         self.started = time.monotonic()
         self.requests = 0
         self.errors = 0
+        self.planning_since: float | None = None  # (monotonic time the plan in progress started)
+        self.queued: Callable[[], int] = lambda: 0  # (plans waiting: the server sets it)
         if load_model:
             self._model_fn()
 
@@ -89,7 +91,14 @@ class PlanService:
                 raise WireError(f"{verb} takes no fields, got {', '.join(sorted(map(str, set(req) - {'verb'})))}")
             if verb != "plan" and len(extra):
                 raise WireError(f"{verb} takes no frames after its map, got {len(extra)}")
-            reply = self._plan(req, extra) if verb == "plan" else getattr(self, f"_{verb}")(req)
+            if verb == "plan":
+                self.planning_since = time.monotonic()
+                try:
+                    reply = self._plan(req, extra)
+                finally:
+                    self.planning_since = None
+            else:
+                reply = getattr(self, f"_{verb}")(req)
         except WireError as exc:
             reply = error_reply("MalformedMessage", exc)
         except MulticupError as exc:
@@ -108,9 +117,33 @@ class PlanService:
             self.errors += 1
             return pack(error_reply("InternalError", f"reply could not be encoded ({type(exc).__name__})"))
 
+    def peek(self, raw: bytes | memoryview, received: float) -> tuple[str | None, float | None]:
+        """A request's verb and the monotonic time by which its planning must start (None: no deadline),
+        read without planning; ``(None, None)`` for bytes that are no request map (:meth:`handle` answers
+        them). The deadline is the earliest of ``received + deadline_ms`` and, from the sender's clock,
+        ``sent_unix_s + max_age_ms``; malformed values are left to :meth:`handle` to refuse."""
+        try:
+            req = unpack(raw)
+        except WireError:
+            return None, None
+        if not isinstance(req, dict):
+            return None, None
+        deadline = None
+        d = req.get("deadline_ms")
+        if _is_number(d) and d > 0:
+            deadline = received + d / 1e3
+        sent, age = req.get("sent_unix_s"), req.get("max_age_ms")
+        if _is_number(sent) and _is_number(age) and age > 0:
+            by_sender = received + (sent + age / 1e3 - time.time())
+            deadline = by_sender if deadline is None else min(deadline, by_sender)
+        verb = req.get("verb")
+        return (verb if isinstance(verb, str) else None), deadline
+
     def _health(self, req: dict) -> dict:
+        since = self.planning_since
         return {"status": "ok", "version": _version(), "uptime_s": time.monotonic() - self.started,
-                "requests": self.requests, "errors": self.errors}
+                "requests": self.requests, "errors": self.errors,
+                "planning_s": None if since is None else time.monotonic() - since, "queued": int(self.queued())}
 
     def _metadata(self, req: dict) -> dict:
         from multicup.affordance.network import NETWORK_PIXEL_M
@@ -128,6 +161,12 @@ class PlanService:
         unknown = set(req) - PLAN_FIELDS
         if unknown:
             raise WireError(f"unknown plan fields: {', '.join(sorted(map(str, unknown)))}")
+        for key in ("deadline_ms", "sent_unix_s", "max_age_ms"):  # (read by peek; checked here)
+            v = req.get(key)
+            if v is not None and not (_is_number(v) and v > 0):
+                raise InputError(f"{key} must be a positive number, got {v!r}")
+        if (req.get("sent_unix_s") is None) != (req.get("max_age_ms") is None):
+            raise InputError("sent_unix_s and max_age_ms go together: the sender's clock time and the request's maximum age")
         frame_id = req.get("frame_id", "")
         if isinstance(frame_id, bool) or not isinstance(frame_id, (str, int)):
             raise InputError(f"frame_id must be a string or an integer, got {type(frame_id).__name__}")
@@ -301,3 +340,7 @@ def _request_inputs(req: dict, obs: Observation, gripper: GripperSpec, src, sent
         "workspace": req.get("workspace"), "roi": req.get("roi"), "config": req.get("config") or {},
         "yaw_range": req.get("yaw_range"), "gripper": gripper.name,
     }
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v)

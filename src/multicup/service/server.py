@@ -1,22 +1,34 @@
-"""The ZeroMQ loop of ``multicup serve``: a REP socket that hands each message to
-:meth:`multicup.service.handler.PlanService.handle` and sends its reply.
+"""The ZeroMQ loop of ``multicup serve``: a ROUTER socket whose plan requests queue for one planning
+thread, while ``health`` and ``metadata`` are answered at once.
 
-* One request is served at a time (the planner uses both cores); concurrent clients queue fairly.
+* Plans run one at a time, in arrival order (the planner uses both cores). ``health`` and ``metadata`` never
+  wait behind them, so a watchdog can tell busy (``health.planning_s``, ``health.queued``) from hung.
+* A plan request may carry ``deadline_ms`` (its planning must start within that many milliseconds of its
+  arrival) and ``sent_unix_s`` with ``max_age_ms`` (it must start within ``max_age_ms`` of the sender's
+  clock time ``sent_unix_s``: for clocks in sync). A request past either gets an ``Expired`` error reply
+  instead of a plan. :class:`multicup.service.client.Client` sends ``deadline_ms`` = its timeout, so a
+  request whose client gave up and reconnected costs the next client at most the plan in progress.
 * A message is a map and, optionally, arrays in frames of their own after it (:mod:`multicup.service.wire`).
   A frame larger than ``max_message_bytes`` never reaches the service: ZeroMQ drops the connection that
   sent it, and the sender's request times out. A message whose frames together exceed it, or with more
   than ``multicup.service.wire.MAX_FRAMES`` frames after its map, gets an error reply; its frames are read one at
   a time and, past the limit, dropped.
-* :func:`serve` returns when ``stop`` is set. :func:`run_service` (what ``multicup serve`` runs) sets it
-  on SIGINT and SIGTERM. The socket is polled every ``poll_ms``, so the service stops within that time of
-  the signal, or after the request in progress.
+* On an ``ipc://`` address one server holds a lock beside the socket file; a second is refused, and the
+  socket file and the lock are removed at exit.
+* :func:`serve` returns when ``stop`` is set (after the plan in progress). :func:`run_service` (what
+  ``multicup serve`` runs) sets it on SIGINT and SIGTERM.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import os
+import queue
 import signal
 import threading
+import time
+from pathlib import Path
 from typing import Callable
 
 from multicup.errors import MulticupError
@@ -40,43 +52,155 @@ def serve(bind: str, service: PlanService, stop: threading.Event, *, log: Callab
           ready: threading.Event | None = None) -> int:
     """Serve ``service`` on ``bind`` (e.g. ``tcp://127.0.0.1:5557``) until ``stop`` is set; returns the
     number of requests answered (``log``: where the start and stop lines go, default the module's logger).
-    Raises MulticupError when the address cannot be bound."""
+    Raises MulticupError when the address cannot be bound, or another server holds an ``ipc://`` path."""
     log = log or logging.getLogger(__name__).info
     zmq = _zmq()
-    ctx = zmq.Context()
-    sock = ctx.socket(zmq.REP)
-    sock.setsockopt(zmq.LINGER, 0)
-    sock.setsockopt(zmq.MAXMSGSIZE, int(max_message_bytes))
-    try:
-        sock.bind(bind)
-    except zmq.ZMQError as exc:
-        sock.close(0)
-        ctx.term()
-        raise MulticupError(f"cannot listen on {bind!r}: {exc}") from None
-    endpoint = sock.getsockopt_string(zmq.LAST_ENDPOINT)
-    log(f"listening on {endpoint}")
-    if ready is not None:
-        ready.set()
-    answered = 0
-    poller = zmq.Poller()
-    poller.register(sock, zmq.POLLIN)
-    try:
-        while not stop.is_set():
-            if not dict(poller.poll(poll_ms)):
-                continue
-            frames, problem = _receive(sock, zmq, max_message_bytes)
-            if problem is not None:
-                reply = pack(error_reply("MalformedMessage", problem))
-            else:
-                reply = service.handle(frames[0].buffer, [f.buffer for f in frames[1:]])
-            sock.send(reply)
-            del frames  # (after the reply: freeing the request's buffers is not on the client's clock)
-            answered += 1
-    finally:
-        sock.close(0)
-        ctx.term()
+    with _ipc_lock(bind):
+        ctx = zmq.Context()
+        sock = ctx.socket(zmq.ROUTER)
+        sock.setsockopt(zmq.LINGER, 0)
+        sock.setsockopt(zmq.MAXMSGSIZE, int(max_message_bytes))
+        try:
+            sock.bind(bind)
+        except zmq.ZMQError as exc:
+            sock.close(0)
+            ctx.term()
+            raise MulticupError(f"cannot listen on {bind!r}: {exc}") from None
+        log(f"listening on {sock.getsockopt_string(zmq.LAST_ENDPOINT)}")
+        if ready is not None:
+            ready.set()
+        # the planning thread wakes this one when a reply is ready (a socket pair: no polling delay)
+        wake_rx, wake_tx = ctx.socket(zmq.PAIR), ctx.socket(zmq.PAIR)
+        wake_addr = f"inproc://multicup-wake-{id(wake_rx)}"
+        wake_rx.bind(wake_addr)
+        wake_tx.connect(wake_addr)
+        planner = _Planner(service, wake_tx)
+        answered = 0
+        poller = zmq.Poller()
+        poller.register(sock, zmq.POLLIN)
+        poller.register(wake_rx, zmq.POLLIN)
+        try:
+            while not stop.is_set():
+                events = dict(poller.poll(poll_ms))
+                if events.get(sock):
+                    answered += _take(sock, zmq, service, planner, max_message_bytes)
+                if events.get(wake_rx):
+                    while wake_rx.poll(0):
+                        wake_rx.recv()
+                answered += planner.send_done(sock)
+        finally:
+            planner.stop()
+            answered += planner.send_done(sock)
+            for s in (sock, wake_rx, wake_tx):
+                s.close(0)
+            ctx.term()
     log(f"stopped after {answered} requests")
     return answered
+
+
+def _take(sock, zmq, service: PlanService, planner: _Planner, max_bytes: int) -> int:
+    """Receive one message: answer it now (health, metadata, a malformed one), or queue its plan.
+    Returns the number of replies sent."""
+    received = time.monotonic()
+    envelope, frames, problem = _receive(sock, zmq, max_bytes)
+    if problem is not None:
+        sock.send_multipart([*envelope, pack(error_reply("MalformedMessage", problem))])
+        return 1
+    verb, deadline = service.peek(frames[0].buffer, received)
+    if verb != "plan":  # (health and metadata are quick; a bad map gets its error reply from handle)
+        sock.send_multipart([*envelope, service.handle(frames[0].buffer, [f.buffer for f in frames[1:]])])
+        return 1
+    planner.submit(envelope, frames, received, deadline)
+    return 0
+
+
+class _Planner:
+    """The planning thread: plan requests in arrival order, each dropped with an ``Expired`` reply when it
+    is past its deadline when its turn comes; replies handed back to the socket's thread."""
+
+    def __init__(self, service: PlanService, wake) -> None:
+        self.service, self._wake = service, wake  # (the wake socket is used by the planning thread only)
+        self._jobs: queue.Queue = queue.Queue()
+        self._done: queue.Queue = queue.Queue()
+        self._pending = 0
+        self._thread = threading.Thread(target=self._run, name="multicup-planner", daemon=True)
+        service.queued = lambda: self._jobs.qsize()
+        self._thread.start()
+
+    def submit(self, envelope, frames, received: float, deadline: float | None) -> None:
+        self._pending += 1
+        self._jobs.put((envelope, frames, received, deadline))
+
+    def _run(self) -> None:
+        while True:
+            job = self._jobs.get()
+            if job is None:
+                return
+            envelope, frames, received, deadline = job
+            now = time.monotonic()
+            if deadline is not None and now > deadline:
+                self.service.errors += 1
+                waited = (now - received) * 1e3
+                reply = pack(error_reply("Expired", f"the request waited {waited:.0f} ms in the queue, past its "
+                                                    "deadline: dropped without planning"))
+            else:
+                reply = self.service.handle(frames[0].buffer, [f.buffer for f in frames[1:]])
+            del job, frames  # (the request's buffers go before the next plan)
+            self._done.put((envelope, reply))
+            self._wake.send(b"")
+
+    def send_done(self, sock) -> int:
+        """Send the replies that are ready (on the socket's own thread); returns how many."""
+        n = 0
+        while True:
+            try:
+                envelope, reply = self._done.get_nowait()
+            except queue.Empty:
+                return n
+            sock.send_multipart([*envelope, reply])
+            self._pending -= 1
+            n += 1
+
+    def stop(self) -> None:
+        """Let the plan in progress finish, drop the queued ones (their clients time out), end the thread."""
+        dropped = []
+        while True:
+            try:
+                dropped.append(self._jobs.get_nowait())
+            except queue.Empty:
+                break
+        self._pending -= len(dropped)
+        self._jobs.put(None)
+        self._thread.join()
+
+
+@contextlib.contextmanager
+def _ipc_lock(bind: str):
+    """For ``ipc://PATH``: hold ``PATH.lock`` (one server per path) and remove the socket file and the lock
+    at exit; a socket file that no server holds (left by a killed one) is removed first. Other
+    transports: nothing."""
+    if not bind.startswith("ipc://"):
+        yield
+        return
+    import fcntl
+
+    path = Path(bind[len("ipc://"):])
+    lock_path = path.with_name(path.name + ".lock")
+    fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        raise MulticupError(f"another multicup serve is listening on {bind!r} (it holds {lock_path})") from None
+    try:
+        if path.exists():
+            path.unlink()  # (a socket file no living server holds)
+        yield
+    finally:
+        for p in (path, lock_path):
+            with contextlib.suppress(OSError):
+                p.unlink()
+        os.close(fd)
 
 
 def run_service(bind: str, gripper: str = "two-cup", *, weights=None, max_message_bytes: int = MAX_MESSAGE_BYTES,
@@ -99,14 +223,21 @@ def run_service(bind: str, gripper: str = "two-cup", *, weights=None, max_messag
     return serve(bind, service, stop, log=log, max_message_bytes=max_message_bytes)
 
 
-def _receive(sock, zmq, max_bytes: int) -> tuple[list, str | None]:
-    """The frames of one message (ZeroMQ frames, their buffers not copied), or ``([], problem)`` for a
-    message of more than ``MAX_FRAMES`` frames after its map or of more than ``max_bytes`` in all. The
-    frames are read one at a time, and past a limit the rest are read and dropped, not kept (ZeroMQ's own
-    size limit applies to each frame alone)."""
+def _receive(sock, zmq, max_bytes: int) -> tuple[list, list, str | None]:
+    """One message from a REQ client through the ROUTER socket: its envelope (the client's identity and
+    the empty delimiter, sent back with the reply), its frames (ZeroMQ frames, their buffers not copied),
+    or ``problem`` for a message of more than ``MAX_FRAMES`` frames after its map or of more than
+    ``max_bytes`` in all. The frames are read one at a time, and past a limit the rest are read and
+    dropped, not kept (ZeroMQ's own size limit applies to each frame alone)."""
+    envelope: list = []
+    while True:  # the routing frames, up to and with the empty delimiter
+        f = sock.recv()
+        envelope.append(f)
+        if not f or not sock.getsockopt(zmq.RCVMORE):
+            break
     frames: list = []
     size, n, problem = 0, 0, None
-    while True:
+    while sock.getsockopt(zmq.RCVMORE):
         f = sock.recv(copy=False)
         n += 1
         size += len(f.buffer)
@@ -117,6 +248,6 @@ def _receive(sock, zmq, max_bytes: int) -> tuple[list, str | None]:
                 problem = f"the message holds more than the limit of {int(max_bytes)} bytes"
             else:
                 frames.append(f)
-        if not sock.getsockopt(zmq.RCVMORE):
-            break
-    return ([], problem) if problem is not None else (frames, None)
+    if problem is None and not frames:
+        problem = "the message has no map"
+    return envelope, ([] if problem is not None else frames), problem
