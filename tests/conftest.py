@@ -54,3 +54,34 @@ def _every_plan_document_follows_the_schema(tmp_path_factory):
         if isinstance(doc, dict) and "format" in doc:
             bad += [f"{path}: {e}" for e in schema_errors(doc, limit=3)]
     assert not bad, "plan documents that break plan.schema.json:\n" + "\n".join(bad[:20])
+
+
+def child_pids(pid: int | None = None) -> set[int]:
+    """The living (not zombie) child processes of ``pid`` (default: this one), from ``/proc`` (empty elsewhere)."""
+    pid = os.getpid() if pid is None else pid
+    out = set()
+    proc = Path("/proc")
+    if not proc.is_dir():
+        return out
+    for p in proc.iterdir():
+        if p.name.isdigit():
+            try:
+                fields = (p / "stat").read_text().rsplit(")", 1)[1].split()
+            except (OSError, IndexError):
+                continue
+            if int(fields[1]) == pid and fields[0] != "Z":
+                out.add(int(p.name))
+    return out
+
+
+@pytest.fixture
+def no_process_left():
+    """The test leaves no child process of the test run alive (checked by PID, after a short grace)."""
+    import time
+
+    before = child_pids()
+    yield
+    deadline = time.time() + 5.0
+    while (left := child_pids() - before) and time.time() < deadline:
+        time.sleep(0.1)
+    assert not left, f"processes left behind: {sorted(left)}"

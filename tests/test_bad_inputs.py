@@ -23,6 +23,9 @@ import multicup.datasets.procedural as P
 from multicup.cli import main
 from tests.conftest import write_frame_files
 
+# every case here: no child process outlives it (tests/conftest.py no_process_left)
+pytestmark = pytest.mark.usefixtures("no_process_left")
+
 
 @pytest.fixture(scope="module")
 def inputs(tmp_path_factory) -> Path:

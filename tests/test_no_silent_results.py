@@ -16,6 +16,9 @@ from multicup.errors import ConfigError, InputError
 from multicup.io.plan_document import PlanDocument
 from tests.conftest import write_frame_files
 
+# every case here: no child process outlives it (tests/conftest.py no_process_left)
+pytestmark = pytest.mark.usefixtures("no_process_left")
+
 
 @pytest.fixture(scope="module")
 def scene():

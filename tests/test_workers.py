@@ -12,7 +12,8 @@ from pathlib import Path
 
 import pytest
 
-pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc to find the workers")
+pytestmark = [pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc to find the workers"),
+              pytest.mark.usefixtures("no_process_left")]
 
 PARENT = textwrap.dedent("""
     import os, sys, time
@@ -108,3 +109,16 @@ def test_sigterm_stops_scenes_generate_like_ctrl_c_and_it_resumes(tmp_path):
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert len(list(out.glob("scene_*.json"))) >= 6
+
+
+def test_the_pid_check_sees_a_child_left_behind():
+    from tests.conftest import child_pids
+
+    before = child_pids()
+    proc = subprocess.Popen(["sleep", "30"])
+    try:
+        assert child_pids() - before == {proc.pid}
+    finally:
+        proc.kill()
+        proc.wait()
+    assert proc.pid not in child_pids()

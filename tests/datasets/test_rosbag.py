@@ -16,6 +16,9 @@ from multicup.datasets.rosbag import bag_topics, read_bag_frame  # noqa: E402
 from multicup.errors import InputError  # noqa: E402
 from tests.conftest import write_frame_files  # noqa: E402
 
+# every case here: no child process outlives it (tests/conftest.py no_process_left)
+pytestmark = pytest.mark.usefixtures("no_process_left")
+
 TS = get_typestore(Stores.ROS2_HUMBLE)
 Image = TS.types["sensor_msgs/msg/Image"]
 CameraInfo = TS.types["sensor_msgs/msg/CameraInfo"]

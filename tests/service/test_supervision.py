@@ -21,6 +21,8 @@ from multicup.service.handler import PlanService  # noqa: E402
 from multicup.service.server import serve  # noqa: E402
 from multicup.service.wire import encode_array, pack, unpack  # noqa: E402
 
+pytestmark = pytest.mark.usefixtures("no_process_left")  # (tests/conftest.py: checked by PID)
+
 SLOW = {"angle_step_deg": 0.8}  # two-cup on the bench's bin: about a second on the project's 2-core box
 
 

@@ -22,6 +22,9 @@ from multicup.view.scene import (
 )
 from tests.conftest import write_frame_files
 
+# every case here: no child process outlives it (tests/conftest.py no_process_left)
+pytestmark = pytest.mark.usefixtures("no_process_left")
+
 W, H = 160, 120
 K = Intrinsics(150.0, 150.0, (W - 1) / 2, (H - 1) / 2, W, H)
 T = default_T_world_camera()  # world z = -camera z: a surface at depth d lies at world z = -d
