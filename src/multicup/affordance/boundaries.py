@@ -26,7 +26,7 @@ from multicup.errors import InputError
 
 __all__ = ["BOUNDARY_BAND_PX", "boundary_discontinuities", "boundary_labels"]
 
-#: Pixels: half-width of the boundary band the network learns (issue 14: "within a 2 px band").
+#: Pixels: half-width of the boundary band the network learns ("within a 2 px band").
 BOUNDARY_BAND_PX = 2.0
 
 

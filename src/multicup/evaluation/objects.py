@@ -1,4 +1,4 @@
-"""Object-count accuracy of planned grasps on scenes with a true segmentation (issue 14).
+"""Object-count accuracy of planned grasps on scenes with a true segmentation.
 
 For every active cup of a grasp, the true object it lands on, by two rules:
 

@@ -1,5 +1,5 @@
 """The report's object sections: object-count accuracy per layout, the boundary head, the paper's noise-free
-condition (issue 14 item 5). Pure functions of :class:`~multicup.evaluation.table1.EvalResult` records;
+condition. Pure functions of :class:`~multicup.evaluation.table1.EvalResult` records;
 every section is empty when its records are absent, so older records give the report they gave before.
 """
 
@@ -14,7 +14,7 @@ from multicup.evaluation.table1 import NOISE_FREE, NOISE_FREE_TARGETS, EvalResul
 #: Layouts in report order; others follow alphabetically, then "all" when a dataset has several.
 LAYOUT_ORDER = ("drop", "packed", "mixed")
 ALL = "all"
-#: Issue 14's figures for the best grasp (fractions): agreement (drop and packed), packed two-cup on >= 2
+#: The targets for the best grasp (fractions): agreement (drop and packed), packed two-cup on >= 2
 #: objects, packed four-cup on >= 3, boundary F1.
 COUNT_TARGETS = {"agree": 0.97, "packed_2": 0.90, "packed_3": 0.70, "boundary_f1": 0.85}
 
@@ -111,7 +111,7 @@ def object_sections(results: list[EvalResult], grippers: list[str], modes: list[
                   "pixel, f = the majority label of the cup footprint (the pixels of the noise-free surface "
                   "within one cup radius of the cup centre). A cup on the bin or the background lands on no "
                   "object. Figures are fractions; best = the best grasp of each scene, top 20 = it and its "
-                  "alternatives; a single-cup plan (see multi-cup plans) claims and lands on one object or none. Issue 14's figures for the best grasp: claimed = true >= "
+                  "alternatives; a single-cup plan (see multi-cup plans) claims and lands on one object or none. The targets for the best grasp: claimed = true >= "
                   f"{COUNT_TARGETS['agree']:.2f} (drop and packed); packed: two-cup on >= 2 objects >= "
                   f"{COUNT_TARGETS['packed_2']:.2f}, four-cup on >= 3 >= {COUNT_TARGETS['packed_3']:.2f}.", "",
                   "| Dataset | layout | gripper | mode | scenes | multi-cup plans | best: claimed = true (c / f) | "
@@ -138,7 +138,7 @@ def object_sections(results: list[EvalResult], grippers: list[str], modes: list[
                   "and over the pixels with valid depth, as the training's validation scores it: a predicted pixel "
                   "(probability > 0.5) is correct within 2 px of a true one, a true one recalled within 2 px of a "
                   "predicted one (`multicup.affordance.metrics.boundary_matches`), counts pooled over the scenes. "
-                  f"Issue 14's figure: F1 >= {COUNT_TARGETS['boundary_f1']:.2f}.", "",
+                  f"The target: F1 >= {COUNT_TARGETS['boundary_f1']:.2f}.", "",
                   "| Dataset | layout | scenes | precision | recall | F1 | F1 reached | valid depth: precision / recall / F1 |",
                   "|---|---|---|---|---|---|---|---|"]
         for b in brows:
@@ -159,7 +159,7 @@ def noise_free_section(results: list[EvalResult], grippers: list[str], modes: li
     lines = ["## The paper's condition: noise-free depth (SG-U-Net++)", "",
              f"`{NOISE_FREE}`: the same scenes planned on their noise-free depth (`depth_clean`: the affordance, "
              "the plan and the metric cloud all come from it) and scored against the true surface; beside them "
-             "the scenes planned on the sensed depth, scored against the same true surface. Issue 14's figures in "
+             "the scenes planned on the sensed depth, scored against the same true surface. The targets in "
              f"the noise-free condition: position <= {pos_t * 1e3:.1f} mm, orientation <= {ori_t:.1f} deg.", "",
              "| Dataset | gripper | mode | position vs true surface [m] | orientation vs true surface [deg] | "
              "plane offset vs true surface [m] | reached |", "|---|---|---|---|---|---|---|"]

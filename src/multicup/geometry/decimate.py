@@ -1,4 +1,4 @@
-"""Working resolution: a depth image and its maps brought to a pixel pitch near a target (issue 17).
+"""Working resolution: a depth image and its maps brought to a pixel pitch near a target.
 
 What a suction gripper can tell apart is set by its cups and the planner's 5 mm voxel pitch, not by the
 camera: a 2064x1544 frame of a bin holds 10x the pixels of a 640x480 one, and nothing more to plan on.

@@ -1,4 +1,4 @@
-"""Workspace limits of a plan (issue 18): a box in the world frame and a pixel region of the image.
+"""Workspace limits of a plan: a box in the world frame and a pixel region of the image.
 
 A robot cell plans inside its tote. ``PlannerConfig.workspace_m`` is an axis-aligned box
 ``(x0, y0, z0, x1, y1, z1)`` in the world frame (metres, inclusive). ``PlannerConfig.roi_px`` is a pixel

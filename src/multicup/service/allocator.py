@@ -5,7 +5,7 @@ By default glibc serves large allocations (from 128 KiB, a threshold it raises a
 blocks freed, up to 32 MiB) with ``mmap`` and unmaps them on ``free``, and trims its heaps when their
 free tops pass a threshold. A plan allocates and frees tens of megabytes of arrays, and in a process
 with several threads (ZeroMQ's I/O thread, the planner's worker) each unmap stalls the other cores.
-Measured on the project's 2-core box on 2026-12-21 (``docs/benchmarks.md``), a 640x480 request to
+Measured on the project's 2-core box (``docs/benchmarks.md``), a 640x480 request to
 ``multicup serve`` with glibc's defaults faulted 3300-6900 pages in again (13-27 MB), and dropping a plan's
 result took 1.6-1.8 ms; with the thresholds raised, 6-14 pages and 0.06 ms, and the service's own work
 per request fell from 4.3-5.9 to 3.1-3.5 ms.
