@@ -29,7 +29,7 @@ import dataclasses
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Callable, TypedDict
 
 import numpy as np
 
@@ -89,7 +89,7 @@ class TrialResult:
     waves: int
     returned: int
     stuck_waves: int = 0
-    records: list[dict] = field(default_factory=list, repr=False)
+    records: list[AttemptRecord] = field(default_factory=list, repr=False)
 
     def summary(self) -> dict:
         """JSON-ready dict without the attempt records."""
@@ -233,6 +233,44 @@ def run_trial(
     )
 
 
+class AttemptRecord(TypedDict, total=False):
+    """One line of ``attempts.jsonl``: a capture, its plan and, with a grasp, its execution (SI units;
+    ``*_time_s`` simulated seconds except the measured ``affordance``, ``planning`` and ``compute`` times).
+    A capture without an executable grasp has ``executed`` False and ``failure`` ``"no_grasp"``; only an
+    executed grasp has ``returned``, ``seal_reasons`` and ``hold_events``."""
+
+    objects: str
+    planner: str
+    trial: int
+    seed: int
+    wave: int
+    attempt: int
+    executed: bool
+    success: bool
+    objects_picked: int
+    active_cups: list[bool]
+    sealed_cups: list[bool]
+    seal_reasons: list[str]
+    mode: str
+    planned_objects: int
+    failure: str | None
+    sim_time_s: float
+    returned: int
+    hold_events: list
+    objects_in_bin: int
+    affordance_time_s: float
+    planning_time_s: float
+    compute_time_s: float
+    candidates: int
+    candidates_tried: int
+    skipped: dict[str, int]
+    affordance_level: int
+    planned_seal: dict | None
+    seal_probe: dict | None
+    cumulative_sim_time_s: float
+    cumulative_picked: int
+
+
 @dataclass
 class _Tally:
     """A trial's running counts: objects delivered, executed attempts and their successes, captures without
@@ -245,7 +283,7 @@ class _Tally:
     returned: int = 0
     compute_s: float = 0.0
     stuck_waves: int = 0
-    records: list[dict] = field(default_factory=list)
+    records: list[AttemptRecord] = field(default_factory=list)
 
 
 class _Picker:
@@ -284,7 +322,7 @@ class _Picker:
                 self.on_attempt(rec)
         return None
 
-    def _attempt(self, w: int) -> dict:
+    def _attempt(self, w: int) -> AttemptRecord:
         """One capture and plan, and the grasp's execution when there is one: its record."""
         spec, cfg, cell, t = self.spec, self.spec.config, self.cell, self.tally
         rng_cap = trial_rng(spec.seed, spec.trial, cfg.objects, 3, t.attempts + t.no_grasp)
@@ -298,11 +336,11 @@ class _Picker:
                 "wave": w} | base
         if chosen is None:
             t.no_grasp += 1
-            return base | {
+            return AttemptRecord(**base, **{
                 "attempt": t.attempts + 1, "executed": False, "success": False, "objects_picked": 0,
                 "active_cups": [], "sealed_cups": [], "mode": "none", "planned_objects": 0,
                 "failure": "no_grasp", "sim_time_s": cell.sim_time_s - sim0,
-            }
+            })
         t.attempts += 1
         out = cell.execute(chosen)
         t.picked += len(out.delivered)
@@ -310,10 +348,10 @@ class _Picker:
         t.successes += int(out.success)
         if not out.success and cfg.retry_memory > 0 and cfg.retry_exclusion_m > 0:
             self.memory.append((t.attempts + cfg.retry_memory, chosen.cup_centers[chosen.active_cups].copy()))
-        return base | {
+        return AttemptRecord(**base, **{
             "attempt": t.attempts, "executed": True, "success": out.success,
             "objects_picked": len(out.delivered), "active_cups": [bool(x) for x in chosen.active_cups],
             "sealed_cups": out.sealed_cups, "seal_reasons": out.seal_reasons, "mode": chosen.mode,
             "planned_objects": int(chosen.n_objects), "failure": out.failure,
             "sim_time_s": cell.sim_time_s - sim0, "returned": out.returned, "hold_events": out.events,
-        }
+        })
