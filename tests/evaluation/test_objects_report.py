@@ -86,7 +86,7 @@ def test_report_sections_and_results_keys(tmp_path):
                               "0.25 / 0.00 | 0.17 / 0.00 |")
     assert rows[1].startswith("| synthetic | packed | two-cup | refined | 2 | 0.50 | 0.00 / 0.50 |")
     assert rows[1].endswith("| 1.50 / 2.00 |")
-    assert "| synthetic | all | 2 | 0.900 | 0.600 | 0.720 | no | 1.000 / 0.500 / 0.667 |" in report
+    assert "| synthetic | all | 2 | 0.900 | 0.600 | 0.720 | 1.000 / 0.500 / 0.667 |" in report
     data = json.loads((tmp_path / "results.json").read_text())
     assert [(r["layout"], r["scenes"]) for r in data["object_counts"]] == [("drop", 2), ("packed", 2), ("all", 4)]
     assert [b["layout"] for b in data["boundary_head"]] == ["drop", "packed", "all"]
@@ -116,8 +116,8 @@ def test_noise_free_section(tmp_path):
     write_report(tmp_path, [sensed, clean], ["two-cup"], ["refined"], "test", {})
     report = (tmp_path / "report.md").read_text()
     section = report[report.index("noise-free depth (SG"):]
-    assert "| synthetic | two-cup | refined | 4.00e-04 (0.00e+00) | 2.50 (0.00) | 1.00e-04 (0.00e+00) | - (sensed depth) |" in section
-    assert f"| {NOISE_FREE} | two-cup | refined | 1.00e-04 (0.00e+00) | 0.50 (0.00) | 1.00e-04 (0.00e+00) | yes |" in section
+    assert "| synthetic | two-cup | refined | 4.00e-04 (0.00e+00) | 2.50 (0.00) | 1.00e-04 (0.00e+00) | sensed |" in section
+    assert f"| {NOISE_FREE} | two-cup | refined | 1.00e-04 (0.00e+00) | 0.50 (0.00) | 1.00e-04 (0.00e+00) | noise-free |" in section
     # the noise-free rows also sit in the mode table, beside the paper's synthetic (noise-free) figures
     assert f"| {NOISE_FREE} | two-cup | 1.00e-04 (0.00e+00) | 0.50 (0.00) | 1.00e-04 (0.00e+00) | 2.88e-03" in report
 
@@ -180,7 +180,8 @@ def test_evaluate_synthetic_end_to_end(tmp_path):
     assert {(c["dataset"], c["layout"], c["mode"]) for c in data["object_counts"]} == {
         (d, "drop", m) for d in ("synthetic", NOISE_FREE) for m in ("paper", "refined")}
     report = (out / "report.md").read_text()
-    for title in ("## paper-faithful", "## ours (default planner, refined)", "## Against the issue's figures",
+    assert "## Against the issue's figures" not in report and "reached" not in report  # (targets live in docs)
+    for title in ("## paper-faithful", "## ours (default planner, refined)",
                   "## Against the noise-free surface", "## The paper's condition: noise-free depth", "## Object counts"):
         assert title in report
     clean_cups = [c for c in data["results"][1]["cups"]]

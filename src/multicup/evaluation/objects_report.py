@@ -9,14 +9,11 @@ import numpy as np
 
 from multicup.affordance.metrics import boundary_prf
 from multicup.evaluation.objects import RULES
-from multicup.evaluation.table1 import NOISE_FREE, NOISE_FREE_TARGETS, EvalResult, summarise_table1
+from multicup.evaluation.table1 import NOISE_FREE, EvalResult, summarise_table1
 
 #: Layouts in report order; others follow alphabetically, then "all" when a dataset has several.
 LAYOUT_ORDER = ("drop", "packed", "mixed")
 ALL = "all"
-#: The targets for the best grasp (fractions): agreement (drop and packed), packed two-cup on >= 2
-#: objects, packed four-cup on >= 3, boundary F1.
-COUNT_TARGETS = {"agree": 0.97, "packed_2": 0.90, "packed_3": 0.70, "boundary_f1": 0.85}
 
 
 def _layouts(res: EvalResult) -> list[str]:
@@ -111,9 +108,7 @@ def object_sections(results: list[EvalResult], grippers: list[str], modes: list[
                   "pixel, f = the majority label of the cup footprint (the pixels of the noise-free surface "
                   "within one cup radius of the cup centre). A cup on the bin or the background lands on no "
                   "object. Figures are fractions; best = the best grasp of each scene, top 20 = it and its "
-                  "alternatives; a single-cup plan (see multi-cup plans) claims and lands on one object or none. The targets for the best grasp: claimed = true >= "
-                  f"{COUNT_TARGETS['agree']:.2f} (drop and packed); packed: two-cup on >= 2 objects >= "
-                  f"{COUNT_TARGETS['packed_2']:.2f}, four-cup on >= 3 >= {COUNT_TARGETS['packed_3']:.2f}.", "",
+                  "alternatives; a single-cup plan (see multi-cup plans) claims and lands on one object or none.", "",
                   "| Dataset | layout | gripper | mode | scenes | multi-cup plans | best: claimed = true (c / f) | "
                   "top 20: claimed = true (c / f) | best on >= 2 objects (c / f) | best on >= 3 objects (c / f) | "
                   "cups on no object, best (c / f) | cups on no object, top 20 (c / f) | "
@@ -137,15 +132,14 @@ def object_sections(results: list[EvalResult], grippers: list[str], modes: list[
                   "segmentation (`multicup.affordance.boundaries.boundary_labels`, 2 px band), over all pixels "
                   "and over the pixels with valid depth, as the training's validation scores it: a predicted pixel "
                   "(probability > 0.5) is correct within 2 px of a true one, a true one recalled within 2 px of a "
-                  "predicted one (`multicup.affordance.metrics.boundary_matches`), counts pooled over the scenes. "
-                  f"The target: F1 >= {COUNT_TARGETS['boundary_f1']:.2f}.", "",
-                  "| Dataset | layout | scenes | precision | recall | F1 | F1 reached | valid depth: precision / recall / F1 |",
-                  "|---|---|---|---|---|---|---|---|"]
+                  "predicted one (`multicup.affordance.metrics.boundary_matches`), counts pooled over the scenes.", "",
+                  "| Dataset | layout | scenes | precision | recall | F1 | valid depth: precision / recall / F1 |",
+                  "|---|---|---|---|---|---|---|"]
         for b in brows:
             v = b.get("valid")
             vs = f"{v['precision']:.3f} / {v['recall']:.3f} / {v['f1']:.3f}" if v else "-"
             lines.append(f"| {b['dataset']} | {b['layout']} | {b['scenes']} | {b['precision']:.3f} | {b['recall']:.3f} | "
-                         f"{b['f1']:.3f} | {'yes' if b['f1'] >= COUNT_TARGETS['boundary_f1'] else 'no'} | {vs} |")
+                         f"{b['f1']:.3f} | {vs} |")
         lines.append("")
     return lines
 
@@ -155,14 +149,12 @@ def noise_free_section(results: list[EvalResult], grippers: list[str], modes: li
     no result is of :data:`~multicup.evaluation.table1.NOISE_FREE`)."""
     if not any(r.dataset == NOISE_FREE for r in results):
         return []
-    pos_t, ori_t = NOISE_FREE_TARGETS
     lines = ["## The paper's condition: noise-free depth (SG-U-Net++)", "",
              f"`{NOISE_FREE}`: the same scenes planned on their noise-free depth (`depth_clean`: the affordance, "
              "the plan and the metric cloud all come from it) and scored against the true surface; beside them "
-             "the scenes planned on the sensed depth, scored against the same true surface. The targets in "
-             f"the noise-free condition: position <= {pos_t * 1e3:.1f} mm, orientation <= {ori_t:.1f} deg.", "",
+             "the scenes planned on the sensed depth, scored against the same true surface.", "",
              "| Dataset | gripper | mode | position vs true surface [m] | orientation vs true surface [deg] | "
-             "plane offset vs true surface [m] | reached |", "|---|---|---|---|---|---|---|"]
+             "plane offset vs true surface [m] | depth |", "|---|---|---|---|---|---|---|"]
     for res in results:
         if not res.dataset.startswith("synthetic"):
             continue
@@ -172,12 +164,7 @@ def noise_free_section(results: list[EvalResult], grippers: list[str], modes: li
                 pos, ori, off = (s[f"{k}_true"] for k in ("position_error_m", "orientation_error_deg", "plane_offset_m"))
                 if not np.isfinite(ori[0]):
                     continue
-                if res.dataset == NOISE_FREE:
-                    ok = [pos[0] <= pos_t, ori[0] <= ori_t]
-                    verdict = "yes" if all(ok) else "no: " + ", ".join(
-                        n for n, o in zip(("position", "orientation"), ok, strict=True) if not o)
-                else:
-                    verdict = "- (sensed depth)"
+                verdict = "noise-free" if res.dataset == NOISE_FREE else "sensed"
                 lines.append(f"| {res.dataset} | {g} | {m} | {pos[0]:.2e} ({pos[1]:.2e}) | {ori[0]:.2f} ({ori[1]:.2f}) | "
                              f"{off[0]:.2e} ({off[1]:.2e}) | {verdict} |")
     return lines + [""]

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from multicup.evaluation.objects_report import boundary_rows, noise_free_section, object_rows, object_sections
-from multicup.evaluation.table1 import PAPER_TABLE1, TARGETS, EvalResult, summarise_table1
+from multicup.evaluation.table1 import PAPER_TABLE1, EvalResult, summarise_table1
 from multicup.outputs import atomic_write_bytes, atomic_write_json, atomic_write_text
 
 MODE_TITLES = {"paper": "paper-faithful (`--no-refine`: PlannerConfig.paper())", "refined": "ours (default planner, refined)",
@@ -92,20 +92,6 @@ def write_report(out: Path, results: list[EvalResult], grippers: list[str], mode
                     f"{_fmt_m(s['plane_offset_m'])} | {pp} | {po} | {s['frames']} | {s['multi_rate']:.2f} | "
                     f"{s['objects_per_grasp']:.2f} | {s['active_cups_per_grasp']:.2f} | {s['refined_fraction']:.2f} | "
                     f"{s['plan_time_s']:.2f} |")
-        lines.append("")
-    if "refined" in modes:
-        lines += ["## Against the issue's figures (refined)", "",
-                  "| Dataset | gripper | position <= | orientation <= | plane offset <= | reached |", "|---|---|---|---|---|---|"]
-        for res in results:
-            t = TARGETS.get(res.dataset)
-            if not t:
-                continue
-            for g in grippers:
-                s = summarise_table1(res, g, "refined")
-                ok = [s["position_error_m"][0] <= t[0], s["orientation_error_deg"][0] <= t[1], s["plane_offset_m"][0] <= t[2]]
-                verdict = "yes" if all(ok) else "no: " + ", ".join(n for n, o in zip(("position", "orientation", "offset"), ok, strict=True) if not o)
-                lines.append(f"| {res.dataset} | {g} | {t[0]:.1e} m ({s['position_error_m'][0]:.2e}) | {t[1]} deg "
-                             f"({s['orientation_error_deg'][0]:.2f}) | {t[2]:.0e} m ({s['plane_offset_m'][0]:.2e}) | {verdict} |")
         lines.append("")
     if truth_rows:
         lines += ["## Against the noise-free surface (frames that have one)", "",

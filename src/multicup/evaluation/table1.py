@@ -36,8 +36,6 @@ PAPER_TABLE1 = {
 }
 #: The paper's synthetic rows are its noise-free condition: shown beside ``--noise-free`` too.
 PAPER_TABLE1 |= {("synthetic-noise-free", g): PAPER_TABLE1["synthetic", g] for g in ("two-cup", "four-cup")}
-#: The figures the refined planner must reach (position m, orientation deg, plane offset m).
-TARGETS = {"suction-fcn": (3.1e-3, 2.3, 2e-3), "suctionnet": (3.8e-3, 2.3, 2e-3), "synthetic": (1.0e-3, 2.0, 2e-3)}
 #: The lateral search of ``multicup.planner.refine`` as evaluated (``--refine-search``): half a voxel each
 #: way on a 3 x 3 grid, and +- 2.5 deg (half the angle step) about the axis.
 SEARCH = {"refine_search_m": 0.0025, "refine_search_steps": 1, "refine_search_yaw_deg": 2.5}
@@ -48,8 +46,6 @@ TRUE_KEYS = ("position_error_m", "orientation_error_deg", "plane_offset_m")
 #: The dataset name of synthetic scenes in the paper's SG-U-Net++ condition (``--noise-free``: planned on
 #: ``depth_clean``, scored against it).
 NOISE_FREE = "synthetic-noise-free"
-#: The targets in that condition, against the true surface: (position m, orientation deg).
-NOISE_FREE_TARGETS = (0.3e-3, 1.0)
 #: The layout of a synthetic scene whose metadata has no ``"layout"`` (scenes made before ``--layout``).
 SCENE_LAYOUT_WHEN_UNRECORDED = "drop"
 
