@@ -46,16 +46,16 @@ def test_conversion_and_expected_against_delivered():
     # multi: 3 attempts planned for 2 objects, 2 of them delivered 2; one planned single object delivered 1
     multi = [_attempt("multi", 1, 2, 2, E=1.8), _attempt("multi", 2, 2, 2, E=1.8), _attempt("multi", 3, 2, 1, E=1.2),
              _attempt("multi", 4, 1, 1, E=1.0)]
-    paper = [_attempt("multi-paper", 1, 2, 0, E=0.4, sealed=(False, False)), _attempt("multi-paper", 2, 2, 1, E=1.0)]
+    paper = [_attempt("multi-j", 1, 2, 0, E=0.4, sealed=(False, False)), _attempt("multi-j", 2, 2, 1, E=1.0)]
     single = [_attempt("single", 1, 1, 1, mode="single", E=0.9), _attempt("single", 2, 1, 1, mode="single", E=0.9)]
-    stats = summarise_table2([_trial("multi", multi), _trial("multi-paper", paper), _trial("single", single)],
+    stats = summarise_table2([_trial("multi", multi), _trial("multi-j", paper), _trial("single", single)],
                       multi + paper + single)
     m = stats[("boxes", "multi")]
     assert (m["planned_multi_object"], m["converted_multi_object"]) == (3, 2)
     assert (m["multi_mode_attempts"], m["multi_mode_successes"]) == (4, 4)
     assert m["expected_per_attempt"] == pytest.approx((1.8 + 1.8 + 1.2 + 1.0) / 4)
     assert m["delivered_per_expected_attempt"] == pytest.approx(6 / 4)
-    p = stats[("boxes", "multi-paper")]
+    p = stats[("boxes", "multi-j")]
     assert (p["planned_multi_object"], p["converted_multi_object"], p["multi_mode_successes"]) == (2, 0, 1)
     assert stats[("boxes", "single")]["multi_mode_attempts"] == 0
     # a single-cup grasp's expected objects are its P_any (its one object is held when the cup seals)
@@ -64,17 +64,17 @@ def test_conversion_and_expected_against_delivered():
 
 def test_report_has_the_paper_ranking_row_and_the_promised_table(tmp_path):
     multi = [_attempt("multi", 1, 2, 2), _attempt("multi", 2, 2, 1)]
-    paper = [_attempt("multi-paper", 1, 2, 1)]
+    paper = [_attempt("multi-j", 1, 2, 1)]
     single = [_attempt("single", 1, 1, 1, mode="single")]
     recs = multi + paper + single
     (tmp_path / "attempts.jsonl").write_text("".join(json.dumps(a) + "\n" for a in recs))
     (tmp_path / "trials.jsonl").write_text("".join(json.dumps(_trial(p, [a for a in recs if a["planner"] == p])) + "\n"
-                                                   for p in ("single", "multi", "multi-paper")))
+                                                   for p in ("single", "multi", "multi-j")))
     text = write_report(tmp_path).read_text()
-    assert "| Boxes | Multiple-object, paper ranking |" in text
+    assert "| Boxes | Multiple-object, J ranking (the paper's) |" in text
     assert "## Promised and delivered" in text
     assert "| Boxes | multi | 1 of 2 | 50% | 2 of 2 (100%) | 1.50 | 1.50 |" in text
-    assert "| Boxes | multi-paper | 0 of 1 | 0% |" in text
+    assert "| Boxes | multi-j | 0 of 1 | 0% |" in text
 
 
 def test_logistic_fit_recovers_a_known_curve():
@@ -106,7 +106,7 @@ def test_calibration_keeps_the_radius_that_explains_the_outcomes():
     recs = []
     for i in range(120):
         t = float(rng.uniform(0, 16))
-        rec = _attempt("multi-paper", i, 2, 1, tilt=(t, 1.0), sealed=(t <= 8.0, True))
+        rec = _attempt("multi-j", i, 2, 1, tilt=(t, 1.0), sealed=(t <= 8.0, True))
         rec["seal_probe"]["0.9"]["tilt_deg"] = [float(rng.uniform(0, 16)), 1.0]
         recs.append(rec)
     c = calibrate(probed_cups(recs))
@@ -115,7 +115,7 @@ def test_calibration_keeps_the_radius_that_explains_the_outcomes():
 
 
 def test_write_calibration_writes_the_set(tmp_path):
-    recs = [_attempt("multi-paper", i, 2, 1, score=(float(s), 0.9), sealed=(bool(s > 0.5), True))
+    recs = [_attempt("multi-j", i, 2, 1, score=(float(s), 0.9), sealed=(bool(s > 0.5), True))
             for i, s in enumerate(np.linspace(0.1, 0.9, 12))]
     run = tmp_path / "run"
     run.mkdir()
@@ -130,15 +130,15 @@ def test_write_calibration_writes_the_set(tmp_path):
 
 
 def test_records_of_mixed_versions_are_refused_in_one_line_or_stood_in():
-    old = _attempt("multi-paper", 1, 2, 1)
+    old = _attempt("multi-j", 1, 2, 1)
     for m in old["seal_probe"].values():
         m.pop("spread_m", None)
-    new = _attempt("multi-paper", 2, 2, 1)
+    new = _attempt("multi-j", 2, 2, 1)
     for m in new["seal_probe"].values():
         m["spread_m"] = [0.0, 0.01]
     cups = probed_cups([old, new])  # an old record without spread_m passes the standoff gate
     assert cups.measures["0.9"]["spread_m"].tolist() == [0.0, 0.0, 0.0, 0.01]
-    other = _attempt("multi-paper", 3, 2, 1)
+    other = _attempt("multi-j", 3, 2, 1)
     other["seal_probe"] = {"1.25": other["seal_probe"]["1"]}
     with pytest.raises(InputError, match="different ring radii"):
         probed_cups([old, other])

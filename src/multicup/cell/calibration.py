@@ -2,7 +2,7 @@
 
 Every executed attempt's record holds the raw ring measurements of its active cups at several ring
 radii (``seal_probe``, :func:`multicup.cell.policy.seal_probe`) and whether each cup sealed in the cell
-(``sealed_cups``). From runs on validation seeds (never the seeds a report uses; ``multi-paper`` runs,
+(``sealed_cups``). From runs on validation seeds (never the seeds a report uses; ``multi-j`` runs,
 whose cups were never switched off) this module
 
 * collects one row of measurements per executed active cup (:func:`probed_cups`);

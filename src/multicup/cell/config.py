@@ -17,14 +17,14 @@ from multicup.config import PlannerConfig
 from multicup.gripper import GripperSpec, load_gripper
 
 ObjectSet = Literal["boxes", "fruits", "daily", "packed-boxes"]
-PlannerName = Literal["single", "multi", "multi-paper"]
+PlannerName = Literal["single", "multi", "multi-j"]
 AffordanceSource = Literal["oracle", "model", "analytic"]
 
 #: The object sets; a trial's random streams use the set's index here (:func:`multicup.cell.trial.trial_rng`),
 #: so a new set goes last and the records of the others stay as they were. ``packed-boxes`` is ours, not
 #: the paper's: identical retail boxes flush in the bin (:mod:`multicup.cell.trial`).
 OBJECT_SETS: tuple[str, ...] = ("boxes", "fruits", "daily", "packed-boxes")
-PLANNERS: tuple[str, ...] = ("single", "multi", "multi-paper")
+PLANNERS: tuple[str, ...] = ("single", "multi", "multi-j")
 #: Objects per trial in the paper: 50 boxes, 50 fruits, 51 daily necessities (and 50 packed boxes).
 DEFAULT_COUNTS = {"boxes": 50, "fruits": 50, "daily": 51, "packed-boxes": 50}
 

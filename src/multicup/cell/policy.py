@@ -3,7 +3,7 @@
 One capture (:func:`choose_grasp`): capture depth at home -> affordance (the sources of
 :func:`make_affordance_fns`, tried in turn) -> suppress the regions where recent attempts failed ->
 plan (``single``: the single-cup baseline; ``multi``: the multi-cup planner, then its single-cup
-fallback; ``multi-paper``: the same with the paper's checks and ranking only, no seal check and
+fallback; ``multi-j``: the same with the paper's checks and ranking only, no seal check and
 ``maxObj`` first) -> take the first ranked grasp that passes the cell's pre-checks (reach, collision
 along the approach), trying the pose variants of :mod:`multicup.cell.variants` for a single-cup grasp
 that collides. A network with the boundary head gives the planner its boundary map as well.
@@ -77,7 +77,7 @@ def choose_grasp(cell: PickingCell, planner: str, affordance_fns: AffordanceFn |
     Parameters
     ----------
     cell : PickingCell, with the gripper at home
-    planner : "single" | "multi" | "multi-paper"
+    planner : "single" | "multi" | "multi-j"
     affordance_fns : callable ``(depth, intrinsics, T_world_camera) -> (H, W)`` or ``-> SourceMaps``
         (with a boundary map), or a list of them tried in turn until one gives an executable grasp
         (:func:`make_affordance_fns`)
@@ -142,7 +142,7 @@ def choose_grasp(cell: PickingCell, planner: str, affordance_fns: AffordanceFn |
 def planned_seal(obs: Observation, grasp: Grasp, objects: ObjectMap | None, cell: PickingCell):
     """The seal report of ``grasp`` on ``obs`` (:class:`~multicup.types.SealReport`): the planner's own
     for a multi-cup grasp where it made one (``multi``: its scores cover the cups it switched off too),
-    else the check under the cell's seal settings with no cup switched off (``multi-paper``, and every
+    else the check under the cell's seal settings with no cup switched off (``multi-j``, and every
     single-cup grasp: the cell's pose variants move the gripper after planning)."""
     if grasp.mode == "multi" and grasp.seal is not None:
         return grasp.seal
@@ -247,9 +247,9 @@ def plan_single(observation: Observation, affordance: np.ndarray, gripper: Gripp
 
 
 def cell_planner_config(planner: str, config: PlannerConfig) -> PlannerConfig:
-    """The planner settings of a cell planner: ``multi-paper`` is ``config`` with the paper's checks and
+    """The planner settings of a cell planner: ``multi-j`` is ``config`` with the paper's checks and
     ranking (no seal check, no expected-object ranking); the others use ``config`` as it is."""
-    return config.without_seal_check() if planner == "multi-paper" else config
+    return config.without_seal_check() if planner == "multi-j" else config
 
 
 def _plan(planner: str, obs: Observation, affordance: np.ndarray, gripper: GripperSpec, config: PlannerConfig,

@@ -64,11 +64,11 @@ PAPER_TABLE2 = {
 _SET_TITLE = {"boxes": "Boxes", "fruits": "Fruits", "daily": "Daily necessities", "packed-boxes": "Packed boxes"}
 _NO_PAPER = "–"
 _METHOD = {"single": "Single-object grasping", "multi": "Multiple-object grasping",
-           "multi-paper": "Multiple-object, paper ranking"}
+           "multi-j": "Multiple-object, J ranking (the paper's)"}
 #: The paper's row beside each planner's (its multi-object row beside both multi-cup rows); the sets and
 #: planners are reported in the order of :data:`multicup.cell.config.OBJECT_SETS` and ``PLANNERS``
 #: (``packed-boxes`` is not in the paper: "–" in its columns).
-_PAPER_ROW = {"single": "single", "multi": "multi", "multi-paper": "multi"}
+_PAPER_ROW = {"single": "single", "multi": "multi", "multi-j": "multi"}
 
 
 def _key(rec: dict) -> tuple[str, str, int]:
@@ -289,7 +289,7 @@ def _ratio_section(trials: list[dict], stats: dict, pairs: list) -> list[str]:
         paired = _paired_ratios(trials, objects, with_compute=False)
         pr = (f"{PAPER_TABLE2[(objects, 'multi')][3] / PAPER_TABLE2[(objects, 'single')][3]:.2f}"
               if objects in PAPER_COUNTS else _NO_PAPER)
-        c = stats.get((objects, "multi-paper"))
+        c = stats.get((objects, "multi-j"))
         theirs = f"{c['pph_motion']:.0f} | {c['pph_motion'] / a['pph_motion']:.2f}" if c else "- | -"
         rows.append([_SET_TITLE[objects], f"{a['pph_motion']:.0f}", f"{b['pph_motion']:.0f}",
                      f"{b['pph_motion'] / a['pph_motion']:.2f}", _fmt(_mean_sd(paired), 2), theirs, pr])

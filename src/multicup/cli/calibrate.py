@@ -1,7 +1,7 @@
 """``multicup calibrate-seals``: calibrate the planner's seal check on the cell's outcomes.
 
 Reads the attempt records of one or more ``multicup simulate`` runs (validation seeds, never the seeds
-a report uses; ``--planner multi-paper``, whose cups are never switched off), fits the probability
+a report uses; ``--planner multi-j``, whose cups are never switched off), fits the probability
 that a cup seals from its ring's measurements at each probed ring radius, keeps the radius that fits
 best, and writes ``calibration.json``, ``calibration_data.csv``, ``calibration.md`` and
 ``calibration.png`` into ``--out``. The printed values are the ones to put into ``PlannerConfig``

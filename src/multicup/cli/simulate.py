@@ -28,9 +28,9 @@ def register(sub) -> None:
                         "when empty (not in the paper)")
     p.add_argument("--planner", nargs="+", default=list(PLANNERS), choices=list(PLANNERS),
                    help="planners (default: all three): single, the single-cup baseline; multi, the multi-cup "
-                        "planner (seal check, expected-object ranking); multi-paper, the same with the paper's "
-                        "checks and ranking only")
-    p.add_argument("--gripper", default="two-cup", help="bundled gripper (two-cup, two-cup-wide, four-cup) or YAML file (default: two-cup)")
+                        "planner (seal check, expected-object ranking); multi-j, the same ranked by the paper's J "
+                        "(maxObj, then J; no seal check)")
+    p.add_argument("--gripper", default="two-cup", help="bundled gripper (two-cup, two-cup-wide, four-cup, three-cup-line, nine-cup-grid) or YAML file (default: two-cup)")
     p.add_argument("--count", type=int, default=None, help="objects per trial (default: 50 / 50 / 51 / 50)")
     p.add_argument("--trials", type=int, default=1, help="trials per object set and planner (default: 1)")
     p.add_argument("--seed", type=int, default=0, help="run seed (default: 0); trial t uses (seed, t, set)")
