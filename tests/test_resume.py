@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from multicup.cell.report import prepare_resume
+from multicup.cell.run_folder import prepare_resume
 from multicup.errors import InputError, OutputError
 from multicup.outputs import LOCK_NAME, append_jsonl, read_jsonl, remove_stale_temporaries, repair_jsonl, run_lock
 
@@ -223,7 +223,7 @@ def _records(dir_: Path, compute: float, wall: float) -> None:
 
 
 def test_report_is_the_same_for_records_that_differ_in_measured_times(tmp_path):
-    from multicup.cell.report import write_report
+    from multicup.evaluation.table2 import write_report
 
     _records(tmp_path / "a", compute=0.11, wall=312.0)
     _records(tmp_path / "b", compute=0.47, wall=1045.0)

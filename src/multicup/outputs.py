@@ -362,7 +362,7 @@ def repair_jsonl(path: str | Path) -> int:
     """Drop the lines of a JSONL record file that are not whole JSON objects (a torn last line after a
     crash mid-append, or garbage), rewriting it atomically with a warning; returns how many were dropped.
 
-    Run it before appending to a file again (:func:`multicup.cell.report.prepare_resume` does), so a torn line is never glued
+    Run it before appending to a file again (:func:`multicup.cell.run_folder.prepare_resume` does), so a torn line is never glued
     to the next record.
     """
     path = Path(path)

@@ -17,9 +17,9 @@ from multicup.cell.calibration import (
     read_calibration_data,
     write_calibration,
 )
-from multicup.cell.report import summarise_table2, write_report
 from multicup.config import PlannerConfig
 from multicup.errors import InputError
+from multicup.evaluation.table2 import summarise_table2, write_report
 
 
 def _attempt(planner: str, attempt: int, planned: int, picked: int, *, mode: str = "multi", E: float = 1.5,

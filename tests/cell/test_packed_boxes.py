@@ -17,8 +17,9 @@ pytest.importorskip("pybullet", reason="needs pybullet (pip install multicup[sim
 
 from multicup.cell.config import DEFAULT_COUNTS, OBJECT_SETS, CellConfig  # noqa: E402
 from multicup.cell.picking import PickingCell  # noqa: E402
-from multicup.cell.report import prepare_resume, write_report  # noqa: E402
+from multicup.cell.run_folder import prepare_resume  # noqa: E402
 from multicup.cell.trial import TrialSpec, packed_waves, run_trial, trial_rng  # noqa: E402
+from multicup.evaluation.table2 import write_report  # noqa: E402
 from multicup.outputs import append_jsonl, read_jsonl  # noqa: E402
 from multicup.sim.client import SimClient  # noqa: E402
 from multicup.sim.object_sets import (  # noqa: E402

@@ -21,9 +21,10 @@ from multicup.cell.config import CellConfig  # noqa: E402
 from multicup.cell.oracle import oracle_affordance  # noqa: E402
 from multicup.cell.picking import PickingCell  # noqa: E402
 from multicup.cell.policy import choose_grasp, make_affordance_fns  # noqa: E402
-from multicup.cell.report import PAPER_TABLE2, prepare_resume, summarise_table2, write_report  # noqa: E402
+from multicup.cell.run_folder import prepare_resume  # noqa: E402
 from multicup.cell.trial import TrialSpec, run_trial, trial_rng  # noqa: E402
 from multicup.cell.variants import single_cup_variants, tilt_variants, yaw_variants  # noqa: E402
+from multicup.evaluation.table2 import PAPER_TABLE2, summarise_table2, write_report  # noqa: E402
 from multicup.outputs import read_jsonl  # noqa: E402
 from multicup.sim.client import SimClient  # noqa: E402
 from multicup.sim.object_sets import sample_set_object  # noqa: E402
@@ -226,7 +227,7 @@ def test_retry_suppression_blanks_only_the_failed_region_of_a_smooth_map():
 
 
 def test_ratio_decomposition_is_exact_and_reads_the_paper_table():
-    from multicup.cell.report import paper_decomposition, ratio_decomposition
+    from multicup.evaluation.table2 import paper_decomposition, ratio_decomposition
 
     single = {"picked": 50, "attempts": 60, "sim_time_s": 330.0, "compute_time_s": 30.0}
     multi = {"picked": 50, "attempts": 40, "sim_time_s": 260.0, "compute_time_s": 20.0}
@@ -244,6 +245,6 @@ def test_ratio_decomposition_is_exact_and_reads_the_paper_table():
     # a planner without attempts (three empty captures) gives NaN, not a crash
     empty = ratio_decomposition(single, dict(multi, attempts=0, picked=0))
     assert math.isnan(empty["ratio"])
-    from multicup.cell.report import _split_cells
+    from multicup.evaluation.table2 import _split_cells
 
     assert _split_cells(empty) == "- | - | - | - | -"  # and the report shows dashes

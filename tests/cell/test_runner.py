@@ -14,8 +14,8 @@ from multicup.errors import InputError
 pytest.importorskip("pybullet", reason="needs pybullet (pip install multicup[sim])")
 
 from multicup.cell.config import CellConfig  # noqa: E402
-from multicup.cell.report import summarise_table2  # noqa: E402
 from multicup.cell.runner import build_jobs, run_benchmark, run_settings  # noqa: E402
+from multicup.evaluation.table2 import summarise_table2, write_report  # noqa: E402
 from multicup.outputs import read_jsonl  # noqa: E402
 
 #: Small and fast: a 320 x 240 camera (fewer points per voxel, so a lower voxel threshold), few objects.
@@ -104,7 +104,8 @@ def test_resume_after_an_interrupted_run_gives_the_same_totals(tmp_path, monkeyp
             f.write(json.dumps(a) + "\n")
         f.write('{"objects": "fruits", "planner": "mul')  # a line cut off mid-write
     # resumed through the library runner, with the configs the command line gives
-    res = run_benchmark(cut, sim.cell_configs(_small_args(cut)), planners=("single", "multi"), trials=1, seed=0)
+    res = run_benchmark(cut, sim.cell_configs(_small_args(cut)), planners=("single", "multi"), trials=1, seed=0,
+                        report=write_report)
     assert res.resumed == 1 and res.ran == 1 and res.report == cut / "report.md"
 
     def strip(rows):
@@ -143,7 +144,8 @@ def test_ray_runs_the_same_trial_function_with_the_same_outcome(tmp_path, monkey
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         configs = sim.cell_configs(_small_args(on_ray))
-        run_benchmark(on_ray, configs, planners=("single", "multi"), trials=1, seed=0, workers=2, use_ray=True)
+        run_benchmark(on_ray, configs, planners=("single", "multi"), trials=1, seed=0, workers=2, use_ray=True,
+                      report=write_report)
     finally:
         ray.shutdown()
 

@@ -1,10 +1,11 @@
 """The picking benchmark's runner: trials as jobs, in this process, a process pool or Ray, resumable.
 
 A run folder ``DIR`` holds ``run.json`` (the run's settings), ``attempts.jsonl`` (every attempt record,
-appended as the attempt ends), ``trials.jsonl`` (every finished trial) and ``report.md`` (rewritten at
-the end, :mod:`multicup.cell.report`); frames of trial 0 go to ``DIR/frames``. Running the same
-settings into the same folder again resumes: finished trials are kept, unfinished ones start over, and
-a folder that holds another run is refused (:func:`multicup.cell.report.prepare_resume`). Every trial
+appended as the attempt ends), ``trials.jsonl`` (every finished trial) and ``report.md`` (written at the
+end by the caller's ``report``, :mod:`multicup.evaluation.table2`); frames of trial 0 go to
+``DIR/frames``. Running the same settings into the same folder again resumes: finished trials are kept,
+unfinished ones start over, and a folder that holds another run is refused
+(:func:`multicup.cell.run_folder.prepare_resume`). Every trial
 is deterministic in its :class:`~multicup.cell.trial.TrialSpec`, so the records are the same for any
 number of workers, with or without Ray (except the measured times).
 """
@@ -18,7 +19,7 @@ from pathlib import Path
 from typing import Callable, Mapping, Sequence
 
 from multicup.cell.config import PLANNERS, CellConfig
-from multicup.cell.report import RUN_FORMAT, prepare_resume, write_report
+from multicup.cell.run_folder import RUN_FORMAT, prepare_resume
 from multicup.cell.trial import TrialSpec, run_trial
 from multicup.errors import InputError
 from multicup.outputs import append_jsonl, check_output_folder, run_lock
@@ -36,7 +37,7 @@ class RunSummary:
     """What a :func:`run_benchmark` call did: ``resumed`` trials were already in the folder."""
 
     out_dir: Path
-    report: Path
+    report: Path | None
     resumed: int
     ran: int
 
@@ -74,6 +75,7 @@ def run_benchmark(
     on_start: Callable[[int, int], None] | None = None,
     on_attempt: Callable[[dict], None] | None = None,
     on_trial: Callable[[dict], None] | None = None,
+    report: Callable[[Path], Path] | None = None,
 ) -> RunSummary:
     """Run (or resume) the picking trials of every object set and planner into ``out_dir``.
 
@@ -97,6 +99,9 @@ def run_benchmark(
         ``on_start(n_resumed, n_to_run)`` once the folder is read.
     on_attempt, on_trial : callable, optional, keyword-only
         Called with each attempt record and each trial summary (JSON-ready dicts) after it is written.
+    report : callable, optional, keyword-only
+        ``report(out_dir) -> path``, run at the end while the folder is locked; ``multicup simulate``
+        passes :func:`multicup.evaluation.table2.write_report` (the cell does not import evaluation).
 
     Returns
     -------
@@ -149,7 +154,7 @@ def run_benchmark(
                 trial_done(res.summary())
         else:
             _run_pool(jobs, out, workers, attempt_done, trial_done)
-        return RunSummary(out, write_report(out), len(done), len(jobs))
+        return RunSummary(out, report(out) if report is not None else None, len(done), len(jobs))
 
 
 def _frames_dir(spec: TrialSpec, out: Path) -> str | None:

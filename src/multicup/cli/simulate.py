@@ -92,6 +92,7 @@ def run(args: argparse.Namespace) -> int:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     from multicup.cell.runner import RUN_FILES, run_benchmark
+    from multicup.evaluation.table2 import write_report
     from multicup.outputs import check_output_folder
 
     for name in ("trials", "workers"):
@@ -133,7 +134,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         result = run_benchmark(args.out, configs, planners=args.planner, trials=args.trials, seed=args.seed,
                                workers=args.workers, use_ray=args.ray, on_start=on_start, on_attempt=on_attempt,
-                               on_trial=on_trial)
+                               on_trial=on_trial, report=write_report)
     finally:
         progress.stop()
     console.print(f"wrote {result.report} ({time.perf_counter() - t0:.0f} s)", highlight=False)

@@ -1,25 +1,10 @@
-"""Run records of ``multicup simulate`` and the Table 2 report.
+"""The paper's Table 2 from the records of a ``multicup simulate`` run folder
+(:mod:`multicup.cell.run_folder`): the statistics per object set and planner (:func:`summarise_table2`),
+``report.md`` beside the paper's numbers, and ``timing.md``.
 
-Layout of a run folder::
-
-    DIR/run.json          settings of the run (a resumed run must match them)
-    DIR/attempts.jsonl    one line per attempt, appended as it happens
-    DIR/trials.jsonl      one line per finished trial (its summary); a trial without a line is redone
-    DIR/report.md         Table 2 layout beside the paper's numbers, ratios, breakdowns, frames (a
-                          function of the records' deterministic part: the same for the same seed)
-    DIR/timing.md         what was measured: compute time per attempt, PPH with it, wall time
-    DIR/frames/*.png      overview renders of trial 0 of each object set and planner
-
-Attempt keys (at least): ``objects, planner, trial, seed, attempt, success, objects_picked,
-active_cups, mode, failure, sim_time_s, compute_time_s`` (see ``docs/simulation.md`` for all).
-
-Records are crash-safe: ``run.json`` and ``report.md`` are written atomically, a record is never glued to
-a line cut off by a crash (:func:`multicup.outputs.append_jsonl`), and resuming repairs a torn tail with a
-warning (:func:`multicup.outputs.repair_jsonl`) and removes the temporaries of killed writers.
-
-Resuming (:func:`prepare_resume`) keeps the attempts of finished trials, drops those of unfinished ones
-(the trial is re-run from its start; it is deterministic, so the totals are those of an uninterrupted
-run, except the measured compute and wall times).
+``report.md`` (Table 2 layout, ratios, breakdowns, frames) is a function of the records' deterministic
+part: the same for the same seed on any machine. What was measured on this machine (compute time per
+attempt, PPH with it, wall time) goes to ``timing.md``.
 """
 
 from __future__ import annotations
@@ -34,23 +19,17 @@ from typing import Any, Iterable
 import numpy as np
 
 from multicup.cell.config import OBJECT_SETS, PLANNERS
-from multicup.errors import InputError
+from multicup.cell.run_folder import trial_key
 from multicup.outputs import (
-    atomic_write_json,
     atomic_write_text,
     markdown_table,
     read_jsonl,
-    remove_stale_temporaries,
-    repair_jsonl,
 )
 
 log = logging.getLogger(__name__)
 
-__all__ = [
-    "PAPER_TABLE2", "PAPER_COUNTS", "paper_decomposition", "ratio_decomposition", "prepare_resume", "summarise_table2", "write_report", "write_timing", "RUN_FORMAT",
-]
-
-RUN_FORMAT = "multicup-simulate/1"
+__all__ = ["PAPER_TABLE2", "PAPER_COUNTS", "paper_decomposition", "ratio_decomposition", "summarise_table2", "write_report",
+           "write_timing"]
 
 #: The paper's Table 2: (total attempts, successful attempts, success rate, PPH).
 PAPER_TABLE2 = {
@@ -71,53 +50,6 @@ _METHOD = {"single": "Single-object grasping", "multi": "Multiple-object graspin
 _PAPER_ROW = {"single": "single", "multi": "multi", "multi-j": "multi"}
 
 
-def _key(rec: dict) -> tuple[str, str, int]:
-    return (str(rec["objects"]), str(rec["planner"]), int(rec["trial"]))
-
-
-def prepare_resume(out_dir: str | Path, run: dict) -> set[tuple[str, str, int]]:
-    """Get a run folder ready to (re)start: returns the ``(objects, planner, trial)`` already finished.
-
-    Writes ``run.json`` if the folder is new; if it exists its settings must equal ``run`` (else
-    :class:`InputError`). Attempts of trials without a ``trials.jsonl`` line are removed from
-    ``attempts.jsonl`` (rewritten atomically).
-    """
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    for p in remove_stale_temporaries(out):
-        log.warning("removed %s, left by an interrupted run", p.name)
-    run_path = out / "run.json"
-    old = _read_run(run_path, out) if run_path.exists() else None
-    if old is not None:
-        if old.get("settings") != run.get("settings") or old.get("seed") != run.get("seed"):
-            raise InputError(f"{out} holds a run with other settings (seed or cell config); use another --out")
-    else:
-        atomic_write_json(run_path, json.loads(json.dumps(run, sort_keys=True)))
-    repair_jsonl(out / "trials.jsonl")
-    done = {_key(t) for t in read_jsonl(out / "trials.jsonl")}
-    attempts = read_jsonl(out / "attempts.jsonl")
-    keep = [a for a in attempts if _key(a) in done]
-    if len(keep) != len(attempts) or (out / "attempts.jsonl").exists():
-        atomic_write_text(out / "attempts.jsonl", "".join(json.dumps(a, sort_keys=True) + "\n" for a in keep))
-    return done
-
-
-def _read_run(run_path: Path, out: Path) -> dict | None:
-    """The settings in ``run.json``; None for an empty or cut-off one when no trial has finished yet (it
-    is written again), an :class:`InputError` when trials are recorded under it."""
-    try:
-        data = json.loads(run_path.read_text(encoding="utf-8"))
-        if isinstance(data, dict):
-            return data
-        problem = f"holds {type(data).__name__}, not an object"
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        problem = f"is unreadable ({exc})"
-    if not read_jsonl(out / "trials.jsonl"):
-        log.warning("%s %s and no trial has finished: writing it again", run_path, problem)
-        return None
-    raise InputError(f"{run_path} {problem}, but trials are recorded in {out}: restore it or use another --out")
-
-
 def _mean_sd(values: Iterable[float]) -> tuple[float, float]:
     v = np.asarray(list(values), dtype=np.float64)
     if v.size == 0:
@@ -132,18 +64,18 @@ def summarise_table2(trials: list[dict], attempts: list[dict]) -> dict[tuple[str
     ``pph_motion`` leaves the compute time out. Pooled values sum over trials; ``*_trial`` are
     (mean, SD) over trials.
     """
-    done = {_key(t) for t in trials}
+    done = {trial_key(t) for t in trials}
     by_trial: dict[tuple, list[dict]] = defaultdict(list)
     for a in attempts:
-        if _key(a) in done:
-            by_trial[_key(a)].append(a)
+        if trial_key(a) in done:
+            by_trial[trial_key(a)].append(a)
     groups: dict[tuple[str, str], list[dict]] = defaultdict(list)
     for t in trials:
         groups[(t["objects"], t["planner"])].append(t)
     out: dict[tuple[str, str], dict[str, Any]] = {}
     for (objects, planner), ts in sorted(groups.items()):
         ts = sorted(ts, key=lambda t: t["trial"])
-        recs = [a for t in ts for a in by_trial[_key(t)]]
+        recs = [a for t in ts for a in by_trial[trial_key(t)]]
         executed = [a for a in recs if a.get("executed", True)]
         n_att = sum(t["attempts"] for t in ts)
         n_succ = sum(t["successes"] for t in ts)
