@@ -50,3 +50,15 @@ def test_the_check_sees_a_second_definition(tmp_path):
     (tmp_path / "b.py").write_text("SEAL_REASONS: tuple = ('weak',)\nclass Frame:\n    pass\n")
     where = defined_in(tmp_path)
     assert where["SEAL_REASONS"] == ["a.py", "b.py"] and where["summarise"] == ["a.py"] and where["Frame"] == ["b.py"]
+
+
+#: Module names that once named modules of different concepts (an object map, object-count accuracy and
+#: object specs were all ``objects``; a front end, a scene generator and a 3D scene were all ``scene``;
+#: the ZeroMQ client and the PyBullet client were both ``client``).
+MODULES_ONCE = ("objects", "scene", "client", "report", "objects_report")
+
+
+def test_these_module_names_name_one_module_each():
+    stems = [p.stem for p in SRC.rglob("*.py")]
+    twice = {m: stems.count(m) for m in MODULES_ONCE if stems.count(m) > 1}
+    assert not twice, f"module names used by more than one module: {twice}"

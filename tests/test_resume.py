@@ -129,7 +129,7 @@ pybullet = pytest.importorskip("pybullet", reason="needs pybullet (pip install m
 
 
 def _small_config():
-    from multicup.sim.scene import SceneConfig
+    from multicup.sim.scene_gen import SceneConfig
 
     return SceneConfig(width=96, height=72, n_objects=(2, 4))
 

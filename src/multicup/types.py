@@ -53,7 +53,7 @@ ObjectSource = Literal["clustering", "instances"]
 class ObjectMap:
     """Which object each affordable pixel lies on: the paper's ``M_label`` with its per-object statistics
     (``M_dist`` from the centres, ``M_orient`` the axes). Made by the planner
-    (:mod:`multicup.planner.objects`); read by the ranking (Eq. 9-11), ``plan.json`` and the plot.
+    (:mod:`multicup.planner.object_map`); read by the ranking (Eq. 9-11), ``plan.json`` and the plot.
 
     Attributes
     ----------

@@ -37,7 +37,7 @@ def test_body_section_is_optional_validated_and_strict():
 def test_the_cell_builds_its_gripper_from_the_spec():
     pytest.importorskip("pybullet", reason="needs pybullet (pip install multicup[sim])")
     from multicup.cell.gripper_body import ApproachProbe, GripperBody
-    from multicup.sim.client import SimClient
+    from multicup.sim.bullet_client import SimClient
 
     spec = gripper_from_dict(CUPS | {"body": {"wrist_length_m": 0.30, "mass_kg": 2.5}})
     T = np.eye(4)
@@ -57,7 +57,7 @@ def test_the_cell_builds_its_gripper_from_the_spec():
 def test_the_cell_builds_a_gripper_with_a_cup_at_the_tcp(name):
     pytest.importorskip("pybullet", reason="needs pybullet (pip install multicup[sim])")
     from multicup.cell.gripper_body import GripperBody
-    from multicup.sim.client import SimClient
+    from multicup.sim.bullet_client import SimClient
 
     spec = load_gripper(name)
     T = np.eye(4)

@@ -21,7 +21,7 @@ from multicup.cell.run_folder import prepare_resume  # noqa: E402
 from multicup.cell.trial import TrialSpec, packed_waves, run_trial, trial_rng  # noqa: E402
 from multicup.evaluation.table2 import write_report  # noqa: E402
 from multicup.outputs import append_jsonl, read_jsonl  # noqa: E402
-from multicup.sim.client import SimClient  # noqa: E402
+from multicup.sim.bullet_client import SimClient  # noqa: E402
 from multicup.sim.object_sets import (  # noqa: E402
     PACKED_BOXES_PACKING,
     plan_packed_boxes,

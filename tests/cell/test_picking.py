@@ -13,7 +13,7 @@ from pydantic import ValidationError
 from multicup.config import PlannerConfig
 from multicup.errors import InputError
 from multicup.geometry.camera import Intrinsics
-from multicup.sim.objects import ObjectSpec
+from multicup.sim.object_specs import ObjectSpec
 
 pytest.importorskip("pybullet", reason="needs pybullet (pip install multicup[sim])")
 
@@ -26,7 +26,7 @@ from multicup.cell.trial import TrialSpec, run_trial, trial_rng  # noqa: E402
 from multicup.cell.variants import single_cup_variants, tilt_variants, yaw_variants  # noqa: E402
 from multicup.evaluation.table2 import PAPER_TABLE2, summarise_table2, write_report  # noqa: E402
 from multicup.outputs import read_jsonl  # noqa: E402
-from multicup.sim.client import SimClient  # noqa: E402
+from multicup.sim.bullet_client import SimClient  # noqa: E402
 from multicup.sim.object_sets import sample_set_object  # noqa: E402
 
 ATTEMPT_KEYS = {"objects", "planner", "trial", "seed", "attempt", "success", "objects_picked", "active_cups", "mode",

@@ -17,7 +17,7 @@ pytest.importorskip("pybullet", reason="needs pybullet (pip install multicup[sim
 from multicup.cell.gripper_body import RAY_MASK, GripperBody  # noqa: E402
 from multicup.cell.hold import SuctionHold  # noqa: E402
 from multicup.cell.suction import check_seals  # noqa: E402
-from multicup.sim.client import SimClient  # noqa: E402
+from multicup.sim.bullet_client import SimClient  # noqa: E402
 from multicup.sim.world import BinSpec, build_bin  # noqa: E402
 
 GRIPPER = multicup.load_gripper("two-cup")

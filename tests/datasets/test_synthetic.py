@@ -140,14 +140,14 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _small_config():
-    from multicup.sim.scene import SceneConfig
+    from multicup.sim.scene_gen import SceneConfig
 
     return SceneConfig(width=96, height=72, n_objects=(2, 4))
 
 
 @pybullet_needed
 def test_generated_scene_round_trips_through_files(tmp_path):
-    from multicup.sim.scene import generate_scene
+    from multicup.sim.scene_gen import generate_scene
 
     scene = generate_scene(4, 2, _small_config())
     back = load_scene(write_scene(tmp_path, scene)[0])

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from multicup.errors import InputError
-from multicup.evaluation.objects import (
+from multicup.evaluation.object_counts import (
     centre_labels,
     count_objects,
     footprint_labels,

@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from multicup.evaluation.objects_report import boundary_summary, object_summary
+from multicup.evaluation.object_counts_report import boundary_summary, object_summary
 from multicup.evaluation.report import write_report
 from multicup.evaluation.table1 import NOISE_FREE, EvalResult
 

@@ -49,7 +49,7 @@ def test_kernels_equal_reference_on_the_real_suction_fcn_frame(fcn_dir):
     from multicup.config import PlannerConfig
     from multicup.datasets.files import read_affordance, read_depth, read_intrinsics
     from multicup.planner.clustering import grow_into, grow_reference
-    from multicup.planner.scene import affordable_cloud
+    from multicup.planner.front_end import affordable_cloud
     from multicup.types import Observation
 
     depth = read_depth(fcn_dir / "test-image.depth.png", 1e-4)

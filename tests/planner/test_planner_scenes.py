@@ -150,8 +150,8 @@ def test_lateral_search_never_fits_worse_and_keeps_the_checks():
     from scipy.spatial import cKDTree
 
     from multicup.planner.checks import SceneSurface
+    from multicup.planner.front_end import affordable_cloud
     from multicup.planner.refine import RefineSettings, refine_grasps, search_variants
-    from multicup.planner.scene import affordable_cloud
 
     s = P.bin_scene(seed=2)
     obs = _noisy(s)

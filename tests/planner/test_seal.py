@@ -15,7 +15,7 @@ from multicup.config import PlannerConfig
 from multicup.datasets.procedural import Box, large_box_scene, look_down_camera, render, tilted_plane_scene
 from multicup.gripper import load_gripper
 from multicup.planner.expected import expected_objects, rank_by_expected, seal_grasps
-from multicup.planner.scene import depth_surface
+from multicup.planner.front_end import depth_surface
 from multicup.planner.seal import SealSettings, cup_seals, measure_cups
 from multicup.types import Grasp, SealReport
 

@@ -11,7 +11,7 @@ from multicup.errors import InputError
 pytest.importorskip("pybullet", reason="needs pybullet (pip install multicup[sim])")
 
 from multicup.sim.dataset import generate_dataset  # noqa: E402
-from multicup.sim.scene import SceneConfig  # noqa: E402
+from multicup.sim.scene_gen import SceneConfig  # noqa: E402
 
 
 def _small_config() -> SceneConfig:

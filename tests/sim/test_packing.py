@@ -133,8 +133,8 @@ def test_packing_config_refuses_bad_settings():
 
 pybullet = pytest.importorskip("pybullet", reason="needs pybullet (pip install multicup[sim])")
 
-from multicup.sim.client import SimClient  # noqa: E402  (after the importorskip)
-from multicup.sim.scene import SceneConfig, build_world, generate_scene  # noqa: E402
+from multicup.sim.bullet_client import SimClient  # noqa: E402  (after the importorskip)
+from multicup.sim.scene_gen import SceneConfig, build_world, generate_scene  # noqa: E402
 from multicup.sim.world import is_inside_bin  # noqa: E402
 
 PACKED = SceneConfig(width=96, height=72, layout="packed")
@@ -252,7 +252,7 @@ def test_bevelled_box_mesh_is_the_chamfered_cuboid():
     from scipy.spatial import ConvexHull
 
     from multicup.errors import InputError
-    from multicup.sim.objects import bevelled_box_mesh
+    from multicup.sim.object_specs import bevelled_box_mesh
 
     size, b = (0.08, 0.05, 0.04), 0.003
     v, f = bevelled_box_mesh(size, b)

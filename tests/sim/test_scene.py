@@ -15,15 +15,15 @@ from pydantic import ValidationError
 from multicup.errors import InputError
 from multicup.geometry.camera import Intrinsics
 from multicup.geometry.transforms import apply_transform
-from multicup.sim import objects as obj
+from multicup.sim import object_specs as obj
 
 pybullet = pytest.importorskip("pybullet", reason="needs pybullet (pip install multicup[sim])")
 
 from multicup.sim.bodies import create_object_body  # noqa: E402  (after the importorskip)
+from multicup.sim.bullet_client import SimClient  # noqa: E402
 from multicup.sim.camera import look_at_pose, render_depth  # noqa: E402
-from multicup.sim.client import SimClient  # noqa: E402
 from multicup.sim.drop import plan_drop  # noqa: E402
-from multicup.sim.scene import SceneConfig, generate_scene  # noqa: E402
+from multicup.sim.scene_gen import SceneConfig, generate_scene  # noqa: E402
 from multicup.sim.world import BinSpec, build_bin  # noqa: E402
 
 

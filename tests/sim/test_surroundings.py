@@ -17,7 +17,7 @@ pybullet = pytest.importorskip("pybullet", reason="needs pybullet (pip install m
 
 from multicup.cli.scenes import config_from_args  # noqa: E402  (after the importorskip)
 from multicup.datasets.synthetic import load_scene, write_scene  # noqa: E402
-from multicup.sim.scene import SceneConfig, generate_scene  # noqa: E402
+from multicup.sim.scene_gen import SceneConfig, generate_scene  # noqa: E402
 from multicup.sim.surroundings import SurroundingsConfig, TableConfig  # noqa: E402
 
 SMALL = SceneConfig(width=160, height=120, n_objects=(4, 6))

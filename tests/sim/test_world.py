@@ -54,7 +54,7 @@ def test_label_image_maps_known_bodies_and_leaves_the_rest_at_minus_one():
 
 def test_tote_is_an_offset_bin_with_a_thick_floor_and_default_friction():
     pytest.importorskip("pybullet", reason="needs pybullet (pip install multicup[sim])")
-    from multicup.sim.client import SimClient
+    from multicup.sim.bullet_client import SimClient
     from multicup.sim.world import TOTE_RGBA, build_bin, setup_physics
 
     tote = BinSpec((0.40, 0.30, 0.15), 0.01, floor_thickness_m=0.05, center_xy_m=(0.62, 0.0))

@@ -10,7 +10,7 @@ from multicup.cli import main
 from multicup.errors import InputError
 from multicup.geometry.camera import Intrinsics
 from multicup.geometry.transforms import default_T_world_camera
-from multicup.view.scene import (
+from multicup.view.scene3d import (
     ACTIVE_COLOR,
     ALTERNATIVE_COLOR,
     CUP_LENGTH_M,

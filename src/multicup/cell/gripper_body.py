@@ -76,7 +76,7 @@ class GripperBody:
 
     Parameters
     ----------
-    client : multicup.sim.client.SimClient
+    client : multicup.sim.bullet_client.SimClient
     gripper : GripperSpec
         Its cups and its ``body`` (geometry and mass).
     T_world_tcp : (4, 4) float

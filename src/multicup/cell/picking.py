@@ -36,7 +36,7 @@ from multicup.planner.single_cup import align_rotation
 from multicup.sim.bodies import create_object_body
 from multicup.sim.camera import look_at_pose, render_depth
 from multicup.sim.drop import plan_drop, settle
-from multicup.sim.objects import ObjectSpec
+from multicup.sim.object_specs import ObjectSpec
 from multicup.sim.world import (
     TOTE_RGBA,
     BinSpec,
@@ -86,7 +86,7 @@ class PickingCell:
 
     Parameters
     ----------
-    client : multicup.sim.client.SimClient
+    client : multicup.sim.bullet_client.SimClient
     config : CellConfig
     gripper : GripperSpec
     visual : bool

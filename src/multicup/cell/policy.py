@@ -29,8 +29,8 @@ from multicup.config import PlannerConfig
 from multicup.geometry.transforms import apply_transform
 from multicup.gripper import GripperSpec
 from multicup.planner.expected import active_labels, seal_grasps
+from multicup.planner.front_end import depth_surface
 from multicup.planner.pipeline import plan
-from multicup.planner.scene import depth_surface
 from multicup.planner.seal import measure_cups
 from multicup.sim.sensor import apply_sensor_model
 from multicup.types import Grasp, ObjectMap, Observation

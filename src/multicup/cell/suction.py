@@ -150,7 +150,7 @@ def check_seals(
 
     Parameters
     ----------
-    client : multicup.sim.client.SimClient
+    client : multicup.sim.bullet_client.SimClient
     cup_centers_world : (K, 3) float, metres
         Lip centres of the cups to test.
     rotation_world : (3, 3) float

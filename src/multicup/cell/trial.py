@@ -39,7 +39,7 @@ from multicup.cell.frames import save_frame
 from multicup.cell.picking import PickingCell
 from multicup.cell.policy import choose_grasp, make_affordance_fns
 from multicup.errors import InputError
-from multicup.sim.client import SimClient
+from multicup.sim.bullet_client import SimClient
 from multicup.sim.object_sets import PACKED_SETS, plan_packed_boxes, sample_set_object, set_catalog
 from multicup.sim.packing import PackingPlan
 from multicup.sim.sensor import SensorNoiseConfig, sample_sensor_params

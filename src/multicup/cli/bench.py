@@ -65,9 +65,9 @@ def _dense_vs_sparse(obs, aff, gripper, cfg, n_orient: int) -> tuple[float, floa
     from multicup.geometry.voxels import voxelize
     from multicup.planner.convolution import dense_convolution, sparse_convolution
     from multicup.planner.decode import kernel_level
+    from multicup.planner.front_end import affordable_cloud
     from multicup.planner.kernels import build_kernels
     from multicup.planner.orientations import sample_orientations
-    from multicup.planner.scene import affordable_cloud
 
     front = affordable_cloud(obs, aff, cfg)
     grid = voxelize(front.points, cfg.voxel_size_m, cfg.voxel_point_threshold)

@@ -44,7 +44,7 @@ def true_objects_under_cups(grasp, segmentation: np.ndarray, intrinsics, T_world
     intrinsics : Intrinsics
     T_world_camera : (4, 4) float64
     """
-    from multicup.evaluation.objects import centre_labels
+    from multicup.evaluation.object_counts import centre_labels
 
     centres = np.asarray(grasp.cup_centers, dtype=np.float64)[np.asarray(grasp.active_cups, dtype=bool)]
     return [int(v) for v in centre_labels(centres, segmentation, intrinsics, T_world_camera)]
@@ -73,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
     from multicup.io.plan_document import PLAN_FILES, plan_output_files
     from multicup.outputs import bytes_writer, check_output_folder, write_output_set
     from multicup.planner.pipeline import plan
-    from multicup.sim.scene import LAYOUTS, SceneConfig, generate_scene
+    from multicup.sim.scene_gen import LAYOUTS, SceneConfig, generate_scene
     from multicup.sim.world import BinSpec
     from multicup.types import Observation
     from multicup.view.pictures import affordance_png
@@ -118,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
     labels = true_objects_under_cups(result.best, scene.segmentation, intr, scene.T_world_camera) if result.best else []
     claimed = result.best.n_objects if result.best else 0
     ok = lifts_distinct_objects(claimed, labels)
-    scene_info = {"source": "multicup.sim.scene.generate_scene", "seed": args.seed, "index": 0, "layout": layout,
+    scene_info = {"source": "multicup.sim.scene_gen.generate_scene", "seed": args.seed, "index": 0, "layout": layout,
                   "objects": n_scene, "workspace_m": list(workspace)}
     if scene.metadata.get("packing"):
         scene_info["packing_kind"] = scene.metadata["packing"]["kind"]

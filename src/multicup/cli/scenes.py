@@ -21,7 +21,7 @@ import math
 from pathlib import Path
 
 from multicup.errors import InputError, settings_error
-from multicup.sim.objects import ALL_FAMILIES, PRIMITIVE_FAMILIES
+from multicup.sim.object_specs import ALL_FAMILIES, PRIMITIVE_FAMILIES
 
 
 def register(subparsers) -> None:
@@ -103,7 +103,7 @@ def parse_families(text: str | None, objects_dir: Path | None) -> tuple[str, ...
 
 
 def config_from_args(args: argparse.Namespace):
-    """Build the :class:`multicup.sim.scene.SceneConfig` of a ``generate`` command line.
+    """Build the :class:`multicup.sim.scene_gen.SceneConfig` of a ``generate`` command line.
 
     Raises
     ------
@@ -112,7 +112,7 @@ def config_from_args(args: argparse.Namespace):
     """
     from pydantic import ValidationError
 
-    from multicup.sim.scene import SCENE_LAYOUTS, SceneConfig
+    from multicup.sim.scene_gen import SCENE_LAYOUTS, SceneConfig
 
     layout = getattr(args, "layout", "drop")
     if layout not in SCENE_LAYOUTS:

@@ -70,9 +70,9 @@ def _demo_inputs(rec: dict, folder: Path):
 
 
 def load_view(folder: str | Path, alternatives: int = 5, max_points: int = 200_000):
-    """The :class:`~multicup.view.scene.Scene` of a plan folder (and the plan document)."""
+    """The :class:`~multicup.view.scene3d.Scene` of a plan folder (and the plan document)."""
     from multicup.gripper import load_gripper
-    from multicup.view.scene import build_scene
+    from multicup.view.scene3d import build_scene
 
     d = Path(folder)
     plan = _read_plan(d)
@@ -94,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
 
     from multicup.outputs import atomic_write_text, check_output_file
     from multicup.view import render
-    from multicup.view.scene import scene_summary
+    from multicup.view.scene3d import scene_summary
 
     if args.alternatives < 0:
         raise InputError(f"--alternatives must be >= 0, got {args.alternatives}")

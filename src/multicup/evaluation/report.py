@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from multicup.evaluation.objects_report import boundary_rows, noise_free_section, object_rows, object_sections
+from multicup.evaluation.object_counts_report import boundary_rows, noise_free_section, object_rows, object_sections
 from multicup.evaluation.table1 import PAPER_TABLE1, EvalResult, summarise_table1
 from multicup.outputs import atomic_write_bytes, atomic_write_json, atomic_write_text
 
@@ -60,7 +60,7 @@ def write_report(out: Path, results: list[EvalResult], grippers: list[str], mode
     """Write ``report.md``, ``errors.png`` and ``results.json`` into ``out`` (atomically).
 
     Results with object counts, boundary matches or of the noise-free condition add their sections
-    (:mod:`multicup.evaluation.objects_report`) and the ``object_counts`` / ``boundary_head`` keys of
+    (:mod:`multicup.evaluation.object_counts_report`) and the ``object_counts`` / ``boundary_head`` keys of
     ``results.json``; without them the report is today's.
     """
     lines = ["# Table 1: pose accuracy of planned multi-cup grasps", "", f"Command: `{command}`", "",

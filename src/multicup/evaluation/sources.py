@@ -102,7 +102,7 @@ def synthetic_frames(path: str | Path, affordance_fn: Callable, note: str, limit
     scene's segmentation >= 0; the ground around the bin is outside the workspace).
 
     Every frame carries the scene's segmentation, its noise-free depth (for the object counts of
-    :mod:`multicup.evaluation.objects`) and its layout (the metadata's ``"layout"``, ``"drop"`` when
+    :mod:`multicup.evaluation.object_counts`) and its layout (the metadata's ``"layout"``, ``"drop"`` when
     absent). With ``noise_free`` (the paper's SG-U-Net++ condition) the observation is the noise-free
     ``depth_clean`` instead of the sensed ``depth``: the affordance, the plan and the metric cloud all
     come from it. ``boundary_fn`` ``(depth, intrinsics, T_world_camera) -> (H, W) or None`` gives the

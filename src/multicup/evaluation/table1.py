@@ -4,7 +4,7 @@ For each frame of a dataset, each gripper and each planner mode ("paper": ``Plan
 no refinement; "refined": the default planner), the top 20 ranked grasps (best + 19 alternatives) are
 scored per active cup with :mod:`multicup.evaluation.metrics`. Frames with a true segmentation
 (synthetic scenes) also get the true objects under each grasp's active cups
-(:mod:`multicup.evaluation.objects`), and frames with a predicted boundary map the boundary head's
+(:mod:`multicup.evaluation.object_counts`), and frames with a predicted boundary map the boundary head's
 matches against the segmentation's boundary labels.
 """
 
@@ -19,7 +19,7 @@ from scipy.spatial import cKDTree
 
 from multicup.config import PlannerConfig
 from multicup.evaluation.metrics import grasp_errors, mean_sd
-from multicup.evaluation.objects import grasp_object_counts, labelled_surface
+from multicup.evaluation.object_counts import grasp_object_counts, labelled_surface
 from multicup.geometry.transforms import apply_transform
 from multicup.gripper import GripperSpec
 from multicup.planner.pipeline import plan

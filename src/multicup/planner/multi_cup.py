@@ -30,6 +30,7 @@ from multicup.planner.decode import (
     materialize,
     normal_prefilter,
 )
+from multicup.planner.front_end import PlanScene
 from multicup.planner.kernels import KernelSet, build_kernels
 from multicup.planner.orientations import sample_orientations
 from multicup.planner.ranking import (
@@ -42,7 +43,6 @@ from multicup.planner.ranking import (
     score,
     top_candidates,
 )
-from multicup.planner.scene import PlanScene
 from multicup.planner.selection import MIN_SEP_VOXELS, pool_size, select_grasps
 from multicup.planner.stages import PlanLog
 from multicup.types import Grasp

@@ -34,10 +34,10 @@ from multicup.gripper import GripperSpec, load_gripper
 from multicup.images import validate_affordance
 from multicup.planner.convolution import check_device
 from multicup.planner.finish import final_grasps
+from multicup.planner.front_end import PlanScene, affordable_cloud, check_extent, check_units, point_tree, scene_surface
 from multicup.planner.limits import cups_on_mask, grasp_within_limits, inside_limits, roi_mask
 from multicup.planner.multi_cup import plan_multi
-from multicup.planner.objects import object_map, validate_boundary, validate_instances
-from multicup.planner.scene import PlanScene, affordable_cloud, check_extent, check_units, point_tree, scene_surface
+from multicup.planner.object_map import object_map, validate_boundary, validate_instances
 from multicup.planner.single_cup import SingleCupSettings, default_current_pose, plan_single_cup
 from multicup.planner.stages import Job, Lazy, Once, PlanLog
 from multicup.planner.wrist import into_yaw_range

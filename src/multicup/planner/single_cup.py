@@ -17,7 +17,7 @@ import numpy as np
 from multicup.config import PlannerConfig
 from multicup.gripper import GripperSpec
 from multicup.planner.checks import CheckSettings, SceneSurface, disabled_cup_collisions
-from multicup.planner.scene import AffordableCloud
+from multicup.planner.front_end import AffordableCloud
 from multicup.types import Candidates, Grasp, Observation, SingleCupTerms
 
 

@@ -1,7 +1,7 @@
 """PyBullet bodies from object specs: primitives, meshes, URDF models, and the open vessels (mugs, bowls).
 
 :func:`create_object_body` is the one place where a dynamic object body is created, for the synthetic
-scenes and the picking cell alike. Specs come from :mod:`multicup.sim.objects` (the scene families) and
+scenes and the picking cell alike. Specs come from :mod:`multicup.sim.object_specs` (the scene families) and
 :mod:`multicup.sim.object_sets` (the picking cell's sets). Sizes in metres, masses in kilograms, poses
 in the world frame with ``quaternion_xyzw``.
 """
@@ -14,8 +14,8 @@ import numpy as np
 
 from multicup.errors import InputError
 from multicup.geometry.rotations import rotation_to_quaternion_xyzw
-from multicup.sim.client import SimClient
-from multicup.sim.objects import ObjectSpec, bevelled_box_mesh, mesh_to_obj, unit_sphere_mesh
+from multicup.sim.bullet_client import SimClient
+from multicup.sim.object_specs import ObjectSpec, bevelled_box_mesh, mesh_to_obj, unit_sphere_mesh
 
 #: Shapes built from a compound of boxes on a disc (:func:`vessel_parts`).
 VESSEL_SHAPES = ("mug", "bowl")

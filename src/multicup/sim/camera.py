@@ -15,10 +15,10 @@ import numpy as np
 
 from multicup.errors import InputError
 from multicup.geometry.camera import Intrinsics
-from multicup.sim.client import SimClient
+from multicup.sim.bullet_client import SimClient
 
 if TYPE_CHECKING:
-    from multicup.sim.scene import SceneConfig
+    from multicup.sim.scene_gen import SceneConfig
 
 # Where inside a pixel each rasterizer samples, in window coordinates from the pixel's lower-left
 # corner (measured: the EGL/OpenGL renderer samples pixel centres, TinyRenderer pixel corners).

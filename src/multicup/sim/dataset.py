@@ -1,6 +1,6 @@
 """A seeded, resumable synthetic bin-scene dataset: scenes ``0..n-1`` of a seed written to a folder.
 
-Scene ``i`` depends only on ``(seed, i, settings)`` (:func:`multicup.sim.scene.generate_scene`), so an
+Scene ``i`` depends only on ``(seed, i, settings)`` (:func:`multicup.sim.scene_gen.generate_scene`), so an
 interrupted run resumes where it stopped (scenes whose ``.npz`` and ``.json`` both exist and are whole are
 skipped; cut-off ones and the temporaries of killed writers are removed first, with a warning) and any
 number of worker processes gives the same files. One run at a time writes into a folder (a lock); Ctrl-C
@@ -22,8 +22,8 @@ from typing import Callable, Sequence
 from multicup.datasets.synthetic import damaged_indices, ensure_manifest, missing_indices, scene_paths, write_scene
 from multicup.errors import InputError
 from multicup.outputs import check_output_folder, remove_stale_temporaries, run_lock
-from multicup.sim.objects import load_ycb_catalog
-from multicup.sim.scene import SceneConfig, generate_scene
+from multicup.sim.object_specs import load_ycb_catalog
+from multicup.sim.scene_gen import SceneConfig, generate_scene
 from multicup.workers import die_with_parent, stop_pool
 
 log = logging.getLogger(__name__)

@@ -11,8 +11,8 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from multicup.sim.client import SimClient
-from multicup.sim.objects import ObjectSpec
+from multicup.sim.bullet_client import SimClient
+from multicup.sim.object_specs import ObjectSpec
 from multicup.sim.world import BinSpec
 
 

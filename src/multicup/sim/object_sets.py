@@ -16,7 +16,7 @@ ellipsoidal fruits +-8 %, balls uniform in their diameter range):
     mandarin 65 x 65 x 50 mm, kiwi 70 x 52 x 50 mm (ellipsoids, +-8 %), density 830-1000 kg/m^3.
     They roll.
 ``daily``
-    cans and bottles (cylinders of :func:`multicup.sim.objects.sample_cylinder`) 40 %, packages
+    cans and bottles (cylinders of :func:`multicup.sim.object_specs.sample_cylinder`) 40 %, packages
     (:data:`RETAIL_BOXES`) 30 %, mugs 15 % (open shell with a handle), bowls 15 %.
 ``packed-boxes`` (ours, not the paper's)
     whole packed bins of the scene generator's packed layout (:func:`multicup.sim.packing.plan_packing`,
@@ -25,7 +25,7 @@ ellipsoidal fruits +-8 %, balls uniform in their diameter range):
     time with :func:`plan_packed_boxes`, never one object at a time.
 
 An earlier version drew boxes with every edge uniform in 3-20 cm and fruits as balls of 5-10 cm and
-ellipsoids of 6-12 cm (the families of :mod:`multicup.sim.objects`, which the affordance network is
+ellipsoids of 6-12 cm (the families of :mod:`multicup.sim.object_specs`, which the affordance network is
 trained on): 50 such boxes (about 77 l, the mean of 2000 draws) do not fit in a 48 l bin, so they came in waves of 17 and lay
 apart, and random sizes rarely put two tops at one height. Those families are still used by the scene
 generator. With ``objects_dir`` (e.g. the shared YCB/OCRTOC folder) the set's models are used instead.
@@ -41,7 +41,7 @@ from typing import Sequence
 import numpy as np
 
 from multicup.errors import InputError
-from multicup.sim.objects import ObjectSpec, load_ycb_catalog, random_colour, random_friction, sample_object
+from multicup.sim.object_specs import ObjectSpec, load_ycb_catalog, random_colour, random_friction, sample_object
 from multicup.sim.packing import PackingConfig, PackingPlan, plan_packing
 from multicup.sim.world import BinSpec
 
@@ -156,7 +156,7 @@ def vessel_spec(kind: str, rng: np.random.Generator) -> ObjectSpec:
 
 def sample_set_object(objects: str, rng: np.random.Generator, catalog: Sequence = (), *,
                       max_mass_kg: float | None = None, max_draws: int = 200):
-    """Draw one object of an object set (an :class:`multicup.sim.objects.ObjectSpec`).
+    """Draw one object of an object set (an :class:`multicup.sim.object_specs.ObjectSpec`).
 
     Procedural by default (:data:`PROCEDURAL_MIX`); with a ``catalog`` (YCB models of the set,
     :func:`set_catalog`) one of its models, uniformly. With ``max_mass_kg`` heavier draws are drawn

@@ -1,7 +1,7 @@
 """Packed tote layouts: box SKUs flush in rows and grids, touching layers of fruit-like shapes.
 
 :func:`plan_packing` arranges objects in a bin and returns their start poses (a :class:`PackingPlan`);
-:func:`multicup.sim.scene.build_world` creates the bodies and settles them. This module is pure (no
+:func:`multicup.sim.scene_gen.build_world` creates the bodies and settles them. This module is pure (no
 PyBullet): everything random comes from a passed ``np.random.Generator``.
 
 An arrangement is a few *strips* side by side along the bin's x axis, one per variety (a box SKU, or a
@@ -31,7 +31,7 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from multicup.sim.objects import ObjectSpec, random_colour, random_friction
+from multicup.sim.object_specs import ObjectSpec, random_colour, random_friction
 from multicup.sim.world import BinSpec
 
 Range = tuple[float, float]

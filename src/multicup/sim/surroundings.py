@@ -6,7 +6,7 @@ full neighbouring totes beside the target one, the hall floor 1-2.5 m from the c
 around the objects. :class:`SurroundingsConfig` (``SceneConfig.surroundings``) adds these to a tote
 scene, :class:`TableConfig` (``SceneConfig.table``, layout ``table``) builds a table top instead of a
 tote. The static bodies are made here; the objects are planned by :mod:`multicup.sim.drop` and
-:mod:`multicup.sim.packing` and settled by :func:`multicup.sim.scene.build_world`.
+:mod:`multicup.sim.packing` and settled by :func:`multicup.sim.scene_gen.build_world`.
 
 Segmentation (see ``docs/scenes.md``): a neighbouring tote's floor and walls are 0 like the main tote
 (containers are never picked); the table, the far floor and the clutter on it are -1 (background);
@@ -24,7 +24,7 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from multicup.sim.client import SimClient
+from multicup.sim.bullet_client import SimClient
 from multicup.sim.world import BIN_RGBA, GROUND_RGBA, BinSpec, _static_box, build_bin
 
 Range = tuple[float, float]

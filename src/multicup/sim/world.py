@@ -20,8 +20,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from multicup.sim.client import SimClient
-from multicup.sim.objects import ObjectSpec
+from multicup.sim.bullet_client import SimClient
+from multicup.sim.object_specs import ObjectSpec
 
 #: Colours of the bin, the picking cell's tote and the ground (they only matter for RGB frames).
 BIN_RGBA = (0.35, 0.45, 0.60, 1.0)

@@ -1,4 +1,4 @@
-"""Draw a :class:`multicup.view.scene.Scene` with viser (the ``viz`` extra): serve it on a local port,
+"""Draw a :class:`multicup.view.scene3d.Scene` with viser (the ``viz`` extra): serve it on a local port,
 or write it as one self-contained HTML file (viser's client with the scene embedded; nothing is fetched
 from the network when it is opened)."""
 
@@ -9,7 +9,7 @@ import logging
 import numpy as np
 
 from multicup.errors import InputError
-from multicup.view.scene import Scene
+from multicup.view.scene3d import Scene
 
 log = logging.getLogger(__name__)
 

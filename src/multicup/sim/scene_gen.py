@@ -23,10 +23,10 @@ from pydantic import BaseModel, ConfigDict, Field, model_serializer, model_valid
 from multicup.datasets.synthetic import FORMAT, SyntheticScene
 from multicup.errors import InputError
 from multicup.sim.bodies import create_object_body
+from multicup.sim.bullet_client import SimClient
 from multicup.sim.camera import render_depth, sample_camera
-from multicup.sim.client import SimClient
 from multicup.sim.drop import plan_drop, settle
-from multicup.sim.objects import ALL_FAMILIES, PRIMITIVE_FAMILIES, YcbModel, load_ycb_catalog, sample_object
+from multicup.sim.object_specs import ALL_FAMILIES, PRIMITIVE_FAMILIES, YcbModel, load_ycb_catalog, sample_object
 from multicup.sim.packing import PackingConfig, plan_packing
 from multicup.sim.sensor import SensorNoiseConfig, apply_sensor_model, sample_sensor_params
 from multicup.sim.surroundings import (

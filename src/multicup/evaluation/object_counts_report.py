@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from multicup.affordance.metrics import boundary_prf
-from multicup.evaluation.objects import RULES
+from multicup.evaluation.object_counts import RULES
 from multicup.evaluation.table1 import NOISE_FREE, EvalResult, summarise_table1
 
 #: Layouts in report order; others follow alphabetically, then "all" when a dataset has several.

@@ -20,7 +20,7 @@ import numpy as np
 from multicup.config import PlannerConfig
 from multicup.errors import InputError
 from multicup.planner.clustering import cluster_affordable, mask_region, object_statistics
-from multicup.planner.scene import AffordableCloud
+from multicup.planner.front_end import AffordableCloud
 from multicup.types import ObjectMap
 
 

@@ -189,7 +189,7 @@ class PlanScene:
     ----------
     cloud : AffordableCloud, the front end (``points``, ``normals`` (P, 3) world frame; ``mask`` (H, W))
     grid : VoxelGrid of ``cloud.points`` (cell size ``l``, metres)
-    objects : Deferred[ObjectMap], :func:`multicup.planner.objects.object_map` of ``cloud`` (the ranking
+    objects : Deferred[ObjectMap], :func:`multicup.planner.object_map.object_map` of ``cloud`` (the ranking
         waits for it)
     surface : Deferred[SceneSurface], :func:`scene_surface` of ``cloud`` (the exact checks wait for it)
     """
