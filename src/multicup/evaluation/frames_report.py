@@ -11,7 +11,7 @@ import numpy as np
 
 from multicup.datasets.frames import SUPPORT_CONTAINER, SUPPORT_SURFACE, RealFrame
 from multicup.evaluation.frames import CATEGORIES, FramesResult, PlanRow, categorise_cups
-from multicup.outputs import bytes_writer, json_writer, write_output_set
+from multicup.outputs import bytes_writer, json_writer, markdown_table, write_output_set
 from multicup.planner.limits import cup_pixels
 from multicup.types import Plan
 
@@ -98,7 +98,7 @@ def _cups_cell(cups: tuple[str, ...] | list[str] | None) -> list[str]:
 
 def _landing_table(result: FramesResult, tot: dict, which: str) -> list[str]:
     head = " | ".join(CATEGORIES)
-    lines = [f"| frame | gripper | backend | mode | cups | {head} |", "|---" * (5 + len(CATEGORIES)) + "|"]
+    lines = markdown_table(["frame", "gripper", "backend", "mode", "cups", head], [])
     for r in result.plans:
         cups = r.best_cups if which == "best" else r.all_cups
         lines.append(f"| {r.frame} | {r.gripper} | {r.backend} | {r.mode} | {'n/a' if cups is None else len(cups)} | "
@@ -129,7 +129,7 @@ def report_markdown(result: FramesResult, command: str, overlays: Mapping[str, s
              f"{', '.join(result.grippers)}, affordance backends {', '.join(result.backends)}; the planner's default "
              f"PlannerConfig (affordance threshold {result.threshold:g}). Figures that need labels are n/a on "
              "unlabelled frames; totals pool the counts of the labelled frames. See docs/evaluation/frames.md.", "",
-             "| frame | size | instance labels | support labels | objects |", "|---|---|---|---|---|"]
+             *markdown_table(["frame", "size", "instance labels", "support labels", "objects"], [])]
     lines += [f"| {f.name} | {f.shape[1]}x{f.shape[0]} | {'yes' if f.labelled else 'no'} | "
               f"{'yes' if f.support_labelled else 'no'} | {'n/a' if f.n_objects is None else f.n_objects} |"
               for f in result.frames]
@@ -140,7 +140,7 @@ def report_markdown(result: FramesResult, command: str, overlays: Mapping[str, s
     lines += _landing_table(result, tot, "all")
     lines += ["", "## Claimed vs true object count (best grasp)", "",
               "Claimed: the grasp's `n_objects`; true: distinct instance labels > 0 under its active cups.", "",
-              "| frame | gripper | backend | mode | claimed | true | agree |", "|---|---|---|---|---|---|---|"]
+              *markdown_table(["frame", "gripper", "backend", "mode", "claimed", "true", "agree"], [])]
     lines += [f"| {r.frame} | {r.gripper} | {r.backend} | {r.mode} | {'n/a' if r.claimed is None else r.claimed} | "
               f"{'n/a' if r.true is None else r.true} | {_yes_no(r)} |" for r in result.plans]
     for key, t in tot["per_plan"].items() if labelled else ():
@@ -153,8 +153,7 @@ def report_markdown(result: FramesResult, command: str, overlays: Mapping[str, s
               "the detected workspace) by the cup's disk (radius in pixels at the object's median depth) is not "
               "empty.", ""]
     bs = list(result.backends)
-    lines += ["| frame | gripper | objects | " + " | ".join(f"{b} covered" for b in bs) + " | ratio model / analytic |",
-              "|---" * (4 + len(bs)) + "|"]
+    lines += markdown_table(["frame", "gripper", "objects", *(f"{b} covered" for b in bs), "ratio model / analytic"], [])
     for f in labelled:
         for g in result.grippers:
             rows = {c.backend: c for c in result.coverage if c.frame == f.name and c.gripper == g}
@@ -171,8 +170,8 @@ def report_markdown(result: FramesResult, command: str, overlays: Mapping[str, s
               f"Among the affordable pixels (affordance > {result.threshold:g}, valid depth): those with no instance "
               "label; planned: inside the workspace the planner detected (what it plans on), raw: the backend's "
               "maps as they come.", "",
-              "| frame | backend | planned affordable px | planned unlabelled px | fraction | raw affordable px | "
-              "raw unlabelled px | raw fraction |", "|---|---|---|---|---|---|---|---|"]
+              *markdown_table(["frame", "backend", "planned affordable px", "planned unlabelled px", "fraction",
+                               "raw affordable px", "raw unlabelled px", "raw fraction"], [])]
 
     def _u(a: int, u: int | None) -> str:
         return f"{a} | {'n/a' if u is None else u} | {_f(None if u is None else _frac(u, a), 3)}"
@@ -185,7 +184,7 @@ def report_markdown(result: FramesResult, command: str, overlays: Mapping[str, s
     lines += [] if labelled else ["", _NO_LABELS]
     lines += ["", "## Times", "", "Maps: the backend's affordance (and boundary) maps, network loaded beforehand; plan: the "
               "`multicup.plan` call (wall) and its own `timing_ms['total']`. Milliseconds on this machine.", "",
-              "| frame | gripper | backend | maps [ms] | plan [ms] | plan total [ms] |", "|---|---|---|---|---|---|"]
+              *markdown_table(["frame", "gripper", "backend", "maps [ms]", "plan [ms]", "plan total [ms]"], [])]
     maps_ms = {(m.frame, m.backend): m.maps_ms for m in result.maps}
     lines += [f"| {r.frame} | {r.gripper} | {r.backend} | {maps_ms[(r.frame, r.backend)]:.0f} | {r.plan_ms:.0f} | "
               f"{r.plan_total_ms:.0f} |" for r in result.plans]

@@ -10,6 +10,7 @@ import numpy as np
 from multicup.affordance.metrics import boundary_prf
 from multicup.evaluation.object_counts import RULES
 from multicup.evaluation.table1 import NOISE_FREE, EvalResult, summarise_table1
+from multicup.outputs import markdown_table
 
 #: Layouts in report order; others follow alphabetically, then "all" when a dataset has several.
 LAYOUT_ORDER = ("drop", "packed", "mixed")
@@ -109,11 +110,11 @@ def object_sections(results: list[EvalResult], grippers: list[str], modes: list[
                   "within one cup radius of the cup centre). A cup on the bin or the background lands on no "
                   "object. Figures are fractions; best = the best grasp of each scene, top 20 = it and its "
                   "alternatives; a single-cup plan (see multi-cup plans) claims and lands on one object or none.", "",
-                  "| Dataset | layout | gripper | mode | scenes | multi-cup plans | best: claimed = true (c / f) | "
-                  "top 20: claimed = true (c / f) | best on >= 2 objects (c / f) | best on >= 3 objects (c / f) | "
-                  "cups on no object, best (c / f) | cups on no object, top 20 (c / f) | "
-                  "best: claimed / true objects (f) |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+                  *markdown_table(["Dataset", "layout", "gripper", "mode", "scenes", "multi-cup plans",
+                                   "best: claimed = true (c / f)", "top 20: claimed = true (c / f)",
+                                   "best on >= 2 objects (c / f)", "best on >= 3 objects (c / f)",
+                                   "cups on no object, best (c / f)", "cups on no object, top 20 (c / f)",
+                                   "best: claimed / true objects (f)"], [])]
         for s in rows:
             on3 = _pair(s["on3_best_centre"], s["on3_best_footprint"]) if s["max_active"] >= 3 else "-"
             lines.append(
@@ -133,8 +134,8 @@ def object_sections(results: list[EvalResult], grippers: list[str], modes: list[
                   "and over the pixels with valid depth, as the training's validation scores it: a predicted pixel "
                   "(probability > 0.5) is correct within 2 px of a true one, a true one recalled within 2 px of a "
                   "predicted one (`multicup.affordance.metrics.boundary_matches`), counts pooled over the scenes.", "",
-                  "| Dataset | layout | scenes | precision | recall | F1 | valid depth: precision / recall / F1 |",
-                  "|---|---|---|---|---|---|---|"]
+                  *markdown_table(["Dataset", "layout", "scenes", "precision", "recall", "F1",
+                                   "valid depth: precision / recall / F1"], [])]
         for b in brows:
             v = b.get("valid")
             vs = f"{v['precision']:.3f} / {v['recall']:.3f} / {v['f1']:.3f}" if v else "-"
@@ -153,8 +154,8 @@ def noise_free_section(results: list[EvalResult], grippers: list[str], modes: li
              f"`{NOISE_FREE}`: the same scenes planned on their noise-free depth (`depth_clean`: the affordance, "
              "the plan and the metric cloud all come from it) and scored against the true surface; beside them "
              "the scenes planned on the sensed depth, scored against the same true surface.", "",
-             "| Dataset | gripper | mode | position vs true surface [m] | orientation vs true surface [deg] | "
-             "plane offset vs true surface [m] | depth |", "|---|---|---|---|---|---|---|"]
+             *markdown_table(["Dataset", "gripper", "mode", "position vs true surface [m]",
+                              "orientation vs true surface [deg]", "plane offset vs true surface [m]", "depth"], [])]
     for res in results:
         if not res.dataset.startswith("synthetic"):
             continue

@@ -9,7 +9,7 @@ import numpy as np
 
 from multicup.evaluation.object_counts_report import boundary_rows, noise_free_section, object_rows, object_sections
 from multicup.evaluation.table1 import PAPER_TABLE1, EvalResult, summarise_table1
-from multicup.outputs import atomic_write_bytes, atomic_write_json, atomic_write_text
+from multicup.outputs import atomic_write_bytes, atomic_write_json, atomic_write_text, markdown_table
 
 MODE_TITLES = {"paper": "paper-faithful (`--no-refine`: PlannerConfig.paper())", "refined": "ours (default planner, refined)",
                "search": "refined with the lateral search (`--refine-search`, off by default)"}
@@ -72,10 +72,10 @@ def write_report(out: Path, results: list[EvalResult], grippers: list[str], mode
     truth_rows: dict[tuple[int, int, int], str] = {}  # (dataset, gripper, mode) -> row, against the true surface
     for mi, mode in enumerate(modes):
         lines += [f"## {MODE_TITLES.get(mode, mode)}", "",
-                  "| Dataset | gripper | position error, mean (SD) [m] | orientation error, mean (SD) [deg] | "
-                  "plane offset, mean (SD) [m] | paper: position | paper: orientation | frames | multi-cup rate | "
-                  "objects / grasp | active cups / grasp | refined | plan time [s] |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+                  *markdown_table(["Dataset", "gripper", "position error, mean (SD) [m]",
+                                   "orientation error, mean (SD) [deg]", "plane offset, mean (SD) [m]", "paper: position",
+                                   "paper: orientation", "frames", "multi-cup rate", "objects / grasp",
+                                   "active cups / grasp", "refined", "plan time [s]"], [])]
         for ri, res in enumerate(results):
             for gi, g in enumerate(grippers):
                 s = summarise_table1(res, g, mode)
@@ -97,8 +97,9 @@ def write_report(out: Path, results: list[EvalResult], grippers: list[str], mode
         lines += ["## Against the noise-free surface (frames that have one)", "",
                   "The same grasps scored on the scene's noise-free depth (`depth_clean` of a synthetic scene) "
                   "instead of the sensed one: what the gripper meets, not what the sensor saw.", "",
-                  "| Dataset | gripper | mode | orientation vs sensed cloud [deg] | orientation vs true surface [deg] | "
-                  "position vs true surface [m] | plane offset vs true surface [m] |", "|---|---|---|---|---|---|---|"]
+                  *markdown_table(["Dataset", "gripper", "mode", "orientation vs sensed cloud [deg]",
+                                   "orientation vs true surface [deg]", "position vs true surface [m]",
+                                   "plane offset vs true surface [m]"], [])]
         lines += [truth_rows[k] for k in sorted(truth_rows)] + [""]
     lines += noise_free_section(results, grippers, modes) + object_sections(results, grippers, modes)
     notes = [n for res in results for n in res.notes]
