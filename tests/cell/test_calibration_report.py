@@ -157,3 +157,9 @@ def test_the_shipped_seal_settings_are_the_fit_of_the_shipped_calibration_data()
     assert saved["seal_rim_fraction"] == rim and saved["cups"] == len(sealed)
 
 
+
+
+def test_records_of_the_former_planner_name_count_as_multi_j():
+    old = [_attempt("multi-paper", 1, 2, 1)]
+    stats = summarise_table2([_trial("multi-paper", old)], old)
+    assert list(stats) == [("boxes", "multi-j")] and stats[("boxes", "multi-j")]["attempts"] == 1

@@ -30,7 +30,7 @@ from typing import Iterable, Sequence
 import numpy as np
 
 from multicup.errors import InputError
-from multicup.outputs import read_jsonl, write_output_set
+from multicup.outputs import markdown_table, read_jsonl, write_output_set
 from multicup.planner.seal import FEATURES, CupMeasures, feature_matrix, seal_probability
 
 #: The ring radii (fractions of the cup radius) the probe measures, as the records name them.
@@ -260,10 +260,10 @@ def _markdown(c: dict) -> str:
              f"Decision p >= {c['seal_min_probability']:g}: {d['passed']} cups pass; sealed cups passed "
              f"{100 * d['sealed_passed']:.0f} %, leaking cups failed {100 * d['leaking_failed']:.0f} %; passed cups "
              f"that sealed {100 * d['passed_sealed']:.0f} %, failed cups that sealed {100 * d['failed_sealed']:.0f} %.", "",
-             "| predicted probability | cups | sealed | observed rate | mean predicted |", "| --- | --- | --- | --- | --- |"]
+             *markdown_table(["predicted probability", "cups", "sealed", "observed rate", "mean predicted"], [])]
     lines += [f"| {r['bin'][0]:.2f}-{r['bin'][1]:.2f} | {r['cups']} | {r['sealed']} | {r['rate']:.2f} | {r['fitted']:.2f} |"
               for r in c["by_probability"]]
-    lines += ["", "| rim tilt (deg) | cups | sealed | observed rate | mean predicted |", "| --- | --- | --- | --- | --- |"]
+    lines += ["", *markdown_table(["rim tilt (deg)", "cups", "sealed", "observed rate", "mean predicted"], [])]
     lines += [f"| {r['bin'][0]:g}-{r['bin'][1]:g} | {r['cups']} | {r['sealed']} | {r['rate']:.2f} | {r['fitted']:.2f} |"
               for r in c["by_tilt"]]
     return "\n".join(lines) + "\n"

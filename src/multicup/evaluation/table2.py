@@ -57,13 +57,23 @@ def _mean_sd(values: Iterable[float]) -> tuple[float, float]:
     return float(v.mean()), float(v.std(ddof=1)) if v.size > 1 else 0.0
 
 
+#: Former planner names in stored records, and their names now.
+_RENAMED = {"multi-paper": "multi-j"}
+
+
+def _current_names(records: list[dict]) -> list[dict]:
+    return [r | {"planner": _RENAMED[r["planner"]]} if r.get("planner") in _RENAMED else r for r in records]
+
+
 def summarise_table2(trials: list[dict], attempts: list[dict]) -> dict[tuple[str, str], dict[str, Any]]:
     """Per ``(objects, planner)``: totals, rates, PPH and breakdowns over the finished trials.
 
     PPH of a trial = 3600 x objects delivered / (simulated time + measured compute time);
     ``pph_motion`` leaves the compute time out. Pooled values sum over trials; ``*_trial`` are
-    (mean, SD) over trials.
+    (mean, SD) over trials. Records of runs made before the J-ranked planner was renamed (``multi-paper``)
+    count as ``multi-j``.
     """
+    trials, attempts = _current_names(trials), _current_names(attempts)
     done = {trial_key(t) for t in trials}
     by_trial: dict[tuple, list[dict]] = defaultdict(list)
     for a in attempts:
@@ -307,12 +317,12 @@ def write_timing(out_dir: str | Path, stats: dict | None = None, trials: list[di
     L = ["# Simulated picking: measured times", "",
          "Measured on the machine that ran the trials (not reproducible: `report.md` is). PPH here = 3600 x "
          "objects delivered / (simulated time + measured perception and planning time), the paper's count.", "",
-         "| Object set | Method | Compute s / attempt | PPH | Wall s / trial |", "| --- | --- | --- | --- | --- |"]
+         *markdown_table(["Object set", "Method", "Compute s / attempt", "PPH", "Wall s / trial"], [])]
     for (objects, planner), st in stats.items():
         L.append(f"| {_SET_TITLE[objects]} | {planner} | {st['compute_time_per_attempt_s']:.3f} | "
                  f"{_fmt(st['pph_trial'], 0)} | {_fmt(st['wall_time_trial_s'], 0)} |")
-    L += ["", "| Object set | PPH single | PPH multi | Ratio (pooled) | Ratio (mean of per-trial ratios) |",
-          "| --- | --- | --- | --- | --- |"]
+    L += ["", *markdown_table(["Object set", "PPH single", "PPH multi", "Ratio (pooled)",
+                               "Ratio (mean of per-trial ratios)"], [])]
     for o in OBJECT_SETS:
         a, b = stats.get((o, "single")), stats.get((o, "multi"))
         if a and b:
