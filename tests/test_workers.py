@@ -12,6 +12,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.conftest import child_pids
+
 pytestmark = [pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc to find the workers"),
               pytest.mark.usefixtures("no_process_left")]
 
@@ -69,18 +71,6 @@ def test_pool_workers_and_the_manager_die_when_the_parent_is_killed(tmp_path):
             pass
 
 
-def _children(pid: int) -> list[int]:
-    out = []
-    for p in Path("/proc").iterdir():
-        if p.name.isdigit():
-            try:
-                if int((p / "stat").read_text().split(")")[-1].split()[1]) == pid:
-                    out.append(int(p.name))
-            except (OSError, IndexError, ValueError):
-                pass
-    return out
-
-
 def test_sigterm_stops_scenes_generate_like_ctrl_c_and_it_resumes(tmp_path):
     out = tmp_path / "s"
     cmd = [sys.executable, "-m", "multicup.cli", "scenes", "generate", "--n", "6", "--workers", "2",
@@ -91,7 +81,7 @@ def test_sigterm_stops_scenes_generate_like_ctrl_c_and_it_resumes(tmp_path):
         deadline = time.time() + 90
         while time.time() < deadline and len(list(out.glob("scene_*.json"))) < 2:
             time.sleep(0.2)
-        workers = _children(proc.pid)
+        workers = sorted(child_pids(proc.pid))
         assert workers, "the pool had not started"
         proc.send_signal(signal.SIGTERM)
         rc = proc.wait(timeout=60)
@@ -112,8 +102,6 @@ def test_sigterm_stops_scenes_generate_like_ctrl_c_and_it_resumes(tmp_path):
 
 
 def test_the_pid_check_sees_a_child_left_behind():
-    from tests.conftest import child_pids
-
     before = child_pids()
     proc = subprocess.Popen(["sleep", "30"])
     try:

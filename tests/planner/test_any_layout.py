@@ -31,6 +31,10 @@ def test_kernels_place_the_centre_cup_on_the_tcp_voxel(name, encoding):
     g = load_gripper(name)
     k = build_kernels(np.eye(3)[None], g.cups, 0.005, encoding)
     assert k.n_kernels == 1
+    centre = int(np.flatnonzero(np.isclose(g.cup_distances, 0))[0])
+    assert k.offsets[0, centre].tolist() == [0, 0, 0]  # the centre cup's cell is the TCP's
+    assert len({tuple(o) for o in k.offsets[0].tolist()}) == g.n_cups  # every cup a cell of its own
+    assert len(set(k.codes.tolist())) == g.n_cups  # and a code of its own
 
 
 @pytest.mark.parametrize("name", CENTRED)

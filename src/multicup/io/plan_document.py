@@ -82,18 +82,14 @@ def schema_errors(doc: Any, limit: int = 5) -> list[str]:
 
 @dataclass(frozen=True)
 class PlanDocument:
-    """A ``plan.json`` document as read (:meth:`read`) or made (:meth:`of`); ``data`` is the JSON object.
+    """A ``plan.json`` document as read (:meth:`read`, :meth:`checked`; :func:`plan_document` makes one);
+    ``data`` is the JSON object.
 
     The reader checks what every consumer relies on (the format, ``mode``, ``best``, ``alternatives``,
     ``gripper``, ``T_world_camera`` a 4x4 of numbers); :func:`schema_errors` checks everything.
     """
 
     data: dict[str, Any]
-
-    @classmethod
-    def of(cls, plan: Plan, gripper: GripperSpec, extra: dict | None = None) -> PlanDocument:
-        """The document of a plan (:func:`plan_document`)."""
-        return cls(plan_document(plan, gripper, extra))
 
     @classmethod
     def read(cls, path: str | Path) -> PlanDocument:

@@ -65,9 +65,9 @@ def into_yaw_range(grasp: Grasp, gripper: GripperSpec) -> Grasp:
         g = grasp if theta == 0.0 else turn_grasp(grasp, theta, perm)
         a = tcp_yaw_deg(g.rotation)
         outside = max(lo - a, a - hi, 0.0)
-        options.append((outside, theta != 0.0, abs(a - centre), theta, g))
+        options.append((outside, abs(a - centre), theta, g))
     first = options[0]
     # the planned pose when it fits; else the fitting one nearest the centre; else the nearest to the range
-    best = first if first[0] == 0.0 else min(options, key=lambda o: (o[0], o[2]))
-    outside, _, _, theta, g = best
+    best = first if first[0] == 0.0 else min(options, key=lambda o: (o[0], o[1]))
+    outside, _, theta, g = best
     return dataclasses.replace(g, yaw_turn_deg=math.degrees(theta), yaw_in_range=outside == 0.0)

@@ -74,16 +74,17 @@ class PlanService:
             self._model_fn()
 
     # -- the verbs ---------------------------------------------------------------------------------
-    def handle(self, raw: bytes | memoryview, frames=()) -> bytes:
+    def handle(self, raw: bytes | memoryview, frames=(), *, unpacked: dict | None = None) -> bytes:
         """One request's map (bytes, or a buffer of them) and the buffers of the message's later frames (the
         arrays sent in frames of their own, :mod:`multicup.service.wire`) -> the reply's bytes (an error reply for
-        anything that fails)."""
+        anything that fails). ``unpacked``: the map already decoded from ``raw`` (by :meth:`peek`), so that
+        it is not decoded twice."""
         self.requests += 1
         t0 = time.perf_counter()
         req: dict = {}
         try:
             extra = Frames(frames)
-            req = unpack(raw)
+            req = unpacked if unpacked is not None else unpack(raw)
             verb = req.get("verb")
             if verb not in VERBS:
                 raise WireError(f"verb must be one of {', '.join(VERBS)}, got {verb!r}")
@@ -117,17 +118,18 @@ class PlanService:
             self.errors += 1
             return pack(error_reply("InternalError", f"reply could not be encoded ({type(exc).__name__})"))
 
-    def peek(self, raw: bytes | memoryview, received: float) -> tuple[str | None, float | None]:
-        """A request's verb and the monotonic time by which its planning must start (None: no deadline),
-        read without planning; ``(None, None)`` for bytes that are no request map (:meth:`handle` answers
-        them). The deadline is the earliest of ``received + deadline_ms`` and, from the sender's clock,
-        ``sent_unix_s + max_age_ms``; malformed values are left to :meth:`handle` to refuse."""
+    def peek(self, raw: bytes | memoryview, received: float) -> tuple[str | None, float | None, dict | None]:
+        """A request's verb, the monotonic time by which its planning must start (None: no deadline) and its
+        decoded map (for :meth:`handle`'s ``unpacked``), read without planning; ``(None, None, None)`` for
+        bytes that are no request map (:meth:`handle` answers them). The deadline is the earliest of
+        ``received + deadline_ms`` and, from the sender's clock, ``sent_unix_s + max_age_ms``; malformed
+        values are left to :meth:`handle` to refuse."""
         try:
             req = unpack(raw)
         except WireError:
-            return None, None
+            return None, None, None
         if not isinstance(req, dict):
-            return None, None
+            return None, None, None
         deadline = None
         d = req.get("deadline_ms")
         if _is_number(d) and d > 0:
@@ -137,7 +139,7 @@ class PlanService:
             by_sender = received + (sent + age / 1e3 - time.time())
             deadline = by_sender if deadline is None else min(deadline, by_sender)
         verb = req.get("verb")
-        return (verb if isinstance(verb, str) else None), deadline
+        return (verb if isinstance(verb, str) else None), deadline, req
 
     def _health(self, req: dict) -> dict:
         since = self.planning_since

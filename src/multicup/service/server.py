@@ -106,11 +106,11 @@ def _take(sock, zmq, service: PlanService, planner: _Planner, max_bytes: int) ->
     if problem is not None:
         sock.send_multipart([*envelope, pack(error_reply("MalformedMessage", problem))])
         return 1
-    verb, deadline = service.peek(frames[0].buffer, received)
+    verb, deadline, req = service.peek(frames[0].buffer, received)
     if verb != "plan":  # (health and metadata are quick; a bad map gets its error reply from handle)
-        sock.send_multipart([*envelope, service.handle(frames[0].buffer, [f.buffer for f in frames[1:]])])
+        sock.send_multipart([*envelope, service.handle(frames[0].buffer, [f.buffer for f in frames[1:]], unpacked=req)])
         return 1
-    planner.submit(envelope, frames, received, deadline)
+    planner.submit(envelope, frames, req, received, deadline)
     return 0
 
 
@@ -122,21 +122,20 @@ class _Planner:
         self.service, self._wake = service, wake  # (the wake socket is used by the planning thread only)
         self._jobs: queue.Queue = queue.Queue()
         self._done: queue.Queue = queue.Queue()
-        self._pending = 0
         self._thread = threading.Thread(target=self._run, name="multicup-planner", daemon=True)
         service.queued = lambda: self._jobs.qsize()
         self._thread.start()
 
-    def submit(self, envelope, frames, received: float, deadline: float | None) -> None:
-        self._pending += 1
-        self._jobs.put((envelope, frames, received, deadline))
+    def submit(self, envelope, frames, req: dict, received: float, deadline: float | None) -> None:
+        """Queue a plan request: its envelope, frames and decoded map (:meth:`PlanService.peek`)."""
+        self._jobs.put((envelope, frames, req, received, deadline))
 
     def _run(self) -> None:
         while True:
             job = self._jobs.get()
             if job is None:
                 return
-            envelope, frames, received, deadline = job
+            envelope, frames, req, received, deadline = job
             now = time.monotonic()
             if deadline is not None and now > deadline:
                 self.service.errors += 1
@@ -144,8 +143,8 @@ class _Planner:
                 reply = pack(error_reply("Expired", f"the request waited {waited:.0f} ms in the queue, past its "
                                                     "deadline: dropped without planning"))
             else:
-                reply = self.service.handle(frames[0].buffer, [f.buffer for f in frames[1:]])
-            del job, frames  # (the request's buffers go before the next plan)
+                reply = self.service.handle(frames[0].buffer, [f.buffer for f in frames[1:]], unpacked=req)
+            del job, frames, req  # (the request's buffers go before the next plan)
             self._done.put((envelope, reply))
             self._wake.send(b"")
 
@@ -158,18 +157,15 @@ class _Planner:
             except queue.Empty:
                 return n
             sock.send_multipart([*envelope, reply])
-            self._pending -= 1
             n += 1
 
     def stop(self) -> None:
         """Let the plan in progress finish, drop the queued ones (their clients time out), end the thread."""
-        dropped = []
         while True:
             try:
-                dropped.append(self._jobs.get_nowait())
+                self._jobs.get_nowait()
             except queue.Empty:
                 break
-        self._pending -= len(dropped)
         self._jobs.put(None)
         self._thread.join()
 

@@ -43,6 +43,13 @@ def _check_ranges(model: BaseModel, names: tuple[str, ...]) -> None:
             raise ValueError(f"{name} must be (low, high) with 0 <= low <= high, got {(a, b)}")
 
 
+def _check_counts(model: BaseModel, names: tuple[str, ...], most: int) -> None:
+    for name in names:
+        lo, hi = getattr(model, name)
+        if not 0 <= lo <= hi <= most:
+            raise ValueError(f"{name} must be (min, max) with 0 <= min <= max <= {most}, got {(lo, hi)}")
+
+
 class SurroundingsConfig(BaseModel):
     """What a tote scene shows around the main tote (frozen; unknown keys are errors). Metres.
 
@@ -78,13 +85,8 @@ class SurroundingsConfig(BaseModel):
 
     @model_validator(mode="after")
     def _check(self) -> "SurroundingsConfig":
-        lo, hi = self.neighbours
-        if not 0 <= lo <= hi <= 4:
-            raise ValueError(f"neighbours must be (min, max) with 0 <= min <= max <= 4, got {self.neighbours}")
-        for name in ("neighbour_objects", "clutter"):
-            lo, hi = getattr(self, name)
-            if not 0 <= lo <= hi <= 50:
-                raise ValueError(f"{name} must be (min, max) with 0 <= min <= max <= 50, got {(lo, hi)}")
+        _check_counts(self, ("neighbours",), 4)
+        _check_counts(self, ("neighbour_objects", "clutter"), 50)
         _check_ranges(self, ("neighbour_gap_range_m", "neighbour_scale_range", "table_margin_range_m",
                              "floor_below_range_m", "clutter_size_range_m"))
         if self.neighbour_scale_range[0] <= 0 or self.floor_below_range_m[0] < 0.05:
@@ -116,9 +118,7 @@ class TableConfig(BaseModel):
 
     @model_validator(mode="after")
     def _check(self) -> "TableConfig":
-        lo, hi = self.clutter
-        if not 0 <= lo <= hi <= 50:
-            raise ValueError(f"clutter must be (min, max) with 0 <= min <= max <= 50, got {self.clutter}")
+        _check_counts(self, ("clutter",), 50)
         _check_ranges(self, ("table_x_range_m", "table_y_range_m", "area_scale_range", "table_height_range_m",
                              "clutter_size_range_m"))
         if min(self.table_x_range_m[0], self.table_y_range_m[0], self.area_scale_range[0],
