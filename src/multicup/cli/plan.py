@@ -14,7 +14,10 @@ from multicup.errors import InputError
 
 def add_planner_options(p: argparse.ArgumentParser) -> None:
     """Options shared by the commands that run the planner."""
-    p.add_argument("--gripper", default="two-cup", help="bundled preset (two-cup, four-cup, two-cup-wide) or a gripper YAML file (default: two-cup)")
+    from multicup.gripper import bundled_grippers
+
+    p.add_argument("--gripper", default="two-cup",
+                   help=f"bundled preset ({', '.join(bundled_grippers())}) or a gripper YAML file (default: two-cup)")
     p.add_argument("--backend", choices=("sparse", "dense"), default="sparse", help="convolution backend (default: sparse)")
     p.add_argument("--encoding", choices=("bitmask", "decimal"), default=None, help="cup-ID kernel encoding (default: bitmask; decimal with --paper)")
     p.add_argument("--device", default="cpu", help="torch device of the dense backend (default: cpu)")

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from multicup.cell.config import PLANNERS
 from multicup.errors import InputError, settings_error
+from multicup.gripper import bundled_grippers
 
 log = logging.getLogger(__name__)
 
@@ -30,7 +31,8 @@ def register(sub) -> None:
                    help="planners (default: all three): single, the single-cup baseline; multi, the multi-cup "
                         "planner (seal check, expected-object ranking); multi-j, the same ranked by the paper's J "
                         "(maxObj, then J; no seal check)")
-    p.add_argument("--gripper", default="two-cup", help="bundled gripper (two-cup, two-cup-wide, four-cup, three-cup-line, nine-cup-grid) or YAML file (default: two-cup)")
+    p.add_argument("--gripper", default="two-cup",
+                   help=f"bundled gripper ({', '.join(bundled_grippers())}) or YAML file (default: two-cup)")
     p.add_argument("--count", type=int, default=None, help="objects per trial (default: 50 / 50 / 51 / 50)")
     p.add_argument("--trials", type=int, default=1, help="trials per object set and planner (default: 1)")
     p.add_argument("--seed", type=int, default=0, help="run seed (default: 0); trial t uses (seed, t, set)")
